@@ -118,12 +118,27 @@ class IvuMode(enum.IntEnum):
 
 
 _M = IvuMode
-_TRACKING = np.array(
-    [_M.DECODING, _M.ACQUIRING, _M.DEPARTING, _M.RANGING, _M.ARMED, _M.BRAKING, _M.ZONE]
+
+
+def _table(*modes: IvuMode) -> BoolArray:
+    """A boolean lookup table indexed by mode code: ``table[mode]`` is membership.
+
+    Built once at import; indexing costs one gather per call, where
+    ``numpy.isin`` sorts and searches every time (about 2 ms a tick at n = 1).
+    """
+    table = np.zeros(len(IvuMode), dtype=np.bool_)
+    table[[int(m) for m in modes]] = True
+    return table
+
+
+_TRACKING = _table(
+    _M.DECODING, _M.ACQUIRING, _M.DEPARTING, _M.RANGING, _M.ARMED, _M.BRAKING, _M.ZONE
 )
-_PRE_BRAKE = np.array([_M.DECODING, _M.ACQUIRING, _M.RANGING, _M.ARMED])
-_IGNORE = np.array([_M.DEPARTING, _M.RELEASED, _M.IGNORING])  # left when out of range
-_LIMITED = np.array([_M.BRAKING, _M.ZONE, _M.RELEASING])
+_PRE_BRAKE = _table(_M.DECODING, _M.ACQUIRING, _M.RANGING, _M.ARMED)
+_IGNORE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING)  # left when out of range
+_LIMITED = _table(_M.BRAKING, _M.ZONE, _M.RELEASING)
+_HOLDING = _table(_M.BRAKING, _M.ZONE)
+_RANGED = _table(_M.RANGING, _M.ARMED)
 
 
 def _paper_rssi_1m_dbm() -> float:
@@ -479,10 +494,8 @@ def transitions(commands: Commands) -> list[Transition]:
     return out
 
 
-def _isin(mode: Int8Array, group: npt.NDArray[np.int64]) -> BoolArray:
-    # A lookup table indexed by the mode code: much cheaper than np.isin.
-    table = np.zeros(len(IvuMode), dtype=np.bool_)
-    table[group] = True
+def _isin(mode: Int8Array, table: BoolArray) -> BoolArray:
+    """Membership of each vehicle's mode in a group built by :func:`_table`."""
     return np.asarray(table[mode])
 
 
@@ -641,7 +654,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.fallback[pay_ok] = False
     unserved = pay_ok & ~inputs.served_direction
     tk.go(unserved & _isin(st.mode, _PRE_BRAKE), _M.IGNORING)
-    tk.go(unserved & _isin(st.mode, np.array([_M.BRAKING, _M.ZONE])), _M.RELEASING)
+    tk.go(unserved & _isin(st.mode, _HOLDING), _M.RELEASING)
     tk.go(pay_ok & (st.mode == _M.DECODING), _M.ACQUIRING)
 
     # --- direction --------------------------------------------------------------
@@ -675,7 +688,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         decide &= elapsed >= p.acquisition_s
     tk.go(decide & ~depart, _M.RANGING)
     tk.go(decide & depart, _M.DEPARTING)
-    tk.go(_isin(st.mode, np.array([_M.RANGING, _M.ARMED])) & depart, _M.DEPARTING)
+    tk.go(_isin(st.mode, _RANGED) & depart, _M.DEPARTING)
     if p.estimator == "fit":
         # A departure call is revoked if the evidence swings to a confident approach.
         tk.go((st.mode == _M.DEPARTING) & confident & st.have_payload, _M.RANGING)
@@ -715,7 +728,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     # Two conditions, either starts braking: the median estimate leaves just
     # the planning deceleration's distance, or the k-sigma near bound leaves
     # just the maximum deceleration's distance.
-    ready = _isin(st.mode, np.array([_M.RANGING, _M.ARMED])) | (acq & ~depart)
+    ready = _isin(st.mode, _RANGED) | (acq & ~depart)
     ready &= st.have_payload & (st.samples >= p.min_samples)
     trig = ready & _brake_now(
         st.rsu_pos_m, st.rsu_low_m, st.zone_offset_m, st.zone_speed_mps, s, v, p
@@ -752,7 +765,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     zone_mid = st.rsu_pos_m + st.zone_offset_m
     zone_start = st.rsu_low_m + st.zone_offset_m
     zone_end = st.rsu_high_m + st.zone_offset_m + st.zone_length_m
-    limited = _isin(st.mode, np.array([_M.BRAKING, _M.ZONE]))
+    limited = _isin(st.mode, _HOLDING)
     timeout = limited & (
         (since_frame > p.beacon_timeout_s) | (t - st.limited_since_s > p.max_limited_s)
     )
