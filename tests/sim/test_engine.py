@@ -21,7 +21,9 @@ def _paper(**changes: object) -> Scenario:
 
 
 def test_paper_channel_without_noise_reproduces_fig7_within_one_percent() -> None:
-    sc = _paper()
+    # The paper's own IVU (threshold trigger, braking at mu g, no margin) on the
+    # paper's road: its braking is eq. (2) at mu g.
+    sc = scenarios.load(scenarios.SCENARIO_DIR / "variants" / "paper_threshold.toml")
     res = engine.run(sc, engine.RunOptions(trace_vehicles=1))
     tr = res.traces
     assert tr is not None

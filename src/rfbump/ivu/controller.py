@@ -118,6 +118,8 @@ class IvuMode(enum.IntEnum):
 
 
 _M = IvuMode
+#: RSUs a vehicle remembers having been released from (two close zones in a row).
+SERVED_SLOTS = 2
 
 
 def _table(*modes: IvuMode) -> BoolArray:
@@ -137,6 +139,9 @@ _TRACKING = _table(
 _PRE_BRAKE = _table(_M.DECODING, _M.ACQUIRING, _M.RANGING, _M.ARMED)
 _IGNORE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING)  # left when out of range
 _LIMITED = _table(_M.BRAKING, _M.ZONE, _M.RELEASING)
+# A frame of another RSU starts a new track from these (RELEASING: the zone
+# just served is behind; the next one may be close, two_rsus has 250 m).
+_SWITCHABLE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING, _M.RELEASING)
 _HOLDING = _table(_M.BRAKING, _M.ZONE)
 _RANGED = _table(_M.RANGING, _M.ARMED)
 
@@ -211,6 +216,22 @@ class IvuParams:
     lost_s
         A track before braking, or an ignored RSU, is dropped after this long
         without a frame [s].
+    pass_drop_db
+        The RSU counts as passed (its pole behind the vehicle) once the
+        distance-smoothed RSSI has stayed this far below its maximum for
+        ``pass_confirm_m`` [dB]. A limited episode is released only past the
+        zone's end counted from there (and from the late bound of the
+        estimate): a yagi beside the road peaks, and its RSSI falls, well
+        before the pole, so neither the peak nor a falling RSSI alone marks it.
+    pass_confirm_m
+        ... for this much travel [m] (a fade recovers, a pass does not).
+    pass_smoothing_m
+        Length of the pass detector's exponential smoother over distance [m]
+        (longer than the peak detector's: bursts of blocked frames average out).
+    served_memory_m
+        An RSU whose zone this vehicle has been released from is ignored
+        (its frames dropped) until it has not been heard for ``lost_s`` or the
+        vehicle has driven this far [m] (no re-acquiring its back lobe).
     beacon_timeout_s
         A limited episode is released after this long without a beacon [s].
     max_limited_s
@@ -243,6 +264,10 @@ class IvuParams:
     fallback_zone_offset_m: float = paper.RSU_BEFORE_BUMP_M
     fallback_margin_db: float = 6.0
     lost_s: float = 5.0
+    pass_drop_db: float = 20.0
+    pass_confirm_m: float = 15.0
+    pass_smoothing_m: float = 15.0
+    served_memory_m: float = 2000.0
     beacon_timeout_s: float = 60.0
     max_limited_s: float = 300.0
 
@@ -276,6 +301,10 @@ class IvuParams:
             "fallback_zone_offset_m": (0.0, 10000.0),
             "fallback_margin_db": (0.0, 100.0),
             "lost_s": (0.0, 3600.0),
+            "pass_drop_db": (1.0, 100.0),
+            "pass_confirm_m": (0.0, 1000.0),
+            "pass_smoothing_m": (0.1, 1000.0),
+            "served_memory_m": (0.0, 1e6),
             "beacon_timeout_s": (0.0, 3600.0),
             "max_limited_s": (1.0, 86400.0),
         }
@@ -334,6 +363,14 @@ class IvuState:
     rsu_high_m: FloatArray
     frozen: BoolArray
     samples: IntArray
+    pass_smooth_dbm: FloatArray
+    pass_last_m: FloatArray
+    pass_max_dbm: FloatArray
+    pass_cand_m: FloatArray
+    passed_m: FloatArray
+    served_ids: IntArray  # (SERVED_SLOTS, n): RSUs released from, -1 free
+    served_odo_m: FloatArray  # (SERVED_SLOTS, n): odometer at release [m]
+    served_heard_s: FloatArray  # (SERVED_SLOTS, n): last frame heard from it [s]
     trend: FloatArray  # (5, n): weighted sums w, t, f, tt, tf
     fir: FirBank
     bank: RangeBank
@@ -368,6 +405,14 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         rsu_high_m=np.full(n, np.nan),
         frozen=np.zeros(n, dtype=np.bool_),
         samples=np.zeros(n, dtype=np.int64),
+        pass_smooth_dbm=np.full(n, np.nan),
+        pass_last_m=np.zeros(n),
+        pass_max_dbm=np.full(n, -np.inf),
+        pass_cand_m=np.full(n, np.nan),
+        passed_m=np.full(n, np.nan),
+        served_ids=np.full((SERVED_SLOTS, n), -1, dtype=np.int64),
+        served_odo_m=np.zeros((SERVED_SLOTS, n)),
+        served_heard_s=np.zeros((SERVED_SLOTS, n)),
         trend=np.zeros((5, n)),
         fir=FirBank.empty(n, p.fir_order),
         bank=RangeBank.empty(n, p.fit),
@@ -575,9 +620,20 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     heard = inputs.frame_received & np.isfinite(inputs.rssi_dbm)
     if p.secured:
         heard &= ~(inputs.decoded & ~inputs.verified)
+    # RSUs this vehicle was released from: forget them once unheard for
+    # ``lost_s`` or far behind, else drop their frames (no re-acquiring).
+    sid = st.served_ids
+    forget = (sid >= 0) & (
+        (t[None, :] - st.served_heard_s > p.lost_s)
+        | (s[None, :] - st.served_odo_m > p.served_memory_m)
+    )
+    sid[forget] = -1
+    mine = (sid >= 0) & (sid == inputs.rsu_id[None, :]) & (heard & inputs.decoded)[None, :]
+    st.served_heard_s[mine] = np.broadcast_to(t, mine.shape)[mine]
+    heard &= ~mine.any(axis=0)
     pay = heard & inputs.decoded
     other = pay & (st.rsu_id >= 0) & (inputs.rsu_id != st.rsu_id)
-    switch = other & _isin(st.mode, _IGNORE)
+    switch = other & _isin(st.mode, _SWITCHABLE)
     tk.go(switch, _M.LISTENING)
     heard &= ~(other & ~switch)
     pay &= heard
@@ -610,6 +666,10 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.rsu_sigma_m[start] = np.nan
         st.rsu_low_m[start] = np.nan
         st.rsu_high_m[start] = np.nan
+        st.pass_max_dbm[start] = -np.inf
+        st.pass_smooth_dbm[start] = np.nan
+        st.pass_cand_m[start] = np.nan
+        st.passed_m[start] = np.nan
         tk.go(start, _M.DECODING)
 
     # --- samples of the tracked RSU -------------------------------------------
@@ -629,8 +689,26 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         tr[2, pi] += ff
         tr[3, pi] += tt * tt
         tr[4, pi] += tt * ff
-    if p.estimator == "fit" or p.fallback_enabled:
-        st.bank.update(proc, s, inputs.rssi_dbm, p.pathloss, p.fit)
+    # The bank runs for every estimator: its distance-smoothed RSSI also feeds
+    # the pass detector below.
+    st.bank.update(proc, s, inputs.rssi_dbm, p.pathloss, p.fit)
+    if pi.size:
+        # Pass detector: the smoothed RSSI stays ``pass_drop_db`` below its
+        # maximum for ``pass_confirm_m`` (the odometer then marks a point past the pole).
+        r_i = inputs.rssi_dbm[pi]
+        prev_sm = st.pass_smooth_dbm[pi]
+        alpha = -np.expm1(-np.abs(s[pi] - st.pass_last_m[pi]) / p.pass_smoothing_m)
+        sm = np.where(np.isnan(prev_sm), r_i, prev_sm + alpha * (r_i - prev_sm))
+        st.pass_smooth_dbm[pi] = sm
+        st.pass_last_m[pi] = s[pi]
+        mx = np.maximum(st.pass_max_dbm[pi], sm)
+        st.pass_max_dbm[pi] = mx
+        low_now = (sm <= mx - p.pass_drop_db) & (st.bank.samples[pi] >= p.min_samples)
+        cand = st.pass_cand_m[pi]
+        cand = np.where(low_now, np.where(np.isnan(cand), s[pi], cand), np.nan)
+        st.pass_cand_m[pi] = cand
+        done = low_now & (s[pi] - cand >= p.pass_confirm_m) & np.isnan(st.passed_m[pi])
+        st.passed_m[pi[done]] = s[pi[done]]
 
     # --- payload ---------------------------------------------------------------
     pay_ok = (
@@ -688,7 +766,13 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         decide &= elapsed >= p.acquisition_s
     tk.go(decide & ~depart, _M.RANGING)
     tk.go(decide & depart, _M.DEPARTING)
-    tk.go(_isin(st.mode, _RANGED) & depart, _M.DEPARTING)
+    # After an approach call, a served-direction payload's zone lies past the
+    # RSU: a falling RSSI (a yagi's falls before its pole) is no departure
+    # until the late bound of the zone's end is behind by odometry.
+    late_end = st.rsu_high_m + st.zone_offset_m + st.zone_length_m
+    # (Only once ARMED: the position is then known well enough to say so.)
+    zone_ahead = st.have_payload & ~(s >= late_end) & (st.mode == _M.ARMED)
+    tk.go(_isin(st.mode, _RANGED) & depart & ~zone_ahead, _M.DEPARTING)
     if p.estimator == "fit":
         # A departure call is revoked if the evidence swings to a confident approach.
         tk.go((st.mode == _M.DEPARTING) & confident & st.have_payload, _M.RANGING)
@@ -730,8 +814,10 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     # just the maximum deceleration's distance.
     ready = _isin(st.mode, _RANGED) | (acq & ~depart)
     ready &= st.have_payload & (st.samples >= p.min_samples)
+    # Once the RSU is known to be passed, it is no farther than that point.
+    near_low = np.fmin(st.rsu_low_m, st.passed_m)
     trig = ready & _brake_now(
-        st.rsu_pos_m, st.rsu_low_m, st.zone_offset_m, st.zone_speed_mps, s, v, p
+        np.fmin(st.rsu_pos_m, st.passed_m), near_low, st.zone_offset_m, st.zone_speed_mps, s, v, p
     )
 
     # Fallback: the payload never decoded, but the RSSI says an RSU is near and ahead.
@@ -769,13 +855,37 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     timeout = limited & (
         (since_frame > p.beacon_timeout_s) | (t - st.limited_since_s > p.max_limited_s)
     )
-    tk.go(limited & depart & ~st.fallback & (p.estimator == "fit"), _M.RELEASING)
+    # Once braking, a falling RSSI is not a departure (a yagi's RSSI falls
+    # before its pole): the episode ends only past the zone by odometry, from
+    # the late bound of the estimate and from the point the RSU was passed,
+    # or by the timeouts.
     tk.go(timeout, _M.RELEASING)
+    # Frames that stop for ``lost_s`` after the pass detector saw a maximum
+    # (behind the yagi, out of its beam) also mark the RSU as passed, here.
+    gone = limited & np.isnan(st.passed_m) & (since_frame > p.lost_s)
+    gone &= np.isfinite(st.pass_max_dbm)
+    st.passed_m[gone] = s[gone]
+    passed = st.passed_m
+    zone_start = np.fmin(zone_start, passed + st.zone_offset_m)
+    release_at = np.where(
+        np.isfinite(passed), np.fmax(zone_end, passed + st.zone_offset_m + st.zone_length_m), np.inf
+    )
 
     braking = st.mode == _M.BRAKING
     tk.go(braking & (s >= zone_start), _M.ZONE)
     zone = st.mode == _M.ZONE
-    tk.go(zone & (s >= zone_end), _M.RELEASING)
+    rel = zone & (s >= release_at)
+    tk.go(rel, _M.RELEASING)
+    # Remember the RSU released from, so that its back lobe is not re-acquired.
+    remember = rel & (st.rsu_id >= 0)
+    if remember.any():
+        ri = np.flatnonzero(remember)
+        sid[1:, ri] = sid[:-1, ri]
+        st.served_odo_m[1:, ri] = st.served_odo_m[:-1, ri]
+        st.served_heard_s[1:, ri] = st.served_heard_s[:-1, ri]
+        sid[0, ri] = st.rsu_id[ri]
+        st.served_odo_m[0, ri] = s[ri]
+        st.served_heard_s[0, ri] = t[ri]
 
     lim = st.limit_mps
     floor = np.minimum(lim, v) - p.max_decel_mps2 * dt

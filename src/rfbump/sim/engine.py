@@ -190,8 +190,29 @@ def _store_state(full: Any, sl: slice, sub: Any, axes: dict[str, Any]) -> None:
 
 
 def make_ivu_params(scenario: Scenario) -> Any:
-    """Build the controller's ``IvuParams`` from the scenario's ``[ivu]`` table."""
-    kwargs = dict(scenario.ivu)
+    """Build the controller's ``IvuParams``: the site's calibration, then the ``[ivu]`` table.
+
+    ``[ivu] calibration = "site"`` (the default) starts from what a
+    commissioning survey of the scenario's RSU sites measures
+    (:func:`rfbump.sim.calibration.site_survey`: path loss fitted to the site's
+    channel, where the yagi's RSSI peaks, the fleet's braking on this surface);
+    ``"none"`` starts from the paper's defaults (free space, mu g). Keys given
+    in ``[ivu]`` (and ``[ivu.pathloss]``/``[ivu.fit]`` fields) win over both.
+    """
+    from rfbump.sim.calibration import CALIBRATIONS, site_survey
+
+    given = dict(scenario.ivu)
+    mode = given.pop("calibration", "site")
+    if mode not in CALIBRATIONS:
+        raise ScenarioError(
+            f"{mode!r} is not allowed; allowed: {', '.join(CALIBRATIONS)}", key="ivu.calibration"
+        )
+    kwargs: dict[str, Any] = site_survey(scenario) if mode == "site" else {}
+    for key, value in given.items():
+        if isinstance(value, dict) and isinstance(kwargs.get(key), dict):
+            kwargs[key] = {**kwargs[key], **value}
+        else:
+            kwargs[key] = value
     # Nested tables build the controller's nested parameter dataclasses
     # ([ivu.pathloss] -> PathLossModel, [ivu.fit] -> FitParams).
     defaults = ivu.IvuParams()

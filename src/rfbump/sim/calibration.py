@@ -1,0 +1,144 @@
+"""Per-site calibration of the IVU: what a commissioning survey of an RSU site measures.
+
+The IVU ranges with a log-distance model and brakes with a planned
+deceleration. The paper's defaults (free space with the Table II link budget,
+:math:`\\mu g` = 7 m/s^2 on a dry road) are wrong at most real sites: a yagi
+beside the road, two-ray ground reflection, a wet surface, a fleet of trucks.
+A site engineer commissioning an RSU drives the served lanes once and fits,
+from the recorded median RSSI (this module does it on the scenario's own mean
+channel, no shadowing or fading):
+
+- the path-loss intercept :math:`A` and exponent :math:`n` by least squares
+  (:func:`rfbump.ivu.ranging.calibrate`) over the far field, 40-500 m before
+  the RSU, where the approach ranging works;
+- the scatter about that fit, plus the channel's shadowing and fading
+  (their spread in dB, sampled from the fading model), as ``sigma_db``;
+- the lateral distance of the RSU from the served lanes (and its height);
+- where the RSSI peaks on the lanes relative to the pole (a yagi aimed down
+  the road peaks 19-35 m *before* its pole): the peak detector's
+  ``peak_offset_m``, and the lane-to-lane spread of that peak as part of its
+  ``peak_sigma_m``;
+- the worst braking the site's traffic can do: the tyre-road friction of the
+  surface against the weakest brakes of the fleet's classes, and the slowest
+  brake actuator plus the limiter's response as ``limiter_lag_s``.
+
+This is an assumption about deployment, stated plainly: the IVU is taken to
+know these figures for the site it approaches (from a site table delivered
+with its firmware, keyed by RSU id). The beacon's wire format is unchanged.
+Robustness to a prior that does not match the channel is measured (README,
+``[ivu] calibration = "none"``) and tested.
+
+Sources: log-distance path loss (Rappaport, *Wireless Communications*, 2nd
+ed., eq. 4.68); the survey procedure is this project's.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from rfbump import paper
+from rfbump.radio.channel import mean_rx_power_dbm
+from rfbump.radio.fading import fading_db
+from rfbump.sim.scenario import Scenario
+
+#: Far-field survey window, distances before the RSU along the road [m].
+SURVEY_NEAR_M = 40.0
+SURVEY_FAR_M = 500.0
+#: Where the peak is searched: this far before the RSU to this far past it [m].
+PEAK_SEARCH_BEFORE_M = 120.0
+PEAK_SEARCH_AFTER_M = 20.0
+#: Planned deceleration as a share of the worst achievable one [-]; the rest
+#: is the margin that lets the estimate move closer while braking.
+PLAN_SHARE = 0.5
+#: Calibration modes of the ``[ivu] calibration`` key.
+CALIBRATIONS = ("site", "none")
+
+
+def _lanes(scenario: Scenario, carriageway: int) -> tuple[float, ...]:
+    return scenario.lanes_forward_m if carriageway > 0 else scenario.lanes_reverse_m
+
+
+def _fading_sigma_db(scenario: Scenario) -> float:
+    """Spread of the fading gain [dB], from 20,000 draws with a fixed seed."""
+    fd = scenario.channel.fading
+    if fd.model == "none":
+        return 0.0
+    rng = np.random.default_rng(0)
+    return float(np.std(fading_db(fd, 20_000, rng)))
+
+
+def site_survey(scenario: Scenario) -> dict[str, Any]:
+    """Survey every enabled RSU's served lanes; the IVU's calibrated parameters.
+
+    Returns
+    -------
+    dict
+        Keyword arguments for :class:`rfbump.ivu.controller.IvuParams`:
+        ``pathloss`` and ``fit`` as nested dicts (fields of
+        :class:`~rfbump.ivu.ranging.PathLossModel` and
+        :class:`~rfbump.ivu.ranging.FitParams`), ``max_decel_mps2``,
+        ``plan_decel_mps2``, ``limiter_lag_s``. Empty entries are left out
+        (a scenario with no RSU gets only the braking figures).
+    """
+    ch = scenario.channel
+    dists: list[np.ndarray] = []
+    rssis: list[np.ndarray] = []
+    laterals: list[float] = []
+    peaks: list[float] = []
+    along = np.arange(SURVEY_NEAR_M, SURVEY_FAR_M + 1e-9, 2.0)
+    fine = np.arange(-PEAK_SEARCH_AFTER_M, PEAK_SEARCH_BEFORE_M + 1e-9, 0.5)
+    for r in scenario.rsus:
+        if not r.enabled:
+            continue
+        for y in _lanes(scenario, r.carriageway):
+            h = math.hypot(y - r.tx.y_m, ch.rx_height_m - r.tx.height_m)
+            laterals.append(h)
+            x = r.tx.x_m - r.carriageway * along
+            m = mean_rx_power_dbm(ch, r.tx, x, np.full(x.size, y))
+            dists.append(np.hypot(along, h))
+            rssis.append(np.asarray(m))
+            xf = r.tx.x_m - r.carriageway * fine
+            mf = np.asarray(mean_rx_power_dbm(ch, r.tx, xf, np.full(xf.size, y)))
+            peaks.append(float(fine[int(np.argmax(mf))]))
+    out: dict[str, Any] = {}
+    if dists:
+        from rfbump.ivu.ranging import calibrate
+
+        lateral = float(np.mean(laterals))
+        fitted = calibrate(np.concatenate(dists), np.concatenate(rssis), lateral_offset_m=lateral)
+        resid_db = fitted.sigma_db
+        shadow_db = ch.shadowing_db
+        fade_db = _fading_sigma_db(scenario)
+        total = math.sqrt(resid_db**2 + shadow_db**2 + fade_db**2)
+        sigma = min(max(total, 1.0), 30.0)
+        shadow_fraction = (shadow_db**2 + resid_db**2) / max(total**2, 1e-9)
+        out["pathloss"] = {
+            "rssi_1m_dbm": fitted.rssi_1m_dbm,
+            "exponent": fitted.exponent,
+            "sigma_db": sigma,
+            "lateral_offset_m": min(max(lateral, 0.1), 100.0),
+            "shadow_fraction": min(max(shadow_fraction, 0.0), 1.0),
+            "decorrelation_m": min(max(ch.decorrelation_m, 0.1), 10000.0),
+        }
+        peak_before = float(np.mean(peaks))
+        spread = float(np.max(peaks) - np.min(peaks)) / 2.0
+        out["fit"] = {
+            "peak_offset_m": -peak_before,
+            "peak_sigma_m": math.hypot(8.0, spread),
+        }
+    # Braking: the weakest brakes of the classes the IVU limits, on this surface.
+    limited = set()
+    for flow in (scenario.forward, scenario.reverse):
+        if flow.share > 0:
+            limited |= {c for c, share in flow.mix if share > 0}
+    classes = [scenario.classes[c] for c in sorted(limited) if not scenario.classes[c].exempt]
+    brakes = min((c.max_decel_mps2 for c in classes), default=paper.MU * paper.G_MPS2)
+    lag = max((c.actuator_lag_s for c in classes), default=0.0)
+    max_decel = min(scenario.friction * paper.G_MPS2, brakes)
+    out["max_decel_mps2"] = max_decel
+    out["plan_decel_mps2"] = PLAN_SHARE * max_decel
+    out["limiter_lag_s"] = lag + scenario.limiter_tau_s
+    return out
