@@ -228,6 +228,17 @@ class IvuParams:
     pass_smoothing_m
         Length of the pass detector's exponential smoother over distance [m]
         (longer than the peak detector's: bursts of blocked frames average out).
+    near_drop_db
+        Once that smoothed RSSI has fallen this far below its maximum, the RSU
+        is taken to be no farther than the maximum's position plus the site's
+        peak offset and two of its sigmas (``fit.peak_offset_m``,
+        ``fit.peak_sigma_m``): the braking target is capped there [dB]. (The
+        EKF alone reads the falling RSSI past a yagi's peak as an RSU still
+        far ahead and drifts away with the vehicle.)
+    near_window_m
+        ... provided the estimate put the RSU within this distance ahead when
+        that maximum was reached (a shadowing maximum far out is not the RSU's
+        peak) [m].
     served_memory_m
         An RSU whose zone this vehicle has been released from is ignored
         (its frames dropped) until it has not been heard for ``lost_s`` or the
@@ -267,6 +278,8 @@ class IvuParams:
     pass_drop_db: float = 20.0
     pass_confirm_m: float = 15.0
     pass_smoothing_m: float = 15.0
+    near_drop_db: float = 8.0
+    near_window_m: float = 150.0
     served_memory_m: float = 2000.0
     beacon_timeout_s: float = 60.0
     max_limited_s: float = 300.0
@@ -304,6 +317,8 @@ class IvuParams:
             "pass_drop_db": (1.0, 100.0),
             "pass_confirm_m": (0.0, 1000.0),
             "pass_smoothing_m": (0.1, 1000.0),
+            "near_drop_db": (0.5, 100.0),
+            "near_window_m": (1.0, 10000.0),
             "served_memory_m": (0.0, 1e6),
             "beacon_timeout_s": (0.0, 3600.0),
             "max_limited_s": (1.0, 86400.0),
@@ -366,6 +381,10 @@ class IvuState:
     pass_smooth_dbm: FloatArray
     pass_last_m: FloatArray
     pass_max_dbm: FloatArray
+    pass_lag_m: FloatArray
+    pass_max_s_m: FloatArray
+    pass_max_ahead_m: FloatArray
+    near_cap_m: FloatArray
     pass_cand_m: FloatArray
     passed_m: FloatArray
     served_ids: IntArray  # (SERVED_SLOTS, n): RSUs released from, -1 free
@@ -408,6 +427,10 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         pass_smooth_dbm=np.full(n, np.nan),
         pass_last_m=np.zeros(n),
         pass_max_dbm=np.full(n, -np.inf),
+        pass_lag_m=np.zeros(n),
+        pass_max_s_m=np.full(n, np.nan),
+        pass_max_ahead_m=np.full(n, np.inf),
+        near_cap_m=np.full(n, np.nan),
         pass_cand_m=np.full(n, np.nan),
         passed_m=np.full(n, np.nan),
         served_ids=np.full((SERVED_SLOTS, n), -1, dtype=np.int64),
@@ -668,6 +691,10 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.rsu_high_m[start] = np.nan
         st.pass_max_dbm[start] = -np.inf
         st.pass_smooth_dbm[start] = np.nan
+        st.pass_lag_m[start] = 0.0
+        st.pass_max_s_m[start] = np.nan
+        st.pass_max_ahead_m[start] = np.inf
+        st.near_cap_m[start] = np.nan
         st.pass_cand_m[start] = np.nan
         st.passed_m[start] = np.nan
         tk.go(start, _M.DECODING)
@@ -697,12 +724,30 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         # maximum for ``pass_confirm_m`` (the odometer then marks a point past the pole).
         r_i = inputs.rssi_dbm[pi]
         prev_sm = st.pass_smooth_dbm[pi]
-        alpha = -np.expm1(-np.abs(s[pi] - st.pass_last_m[pi]) / p.pass_smoothing_m)
-        sm = np.where(np.isnan(prev_sm), r_i, prev_sm + alpha * (r_i - prev_sm))
+        step_m = np.abs(s[pi] - st.pass_last_m[pi])
+        alpha = -np.expm1(-step_m / p.pass_smoothing_m)
+        first = np.isnan(prev_sm)
+        sm = np.where(first, r_i, prev_sm + alpha * (r_i - prev_sm))
+        lag = np.where(first, 0.0, (1.0 - alpha) * (st.pass_lag_m[pi] + step_m))
         st.pass_smooth_dbm[pi] = sm
+        st.pass_lag_m[pi] = lag
         st.pass_last_m[pi] = s[pi]
+        higher = sm > st.pass_max_dbm[pi]
         mx = np.maximum(st.pass_max_dbm[pi], sm)
         st.pass_max_dbm[pi] = mx
+        hi_i = pi[higher]
+        st.pass_max_s_m[hi_i] = s[hi_i] - lag[higher]
+        st.pass_max_ahead_m[hi_i] = np.where(
+            np.isfinite(st.rsu_pos_m[hi_i]), st.rsu_pos_m[hi_i] - s[hi_i], np.inf
+        )
+        # A new maximum shows an earlier cap was a shadowing maximum: drop it
+        # (not while limited: the braking target never recedes).
+        unlimited = ~_isin(st.mode[hi_i], _HOLDING)
+        st.near_cap_m[hi_i[unlimited]] = np.nan
+        fell = (sm <= mx - p.near_drop_db) & (st.bank.samples[pi] >= p.min_samples)
+        fell &= st.pass_max_ahead_m[pi] <= p.near_window_m
+        cap = st.pass_max_s_m[pi] + (2.0 * p.fit.peak_sigma_m - p.fit.peak_offset_m)
+        st.near_cap_m[pi] = np.where(fell, np.fmin(st.near_cap_m[pi], cap), st.near_cap_m[pi])
         low_now = (sm <= mx - p.pass_drop_db) & (st.bank.samples[pi] >= p.min_samples)
         cand = st.pass_cand_m[pi]
         cand = np.where(low_now, np.where(np.isnan(cand), s[pi], cand), np.nan)
@@ -806,6 +851,11 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.rsu_low_m[crossed] = st.rsu_pos_m[crossed]
         st.rsu_high_m[crossed] = st.rsu_pos_m[crossed]
         st.frozen[crossed] = True
+    # The near-peak cap (on the median and the near bound, not on the late
+    # bound: the release waits for the pass detector).
+    cap = st.near_cap_m
+    st.rsu_pos_m[:] = np.fmin(st.rsu_pos_m, cap)
+    st.rsu_low_m[:] = np.fmin(st.rsu_low_m, cap)
     tk.go((st.mode == _M.RANGING) & (st.rsu_sigma_m <= p.arm_sigma_m), _M.ARMED)
 
     # --- braking point ------------------------------------------------------------
