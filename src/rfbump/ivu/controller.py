@@ -229,16 +229,21 @@ class IvuParams:
         Length of the pass detector's exponential smoother over distance [m]
         (longer than the peak detector's: bursts of blocked frames average out).
     near_drop_db
-        Once that smoothed RSSI has fallen this far below its maximum, the RSU
-        is taken to be no farther than the maximum's position plus the site's
-        peak offset and two of its sigmas (``fit.peak_offset_m``,
-        ``fit.peak_sigma_m``): the braking target is capped there [dB]. (The
-        EKF alone reads the falling RSSI past a yagi's peak as an RSU still
-        far ahead and drifts away with the vehicle.)
+        Once that smoothed RSSI has fallen this far below its maximum, the
+        maximum is taken for the RSU's peak: the RSU lies at the maximum's
+        position corrected by the site's peak offset (``fit.peak_offset_m``)
+        give or take ``fit.peak_sigma_m``, and the median and the near bound
+        of the estimate are capped at 2 and ``-k_sigma`` sigmas of that [dB].
+        (The EKF alone reads the falling RSSI past a yagi's peak as an RSU
+        still far ahead and drifts away with the vehicle.)
     near_window_m
         ... provided the estimate put the RSU within this distance ahead when
         that maximum was reached (a shadowing maximum far out is not the RSU's
         peak) [m].
+    switch_margin_db
+        Before braking, a served-direction frame of another RSU this much
+        stronger than the tracked RSU's smoothed RSSI starts a new track on it
+        (of two RSUs in a row, the nearer one first) [dB].
     served_memory_m
         An RSU whose zone this vehicle has been released from is ignored
         (its frames dropped) until it has not been heard for ``lost_s`` or the
@@ -281,6 +286,7 @@ class IvuParams:
     near_drop_db: float = 8.0
     near_window_m: float = 150.0
     served_memory_m: float = 2000.0
+    switch_margin_db: float = 6.0
     beacon_timeout_s: float = 60.0
     max_limited_s: float = 300.0
 
@@ -320,6 +326,7 @@ class IvuParams:
             "near_drop_db": (0.5, 100.0),
             "near_window_m": (1.0, 10000.0),
             "served_memory_m": (0.0, 1e6),
+            "switch_margin_db": (0.0, 100.0),
             "beacon_timeout_s": (0.0, 3600.0),
             "max_limited_s": (1.0, 86400.0),
         }
@@ -657,6 +664,9 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     pay = heard & inputs.decoded
     other = pay & (st.rsu_id >= 0) & (inputs.rsu_id != st.rsu_id)
     switch = other & _isin(st.mode, _SWITCHABLE)
+    nearer = other & inputs.served_direction & _isin(st.mode, _PRE_BRAKE)
+    nearer &= inputs.rssi_dbm > st.pass_smooth_dbm + p.switch_margin_db
+    switch |= nearer
     tk.go(switch, _M.LISTENING)
     heard &= ~(other & ~switch)
     pay &= heard
@@ -746,7 +756,9 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.near_cap_m[hi_i[unlimited]] = np.nan
         fell = (sm <= mx - p.near_drop_db) & (st.bank.samples[pi] >= p.min_samples)
         fell &= st.pass_max_ahead_m[pi] <= p.near_window_m
-        cap = st.pass_max_s_m[pi] + (2.0 * p.fit.peak_sigma_m - p.fit.peak_offset_m)
+        # The cap is the peak's position (corrected by the site's peak offset);
+        # the median and the near bound are capped at it and 2 sigma before it.
+        cap = st.pass_max_s_m[pi] - p.fit.peak_offset_m
         st.near_cap_m[pi] = np.where(fell, np.fmin(st.near_cap_m[pi], cap), st.near_cap_m[pi])
         low_now = (sm <= mx - p.pass_drop_db) & (st.bank.samples[pi] >= p.min_samples)
         cand = st.pass_cand_m[pi]
@@ -854,8 +866,8 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     # The near-peak cap (on the median and the near bound, not on the late
     # bound: the release waits for the pass detector).
     cap = st.near_cap_m
-    st.rsu_pos_m[:] = np.fmin(st.rsu_pos_m, cap)
-    st.rsu_low_m[:] = np.fmin(st.rsu_low_m, cap)
+    st.rsu_pos_m[:] = np.fmin(st.rsu_pos_m, cap + 2.0 * p.fit.peak_sigma_m)
+    st.rsu_low_m[:] = np.fmin(st.rsu_low_m, cap - p.k_sigma * p.fit.peak_sigma_m)
     tk.go((st.mode == _M.RANGING) & (st.rsu_sigma_m <= p.arm_sigma_m), _M.ARMED)
 
     # --- braking point ------------------------------------------------------------

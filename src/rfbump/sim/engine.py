@@ -77,9 +77,10 @@ EVENT_NAMES = (
 EVENT_CODE = {name: i for i, name in enumerate(EVENT_NAMES)}
 
 _MODE = ivu.IvuMode
-_TRACKING_MODES = np.array(
-    [_MODE.DECODING, _MODE.ACQUIRING, _MODE.RANGING, _MODE.ARMED, _MODE.BRAKING, _MODE.ZONE]
-)
+# The RSU an IVU brakes for wins over stronger ones; before braking the
+# strongest frame goes to the IVU, which decides whether to switch to a nearer
+# RSU (IvuParams.switch_margin_db).
+_TRACKING_MODES = np.array([_MODE.BRAKING, _MODE.ZONE])
 _IGNORING_MODES = np.array([_MODE.DEPARTING, _MODE.IGNORING, _MODE.RELEASED])
 _LIMITING_MODES = np.array([_MODE.BRAKING, _MODE.ZONE])
 
