@@ -394,6 +394,10 @@ class IvuState:
     near_cap_m: FloatArray
     pass_cand_m: FloatArray
     passed_m: FloatArray
+    hold_end_m: FloatArray  # odometric zone hold handed over from a passed RSU [m]
+    hold_speed_mps: FloatArray
+    hold_lim_mps: FloatArray  # its own limit, NaN when no hold
+    hold_since_s: FloatArray
     served_ids: IntArray  # (SERVED_SLOTS, n): RSUs released from, -1 free
     served_odo_m: FloatArray  # (SERVED_SLOTS, n): odometer at release [m]
     served_heard_s: FloatArray  # (SERVED_SLOTS, n): last frame heard from it [s]
@@ -440,6 +444,10 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         near_cap_m=np.full(n, np.nan),
         pass_cand_m=np.full(n, np.nan),
         passed_m=np.full(n, np.nan),
+        hold_end_m=np.full(n, np.nan),
+        hold_speed_mps=np.full(n, np.nan),
+        hold_lim_mps=np.full(n, np.nan),
+        hold_since_s=np.zeros(n),
         served_ids=np.full((SERVED_SLOTS, n), -1, dtype=np.int64),
         served_odo_m=np.zeros((SERVED_SLOTS, n)),
         served_heard_s=np.zeros((SERVED_SLOTS, n)),
@@ -938,8 +946,19 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     zone = st.mode == _M.ZONE
     rel = zone & (s >= release_at)
     tk.go(rel, _M.RELEASING)
+    # In the zone with the RSU passed, the rest of the episode is odometry
+    # alone (hold the zone speed to ``release_at``): hand it to the odometric
+    # hold, go RELEASING (the limit ramps up only once the hold ends) and free
+    # the tracker for the next RSU (two zones 250 m apart).
+    handover = (st.mode == _M.ZONE) & np.isfinite(release_at) & np.isnan(st.hold_lim_mps)
+    if handover.any():
+        st.hold_end_m[handover] = release_at[handover]
+        st.hold_speed_mps[handover] = vz[handover]
+        st.hold_lim_mps[handover] = st.limit_mps[handover]
+        st.hold_since_s[handover] = st.limited_since_s[handover]
+        tk.go(handover, _M.RELEASING)
     # Remember the RSU released from, so that its back lobe is not re-acquired.
-    remember = rel & (st.rsu_id >= 0)
+    remember = (rel | handover) & (st.rsu_id >= 0)
     if remember.any():
         ri = np.flatnonzero(remember)
         sid[1:, ri] = sid[:-1, ri]
@@ -968,6 +987,19 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         tk.go(relm & (lim >= release), _M.RELEASED)
     free = ~_isin(st.mode, _LIMITED)
     lim[free] = release
+    # The odometric hold: the zone speed until ``hold_end_m``, then a ramp up.
+    held = np.isfinite(st.hold_lim_mps)
+    if held.any():
+        hl = st.hold_lim_mps
+        inside = held & (s < st.hold_end_m) & (t - st.hold_since_s <= p.max_limited_s)
+        hold_floor = np.minimum(hl, v) - p.max_decel_mps2 * dt
+        hl[inside] = np.maximum(np.minimum(hl, st.hold_speed_mps), hold_floor)[inside]
+        ramp = held & ~inside
+        hl[ramp] = hl[ramp] + p.release_accel_mps2 * dt[ramp]
+        lim[held] = np.minimum(lim[held], hl[held])
+        over = held & (hl >= release)
+        hl[over] = np.nan
+        st.hold_end_m[over] = np.nan
 
     # --- outputs -----------------------------------------------------------------
     known_pos = np.isfinite(st.rsu_pos_m)
