@@ -33,13 +33,16 @@ def _modes(d, i: int = 0) -> list[IvuMode]:
 def test_scripted_approach_at_120_kmh_reaches_zone_at_6_kmh_and_is_released(run_drive) -> None:
     d = run_drive(IvuParams(), duration_s=200.0, hear_behind_m=300.0)
     assert d.zone_max_speed_kmh(ZONE_START, paper.ZONE_LENGTH_M)[0] <= paper.BUMP_SPEED_KMH + 1e-6
-    released = d.first_x_in(IvuMode.RELEASING)[0]
     zone_end = ZONE_START + paper.ZONE_LENGTH_M
-    # Held past the zone's end, counted from where the RSSI has fallen
-    # pass_drop_db below its maximum (for this omnidirectional RSU some 60 m
-    # past it, detected after the smoother's lag and the confirmation, then
-    # the zone's offset and length from there): late
-    # by design, never early.
+    # The limit first rises above the zone speed (the release) past the zone's
+    # end, counted from where the RSSI has fallen pass_drop_db below its
+    # maximum (for this omnidirectional RSU some 60 m past it, after the
+    # smoother's lag and the confirmation, then the zone's offset and length
+    # from there): late by design, never early.
+    held = d.x_m[:, 0] >= ZONE_START
+    rising = held & (d.limit_mps[:, 0] > paper.BUMP_SPEED_KMH / 3.6 + 0.5)
+    released = d.x_m[int(np.argmax(rising)), 0]
+    assert rising.any()
     assert zone_end <= released <= zone_end + 150.0
     assert d.limit_mps[-1, 0] == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
     seq = _modes(d)
