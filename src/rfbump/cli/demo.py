@@ -1,8 +1,8 @@
 """``rfbump demo``: the main job of ``make demo``.
 
 1. the paper reproduced (``rfbump reproduce``) into ``OUT/reproduce/``;
-2. the paper's scenario simulated (one car, 120 km/h, free space, the paper's
-   threshold trigger) into ``OUT/paper/``;
+2. the paper's scenario simulated (one car, 120 km/h, free space: the paper's
+   road and channel, rfbump's improved IVU) into ``OUT/paper/``;
 3. the same design on the realistic highway (both carriageways, 3GPP
    channel, mixed traffic, the default IVU) into ``OUT/highway/``;
 4. ``OUT/report.html``: the two runs side by side, with links to each report.
@@ -48,7 +48,7 @@ def run_demo(out: pathlib.Path) -> pathlib.Path:
     paper_sc = scenarios.load("paper")
     res, summary = run_scenario(paper_sc, trace=1)
     paths = write_run(res, summary, out / "paper")
-    print_summary(summary, "the paper's scenario (one car, 120 km/h, threshold trigger)")
+    print_summary(summary, "the paper's scenario (one car, 120 km/h, rfbump's IVU)")
     runs.append(("paper", summary, paths["report"]))
     hw = scenarios.load("highway")
     hw = hw.with_overrides(vehicles=DEMO_HIGHWAY_VEHICLES)
@@ -64,11 +64,13 @@ def run_demo(out: pathlib.Path) -> pathlib.Path:
     )
     doc.para(
         "The paper's scenario: one car at 120 km/h toward one RSU 80 m before the zone, "
-        "free-space propagation with the full 15 dBi toward the car, no noise, and the "
-        "paper's trigger (filtered RSSI at -48 dBm). The realistic highway: two lanes each "
-        "way, one RSU per carriageway with the yagi's 20-degree pattern, the 3GPP TR 37.885 "
-        "highway channel with shadowing, blockage and Rician fading, mixed traffic with "
-        "car-following, and the default IVU (odometry-aided fit)."
+        "free-space propagation with the full 15 dBi toward the car, no noise, and "
+        "rfbump's IVU (the paper's own -48 dBm trigger, with no braking margin, reaches "
+        "the zone at 41 km/h: scenarios/variants/paper_threshold.toml). The realistic "
+        "highway: two lanes each way, one RSU per carriageway with the yagi's 20-degree "
+        "pattern, the 3GPP TR 37.885 highway channel with shadowing, blockage and Rician "
+        "fading, mixed traffic with car-following, and the default IVU (odometry-aided "
+        "fit, calibrated for the site)."
     )
     doc.table(
         ("figure", "paper scenario", "realistic highway"),

@@ -236,6 +236,10 @@ class IvuParams:
         of the estimate are capped at 2 and ``-k_sigma`` sigmas of that [dB].
         (The EKF alone reads the falling RSSI past a yagi's peak as an RSU
         still far ahead and drifts away with the vehicle.)
+    near_hold_db
+        While the smoothed RSSI is this far below its maximum (the vehicle at
+        or past the RSSI's peak), the estimate of the RSU may only move closer,
+        never recede with the vehicle [dB].
     near_window_m
         ... provided the estimate put the RSU within this distance ahead when
         that maximum was reached (a shadowing maximum far out is not the RSU's
@@ -285,6 +289,7 @@ class IvuParams:
     pass_smoothing_m: float = 15.0
     near_drop_db: float = 8.0
     near_window_m: float = 150.0
+    near_hold_db: float = 3.0
     served_memory_m: float = 2000.0
     switch_margin_db: float = 6.0
     beacon_timeout_s: float = 60.0
@@ -325,6 +330,7 @@ class IvuParams:
             "pass_smoothing_m": (0.1, 1000.0),
             "near_drop_db": (0.5, 100.0),
             "near_window_m": (1.0, 10000.0),
+            "near_hold_db": (0.0, 100.0),
             "served_memory_m": (0.0, 1e6),
             "switch_margin_db": (0.0, 100.0),
             "beacon_timeout_s": (0.0, 3600.0),
@@ -844,6 +850,8 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
 
     # --- ranging: where is the RSU on the odometer axis -----------------------
     updating = _isin(st.mode, _TRACKING) & ~st.frozen
+    prev_pos = st.rsu_pos_m.copy()
+    prev_low = st.rsu_low_m.copy()
     if p.estimator == "fit":
         pos, sig, low, high = st.bank.rsu_position_m(p.k_sigma)
         st.rsu_pos_m[updating] = pos[updating]
@@ -873,6 +881,10 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.frozen[crossed] = True
     # The near-peak cap (on the median and the near bound, not on the late
     # bound: the release waits for the pass detector).
+    past_peak = st.pass_smooth_dbm <= st.pass_max_dbm - p.near_hold_db
+    past_peak &= st.pass_max_ahead_m <= p.near_window_m
+    st.rsu_pos_m[past_peak] = np.fmin(prev_pos, st.rsu_pos_m)[past_peak]
+    st.rsu_low_m[past_peak] = np.fmin(prev_low, st.rsu_low_m)[past_peak]
     cap = st.near_cap_m
     st.rsu_pos_m[:] = np.fmin(st.rsu_pos_m, cap + 2.0 * p.fit.peak_sigma_m)
     st.rsu_low_m[:] = np.fmin(st.rsu_low_m, cap - p.k_sigma * p.fit.peak_sigma_m)
