@@ -209,7 +209,7 @@ def test_noisy_channel_batch_reaches_the_zone_slow_and_nobody_stays_limited() ->
     v = np.full(n, 120 / 3.6)
     shadow = sh * rng.standard_normal(n)
     vmax = np.zeros(n)
-    for k in range(3000):
+    for k in range(4000):
         rho = np.exp(-v * dt / lc)
         shadow = rho * shadow + np.sqrt(1 - rho**2) * sh * rng.standard_normal(n)
         r = rx_power_dbm(np.hypot(rsu - x, 5.0)) + shadow

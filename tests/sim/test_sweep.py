@@ -125,3 +125,44 @@ def test_bad_scheduler_and_bad_file_are_one_line(tmp_path: pathlib.Path) -> None
     assert r.returncode == 2
     assert "speed_kmh" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_tasks_go_run_by_run_and_keep_their_seeds() -> None:
+    # A sweep cut short has run every scenario about equally often.
+    one = parse_sweep({"scenarios": ["paper", "highway"], "runs": 3, "seed": 4})
+    tasks = one.tasks()
+    assert [(t["run"], t["scenario"]) for t in tasks[:4]] == [
+        (0, "paper"),
+        (0, "highway"),
+        (1, "paper"),
+        (1, "highway"),
+    ]
+    seeds = {(t["scenario"], t["run"]): t["seed"] for t in tasks}
+    assert len(set(seeds.values())) == 6
+    again = {(t["scenario"], t["run"]): t["seed"] for t in one.tasks()}
+    assert again == seeds
+
+
+def test_totals_split_by_scenario() -> None:
+    base = {
+        "vehicles": 10,
+        "served_approaches": 10,
+        "zone_crossings": 10,
+        "at_or_below_12kmh": 9,
+        "at_or_below_zone_speed": 8,
+        "over_12kmh": 1,
+        "false_brakings": 0,
+        "never_released": 0,
+        "collisions": 0,
+        "early_zone_holds": 2,
+        "max_decel_mps2": 5.0,
+        "decel_limit_mps2": 7.0,
+        "vehicle_rsu_steps": 100,
+        "ivu_zone_start_error_m_p50": 30.0,
+    }
+    rows = [{**base, "scenario": "a"}, {**base, "scenario": "b", "at_or_below_12kmh": 10}]
+    t = totals(rows)
+    assert t["share_at_or_below_12kmh"] == pytest.approx(19 / 20)
+    assert t["by_scenario"]["a"]["share_at_or_below_12kmh"] == pytest.approx(0.9)
+    assert t["by_scenario"]["b"]["share_at_or_below_12kmh"] == pytest.approx(1.0)
+    assert t["by_scenario"]["a"]["zone_held_early_m_p50"] == pytest.approx(30.0)

@@ -133,7 +133,11 @@ def write_sweep(
         f"{len(rows)} runs over scenarios {', '.join(sweep.scenarios)}; axes: "
         f"{', '.join(sweep.axes) or 'none'}; {totals['zone_crossings']} served approaches."
     )
-    doc.table(("figure", "value"), [(k, v) for k, v in totals.items()])
+    doc.table(("figure", "value"), [(k, v) for k, v in totals.items() if k != "by_scenario"])
+    per = totals.get("by_scenario") or {}
+    if per:
+        figs = [k for k in next(iter(per.values()))]
+        doc.table(("figure", *per), [(k, *(per[n][k] for n in per)) for k in figs])
     plt = matplotlib_agg()
     speed_key = "param_speed_kmh"
     if any(speed_key in r for r in rows):

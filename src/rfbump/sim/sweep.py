@@ -68,15 +68,21 @@ class Sweep:
     axes: tuple[str, ...] = field(default=())
 
     def tasks(self) -> list[dict[str, Any]]:
-        """One task per (scenario, point, run), each with its own seed."""
+        """One task per (scenario, point, run), each with its own seed.
+
+        Ordered run by run (every scenario and point of run 0, then of run 1,
+        ...), so that a sweep cut short has run every scenario about equally
+        often; the seed of a (scenario, point, run) does not depend on the order.
+        """
         out = []
         ss = np.random.SeedSequence(self.seed)
-        n = len(self.scenarios) * len(self.points) * self.runs
+        n_pts = len(self.points)
+        n = len(self.scenarios) * n_pts * self.runs
         seeds = ss.generate_state(n, dtype=np.uint32)
-        i = 0
-        for sc in self.scenarios:
-            for pi, point in enumerate(self.points):
-                for run in range(self.runs):
+        for run in range(self.runs):
+            for si, sc in enumerate(self.scenarios):
+                for pi, point in enumerate(self.points):
+                    i = (si * n_pts + pi) * self.runs + run
                     out.append(
                         {
                             "scenario": sc,
@@ -89,7 +95,6 @@ class Sweep:
                             "independent": self.independent,
                         }
                     )
-                    i += 1
         return out
 
 
@@ -248,7 +253,12 @@ def row_from_summary(task: Mapping[str, Any], summary: Mapping[str, Any]) -> dic
     row["late_triggers"] = summary["late_triggers"]
     row["early_zone_holds"] = summary["early_zone_holds"]
     row["vehicle_rsu_steps"] = summary["vehicle_rsu_steps"]
-    for key in ("speed_at_zone_kmh", "trigger_error_m", "ranging_error_m"):
+    for key in (
+        "speed_at_zone_kmh",
+        "trigger_error_m",
+        "ranging_error_m",
+        "ivu_zone_start_error_m",
+    ):
         d = summary.get(key) or {}
         for q in ("p50", "p95", "max"):
             if q in d:
@@ -273,8 +283,21 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     return row_from_summary(task, summarize(res))
 
 
-def totals(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """The safety figures over every row of a sweep."""
+def totals(rows: Sequence[Mapping[str, Any]], by_scenario: bool = True) -> dict[str, Any]:
+    """The safety figures over every row of a sweep (and, nested, per scenario)."""
+    out = _totals(rows)
+    if by_scenario:
+        names = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+        out["by_scenario"] = {n: _totals([r for r in rows if r["scenario"] == n]) for n in names}
+    return out
+
+
+def _median_of(rows: Sequence[Mapping[str, Any]], key: str) -> float | None:
+    vals = [float(r[key]) for r in rows if key in r and np.isfinite(float(r[key]))]
+    return float(np.median(vals)) if vals else None
+
+
+def _totals(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
     def s(k: str) -> int:
         return int(sum(int(r[k]) for r in rows))
@@ -294,6 +317,11 @@ def totals(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "never_released": s("never_released"),
         "collisions": s("collisions"),
         "early_zone_holds": s("early_zone_holds"),
+        "max_decel_limit_mps2": max((float(r["decel_limit_mps2"]) for r in rows), default=0.0),
+        # How early the zone speed is held, m before the real zone: the median
+        # over runs of each run's median (and of its 95th percentile).
+        "zone_held_early_m_p50": _median_of(rows, "ivu_zone_start_error_m_p50"),
+        "zone_held_early_m_p95": _median_of(rows, "ivu_zone_start_error_m_p95"),
         "max_decel_mps2": max((float(r["max_decel_mps2"]) for r in rows), default=0.0),
         "decel_within_limit": all(
             float(r["max_decel_mps2"]) <= float(r["decel_limit_mps2"]) + 1e-9 for r in rows
