@@ -4,21 +4,30 @@ A *vehicle-RSU-step* is one vehicle against one RSU for one time step with
 everything on: geometry, 3GPP highway path loss, the yagi pattern,
 Gudmundson shadowing, Rician fading, NLOSv blockage, the frame error draw,
 the IVU controller (``rfbump.ivu.controller.step``, ``fit`` estimator) and the
-vehicle dynamics. Every vehicle is within radio range of the RSU (so every
-pair is computed; pairs out of range would be skipped and cost nothing).
+vehicle dynamics. Only links the engine actually computes are counted (its
+``vehicle_rsu_steps``); links it skipped as out of radio range are reported
+apart (``skipped_out_of_range``; 0 here: every vehicle is within range of the
+one RSU).
+
+Each size runs ``engine.run`` once in this process (1 core) and once with
+``workers=2`` (2 cores: a process pool over chunks of vehicles; the wall time
+includes starting the pool). Both runs use the same chunks, so their results
+must be identical (checked, ``identical_across_cores``). On the 1-core run the
+time spent inside the controller's ``step`` is measured by wrapping it
+(``controller_share``).
 
 Measured in the same run, for comparison:
 
 - a per-object Python baseline (one Python object per vehicle, a simplified
   step: path loss, shadowing, Rician fading, 3-tap filter, speed law,
   kinematics);
-- the channel alone, NumPy expressions against a fused Numba kernel (the
-  measurement behind "NumPy or Numba", see the README);
-- SUMO's own stepping rate (libsumo) for the same number of vehicles, when
-  the ``sumo`` extra is installed.
+- the engine with the controller replaced by a stub that returns a constant
+  limit (*not a simulation*: what everything but the controller costs);
+- SUMO's own stepping rate (libsumo) for the same numbers of vehicles, when
+  the ``sumo`` extra is installed: standing queues on parallel 25 km
+  four-lane roads, counting only the vehicles SUMO actually inserted.
 
-Run: ``python benchmarks/bench_sim.py [--json] [--quick]``. Two cores means
-two worker processes, each with half the vehicles, started together.
+Run: ``python benchmarks/bench_sim.py [--json] [--quick] [--sizes 1e3,1e5]``.
 """
 
 from __future__ import annotations
@@ -52,38 +61,86 @@ def _scenario(n: int, ticks: int) -> Any:
     )
 
 
-def engine_rate(n: int, ticks: int) -> tuple[float, int, float]:
-    """(vehicle-RSU-steps per second, pairs, seconds) of one engine run."""
+def _chunk(n: int) -> int:
+    # Two chunks at least, so that two cores have something to share.
+    return max(1, min(4096, -(-n // 2)))
+
+
+def _warm_up() -> None:
+    # Compile (or load from Numba's cache) the kernels outside the timings.
     from rfbump.sim import engine
 
+    engine.run(_scenario(64, 5), engine.RunOptions(independent=True))
+
+
+def engine_rate(n: int, ticks: int, workers: int) -> dict[str, Any]:
+    """One engine run: rate, links computed and skipped, controller share (1 worker)."""
+    from rfbump.ivu import controller
+    from rfbump.sim import engine
+    from rfbump.sim.metrics import summarize
+
     sc = _scenario(n, ticks)
-    t0 = time.perf_counter()
-    res = engine.run(sc, engine.RunOptions(independent=True))
-    el = time.perf_counter() - t0
-    return res.vehicle_rsu_steps / el, res.vehicle_rsu_steps, el
+    real = controller.step
+    spent = [0.0]
+
+    def timed(state: Any, inputs: Any, params: Any) -> Any:
+        t0 = time.perf_counter()
+        out = real(state, inputs, params)
+        spent[0] += time.perf_counter() - t0
+        return out
+
+    if workers == 1:
+        engine.ivu.step = timed  # type: ignore[attr-defined]
+    try:
+        t0 = time.perf_counter()
+        res = engine.run(
+            sc, engine.RunOptions(independent=True, chunk_vehicles=_chunk(n), workers=workers)
+        )
+        el = time.perf_counter() - t0
+    finally:
+        engine.ivu.step = real  # type: ignore[attr-defined]
+    return {
+        "value": res.vehicle_rsu_steps / el,
+        "pairs": res.vehicle_rsu_steps,
+        "skipped": res.skipped_vehicle_rsu_steps,
+        "seconds": el,
+        "controller_share": spent[0] / el if workers == 1 else None,
+        "summary": summarize(res),
+    }
 
 
-def _worker(args: tuple[int, int, Any]) -> tuple[int, float, float]:
-    n, ticks, barrier = args
+def stub_controller_rate(n: int, ticks: int) -> float:
+    """Engine rate with the controller replaced by a constant (everything else as is)."""
+    from rfbump.ivu import controller
     from rfbump.sim import engine
 
-    sc = _scenario(n, ticks)
-    barrier.wait()
-    t0 = time.perf_counter()
-    res = engine.run(sc, engine.RunOptions(independent=True))
-    return res.vehicle_rsu_steps, t0, time.perf_counter()
+    real = controller.step
 
+    def stub(state: Any, inputs: Any, params: Any) -> Any:
+        m = inputs.time_s.shape[0]
+        cmd = controller.Commands(
+            limit_mps=np.full(m, params.release_limit_mps),
+            state=np.zeros(m, dtype=np.int8),
+            prev_state=np.zeros(m, dtype=np.int8),
+            changed=np.zeros(m, dtype=bool),
+            entered=np.zeros(m, dtype=np.int32),
+            distance_estimate_m=np.full(m, np.nan),
+            distance_sigma_m=np.full(m, np.nan),
+            direction=np.zeros(m, dtype=np.int8),
+            fallback=np.zeros(m, dtype=bool),
+            rsu_id=np.full(m, -1, dtype=np.int64),
+        )
+        return state, cmd
 
-def engine_rate_2cores(n: int, ticks: int) -> float:
-    """Aggregate rate of two processes with n/2 vehicles each, started together."""
-    ctx = mp.get_context("spawn")
-    with ctx.Manager() as mgr:
-        barrier = mgr.Barrier(2)
-        with ctx.Pool(2) as pool:
-            out = pool.map(_worker, [(n // 2, ticks, barrier), (n - n // 2, ticks, barrier)])
-    pairs = sum(o[0] for o in out)
-    wall = max(o[2] for o in out) - min(o[1] for o in out)
-    return pairs / wall
+    engine.ivu.step = stub  # type: ignore[attr-defined]
+    try:
+        sc = _scenario(n, ticks)
+        t0 = time.perf_counter()
+        res = engine.run(sc, engine.RunOptions(independent=True, chunk_vehicles=_chunk(n)))
+        el = time.perf_counter() - t0
+    finally:
+        engine.ivu.step = real  # type: ignore[attr-defined]
+    return res.vehicle_rsu_steps / el
 
 
 def _peak_rss_bytes() -> int:
@@ -103,6 +160,7 @@ def _peak_rss_bytes() -> int:
 def _rss_child(n: int, q: Any) -> None:
     from rfbump.sim import engine
 
+    _warm_up()
     sc = _scenario(n, 3)
     before = _peak_rss_bytes()
     engine.run(sc, engine.RunOptions(independent=True))
@@ -111,12 +169,12 @@ def _rss_child(n: int, q: Any) -> None:
 
 
 def peak_rss_per_vehicle(n: int) -> float:
-    """Growth of peak RSS [bytes] over the imported baseline, divided by n."""
+    """Growth of peak RSS [bytes] over the imported, warmed-up baseline, divided by n."""
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     p = ctx.Process(target=_rss_child, args=(n, q))
     p.start()
-    before, after = q.get(timeout=900)
+    before, after = q.get(timeout=1800)
     p.join()
     return (after - before) / n
 
@@ -159,90 +217,16 @@ def python_baseline(n: int, ticks: int) -> float:
     return n * ticks / (time.perf_counter() - t0)
 
 
-# --- the channel alone: NumPy against a fused Numba kernel --------------------------
-
-
-def _channel_numpy(x: Any, y: Any, shadow: Any, rng: Any) -> Any:
-    from rfbump.radio.channel import ChannelParams, Transmitter, mean_rx_power_dbm
-    from rfbump.radio.fading import FadingParams, fading_db
-    from rfbump.radio.pathloss import PathlossParams
-
-    ch = ChannelParams(
-        pathloss=PathlossParams(model="3gpp_highway", blockage="none"),
-        shadowing_db=3.0,
-        fading=FadingParams(model="rician", k_factor_db=6.0),
-    )
-    tx = Transmitter(x_m=0.0, y_m=-9.0, height_m=4.0)
-    p = mean_rx_power_dbm(ch, tx, x, y)
-    rho = np.exp(-3.0 / 25.0)
-    shadow[:] = rho * shadow + 3.0 * np.sqrt(1 - rho * rho) * rng.standard_normal(x.size)
-    p = p + shadow + fading_db(ch.fading, x.size, rng)
-    return ch.frame.decoded(p, rng)
-
-
-def channel_rates(n: int, reps: int) -> dict[str, float | None]:
-    """Links per second of the channel step: NumPy expressions and a Numba kernel."""
-    rng = np.random.default_rng(1)
-    x = rng.uniform(-900.0, -10.0, n)
-    y = np.full(n, -1.75)
-    shadow = np.zeros(n)
-    _channel_numpy(x, y, shadow, rng)
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        _channel_numpy(x, y, shadow, rng)
-    numpy_rate = n * reps / (time.perf_counter() - t0)
-    try:
-        import numba
-    except ImportError:
-        return {"numpy": numpy_rate, "numba": None}
-
-    @numba.njit(cache=False, fastmath=True)
-    def kernel(x, y, shadow, normals, uniforms, out):  # type: ignore[no-untyped-def]
-        rho = math.exp(-3.0 / 25.0)
-        s = 3.0 * math.sqrt(1 - rho * rho)
-        k = 10**0.6
-        los, sc = math.sqrt(k / (k + 1)), math.sqrt(0.5 / (k + 1))
-        for i in range(x.size):
-            dx, dy, dz = x[i], y[i] + 9.0, -2.5
-            h = math.sqrt(dx * dx + dy * dy)
-            d = math.sqrt(h * h + dz * dz)
-            az = math.degrees(math.atan2(dy, dx)) - 180.0
-            az = (az + 180.0) % 360.0 - 180.0
-            el = math.degrees(math.atan2(dz, h))
-            a = min(12.0 * (az / 20.0) ** 2, 20.0) + min(12.0 * (el / 30.0) ** 2, 20.0)
-            g = 15.0 - min(a, 20.0)
-            pl = 32.4 + 20.0 * math.log10(d) + 20.0 * math.log10(2.4)
-            shadow[i] = rho * shadow[i] + s * normals[3 * i]
-            re = los + sc * normals[3 * i + 1]
-            im = sc * normals[3 * i + 2]
-            p = 10.0 + g - 7.0 - pl + shadow[i] + 10.0 * math.log10(re * re + im * im + 1e-12)
-            gamma = 5.16 * 10.0 ** (min(p + 90.0, 30.0) / 10.0)
-            ber = 0.5 * math.erfc(math.sqrt(gamma))
-            per = 1.0 - math.exp(512.0 * math.log1p(-ber))
-            out[i] = uniforms[i] >= per
-
-    normals = rng.standard_normal(3 * n)
-    uniforms = rng.random(n)
-    out = np.zeros(n, dtype=np.bool_)
-    kernel(x, y, shadow, normals, uniforms, out)  # compile
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        normals = rng.standard_normal(3 * n)
-        uniforms = rng.random(n)
-        kernel(x, y, shadow, normals, uniforms, out)
-    with_draws = n * reps / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        kernel(x, y, shadow, normals, uniforms, out)
-    kernel_only = n * reps / (time.perf_counter() - t0)
-    return {"numpy": numpy_rate, "numba": with_draws, "numba_kernel_only": kernel_only}
-
-
 # --- SUMO ------------------------------------------------------------------------------
 
 
-def sumo_rate(n: int, steps: int) -> float | None:
-    """SUMO vehicle-steps per second (libsumo), n vehicles on a long straight road."""
+def sumo_rate(n: int, steps: int) -> tuple[float, int] | None:
+    """SUMO vehicle-steps per second (libsumo) and the vehicles it held, for n vehicles.
+
+    Standing queues (10 m apart, four lanes) on parallel 25 km roads, inserted
+    front to back so that every insertion is safe; then ``steps`` steps of
+    0.1 s are timed, counting the vehicles SUMO reports in each.
+    """
     try:
         import libsumo
         import sumolib  # noqa: F401
@@ -257,10 +241,11 @@ def sumo_rate(n: int, steps: int) -> float | None:
     sumo_bin = shutil.which("sumo") or os.path.join(os.path.dirname(sys.executable), "sumo")
     if not os.path.exists(netgen) or not os.path.exists(sumo_bin):
         return None
-    lanes = 4
+    lanes, length, spacing = 4, 25_000.0, 10.0
+    per_road = int(lanes * ((length - 20.0) // spacing))
+    roads = max(2, -(-n // per_road))
     with tempfile.TemporaryDirectory() as d:
         net = os.path.join(d, "road.net.xml")
-        length = max(2000.0, n * 10.0 / lanes)
         subprocess.run(
             [
                 netgen,
@@ -268,7 +253,7 @@ def sumo_rate(n: int, steps: int) -> float | None:
                 "--grid.x-number",
                 "2",
                 "--grid.y-number",
-                "1",
+                str(roads),
                 "--grid.x-length",
                 str(length),
                 "--default.lanenumber",
@@ -281,16 +266,11 @@ def sumo_rate(n: int, steps: int) -> float | None:
             check=True,
             capture_output=True,
         )
-        rou = os.path.join(d, "r.rou.xml")
-        with open(rou, "w", encoding="utf-8") as fh:
-            fh.write('<routes><vType id="car" maxSpeed="33.3"/></routes>\n')
         libsumo.start(
             [
                 sumo_bin,
                 "-n",
                 net,
-                "-r",
-                rou,
                 "--step-length",
                 "0.1",
                 "--no-step-log",
@@ -300,24 +280,27 @@ def sumo_rate(n: int, steps: int) -> float | None:
             ]
         )
         try:
-            edges = [e for e in libsumo.edge.getIDList() if not e.startswith(":")]
-            edge = next(e for e in edges if e.startswith("A0"))
-            libsumo.route.add("r0", [edge])
+            libsumo.vehicletype.copy("DEFAULT_VEHTYPE", "car")
+            libsumo.vehicletype.setMaxSpeed("car", 33.3)
+            for j in range(roads):
+                libsumo.route.add(f"r{j}", [f"A{j}B{j}"])
             for i in range(n):
+                j, q = divmod(i, per_road)
                 libsumo.vehicle.add(
                     f"v{i}",
-                    "r0",
+                    f"r{j}",
                     typeID="car",
                     depart="now",
-                    departPos=str((i // lanes) * 10.0 % (length - 20.0)),
-                    departLane=str(i % lanes),
-                    departSpeed="max",
+                    departPos=str(length - spacing - (q // lanes) * spacing),
+                    departLane=str(q % lanes),
+                    departSpeed="0",
                 )
-            # Let every vehicle in (SUMO inserts them as space allows), then time.
-            for _ in range(600):
+            # Let SUMO insert them (a few steps), then time.
+            for _ in range(50):
                 libsumo.simulationStep()
-                if libsumo.vehicle.getIDCount() >= n:
+                if libsumo.vehicle.getIDCount() >= 0.99 * n:
                     break
+            held = libsumo.vehicle.getIDCount()
             t0 = time.perf_counter()
             count = 0
             for _ in range(steps):
@@ -326,7 +309,7 @@ def sumo_rate(n: int, steps: int) -> float | None:
             el = time.perf_counter() - t0
         finally:
             libsumo.close()
-    return count / el if el > 0 else None
+    return (count / el, held) if el > 0 else None
 
 
 def main() -> None:
@@ -335,58 +318,84 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="1e3 and 1e5 vehicles only")
     ap.add_argument("--sizes", type=str, default=None, help="comma-separated vehicle counts")
     ap.add_argument("--no-sumo", action="store_true", help="skip the SUMO comparison")
+    ap.add_argument(
+        "--pairs", type=float, default=2e7, help="links to simulate per run (sets the ticks)"
+    )
     args = ap.parse_args()
     sizes = [1_000, 100_000] if args.quick else [1_000, 100_000, 1_000_000]
     if args.sizes:
         sizes = [int(float(s)) for s in args.sizes.split(",")]
-    ticks = {n: max(3, min(200, int(2e6 // n))) for n in sizes}
-    rates = []
+    ticks = {n: max(20, min(300, int(args.pairs // n))) for n in sizes}
+    _warm_up()
+    rates: list[dict[str, Any]] = []
+    runs: list[dict[str, Any]] = []
     for n in sizes:
-        r1, _, _ = engine_rate(n, ticks[n])
-        rates.append({"cores": 1, "vehicles": n, "value": r1})
-        r2 = engine_rate_2cores(n, ticks[n])
-        rates.append({"cores": 2, "vehicles": n, "value": r2})
+        one = engine_rate(n, ticks[n], 1)
+        two = engine_rate(n, ticks[n], 2)
+        same = one["summary"] == two["summary"] and one["pairs"] == two["pairs"]
+        rates.append({"cores": 1, "vehicles": n, "value": one["value"]})
+        rates.append({"cores": 2, "vehicles": n, "value": two["value"]})
+        runs.append(
+            {
+                "vehicles": n,
+                "ticks": ticks[n],
+                "vehicle_rsu_steps_computed": one["pairs"],
+                "skipped_out_of_range": one["skipped"],
+                "controller_share_1_core": one["controller_share"],
+                "seconds": {"1": one["seconds"], "2": two["seconds"]},
+                "identical_across_cores": same,
+            }
+        )
         if not args.json:
             print(
-                f"engine {n:>9,} vehicles: {r1 / 1e6:6.2f} M/s on 1 core, {r2 / 1e6:6.2f} M/s on 2",
+                f"engine {n:>9,} vehicles x {ticks[n]} ticks: {one['value'] / 1e6:6.2f} M/s "
+                f"on 1 core ({one['controller_share']:.0%} in the controller), "
+                f"{two['value'] / 1e6:6.2f} M/s on 2; {one['pairs']:,} links computed, "
+                f"{one['skipped']:,} skipped out of range; "
+                f"results identical on 1 and 2 cores: {same}",
                 flush=True,
             )
-    rss = peak_rss_per_vehicle(min(100_000, max(sizes)))
+    stub_n = min(100_000, max(sizes))
+    stub = stub_controller_rate(stub_n, ticks.get(stub_n, 100))
+    rss_n = max(sizes)
+    rss = peak_rss_per_vehicle(rss_n)
     base = python_baseline(1_000, 50)
-    chan = channel_rates(min(1_000_000, 100 * max(sizes)), 5)
-    sumo_n = 10_000 if not args.quick else 2_000
-    sumo = None if args.no_sumo else sumo_rate(sumo_n, 20)
+    sumo: list[dict[str, Any]] = []
+    if not args.no_sumo:
+        for n in sizes:
+            r = sumo_rate(n, 10)
+            if r is None:
+                break
+            sumo.append({"vehicles": n, "held": r[1], "value": r[0]})
+            if not args.json:
+                print(f"SUMO (libsumo) {n:>9,} vehicles: {r[0] / 1e6:.2f} M vehicle-steps/s")
     out = {
         "vehicle_rsu_steps_per_s": rates,
         "peak_rss_bytes_per_vehicle": rss,
-        "sumo_vehicle_steps_per_s": sumo,
-        "sumo_vehicles": sumo_n if sumo is not None else None,
+        "peak_rss_vehicles": rss_n,
+        "sumo_vehicle_steps_per_s": sumo or None,
+        "runs": runs,
+        "stub_controller_steps_per_s": {"vehicles": stub_n, "value": stub},
         "baseline_python_objects_steps_per_s": base,
-        "channel_links_per_s": chan,
+        "numba": _have_numba(),
     }
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"peak RSS per vehicle ({min(100_000, max(sizes)):,} vehicles): {rss:,.0f} bytes")
+    print(f"peak RSS per vehicle ({rss_n:,} vehicles): {rss:,.0f} bytes")
+    print(
+        f"engine with the controller replaced by a constant ({stub_n:,} vehicles, "
+        f"not a simulation): {stub / 1e6:.2f} M/s on 1 core"
+    )
     print(f"baseline, per-object Python (1e3 vehicles): {base / 1e6:.2f} M element-steps/s")
-    print(
-        "channel alone: NumPy "
-        f"{chan['numpy'] / 1e6:.1f} M/s"
-        + (
-            f", Numba {chan['numba'] / 1e6:.1f} M/s with NumPy draws, "
-            f"{chan['numba_kernel_only'] / 1e6:.1f} M/s kernel only"
-            if chan.get("numba")
-            else ", Numba not installed"
-        )
-    )
-    print(
-        "SUMO (libsumo): "
-        + (
-            f"{sumo / 1e6:.2f} M vehicle-steps/s for {sumo_n:,} vehicles"
-            if sumo
-            else "not installed"
-        )
-    )
+    if not sumo and not args.no_sumo:
+        print("SUMO (libsumo): not installed")
+
+
+def _have_numba() -> bool:
+    from rfbump.sim import kernels
+
+    return bool(kernels.HAVE_NUMBA)
 
 
 if __name__ == "__main__":

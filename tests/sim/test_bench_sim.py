@@ -34,5 +34,7 @@ def test_bench_sim_json_keys() -> None:
     } <= set(out)
     cores = {(e["cores"], e["vehicles"]) for e in out["vehicle_rsu_steps_per_s"]}
     assert cores == {(1, 100), (2, 100)}
+    assert all(r["identical_across_cores"] for r in out["runs"])
+    assert out["runs"][0]["vehicle_rsu_steps_computed"] > 0
     assert all(e["value"] > 0 for e in out["vehicle_rsu_steps_per_s"])
     assert out["peak_rss_bytes_per_vehicle"] >= 0.0  # 100 vehicles may fit in pages already mapped

@@ -186,6 +186,85 @@ def blockage_db(
     return np.asarray(np.where(nlos, loss, 0.0))
 
 
+@dataclass(frozen=True)
+class LinkTable:
+    """One RSU's median link, tabulated along the road for each lane.
+
+    The engine looks the median received power up here instead of evaluating
+    the path-loss model, the yagi's pattern and the geometry for every link in
+    every tick. The grid is uniform in :math:`u = \\operatorname{asinh}((x - x_{tx})/L)`,
+    so it is finest (spacing :math:`L\\,\\Delta u`) near the pole, where the
+    pattern and the two-ray fringes change fastest, and coarse far away;
+    values in between are linearly interpolated in :math:`u`.
+
+    Measured interpolation error against :func:`mean_rx_power_dbm` over the
+    shipped scenarios' roads with :math:`L` = 10 m, :math:`\\Delta u` = 0.002
+    (a test keeps it): at most 0.02 dB for every model but ``two_ray``, whose
+    interference nulls within about 10 m of the pole are off by up to 0.25 dB.
+
+    Attributes
+    ----------
+    u0, du
+        Grid origin and step in :math:`u` [-].
+    scale_m
+        :math:`L` [m].
+    x_tx_m
+        The RSU's position along the road [m].
+    values
+        Shape ``(lanes, points, 3)``: median received power [dBm], the LOS
+        probability and the mean NLOSv blockage loss [dB] (TR 37.885 6.2.1;
+        1 and 0 when the model has no blockage) at the 3-D distance.
+    lanes_y_m
+        Lateral position of each lane [m], shape ``(lanes,)``.
+    """
+
+    u0: float
+    du: float
+    scale_m: float
+    x_tx_m: float
+    values: FloatArray
+    lanes_y_m: FloatArray
+
+
+def link_table(
+    channel: ChannelParams,
+    tx: Transmitter,
+    lanes_y_m: FloatArray,
+    x_lo_m: float,
+    x_hi_m: float,
+    scale_m: float = 10.0,
+    du: float = 0.002,
+) -> LinkTable:
+    """Tabulate the median link of ``tx`` for lanes ``lanes_y_m`` over [x_lo, x_hi] [m]."""
+    if not x_hi_m > x_lo_m:
+        raise ParameterError("x_hi_m", x_hi_m, f"> x_lo_m ({x_lo_m})")
+    u0 = float(np.arcsinh((x_lo_m - tx.x_m) / scale_m)) - 2 * du
+    u1 = float(np.arcsinh((x_hi_m - tx.x_m) / scale_m)) + 2 * du
+    u = u0 + du * np.arange(int(np.ceil((u1 - u0) / du)) + 2)
+    x = tx.x_m + scale_m * np.sinh(u)
+    lanes = np.asarray(lanes_y_m, dtype=np.float64)
+    values = np.empty((lanes.size, u.size, 3))
+    block = channel.pathloss.model == "3gpp_highway" and channel.pathloss.blockage != "none"
+    for k, y in enumerate(lanes):
+        yy = np.full_like(x, y)
+        values[k, :, 0] = mean_rx_power_dbm(channel, tx, x, yy)
+        if block:
+            d3 = np.hypot(np.hypot(x - tx.x_m, yy - tx.y_m), channel.rx_height_m - tx.height_m)
+            values[k, :, 1] = highway_los_probability(d3)
+            values[k, :, 2] = highway_blockage_mean_std_db(d3, channel.pathloss.blockage)[0]
+        else:
+            values[k, :, 1] = 1.0
+            values[k, :, 2] = 0.0
+    return LinkTable(u0=u0, du=du, scale_m=scale_m, x_tx_m=tx.x_m, values=values, lanes_y_m=lanes)
+
+
+def blockage_std_db(channel: ChannelParams) -> float:
+    """Standard deviation [dB] of the NLOSv blockage loss of the channel (0 without)."""
+    if channel.pathloss.model != "3gpp_highway" or channel.pathloss.blockage == "none":
+        return 0.0
+    return float(highway_blockage_mean_std_db(np.ones(1), channel.pathloss.blockage)[1])
+
+
 def radio_range_m(channel: ChannelParams, tx: Transmitter, y_m: float = 0.0) -> float:
     """Largest distance along the road [m] at which a frame can still be detected.
 

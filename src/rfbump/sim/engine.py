@@ -1,14 +1,15 @@
-"""The vectorized simulation engine: radio, IVU controller and vehicle dynamics.
+"""The simulation engine: radio, IVU controller and vehicle dynamics, chunk by chunk.
 
 One tick (fixed step :math:`\\Delta t`, 0.1 s by default), for every vehicle
-on the road at once (structure of arrays):
+on the road (structure of arrays):
 
 1. vehicles whose arrival time has come enter their carriageway;
 2. each enabled RSU that sends a beacon in this tick is evaluated only against
    the vehicles within its radio range (:func:`rfbump.radio.channel.radio_range_m`;
-   farther links are skipped, not computed): geometry, path loss, yagi gain,
-   Gudmundson shadowing advanced by the distance moved, fading, blockage; the
-   frame is detected (RSSI measured) and decoded (PER draw);
+   farther links are skipped, not computed, and counted apart): the median
+   link from the RSU's :class:`~rfbump.radio.channel.LinkTable` (path loss,
+   yagi gain, geometry), Gudmundson shadowing advanced by the distance moved,
+   fading, blockage; the frame is detected (RSSI measured) and decoded (PER draw);
 3. each vehicle keeps at most one frame: from the RSU its IVU tracks, else the
    strongest;
 4. the IVU controller :func:`rfbump.ivu.controller.step` (the same function
@@ -20,13 +21,22 @@ on the road at once (structure of arrays):
 6. book-keeping: zone crossings, braking onsets (trigger or false braking),
    releases, exits, traces and events.
 
-Everything random comes from one :class:`numpy.random.Generator` seeded by the
-scenario's seed, drawn in a fixed order: a run is reproducible from its seed.
+Steps 2, 3, 5 and 6 are fused loops (:mod:`rfbump.sim.kernels`, compiled by
+Numba when the ``sim`` extra is installed); step 4 is the controller's own
+NumPy code. Vehicles are simulated in chunks of a few thousand (whole lanes of
+car-following vehicles together), each chunk from the first tick to the last,
+so that the controller's arrays stay in the cache; chunks may run in several
+processes (:attr:`RunOptions.workers`). Vehicles that left the road are moved
+out of the chunk's window, so the controller is called only for vehicles on it.
+
+Everything random comes from :class:`numpy.random.Generator` objects seeded by
+the scenario's seed: traffic from the seed itself, each chunk's radio draws
+from the seed and the chunk's number. A run is reproducible from its seed and
+does not depend on the number of workers.
 
 Traffic runs may hold ``replicas`` independent copies of the road (the same
-geometry, separate traffic), so that many approaches advance in one vectorized
-step; vehicles interact (IDM) only with the leader in their own lane of their
-own copy.
+geometry, separate traffic), so that many approaches advance together;
+vehicles interact (IDM) only with the leader in their own lane of their own copy.
 """
 
 from __future__ import annotations
@@ -41,11 +51,10 @@ import numpy.typing as npt
 from rfbump import paper
 from rfbump.errors import ParameterError, ScenarioError
 from rfbump.ivu import controller as ivu
-from rfbump.physics.idm import idm_accel_mps2
-from rfbump.physics.vehicle import actuate, available_accel_mps2, sample_speed_kmh
-from rfbump.radio.channel import blockage_db, mean_rx_power_dbm, radio_range_m
+from rfbump.physics.vehicle import sample_speed_kmh
+from rfbump.radio.channel import blockage_std_db, link_table, radio_range_m
 from rfbump.radio.fading import fading_db
-from rfbump.radio.shadowing import correlation
+from rfbump.sim import kernels
 from rfbump.sim.scenario import FlowSpec, Scenario
 from rfbump.units import kmh_to_mps, mps_to_kmh
 
@@ -126,6 +135,7 @@ class SimResult:
     events: dict[str, npt.NDArray[Any]]
     traces: dict[str, npt.NDArray[Any]] | None
     state_names: dict[int, str] = field(default_factory=dict)
+    skipped_vehicle_rsu_steps: int = 0
 
     @property
     def vehicles(self) -> int:
@@ -336,22 +346,682 @@ def _generate_flow(
 
 @dataclass(frozen=True)
 class RunOptions:
-    """How to run (not what): replicas, traces, progress.
+    """How to run (not what): replicas, traces, chunks, processes.
 
     Attributes
     ----------
     replicas
         Independent copies of the road stepped together (traffic mode).
     trace_vehicles
-        Number of vehicles (the first ones) whose every tick is traced; -1: all.
+        Number of vehicles (the first ones) whose every tick on the road is
+        traced; -1: all.
     independent
         Every vehicle alone on its own copy of the road, all starting at t = 0
         (no car following): the fastest way to many approaches.
+    chunk_vehicles
+        Vehicles are simulated in chunks of about this many (whole lanes of
+        interacting vehicles stay together), each from start to end with its
+        own random stream (seeded from the scenario's seed and the chunk's
+        number), so that the controller's arrays stay in the cache. Results
+        depend on the chunk size, never on ``workers``.
+    workers
+        Processes that simulate chunks in parallel (1: in this process).
+    jit
+        Use the Numba-compiled kernels (:mod:`rfbump.sim.kernels`) when Numba
+        is installed; ``False`` runs the same kernels as plain Python (same
+        results, much slower).
     """
 
     replicas: int = 1
     trace_vehicles: int = 0
     independent: bool = False
+    chunk_vehicles: int = 4096
+    workers: int = 1
+    jit: bool = True
+
+
+# Modes (codes) the engine treats specially when it picks a frame and books
+# braking episodes.
+_N_MODES = max(int(m) for m in ivu.IvuMode) + 1
+
+
+def _mode_table(modes: npt.NDArray[Any]) -> BoolArray:
+    table = np.zeros(_N_MODES, dtype=np.bool_)
+    table[np.asarray(modes, dtype=np.int64)] = True
+    return table
+
+
+@dataclass(frozen=True)
+class _Shared:
+    """Everything a chunk needs that is the same for every chunk (picklable)."""
+
+    scenario: Scenario
+    params: Any
+    n_trace: int
+    max_steps: int
+    beacons: BoolArray  # (max_steps + 1, r): RSU r sends a beacon in tick k
+    rsu_x: FloatArray
+    ranges: FloatArray
+    rsu_ids: IntArray
+    rsu_cw: IntArray
+    zone_start: FloatArray
+    zone_end: FloatArray
+    zone_speed_kmh: FloatArray
+    zone_length_m: FloatArray
+    zone_offset_m: FloatArray
+    tab_u0: FloatArray
+    tab_du: FloatArray
+    tab_scale: FloatArray
+    tab_xtx: FloatArray
+    tab_vals: FloatArray
+    tab_npts: IntArray
+    per_lo_dbm: float
+    per_step_db: float
+    per_tab: FloatArray
+    block_std_db: float
+    release_mps: float
+    base_seed: int
+    chunk_count: int
+    jit: bool
+
+
+_PER_STEP_DB = 0.01
+_TABLE_MARGIN_M = 50.0
+# The window of a chunk is compacted once this many (and a quarter) of its
+# vehicles have left the road.
+_COMPACT_MIN = 256
+
+
+def _shared(
+    scenario: Scenario,
+    params: Any,
+    fleet: _Fleet,
+    rng: np.random.Generator,
+    n_trace: int,
+    chunk_count: int,
+    jit: bool,
+) -> _Shared:
+    ch = scenario.channel
+    dt = scenario.dt_s
+    rsus = list(scenario.rsus)
+    nr = len(rsus)
+    ranges = np.array([radio_range_m(ch, r.tx) if r.enabled else 0.0 for r in rsus])
+    phase = rng.uniform(0.0, 1.0 / ch.beacon_rate_hz, nr)
+    max_steps = int(np.ceil(scenario.max_time_s / dt))
+    k = np.arange(max_steps + 1, dtype=np.float64)[:, None]
+    t = k * dt
+    beacons = np.floor((t - phase[None, :]) * ch.beacon_rate_hz) != np.floor(
+        (t - dt - phase[None, :]) * ch.beacon_rate_hz
+    )
+    beacons &= np.array([r.enabled for r in rsus], dtype=bool)[None, :]
+    lanes = np.unique(fleet.lane_y)
+    x_lo = float(min(fleet.entry.min(), fleet.exit.min())) - _TABLE_MARGIN_M
+    x_hi = float(max(fleet.entry.max(), fleet.exit.max())) + _TABLE_MARGIN_M
+    tables = [link_table(ch, r.tx, lanes, x_lo, x_hi) for r in rsus]
+    npts = np.array([tb.values.shape[1] for tb in tables], dtype=np.int64)
+    vals = np.zeros((nr, lanes.size, int(npts.max()) if nr else 2, 3))
+    for i, tb in enumerate(tables):
+        vals[i, :, : tb.values.shape[1]] = tb.values
+    per_lo = ch.detect_dbm - 1.0
+    per_grid = per_lo + _PER_STEP_DB * np.arange(
+        int(np.ceil((ch.frame.sensitivity_dbm + 31.0 - per_lo) / _PER_STEP_DB)) + 1
+    )
+    return _Shared(
+        scenario=scenario,
+        params=params,
+        n_trace=n_trace,
+        max_steps=max_steps,
+        beacons=beacons,
+        rsu_x=np.array([r.tx.x_m for r in rsus]),
+        ranges=ranges,
+        rsu_ids=np.array([r.rsu_id for r in rsus], dtype=np.int64),
+        rsu_cw=np.array([r.carriageway for r in rsus], dtype=np.int64),
+        zone_start=np.array([r.zone_start_m for r in rsus]),
+        zone_end=np.array([r.zone_end_m for r in rsus]),
+        zone_speed_kmh=np.array([float(r.zone_speed_kmh) for r in rsus]),
+        zone_length_m=np.array([float(r.zone_length_m) for r in rsus]),
+        zone_offset_m=np.array([float(r.payload_offset_m) for r in rsus]),
+        tab_u0=np.array([tb.u0 for tb in tables]),
+        tab_du=np.array([tb.du for tb in tables]),
+        tab_scale=np.array([tb.scale_m for tb in tables]),
+        tab_xtx=np.array([tb.x_tx_m for tb in tables]),
+        tab_vals=vals,
+        tab_npts=npts,
+        per_lo_dbm=per_lo,
+        per_step_db=_PER_STEP_DB,
+        per_tab=np.asarray(ch.frame.per(per_grid.astype(np.float64)), dtype=np.float64),
+        block_std_db=blockage_std_db(ch),
+        release_mps=kmh_to_mps(scenario.release_speed_kmh),
+        base_seed=int(rng.integers(0, 2**63)),
+        chunk_count=chunk_count,
+        jit=jit,
+    )
+
+
+def _chunks(leader: IntArray, size: int) -> list[IntArray]:
+    """Vehicle indices of each chunk: whole chains of leaders, about ``size`` vehicles."""
+    n = leader.shape[0]
+    root = np.where(leader >= 0, leader, np.arange(n))
+    while True:  # pointer jumping to the first vehicle of each chain
+        nxt = root[root]
+        if np.array_equal(nxt, root):
+            break
+        root = nxt
+    _, comp, counts = np.unique(root, return_inverse=True, return_counts=True)
+    start = np.cumsum(counts) - counts
+    chunk_of_comp = start // max(size, 1)
+    _, chunk_of_comp = np.unique(chunk_of_comp, return_inverse=True)
+    chunk = chunk_of_comp[comp]
+    order = np.argsort(chunk, kind="stable")
+    bounds = np.flatnonzero(np.diff(chunk[order])) + 1
+    return [np.asarray(c, dtype=np.int64) for c in np.split(order, bounds)]
+
+
+_EVENT_KEYS = ("vehicle", "time_s", "x_m", "event", "rsu_id", "value", "phase")
+_TRACE_KEYS = (
+    "time_s",
+    "vehicle",
+    "x_m",
+    "speed_mps",
+    "accel_mps2",
+    "limit_mps",
+    "rssi_dbm",
+    "decoded",
+    "distance_estimate_m",
+    "true_distance_m",
+    "direction",
+    "state",
+)
+
+
+class _Events:
+    """Event rows of one chunk; ``phase`` orders events within a tick (see ``run``)."""
+
+    def __init__(self) -> None:
+        self.cols: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _EVENT_KEYS}
+
+    def add(
+        self,
+        gid: IntArray,
+        t: float,
+        x: FloatArray,
+        name: str,
+        phase: int,
+        rsu: IntArray | int = -1,
+        value: FloatArray | float = np.nan,
+    ) -> None:
+        if gid.size == 0:
+            return
+        c = self.cols
+        c["vehicle"].append(gid.astype(np.int64))
+        c["time_s"].append(np.full(gid.size, t))
+        c["x_m"].append(np.asarray(x, dtype=np.float64).copy())
+        c["event"].append(np.full(gid.size, EVENT_CODE[name], dtype=np.int8))
+        c["rsu_id"].append(np.broadcast_to(np.asarray(rsu, dtype=np.int64), gid.shape).copy())
+        c["value"].append(np.broadcast_to(np.asarray(value, dtype=np.float64), gid.shape).copy())
+        c["phase"].append(np.full(gid.size, phase, dtype=np.int16))
+
+    def arrays(self) -> dict[str, npt.NDArray[Any]]:
+        dtypes = {"vehicle": np.int64, "event": np.int8, "rsu_id": np.int64, "phase": np.int16}
+        return {
+            k: (np.concatenate(v) if v else np.zeros(0, dtype=dtypes.get(k, np.float64)))
+            for k, v in self.cols.items()
+        }
+
+
+def _chunk_input(
+    idx: IntArray,
+    fleet: _Fleet,
+    spawn: FloatArray,
+    leader: IntArray,
+    per_vehicle: dict[str, npt.NDArray[Any]],
+    served: BoolArray,
+    lanes: FloatArray,
+) -> dict[str, Any]:
+    """The per-vehicle data of one chunk (its vehicles in index order)."""
+    local = np.full(leader.shape[0], -1, dtype=np.int64)
+    local[idx] = np.arange(idx.size)
+    ld = leader[idx]
+    return {
+        "gid": idx,
+        "entry": fleet.entry[idx],
+        "exit": fleet.exit[idx],
+        "direction": fleet.direction[idx].astype(np.float64),
+        "lane": np.searchsorted(lanes, fleet.lane_y[idx]).astype(np.int64),
+        "desired": fleet.desired[idx],
+        "spawn": spawn[idx],
+        "leader": np.where(ld >= 0, local[np.maximum(ld, 0)], -1),
+        "served": served[idx],
+        **{k: v[idx] for k, v in per_vehicle.items()},
+    }
+
+
+def _permute_state(state: Any, lo: int, hi: int, order: IntArray, axes: dict[str, Any]) -> None:
+    """Reorder rows [lo, hi) of the controller's state in place (row lo + j <- ``order[j]``)."""
+    for f in fields(state):
+        ax = axes.get(f.name)
+        v = getattr(state, f.name)
+        if isinstance(ax, int):
+            v[_index(ax, slice(lo, hi))] = np.take(v, order, axis=ax)
+        elif isinstance(ax, dict):
+            _permute_state(v, lo, hi, order, ax)
+
+
+def _run_chunk(
+    sh: _Shared,
+    ci: dict[str, Any],
+    chunk_no: int,
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, Any]:
+    """Simulate one chunk of vehicles from the first tick to the last."""
+    sc = sh.scenario
+    ch = sc.channel
+    dt = sc.dt_s
+    params = sh.params
+    use_jit = sh.jit and kernels.HAVE_NUMBA
+    k_pairs: Any = kernels.select_pairs if use_jit else _py(kernels.select_pairs)
+    k_channel: Any = kernels.channel if use_jit else _py(kernels.channel)
+    k_post: Any = kernels.post_tick if use_jit else _py(kernels.post_tick)
+    rng = np.random.default_rng(np.random.SeedSequence(sh.base_seed, spawn_key=(chunk_no,)))
+    m = int(ci["gid"].shape[0])
+    nr = sh.rsu_x.shape[0]
+    K = kernels
+    F = np.zeros((K.F_ROWS, m))
+    I = np.zeros((K.I_ROWS, m), dtype=np.int64)  # noqa: E741
+    R = np.zeros((K.R_ROWS, nr, m))
+    F[K.F_X] = ci["entry"]
+    F[K.F_V] = ci["desired"]
+    F[K.F_LIMIT] = sh.release_mps
+    F[K.F_DESIRED] = ci["desired"]
+    F[K.F_EXIT] = ci["exit"]
+    F[K.F_DIR] = ci["direction"]
+    for row, key in (
+        (K.F_MASS, "mass"),
+        (K.F_CDA, "cda"),
+        (K.F_CRR, "crr"),
+        (K.F_POWER, "power_w"),
+        (K.F_AMAX, "a_max"),
+        (K.F_ALPHA, "alpha"),
+        (K.F_LENGTH, "length"),
+        (K.F_BRAKE, "brake_max"),
+    ):
+        F[row] = ci[key]
+    F[K.F_SPAWN] = ci["spawn"]
+    F[[K.F_EXIT_S, K.F_FINAL_LIMIT, K.F_FINAL_SPEED, K.F_TDIST]] = np.nan
+    I[K.I_GID] = ci["gid"]
+    I[K.I_LANE] = ci["lane"]
+    I[K.I_LEADER] = ci["leader"]
+    I[K.I_FINAL_STATE] = -1
+    I[K.I_PREV_CODE] = -1
+    R[[K.R_SHADOW_X, K.R_ZONE_V, K.R_ZONE_VMAX, K.R_ZONE_T, K.R_TRIG_X, K.R_TRIG_V]] = np.nan
+    R[K.R_IVU_ERR] = np.nan
+    R[K.R_SERVED] = ci["served"].T
+    exempt = np.asarray(ci["exempt"], dtype=np.bool_).copy()
+    zbits = np.zeros((nr, m), dtype=np.int8)
+    state = ivu.init_state(m, params)
+    axes = state_axes(params)
+    # Buffers the kernels fill every tick (slot-indexed).
+    tin_t = np.zeros(m)
+    tin_v = np.zeros(m)
+    tin_s = np.zeros(m)
+    got = np.zeros(m, dtype=np.bool_)
+    rssi = np.full(m, np.nan)
+    dec = np.zeros(m, dtype=np.bool_)
+    ver = np.zeros(m, dtype=np.bool_)
+    zs = np.full(m, np.nan)
+    zl = np.full(m, np.nan)
+    zo = np.full(m, np.nan)
+    rid = np.full(m, -1, dtype=np.int64)
+    served_dir = np.zeros(m, dtype=np.bool_)
+    score = np.zeros(m)
+    best_r = np.zeros(m, dtype=np.int64)
+    pair_v = np.zeros(max(m * nr, 1), dtype=np.int64)
+    pair_r = np.zeros(max(m * nr, 1), dtype=np.int64)
+    empty = np.zeros(0)
+    tracking_tab = _mode_table(_TRACKING_MODES)
+    ignoring_tab = _mode_table(_IGNORING_MODES)
+    limiting_tab = _mode_table(_LIMITING_MODES)
+    sigma = float(ch.shadowing_db)
+    use_fading = ch.fading.model != "none"
+    blocking = sh.block_std_db > 0.0
+    idm = sc.idm
+    hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
+    ev = _Events()
+    traced = sh.n_trace > 0 and int(ci["gid"].min(initial=sh.n_trace)) < sh.n_trace
+    tr: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _TRACE_KEYS}
+    active_ticks = np.zeros(sh.max_steps, dtype=np.bool_)
+    zone_phase = 8
+    exit_phase = zone_phase + 2 * nr
+
+    lo = 0
+    hi = 0
+    n_done = 0
+    pairs = 0
+    skipped = 0
+    last_report = -1.0
+    for k in range(1, sh.max_steps + 1):
+        t = k * dt
+        # 1. arrivals
+        new_hi = hi + int(np.searchsorted(F[K.F_SPAWN, hi:], t, side="right"))
+        if new_hi > hi:
+            new = np.arange(hi, new_hi)
+            ld = I[K.I_LEADER, new]
+            ldc = np.maximum(ld, 0)
+            has = (ld >= 0) & (ld < hi) & (I[K.I_DONE, ldc] == 0)
+            if has.any():
+                li = ld[has]
+                ni = new[has]
+                gap = (F[K.F_X, li] - F[K.F_X, ni]) * F[K.F_DIR, ni] - F[K.F_LENGTH, li]
+                close = gap < idm.jam_distance_m + F[K.F_V, ni] * idm.time_headway_s
+                F[K.F_V, ni[close]] = np.minimum(F[K.F_V, ni[close]], F[K.F_V, li[close]])
+            ev.add(I[K.I_GID, new], t, F[K.F_X, new], "entered", 0)
+            hi = new_hi
+        while lo < hi and I[K.I_DONE, lo] != 0:
+            lo += 1
+        if lo >= hi:
+            if hi >= m:
+                break
+            continue
+        active_ticks[k - 1] = True
+        sl = slice(lo, hi)
+        # 2. radio: the links in range, their draws, the frame each IVU keeps
+        beacon = np.flatnonzero(sh.beacons[k]).astype(np.int64)
+        n_pairs, n_skip = k_pairs(
+            lo, hi, F[K.F_X], I[K.I_DONE], beacon, sh.rsu_x, sh.ranges, pair_v, pair_r
+        )
+        pairs += n_pairs
+        skipped += n_skip
+        z_shadow = rng.standard_normal(n_pairs) if sigma > 0 else empty
+        fade = fading_db(ch.fading, n_pairs, rng) if use_fading else empty
+        u_block = rng.random(n_pairs) if blocking else empty
+        z_block = rng.standard_normal(n_pairs) if blocking else empty
+        u_decode = rng.random(n_pairs)
+        k_channel(
+            lo,
+            hi,
+            n_pairs,
+            pair_v,
+            pair_r,
+            F[K.F_X],
+            I[K.I_LANE],
+            sh.tab_u0,
+            sh.tab_du,
+            sh.tab_scale,
+            sh.tab_xtx,
+            sh.tab_vals,
+            sh.tab_npts,
+            R,
+            sigma,
+            float(ch.decorrelation_m),
+            z_shadow,
+            fade,
+            use_fading,
+            u_block,
+            z_block,
+            sh.block_std_db,
+            u_decode,
+            float(ch.detect_dbm),
+            sh.per_lo_dbm,
+            sh.per_step_db,
+            sh.per_tab,
+            state.rsu_id,
+            state.mode,
+            tracking_tab,
+            ignoring_tab,
+            sh.rsu_ids,
+            sh.zone_speed_kmh,
+            sh.zone_length_m,
+            sh.zone_offset_m,
+            sh.rsu_cw,
+            F[K.F_DIR],
+            score,
+            best_r,
+            got,
+            rssi,
+            dec,
+            zs,
+            zl,
+            zo,
+            rid,
+            served_dir,
+        )
+        # 3-4. the IVU controller (the one the daemon and SUMO call)
+        tin_t[sl] = t
+        tin_v[sl] = F[K.F_V, sl]
+        tin_s[sl] = F[K.F_ODO, sl]
+        ver[sl] = dec[sl]
+        inputs = ivu.TickInputs(
+            time_s=tin_t[sl],
+            speed_mps=tin_v[sl],
+            odometer_m=tin_s[sl],
+            frame_received=got[sl],
+            rssi_dbm=rssi[sl],
+            zone_speed_kmh=zs[sl],
+            zone_length_m=zl[sl],
+            zone_offset_m=zo[sl],
+            rsu_id=rid[sl],
+            decoded=dec[sl],
+            verified=ver[sl],
+            served_direction=served_dir[sl],
+            exempt=exempt[sl],
+        )
+        if lo == 0 and hi == m:
+            state, cmd = ivu.step(state, inputs, params)
+        else:
+            sub = _slice_state(state, sl, axes)
+            sub, cmd = ivu.step(sub, inputs, params)
+            _store_state(state, sl, sub, axes)
+        cmd_limit = np.asarray(cmd.limit_mps, dtype=np.float64)
+        cmd_est = np.asarray(cmd.distance_estimate_m, dtype=np.float64)
+        cmd_dir = np.asarray(cmd.direction)
+        cmd_state = np.asarray(cmd.state)
+        tsel = None
+        if traced:
+            tsel = lo + np.flatnonzero((I[K.I_GID, sl] < sh.n_trace) & (I[K.I_DONE, sl] == 0))
+        # 5-6. dynamics and book-keeping
+        k_post(
+            lo,
+            hi,
+            t,
+            dt,
+            F,
+            I,
+            R,
+            zbits,
+            cmd_limit,
+            cmd_est,
+            cmd_dir,
+            cmd_state,
+            got,
+            dec,
+            sh.zone_start,
+            sh.zone_end,
+            sh.ranges,
+            limiting_tab,
+            int(_MODE.ZONE),
+            float(idm.time_headway_s),
+            float(idm.jam_distance_m),
+            float(idm.comfortable_decel_mps2),
+            float(idm.delta),
+            float(sc.limiter_tau_s),
+            float(paper.G_MPS2),
+            LIMIT_AT_SPEED_MPS,
+            BINDING_MARGIN_MPS,
+            hist,
+            RANGING_BIN_M,
+        )
+        nz = np.flatnonzero(I[K.I_EVBITS, sl])
+        if nz.size:
+            s = lo + nz
+            bits = I[K.I_EVBITS, s]
+            gid = I[K.I_GID, s]
+            xo = F[K.F_XOLD, s]
+
+            def pick(bit: int, bits: IntArray = bits) -> BoolArray:
+                return np.asarray((bits & bit) != 0)
+
+            b = pick(K.EV_FIRST_FRAME)
+            ev.add(gid[b], t, xo[b], "first_frame", 1, rid[s[b]], rssi[s[b]])
+            b = pick(K.EV_FIRST_DECODE)
+            ev.add(gid[b], t, xo[b], "first_decode", 2, rid[s[b]], rssi[s[b]])
+            b = pick(K.EV_DIRECTION)
+            ev.add(
+                gid[b],
+                t,
+                xo[b],
+                "direction_decided",
+                3,
+                rid[s[b]],
+                cmd_dir[s[b] - lo].astype(np.float64),
+            )
+            target = I[K.I_TARGET, s]
+            tdist = F[K.F_TDIST, s]
+            b = pick(K.EV_IVU_ZONE)
+            ev.add(gid[b], t, xo[b], "ivu_zone", 4, sh.rsu_ids[target[b]], tdist[b])
+            b = pick(K.EV_FALSE_BRAKING)
+            ev.add(gid[b], t, xo[b], "false_braking", 5, -1, mps_to_kmh(F[K.F_VOLD, s[b]]))
+            b = pick(K.EV_TRIGGER)
+            ev.add(gid[b], t, xo[b], "trigger", 6, sh.rsu_ids[target[b]], tdist[b])
+            b = pick(K.EV_RELEASED)
+            ev.add(gid[b], t, xo[b], "released", 7, -1, mps_to_kmh(F[K.F_LIMIT, s[b]]))
+            b = pick(K.EV_ZONE)
+            if b.any():
+                zsl = s[b]
+                for r in range(nr):
+                    zb = zbits[r, zsl]
+                    e = (zb & K.ZB_ENTERED) != 0
+                    ev.add(
+                        I[K.I_GID, zsl[e]],
+                        t,
+                        F[K.F_XOLD, zsl[e]],
+                        "zone_entered",
+                        zone_phase + 2 * r,
+                        int(sh.rsu_ids[r]),
+                        mps_to_kmh(R[K.R_ZONE_V, r, zsl[e]]),
+                    )
+                    e = (zb & K.ZB_LEFT) != 0
+                    ev.add(
+                        I[K.I_GID, zsl[e]],
+                        t,
+                        F[K.F_XOLD, zsl[e]],
+                        "zone_left",
+                        zone_phase + 2 * r + 1,
+                        int(sh.rsu_ids[r]),
+                    )
+            b = pick(K.EV_EXITED)
+            if b.any():
+                n_done += int(b.sum())
+                ev.add(
+                    gid[b],
+                    t,
+                    F[K.F_X, s[b]],
+                    "exited",
+                    exit_phase,
+                    -1,
+                    mps_to_kmh(F[K.F_LIMIT, s[b]]),
+                )
+        if tsel is not None and tsel.size:
+            j = tsel - lo
+            tr["time_s"].append(np.full(tsel.size, t))
+            tr["vehicle"].append(I[K.I_GID, tsel].copy())
+            # What the controller saw at the start of the tick, and what it commanded.
+            tr["x_m"].append(F[K.F_XOLD, tsel].copy())
+            tr["speed_mps"].append(F[K.F_VOLD, tsel].copy())
+            tr["accel_mps2"].append(F[K.F_AOLD, tsel].copy())
+            tr["limit_mps"].append(F[K.F_LIMIT, tsel].copy())
+            tr["rssi_dbm"].append(rssi[tsel].copy())
+            tr["decoded"].append(dec[tsel].copy())
+            tr["distance_estimate_m"].append(cmd_est[j].copy())
+            tr["true_distance_m"].append(F[K.F_TDIST, tsel].copy())
+            tr["direction"].append(cmd_dir[j].astype(np.int8))
+            tr["state"].append(cmd_state[j].astype(np.int16))
+        if progress is not None and t / sc.max_time_s - last_report >= 0.01:
+            last_report = t / sc.max_time_s
+            progress(min(1.0, last_report))
+        if hi >= m and n_done >= m:
+            break
+        # Keep the window dense: move the vehicles that left to its front.
+        done_in = n_done - lo
+        if done_in >= max(_COMPACT_MIN, (hi - lo) // 4):
+            d_w = I[K.I_DONE, sl] != 0
+            order = lo + np.concatenate([np.flatnonzero(d_w), np.flatnonzero(~d_w)])
+            F[:, sl] = F[:, order]
+            I[:, sl] = I[:, order]
+            R[:, :, sl] = R[:, :, order]
+            exempt[sl] = exempt[order]
+            _permute_state(state, lo, hi, order, axes)
+            new_slot = np.arange(m)
+            new_slot[order] = np.arange(lo, hi)
+            ldr = I[K.I_LEADER]
+            has_l = ldr >= 0
+            ldr[has_l] = new_slot[ldr[has_l]]
+            lo += done_in
+
+    still = I[K.I_DONE] == 0
+    F[K.F_FINAL_LIMIT, still] = F[K.F_LIMIT, still]
+    F[K.F_FINAL_SPEED, still] = F[K.F_V, still]
+    I[K.I_FINAL_STATE, still] = -1
+    spawned = np.arange(m) < hi
+    traces = (
+        {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in tr.items()} if traced else None
+    )
+    return {
+        "gid": I[K.I_GID].copy(),
+        "F": {
+            name: F[row].copy()
+            for name, row in (
+                ("exit_s", K.F_EXIT_S),
+                ("final_limit", K.F_FINAL_LIMIT),
+                ("final_speed", K.F_FINAL_SPEED),
+                ("peak_decel", K.F_PEAK_DECEL),
+                ("peak_demand", K.F_PEAK_DEMAND),
+                ("peak_jerk", K.F_PEAK_JERK),
+                ("limit", K.F_LIMIT),
+            )
+        },
+        "I": {
+            "final_state": I[K.I_FINAL_STATE].copy(),
+            "false_brakings": I[K.I_FALSE_BRAKINGS].copy(),
+            "collided": I[K.I_COLLIDED] != 0,
+            "done": I[K.I_DONE] != 0,
+            "active": spawned,
+        },
+        "R": {
+            name: R[row].T.copy()
+            for name, row in (
+                ("zone_v", K.R_ZONE_V),
+                ("zone_vmax", K.R_ZONE_VMAX),
+                ("zone_t", K.R_ZONE_T),
+                ("trig_x", K.R_TRIG_X),
+                ("trig_v", K.R_TRIG_V),
+                ("ivu_err", K.R_IVU_ERR),
+            )
+        },
+        "hist": hist,
+        "events": ev.arrays(),
+        "traces": traces,
+        "pairs": pairs,
+        "skipped": skipped,
+        "active_ticks": active_ticks,
+    }
+
+
+def _py(fn: Any) -> Any:
+    """The plain-Python function behind a Numba dispatcher (itself without Numba)."""
+    return getattr(fn, "py_func", fn)
+
+
+_WORKER_SHARED: _Shared | None = None
+
+
+def _worker_init(sh: _Shared) -> None:
+    global _WORKER_SHARED
+    _WORKER_SHARED = sh
+
+
+def _worker_chunk(args: tuple[dict[str, Any], int]) -> dict[str, Any]:
+    assert _WORKER_SHARED is not None
+    return _run_chunk(_WORKER_SHARED, args[0], args[1])
 
 
 def run(
@@ -361,18 +1031,29 @@ def run(
 ) -> SimResult:
     """Simulate one scenario; see the module docstring for the tick.
 
+    Vehicles are split into chunks (:attr:`RunOptions.chunk_vehicles`; whole
+    chains of car-following vehicles stay together), each simulated from the
+    first tick to the last with its own random stream; ``workers`` processes
+    share the chunks. Events are ordered by time, then by their place in the
+    tick, then by vehicle, so the result does not depend on the number of
+    workers.
+
     Parameters
     ----------
     scenario
         What to simulate.
     options
-        How (replicas, traces, independent approaches).
+        How (replicas, traces, independent approaches, chunks, workers).
     progress
-        Called now and then with the share of simulated time done, in [0, 1].
+        Called now and then with the share of the run done, in [0, 1].
     """
     opts = options or RunOptions()
     if opts.replicas < 1:
         raise ParameterError("replicas", opts.replicas, ">= 1")
+    if opts.chunk_vehicles < 1:
+        raise ParameterError("chunk_vehicles", opts.chunk_vehicles, ">= 1")
+    if opts.workers < 1:
+        raise ParameterError("workers", opts.workers, ">= 1")
     dt = scenario.dt_s
     ch = scenario.channel
     if ch.beacon_rate_hz * dt > 1.0 + 1e-9:
@@ -398,25 +1079,27 @@ def run(
     def per_class(attr: str) -> FloatArray:
         return np.array([float(getattr(c, attr)) for c in classes])[cls]
 
-    mass = per_class("mass_kg")
-    cda = per_class("drag_area_m2")
-    crr = per_class("rolling_resistance")
-    power_w = per_class("power_kw") * 1e3
-    a_max = per_class("max_accel_mps2")
     lag = per_class("actuator_lag_s")
-    length = per_class("length_m")
-    brake_max = np.minimum(per_class("max_decel_mps2"), scenario.friction * paper.G_MPS2)
-    exempt = np.array([c.exempt for c in classes])[cls]
-
-    rsus = [r for r in scenario.rsus]
+    with np.errstate(divide="ignore"):
+        alpha = np.where(lag > 0, -np.expm1(-dt / np.where(lag > 0, lag, 1.0)), 1.0)
+    per_vehicle = {
+        "mass": per_class("mass_kg"),
+        "cda": per_class("drag_area_m2"),
+        "crr": per_class("rolling_resistance"),
+        "power_w": per_class("power_kw") * 1e3,
+        "a_max": per_class("max_accel_mps2"),
+        "alpha": alpha,
+        "length": per_class("length_m"),
+        "brake_max": np.minimum(per_class("max_decel_mps2"), scenario.friction * paper.G_MPS2),
+        "exempt": np.array([c.exempt for c in classes])[cls],
+    }
+    exempt = per_vehicle["exempt"]
+    rsus = list(scenario.rsus)
     nr = len(rsus)
-    rsu_x = np.array([r.tx.x_m for r in rsus])
     rsu_cw = np.array([r.carriageway for r in rsus], dtype=np.int64)
-    ranges = np.array([radio_range_m(ch, r.tx) if r.enabled else 0.0 for r in rsus])
-    zone_start = np.array([r.zone_start_m for r in rsus])
     zone_end = np.array([r.zone_end_m for r in rsus])
+    zone_start = np.array([r.zone_start_m for r in rsus])
     zone_speed = np.array([kmh_to_mps(r.zone_speed_kmh) for r in rsus])
-    phase = rng.uniform(0.0, 1.0 / ch.beacon_rate_hz, nr)
     d = fleet.direction.astype(np.float64)
     # A vehicle is served by an RSU when it travels the RSU's carriageway and
     # enters before the RSU's zone ends.
@@ -425,381 +1108,98 @@ def run(
     )
     release_mps = kmh_to_mps(scenario.release_speed_kmh)
     design_decel = paper.MU * paper.G_MPS2
+    n_trace = n if opts.trace_vehicles < 0 else min(opts.trace_vehicles, n)
+    chunk_idx = _chunks(leader, opts.chunk_vehicles)
+    sh = _shared(scenario, params, fleet, rng, n_trace, len(chunk_idx), opts.jit)
+    lanes = np.unique(fleet.lane_y)
+    inputs = (
+        (_chunk_input(idx, fleet, spawn, leader, per_vehicle, served, lanes), c)
+        for c, idx in enumerate(chunk_idx)
+    )
 
-    # Vehicle state.
-    x = fleet.entry.copy()
-    y = fleet.lane_y
-    v = fleet.desired.copy()
-    a = np.zeros(n)
-    odo = np.zeros(n)
-    active = np.zeros(n, dtype=bool)
-    done = np.zeros(n, dtype=bool)
-    limit = np.full(n, release_mps)
-    binding = np.zeros(n, dtype=bool)
-    shadow = np.zeros((n, nr))
-    shadow_x = np.full((n, nr), np.nan)
-    state = ivu.init_state(n, params)
-    axes = state_axes(params)
+    results: list[dict[str, Any]] = []
+    if opts.workers == 1 or len(chunk_idx) == 1:
+        for c, (ci, _) in enumerate(inputs):
 
-    # Outputs.
+            def sub_progress(f: float, c: int = c) -> None:
+                assert progress is not None
+                progress((c + f) / len(chunk_idx))
+
+            results.append(_run_chunk(sh, ci, c, sub_progress if progress else None))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(
+            max_workers=min(opts.workers, len(chunk_idx)),
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(sh,),
+        ) as pool:
+            for res in pool.map(_worker_chunk, inputs):
+                results.append(res)
+                if progress is not None:
+                    progress(len(results) / len(chunk_idx))
+
+    # Merge the chunks (each vehicle belongs to exactly one).
     exit_s = np.full(n, np.nan)
     final_limit = np.full(n, np.nan)
     final_speed = np.full(n, np.nan)
-    final_state = np.full(n, -1, dtype=np.int64)
+    limit = np.full(n, release_mps)
     peak_decel = np.zeros(n)
     peak_demand = np.zeros(n)
     peak_jerk = np.zeros(n)
-    collided = np.zeros(n, dtype=bool)
+    final_state = np.full(n, -1, dtype=np.int64)
     false_brakings = np.zeros(n, dtype=np.int64)
-    zone_v = np.full((n, nr), np.nan)
-    zone_vmax = np.full((n, nr), np.nan)
-    zone_t = np.full((n, nr), np.nan)
-    trig_x = np.full((n, nr), np.nan)
-    trig_v = np.full((n, nr), np.nan)
-    seen_frame = np.zeros(n, dtype=bool)
-    seen_decode = np.zeros(n, dtype=bool)
-    seen_dir = np.zeros(n, dtype=bool)
+    collided = np.zeros(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    active = np.zeros(n, dtype=bool)
+    per_rsu = {k: np.full((n, nr), np.nan) for k in ("zone_v", "zone_vmax", "zone_t")}
+    per_rsu.update({k: np.full((n, nr), np.nan) for k in ("trig_x", "trig_v", "ivu_err")})
     hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
-    prev_code = np.full(n, -1, dtype=np.int64)
-    # Where the IVU starts holding a zone, against the true zone: (n, r), > 0 early.
-    ivu_zone_err = np.full((n, nr), np.nan)
-    ev: dict[str, list[npt.NDArray[Any]]] = {
-        k: [] for k in ("vehicle", "time_s", "x_m", "event", "rsu_id", "value")
-    }
-    n_trace = n if opts.trace_vehicles < 0 else min(opts.trace_vehicles, n)
-    tr: dict[str, list[npt.NDArray[Any]]] = {
-        k: []
-        for k in (
-            "time_s",
-            "vehicle",
-            "x_m",
-            "speed_mps",
-            "accel_mps2",
-            "limit_mps",
-            "rssi_dbm",
-            "decoded",
-            "distance_estimate_m",
-            "true_distance_m",
-            "direction",
-            "state",
-        )
-    }
-    rsu_ids = np.array([r.rsu_id for r in rsus], dtype=np.int64)
-
-    def emit(
-        idx: IntArray,
-        t: float,
-        name: str,
-        rsu: IntArray | int = -1,
-        value: FloatArray | float = np.nan,
-    ) -> None:
-        if idx.size == 0:
-            return
-        ev["vehicle"].append(idx.astype(np.int64))
-        ev["time_s"].append(np.full(idx.size, t))
-        ev["x_m"].append(x[idx].copy())
-        ev["event"].append(np.full(idx.size, EVENT_CODE[name], dtype=np.int8))
-        ev["rsu_id"].append(np.broadcast_to(np.asarray(rsu, dtype=np.int64), idx.shape).copy())
-        ev["value"].append(np.broadcast_to(np.asarray(value, dtype=np.float64), idx.shape).copy())
-
-    lo = 0
-    hi = 0
-    steps = 0
+    ticks = np.zeros(max(sh.max_steps, 0), dtype=bool)
     pair_steps = 0
-    max_steps = int(np.ceil(scenario.max_time_s / dt))
-    last_report = -1.0
-    order_spawn = spawn  # sorted ascending by construction
-    for k in range(1, max_steps + 1):
-        t = k * dt
-        # 1. arrivals
-        new_hi = int(np.searchsorted(order_spawn, t, side="right"))
-        if new_hi > hi:
-            new = np.arange(hi, new_hi)
-            ld = leader[new]
-            has = (ld >= 0) & active[np.maximum(ld, 0)] & ~done[np.maximum(ld, 0)]
-            if has.any():
-                li = ld[has]
-                ni = new[has]
-                gap = (x[li] - x[ni]) * d[ni] - length[li]
-                close = gap < scenario.idm.jam_distance_m + v[ni] * scenario.idm.time_headway_s
-                v[ni[close]] = np.minimum(v[ni[close]], v[li[close]])
-            active[new] = True
-            emit(new, t, "entered")
-            hi = new_hi
-        while lo < hi and done[lo]:
-            lo += 1
-        if lo >= hi:
-            if hi >= n:
-                break
-            continue
-        sl = slice(lo, hi)
-        m = hi - lo
-        steps += 1
-        xs = x[sl].copy()
-        live = ~done[sl]
-        # 2. radio
-        best = np.full(m, -np.inf)
-        best_r = np.full(m, -1, dtype=np.int64)
-        best_dec = np.zeros(m, dtype=bool)
-        # The RSU each IVU tracks (state.rsu_id, -1 if none) wins over stronger ones.
-        # An RSU the IVU ignores (departing, other carriageway, passed) comes last.
-        tracked_w = state.rsu_id[sl]
-        mode_w = state.mode[sl]
-        tracking_w = np.isin(mode_w, _TRACKING_MODES)
-        ignoring_w = np.isin(mode_w, _IGNORING_MODES)
-        for r, spec in enumerate(rsus):
-            if not spec.enabled:
-                continue
-            t_prev = t - dt
-            if np.floor((t - phase[r]) * ch.beacon_rate_hz) == np.floor(
-                (t_prev - phase[r]) * ch.beacon_rate_hz
-            ):
-                continue
-            cand = np.nonzero(live & (np.abs(xs - rsu_x[r]) < ranges[r]))[0]
-            if cand.size == 0:
-                continue
-            gi = cand + lo
-            pair_steps += cand.size
-            mean = mean_rx_power_dbm(ch, spec.tx, x[gi], y[gi])
-            if ch.shadowing_db > 0:
-                prev = shadow_x[gi, r]
-                fresh = np.isnan(prev)
-                rho = np.where(
-                    fresh, 0.0, correlation(np.where(fresh, 0.0, x[gi] - prev), ch.decorrelation_m)
-                )
-                s_new = rho * shadow[gi, r] + ch.shadowing_db * np.sqrt(
-                    1.0 - rho * rho
-                ) * rng.standard_normal(cand.size)
-                shadow[gi, r] = s_new
-                shadow_x[gi, r] = x[gi]
-                mean = mean + s_new
-            if ch.fading.model != "none":
-                mean = mean + fading_db(ch.fading, cand.size, rng)
-            if ch.pathloss.model == "3gpp_highway":
-                dist = np.hypot(
-                    np.hypot(x[gi] - spec.tx.x_m, y[gi] - spec.tx.y_m),
-                    ch.rx_height_m - spec.tx.height_m,
-                )
-                mean = mean - blockage_db(ch, dist, rng)
-            rx = mean
-            received = rx >= ch.detect_dbm
-            decoded = received & ch.frame.decoded(rx, rng)
-            score = np.where(received, rx, -np.inf)
-            mine = (tracked_w[cand] == spec.rsu_id) & received
-            score = score + np.where(mine & tracking_w[cand], 1e6, 0.0)
-            score = score - np.where(mine & ignoring_w[cand], 1e6, 0.0)
-            cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
-            take = score > cur
-            ti = cand[take]
-            best[ti] = score[take]
-            best_r[ti] = r
-            best_dec[ti] = decoded[take]
-            # Keep the RSSI itself (not the tracking bonus).
-            best[ti] = rx[take]
-        got = best_r >= 0
-        rsel = np.maximum(best_r, 0)
-        rssi = np.where(got, best, np.nan)
-        wi = np.arange(lo, hi)
-        if nr:
-            zs_k = np.where(got, np.array([r.zone_speed_kmh for r in rsus])[rsel], np.nan)
-            zl = np.where(got, np.array([r.zone_length_m for r in rsus])[rsel], np.nan)
-            zo = np.where(got, np.array([r.payload_offset_m for r in rsus])[rsel], np.nan)
-            rid = np.where(got, rsu_ids[rsel], -1)
-            served_dir = got & (rsu_cw[rsel] == fleet.direction[sl])
-        else:
-            zs_k = zl = zo = np.full(m, np.nan)
-            rid = np.full(m, -1, dtype=np.int64)
-            served_dir = np.zeros(m, dtype=bool)
-        # 3-4. the IVU controller
-        inputs = ivu.TickInputs(
-            time_s=np.full(m, t),
-            speed_mps=v[sl].copy(),
-            odometer_m=odo[sl].copy(),
-            frame_received=got,
-            rssi_dbm=rssi,
-            zone_speed_kmh=zs_k,
-            zone_length_m=zl,
-            zone_offset_m=zo,
-            rsu_id=rid,
-            decoded=got & best_dec,
-            verified=got & best_dec,
-            served_direction=served_dir,
-            exempt=exempt[sl],
-        )
-        if lo == 0 and hi == n:
-            state, cmd = ivu.step(state, inputs, params)
-        else:
-            sub = _slice_state(state, sl, axes)
-            sub, cmd = ivu.step(sub, inputs, params)
-            _store_state(state, sl, sub, axes)
-        lim = np.where(live, np.asarray(cmd.limit_mps, dtype=np.float64), limit[sl])
-        limit[sl] = lim
-        est = np.asarray(cmd.distance_estimate_m, dtype=np.float64)
-        direction_est = np.asarray(cmd.direction)
-        code = np.asarray(cmd.state)
-
-        # Events from the radio and the controller.
-        newf = live & got & ~seen_frame[sl]
-        emit(wi[newf], t, "first_frame", rid[newf], rssi[newf])
-        seen_frame[sl] |= newf
-        newd = live & got & best_dec & ~seen_decode[sl]
-        emit(wi[newd], t, "first_decode", rid[newd], rssi[newd])
-        seen_decode[sl] |= newd
-        newdir = live & (direction_est != 0) & ~seen_dir[sl]
-        emit(
-            wi[newdir],
-            t,
-            "direction_decided",
-            rid[newdir],
-            direction_est[newdir].astype(np.float64),
-        )
-        seen_dir[sl] |= newdir
-
-        # The zone each vehicle is approaching (nearest served zone not yet left).
-        ds = d[sl]
-        if nr:
-            ahead = (zone_end[None, :] - xs[:, None]) * ds[:, None] > 0
-            cand_z = served[sl] & ahead
-            dist_z = np.where(cand_z, (zone_start[None, :] - xs[:, None]) * ds[:, None], np.inf)
-            target = np.argmin(dist_z, axis=1)
-            tdist = dist_z[np.arange(m), target]
-            has_target = np.isfinite(tdist) & (tdist <= ranges[target])
-        else:
-            target = np.zeros(m, dtype=np.int64)
-            tdist = np.full(m, np.inf)
-            has_target = np.zeros(m, dtype=bool)
-        # Ranging error against the true distance to the zone's start.
-        ok = live & has_target & np.isfinite(est) & (tdist > 0)
-        if ok.any():
-            err = np.abs(est[ok] - tdist[ok])
-            hist += np.bincount(
-                np.minimum((err / RANGING_BIN_M).astype(np.int64), hist.size - 1),
-                minlength=hist.size,
-            )
-
-        # Where the IVU believes the zone starts: true distance left when it
-        # enters ZONE (positive: it holds the zone speed that far too early).
-        into_zone = live & (code == _MODE.ZONE) & (prev_code[sl] != _MODE.ZONE) & has_target
-        if into_zone.any():
-            zi = np.nonzero(into_zone)[0]
-            first_z = np.isnan(ivu_zone_err[wi[zi], target[zi]])
-            zi = zi[first_z]
-            ivu_zone_err[wi[zi], target[zi]] = tdist[zi]
-            emit(wi[zi], t, "ivu_zone", rsu_ids[target[zi]] if nr else -1, tdist[zi])
-        prev_code[sl] = code
-
-        # 5. dynamics
-        vs = v[sl].copy()
-        lead = leader[sl]
-        has_lead = (lead >= 0) & active[np.maximum(lead, 0)] & ~done[np.maximum(lead, 0)]
-        li = np.maximum(lead, 0)
-        gap = np.where(has_lead, (x[li] - xs) * ds - length[li], np.inf)
-        lead_v = np.where(has_lead, v[li], 0.0)
-        a_idm = idm_accel_mps2(vs, fleet.desired[sl], gap, lead_v, a_max[sl], scenario.idm)
-        a_lim = (lim - vs) / scenario.limiter_tau_s
-        demand = np.minimum(a_idm, a_lim)
-        a_hi = available_accel_mps2(vs, a_max[sl], power_w[sl], mass[sl], cda[sl], crr[sl])
-        # Keep cruising possible: traction can always hold the desired speed.
-        cmd_a = np.clip(demand, -brake_max[sl], np.maximum(a_hi, 0.0))
-        a_old = a[sl].copy()
-        a_new = actuate(a_old, cmd_a, lag[sl], dt)
-        a_new = np.maximum(a_new, -brake_max[sl])
-        v_new = np.maximum(vs + a_new * dt, 0.0)
-        a_new = np.where(live, (v_new - vs) / dt, 0.0)
-        v_new = np.where(live, v_new, vs)
-        # Trapezoidal: exact for the constant acceleration within a step.
-        x_new = np.where(live, xs + ds * 0.5 * (vs + v_new) * dt, xs)
-        peak_decel[sl] = np.maximum(peak_decel[sl], np.where(live, -a_new, 0.0))
-        peak_demand[sl] = np.maximum(peak_demand[sl], np.where(live, -demand, 0.0))
-        peak_jerk[sl] = np.maximum(peak_jerk[sl], np.where(live, np.abs(a_new - a_old) / dt, 0.0))
-        collided[sl] |= live & (gap < 0)
-        odo[sl] += np.abs(x_new - xs)
-
-        # 6. book-keeping: braking onsets, zone crossings, releases, exits.
-        # A braking episode: the IVU brakes or holds a zone, or its limit holds
-        # the vehicle below the speed it had.
-        limiting = np.isin(code, _LIMITING_MODES)
-        acting = (limiting & (lim < vs - LIMIT_AT_SPEED_MPS)) | (lim < vs - BINDING_MARGIN_MPS)
-        now_binding = live & (acting | (binding[sl] & limiting))
-        onset = now_binding & ~binding[sl]
-        if onset.any():
-            legit = onset & has_target
-            false = onset & ~has_target
-            fi = wi[false]
-            false_brakings[fi] += 1
-            emit(fi, t, "false_braking", -1, mps_to_kmh(vs[false]))
-            li_ = np.nonzero(legit)[0]
-            tr_r = target[li_]
-            first = np.isnan(trig_x[wi[li_], tr_r])
-            li_ = li_[first]
-            tr_r = tr_r[first]
-            trig_x[wi[li_], tr_r] = xs[li_]
-            trig_v[wi[li_], tr_r] = vs[li_]
-            emit(wi[li_], t, "trigger", rsu_ids[tr_r] if nr else -1, tdist[li_])
-        released = live & binding[sl] & ~now_binding
-        emit(wi[released], t, "released", -1, mps_to_kmh(lim[released]))
-        binding[sl] = now_binding
-        for r in range(nr):
-            srv = served[sl, r] & live
-            s0 = (xs - zone_start[r]) * ds
-            s1 = (x_new - zone_start[r]) * ds
-            cross = srv & (s0 < 0) & (s1 >= 0)
-            if cross.any():
-                frac = -s0[cross] / np.maximum(s1[cross] - s0[cross], 1e-12)
-                vz = vs[cross] + (v_new[cross] - vs[cross]) * frac
-                zone_v[wi[cross], r] = vz
-                zone_t[wi[cross], r] = t - dt + frac * dt
-                emit(wi[cross], t, "zone_entered", int(rsu_ids[r]), mps_to_kmh(vz))
-            e1 = (x_new - zone_end[r]) * ds
-            inside = srv & (s1 >= 0) & (e1 <= 0)
-            if inside.any():
-                ii = wi[inside]
-                zone_vmax[ii, r] = np.fmax(zone_vmax[ii, r], v_new[inside])
-            e0 = (xs - zone_end[r]) * ds
-            left = srv & (e0 < 0) & (e1 >= 0)
-            emit(wi[left], t, "zone_left", int(rsu_ids[r]))
-        x[sl] = x_new
-        v[sl] = v_new
-        a[sl] = a_new
-        out = live & ((x_new - fleet.exit[sl]) * ds >= 0)
-        if out.any():
-            oi = wi[out]
-            done[oi] = True
-            exit_s[oi] = t
-            final_limit[oi] = lim[out]
-            final_speed[oi] = v_new[out]
-            final_state[oi] = code[out]
-            emit(oi, t, "exited", -1, mps_to_kmh(lim[out]))
-        if n_trace and lo < n_trace:
-            tsel = np.nonzero(wi < n_trace)[0]
-            tr["time_s"].append(np.full(tsel.size, t))
-            tr["vehicle"].append(wi[tsel])
-            # What the controller saw at the start of the tick, and what it commanded.
-            tr["x_m"].append(xs[tsel].copy())
-            tr["speed_mps"].append(vs[tsel].copy())
-            tr["accel_mps2"].append(a_old[tsel].copy())
-            tr["limit_mps"].append(lim[tsel])
-            tr["rssi_dbm"].append(rssi[tsel])
-            tr["decoded"].append((got & best_dec)[tsel])
-            tr["distance_estimate_m"].append(est[tsel])
-            tr["true_distance_m"].append(np.where(has_target, tdist, np.nan)[tsel])
-            tr["direction"].append(direction_est[tsel].astype(np.int8))
-            tr["state"].append(code[tsel].astype(np.int16))
-        if progress is not None and t / scenario.max_time_s - last_report >= 0.01:
-            last_report = t / scenario.max_time_s
-            progress(min(1.0, max(last_report, hi / max(n, 1) * 0.0)))
-        if hi >= n and bool(done.all()):
-            break
+    skipped_steps = 0
+    for res in results:
+        g = res["gid"]
+        fl = res["F"]
+        exit_s[g] = fl["exit_s"]
+        final_limit[g] = fl["final_limit"]
+        final_speed[g] = fl["final_speed"]
+        limit[g] = fl["limit"]
+        peak_decel[g] = fl["peak_decel"]
+        peak_demand[g] = fl["peak_demand"]
+        peak_jerk[g] = fl["peak_jerk"]
+        it = res["I"]
+        final_state[g] = it["final_state"]
+        false_brakings[g] = it["false_brakings"]
+        collided[g] = it["collided"]
+        done[g] = it["done"]
+        active[g] = it["active"]
+        for key, arr in res["R"].items():
+            per_rsu[key][g] = arr
+        hist += res["hist"]
+        ticks |= res["active_ticks"]
+        pair_steps += int(res["pairs"])
+        skipped_steps += int(res["skipped"])
+    ev_parts = [r["events"] for r in results]
+    events = {k: np.concatenate([p[k] for p in ev_parts]) for k in _EVENT_KEYS}
+    order = np.lexsort((events["vehicle"], events["phase"], events["time_s"]))
+    events = {k: v[order] for k, v in events.items() if k != "phase"}
+    traces = None
+    if n_trace:
+        parts = [r["traces"] for r in results if r["traces"] is not None]
+        traces = {k: np.concatenate([p[k] for p in parts]) for k in _TRACE_KEYS}
+        order = np.lexsort((traces["vehicle"], traces["time_s"]))
+        traces = {k: v[order] for k, v in traces.items()}
 
     # Vehicles still on the road at the end: their state as it is.
     still = ~done
-    final_limit[still] = limit[still]
-    final_speed[still] = v[still]
-    if still.any():
-        final_state[still] = -1
     limited_at_end = final_limit < np.minimum(release_mps, fleet.desired) - kmh_to_mps(1.0)
     limited_at_end |= still & active & (limit < np.minimum(release_mps, fleet.desired) - 0.3)
     limited_at_end &= active
+    trig_v = per_rsu["trig_v"]
+    trig_x = per_rsu["trig_x"]
     with np.errstate(invalid="ignore"):
         need = np.where(
             np.isfinite(trig_v) & (trig_v > zone_speed[None, :]),
@@ -811,10 +1211,6 @@ def run(
     if progress is not None:
         progress(1.0)
     path = np.where(np.isfinite(exit_s), np.abs(fleet.exit - fleet.entry), np.nan)
-    events = {k: (np.concatenate(vals) if vals else np.zeros(0)) for k, vals in ev.items()}
-    traces = None
-    if n_trace:
-        traces = {k: (np.concatenate(vals) if vals else np.zeros(0)) for k, vals in tr.items()}
     return SimResult(
         scenario=scenario,
         direction=fleet.direction,
@@ -836,17 +1232,18 @@ def run(
         collided=collided,
         false_brakings=false_brakings,
         served=served,
-        zone_speed_mps=zone_v,
-        zone_max_speed_mps=zone_vmax,
-        zone_entry_s=zone_t,
+        zone_speed_mps=per_rsu["zone_v"],
+        zone_max_speed_mps=per_rsu["zone_vmax"],
+        zone_entry_s=per_rsu["zone_t"],
         trigger_m=trig_x,
         trigger_speed_mps=trig_v,
         trigger_error_m=trig_err,
         ranging_hist=hist,
-        ivu_zone_error_m=ivu_zone_err,
-        steps=steps,
+        ivu_zone_error_m=per_rsu["ivu_err"],
+        steps=int(ticks.sum()),
         vehicle_rsu_steps=pair_steps,
         events=events,
         traces=traces,
         state_names=_state_names(),
+        skipped_vehicle_rsu_steps=skipped_steps,
     )

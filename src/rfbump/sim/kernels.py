@@ -1,0 +1,474 @@
+"""Fused per-vehicle loops of the engine's tick: radio links in range, channel, dynamics.
+
+The engine (:mod:`rfbump.sim.engine`) calls, for one chunk of vehicles and one
+tick, :func:`select_pairs` (which vehicle-RSU links are within radio range),
+:func:`channel` (the received frames and the one each IVU keeps), the IVU
+controller (NumPy, :func:`rfbump.ivu.controller.step`, not here) and
+:func:`post_tick` (events, car-following, limiter, vehicle model, kinematics,
+zone book-keeping). Each is one pass over the chunk instead of dozens of NumPy
+expressions, each allocating and walking whole arrays.
+
+With the ``sim`` extra installed these are compiled by Numba (``nogil``,
+cached on disk); without it the very same Python functions run as they are,
+giving the same results, several hundred times slower (fine for a few
+vehicles; install ``rfbump[sim]`` for more). :data:`HAVE_NUMBA` says which.
+
+Per-vehicle quantities live in the rows of three 2-D arrays, one column per
+vehicle slot of the chunk: ``F`` (float64, rows named ``F_*``), ``I`` (int64,
+rows ``I_*``) and ``R`` (float64, shape ``(rows, rsus, slots)``, rows ``R_*``).
+The random draws come from the chunk's seeded Generator (NumPy), drawn by the
+engine in blocks and passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import numpy as np
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+try:  # the ``sim`` extra
+    import numba
+
+    _numba: Any = numba
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without the extra
+    _numba = None
+    HAVE_NUMBA = False
+
+
+def _jit(fn: _F) -> _F:
+    if _numba is None:  # pragma: no cover
+        return fn
+    compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    return compiled  # type: ignore[no-any-return]
+
+
+# --- row layout ------------------------------------------------------------------
+
+F_X, F_V, F_A, F_ODO, F_LIMIT, F_DESIRED, F_EXIT, F_DIR = range(8)
+F_MASS, F_CDA, F_CRR, F_POWER, F_AMAX, F_ALPHA, F_LENGTH, F_BRAKE = range(8, 16)
+F_SPAWN, F_EXIT_S, F_FINAL_LIMIT, F_FINAL_SPEED = range(16, 20)
+F_PEAK_DECEL, F_PEAK_DEMAND, F_PEAK_JERK = range(20, 23)
+F_XN, F_VN, F_AN, F_XOLD, F_VOLD, F_AOLD, F_TDIST = range(23, 30)
+F_ROWS = 30
+
+I_GID, I_LANE, I_LEADER, I_FINAL_STATE, I_FALSE_BRAKINGS, I_PREV_CODE = range(6)
+I_DONE, I_BINDING, I_COLLIDED, I_SEEN_FRAME, I_SEEN_DECODE, I_SEEN_DIR = range(6, 12)
+I_TARGET, I_EVBITS = range(12, 14)
+I_ROWS = 14
+
+R_SHADOW, R_SHADOW_X, R_ZONE_V, R_ZONE_VMAX, R_ZONE_T = range(5)
+R_TRIG_X, R_TRIG_V, R_IVU_ERR, R_SERVED = range(5, 9)
+R_ROWS = 9
+
+# Event bits of I_EVBITS (zone events per RSU in the separate ``zbits`` array).
+EV_FIRST_FRAME = 1
+EV_FIRST_DECODE = 2
+EV_DIRECTION = 4
+EV_IVU_ZONE = 8
+EV_FALSE_BRAKING = 16
+EV_TRIGGER = 32
+EV_RELEASED = 64
+EV_EXITED = 128
+EV_ZONE = 256
+ZB_ENTERED = 1
+ZB_LEFT = 2
+
+# physics/vehicle.py and physics/idm.py constants, repeated as plain floats.
+_AIR_DENSITY_KGPM3 = 1.225
+_MIN_GAP_M = 0.1
+
+
+@_jit
+def select_pairs(
+    lo: int,
+    hi: int,
+    x: Any,
+    done: Any,
+    beacon: Any,
+    rsu_x: Any,
+    ranges: Any,
+    pair_v: Any,
+    pair_r: Any,
+) -> tuple[int, int]:
+    """Vehicle-RSU links of slots [lo, hi) to compute this tick, by vehicle then RSU.
+
+    ``beacon`` lists the RSUs that send a beacon in this tick. A link counts
+    when the vehicle is still on the road and within the RSU's radio range
+    along the road. Returns (links written to ``pair_v``/``pair_r``, links
+    skipped as out of range).
+    """
+    n = 0
+    skipped = 0
+    for i in range(lo, hi):
+        if done[i] != 0:
+            continue
+        for j in range(beacon.shape[0]):
+            r = beacon[j]
+            if abs(x[i] - rsu_x[r]) < ranges[r]:
+                pair_v[n] = i
+                pair_r[n] = r
+                n += 1
+            else:
+                skipped += 1
+    return n, skipped
+
+
+@_jit
+def channel(
+    lo: int,
+    hi: int,
+    n_pairs: int,
+    pair_v: Any,
+    pair_r: Any,
+    x: Any,
+    lane: Any,
+    tab_u0: Any,
+    tab_du: Any,
+    tab_scale: Any,
+    tab_xtx: Any,
+    tab_vals: Any,
+    tab_npts: Any,
+    R: Any,
+    sigma_db: float,
+    decorrelation_m: float,
+    z_shadow: Any,
+    fade_db: Any,
+    use_fading: bool,
+    u_block: Any,
+    z_block: Any,
+    block_std_db: float,
+    u_decode: Any,
+    detect_dbm: float,
+    per_lo_dbm: float,
+    per_step_db: float,
+    per_tab: Any,
+    tracked: Any,
+    mode: Any,
+    tracking_tab: Any,
+    ignoring_tab: Any,
+    rsu_ids: Any,
+    rsu_zone_speed_kmh: Any,
+    rsu_zone_length_m: Any,
+    rsu_zone_offset_m: Any,
+    rsu_cw: Any,
+    direction: Any,
+    score: Any,
+    best_r: Any,
+    out_got: Any,
+    out_rssi: Any,
+    out_dec: Any,
+    out_zs: Any,
+    out_zl: Any,
+    out_zo: Any,
+    out_rid: Any,
+    out_served: Any,
+) -> None:
+    """Received power of every link, frame detection and decoding, and the frame kept.
+
+    For link :math:`p` (vehicle :math:`i`, RSU :math:`r`), see
+    :mod:`rfbump.radio.channel`:
+
+    .. math::
+        P = \\bar P_r(x_i, \\mathrm{lane}_i) + S + F - B, \\qquad
+        S \\leftarrow \\rho S + \\sigma\\sqrt{1 - \\rho^2}\\, z, \\;
+        \\rho = e^{-|\\Delta x|/d_c}
+
+    with :math:`\\bar P` interpolated in the RSU's :class:`~rfbump.radio.channel.LinkTable`,
+    :math:`F` the fading draw [dB], :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)`
+    when the link is drawn NLOSv (:math:`u_B \\ge P_{LOS}(d)`, TR 37.885 6.2.1).
+    The frame is received when :math:`P \\ge` ``detect_dbm`` and decoded when
+    also :math:`u \\ge \\mathrm{PER}(P)` (``per_tab``, :mod:`rfbump.radio.per`).
+    Each vehicle keeps one frame: from the RSU its IVU tracks, else the
+    strongest; an RSU it ignores comes last. Outputs are per slot.
+    """
+    for i in range(lo, hi):
+        best_r[i] = -1
+        score[i] = -np.inf
+    n_per = per_tab.shape[0]
+    for p in range(n_pairs):
+        i = pair_v[p]
+        r = pair_r[p]
+        # Median power from the table (uniform in u = asinh((x - x_tx) / L)).
+        u = math.asinh((x[i] - tab_xtx[r]) / tab_scale[r])
+        pos = (u - tab_u0[r]) / tab_du[r]
+        k = math.floor(pos)
+        if k < 0:
+            k = 0
+            f = 0.0
+        elif k >= tab_npts[r] - 1:
+            k = tab_npts[r] - 2
+            f = 1.0
+        else:
+            f = pos - k
+        ln = lane[i]
+        rx = tab_vals[r, ln, k, 0] * (1.0 - f) + tab_vals[r, ln, k + 1, 0] * f
+        if sigma_db > 0.0:
+            prev = R[R_SHADOW_X, r, i]
+            rho = 0.0 if math.isnan(prev) else math.exp(-abs(x[i] - prev) / decorrelation_m)
+            s = rho * R[R_SHADOW, r, i] + sigma_db * math.sqrt(1.0 - rho * rho) * z_shadow[p]
+            R[R_SHADOW, r, i] = s
+            R[R_SHADOW_X, r, i] = x[i]
+            rx += s
+        if use_fading:
+            rx += fade_db[p]
+        if block_std_db > 0.0:
+            p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
+            if u_block[p] >= p_los:
+                mb = tab_vals[r, ln, k, 2] * (1.0 - f) + tab_vals[r, ln, k + 1, 2] * f
+                loss = mb + block_std_db * z_block[p]
+                if loss > 0.0:
+                    rx -= loss
+        if not rx >= detect_dbm:
+            continue
+        q = (rx - per_lo_dbm) / per_step_db
+        if q <= 0.0:
+            per = per_tab[0]
+        elif q >= n_per - 1:
+            per = per_tab[n_per - 1]
+        else:
+            kq = int(q)
+            fq = q - kq
+            per = per_tab[kq] * (1.0 - fq) + per_tab[kq + 1] * fq
+        decoded = u_decode[p] >= per
+        sc = rx
+        if tracked[i] == rsu_ids[r]:
+            if tracking_tab[mode[i]]:
+                sc += 1e6
+            if ignoring_tab[mode[i]]:
+                sc -= 1e6
+        if sc > score[i]:
+            # As the NumPy engine did: the bar for the next RSU is this one's
+            # RSSI, not its score.
+            score[i] = rx
+            best_r[i] = r
+            out_rssi[i] = rx
+            out_dec[i] = decoded
+    for i in range(lo, hi):
+        r = best_r[i]
+        if r < 0:
+            out_got[i] = False
+            out_rssi[i] = np.nan
+            out_dec[i] = False
+            out_zs[i] = np.nan
+            out_zl[i] = np.nan
+            out_zo[i] = np.nan
+            out_rid[i] = -1
+            out_served[i] = False
+        else:
+            out_got[i] = True
+            out_zs[i] = rsu_zone_speed_kmh[r]
+            out_zl[i] = rsu_zone_length_m[r]
+            out_zo[i] = rsu_zone_offset_m[r]
+            out_rid[i] = rsu_ids[r]
+            out_served[i] = rsu_cw[r] == direction[i]
+
+
+@_jit
+def post_tick(
+    lo: int,
+    hi: int,
+    t: float,
+    dt: float,
+    F: Any,
+    I: Any,  # noqa: E741 - the int64 rows, as in the module docstring
+    R: Any,
+    zbits: Any,
+    cmd_limit: Any,
+    cmd_est: Any,
+    cmd_dir: Any,
+    cmd_state: Any,
+    got: Any,
+    dec: Any,
+    zone_start: Any,
+    zone_end: Any,
+    ranges: Any,
+    limiting_tab: Any,
+    zone_code: int,
+    idm_headway_s: float,
+    idm_jam_m: float,
+    idm_comfort_mps2: float,
+    idm_delta: float,
+    limiter_tau_s: float,
+    g_mps2: float,
+    limit_at_speed_mps: float,
+    binding_margin_mps: float,
+    hist: Any,
+    hist_bin_m: float,
+) -> None:
+    """Everything after the controller for slots [lo, hi): events, dynamics, book-keeping.
+
+    Per vehicle on the road (commands ``cmd_*`` are indexed ``i - lo``):
+
+    - events: first frame, first decode, direction decided; the zone it
+      approaches (nearest served zone not yet left, within radio range) and
+      the ranging error against it; where the IVU starts holding a zone;
+    - dynamics (:mod:`rfbump.physics.idm`, :mod:`rfbump.physics.vehicle`):
+      :math:`a_{cmd} = \\mathrm{clip}(\\min(a_{IDM}, (L - v)/\\tau_{lim}),
+      -b_{max}, \\max(a_{avail}, 0))`, first-order actuator
+      :math:`a \\leftarrow a + (a_{cmd} - a)\\alpha`, :math:`v' = \\max(0, v + a\\Delta t)`,
+      trapezoidal :math:`x' = x + d\\,(v + v')\\Delta t/2`;
+    - braking onsets (trigger or false braking), releases, zone crossings
+      (speed interpolated at the zone start), exits.
+
+    Leaders are read before anyone moves (positions and speeds are committed
+    at the end), as in a vectorized step.
+    """
+    nr = zone_start.shape[0]
+    n_hist = hist.shape[0]
+    for i in range(lo, hi):
+        j = i - lo
+        live = I[I_DONE, i] == 0
+        evb = 0
+        code = cmd_state[j]
+        lim = cmd_limit[j] if live else F[F_LIMIT, i]
+        F[F_LIMIT, i] = lim
+        est = cmd_est[j]
+        if live and got[i]:
+            if I[I_SEEN_FRAME, i] == 0:
+                evb |= EV_FIRST_FRAME
+                I[I_SEEN_FRAME, i] = 1
+            if dec[i] and I[I_SEEN_DECODE, i] == 0:
+                evb |= EV_FIRST_DECODE
+                I[I_SEEN_DECODE, i] = 1
+        if live and cmd_dir[j] != 0 and I[I_SEEN_DIR, i] == 0:
+            evb |= EV_DIRECTION
+            I[I_SEEN_DIR, i] = 1
+        xs = F[F_X, i]
+        ds = F[F_DIR, i]
+        # The zone approached: nearest served zone whose end is still ahead.
+        target = 0
+        tdist = np.inf
+        for r in range(nr):
+            if R[R_SERVED, r, i] > 0.0 and (zone_end[r] - xs) * ds > 0.0:
+                dz = (zone_start[r] - xs) * ds
+                if dz < tdist:
+                    tdist = dz
+                    target = r
+        has_target = tdist < np.inf and tdist <= ranges[target]
+        I[I_TARGET, i] = target
+        F[F_TDIST, i] = tdist if has_target else np.nan
+        if live and has_target and math.isfinite(est) and tdist > 0.0:
+            b = int(abs(est - tdist) / hist_bin_m)
+            if b > n_hist - 1:
+                b = n_hist - 1
+            hist[b] += 1
+        into_zone = live and code == zone_code and I[I_PREV_CODE, i] != zone_code
+        if into_zone and has_target and math.isnan(R[R_IVU_ERR, target, i]):
+            R[R_IVU_ERR, target, i] = tdist
+            evb |= EV_IVU_ZONE
+        I[I_PREV_CODE, i] = code
+
+        # Dynamics.
+        vs = F[F_V, i]
+        ls = I[I_LEADER, i]
+        has_lead = ls >= 0 and ls < hi and I[I_DONE, ls] == 0
+        a_max = F[F_AMAX, i]
+        v0 = max(F[F_DESIRED, i], 0.1)
+        ratio = vs / v0
+        if idm_delta == 4.0:  # the usual exponent: two products instead of pow
+            ratio *= ratio
+            a_idm = 1.0 - ratio * ratio
+        else:
+            a_idm = 1.0 - ratio**idm_delta
+        gap = np.inf
+        if has_lead:
+            gap = (F[F_X, ls] - xs) * ds - F[F_LENGTH, ls]
+            dv = vs - F[F_V, ls]
+            s_star = idm_jam_m + max(
+                0.0, vs * idm_headway_s + vs * dv / (2.0 * math.sqrt(a_max * idm_comfort_mps2))
+            )
+            a_idm -= (s_star / max(gap, _MIN_GAP_M)) ** 2
+        a_idm *= a_max
+        demand = min(a_idm, (lim - vs) / limiter_tau_s)
+        mass = F[F_MASS, i]
+        traction = min(a_max, F[F_POWER, i] / (mass * max(vs, 1.0)))
+        resist = 0.5 * _AIR_DENSITY_KGPM3 * F[F_CDA, i] * vs * vs / mass + F[F_CRR, i] * g_mps2
+        a_hi = max(traction - resist, 0.0)
+        brake = F[F_BRAKE, i]
+        cmd_a = min(max(demand, -brake), a_hi)
+        a_old = F[F_A, i]
+        a_new = max(a_old + (cmd_a - a_old) * F[F_ALPHA, i], -brake)
+        v_new = max(vs + a_new * dt, 0.0)
+        if live:
+            a_new = (v_new - vs) / dt
+            x_new = xs + ds * 0.5 * (vs + v_new) * dt
+            if -a_new > F[F_PEAK_DECEL, i]:
+                F[F_PEAK_DECEL, i] = -a_new
+            if -demand > F[F_PEAK_DEMAND, i]:
+                F[F_PEAK_DEMAND, i] = -demand
+            jerk = abs(a_new - a_old) / dt
+            if jerk > F[F_PEAK_JERK, i]:
+                F[F_PEAK_JERK, i] = jerk
+            if gap < 0.0:
+                I[I_COLLIDED, i] = 1
+        else:
+            a_new = 0.0
+            v_new = vs
+            x_new = xs
+        F[F_ODO, i] += abs(x_new - xs)
+
+        # Braking episodes: the IVU brakes or holds a zone, or its limit holds
+        # the vehicle below the speed it had.
+        limiting = limiting_tab[code]
+        acting = (limiting and lim < vs - limit_at_speed_mps) or lim < vs - binding_margin_mps
+        was = I[I_BINDING, i] != 0
+        now = live and (acting or (was and limiting))
+        if now and not was:
+            if has_target:
+                if math.isnan(R[R_TRIG_X, target, i]):
+                    R[R_TRIG_X, target, i] = xs
+                    R[R_TRIG_V, target, i] = vs
+                    evb |= EV_TRIGGER
+            else:
+                I[I_FALSE_BRAKINGS, i] += 1
+                evb |= EV_FALSE_BRAKING
+        if live and was and not now:
+            evb |= EV_RELEASED
+        I[I_BINDING, i] = 1 if now else 0
+        if live:
+            for r in range(nr):
+                if R[R_SERVED, r, i] <= 0.0:
+                    continue
+                zb = 0
+                s0 = (xs - zone_start[r]) * ds
+                s1 = (x_new - zone_start[r]) * ds
+                if s0 < 0.0 and s1 >= 0.0:
+                    frac = -s0 / max(s1 - s0, 1e-12)
+                    R[R_ZONE_V, r, i] = vs + (v_new - vs) * frac
+                    R[R_ZONE_T, r, i] = t - dt + frac * dt
+                    zb |= ZB_ENTERED
+                e1 = (x_new - zone_end[r]) * ds
+                if s1 >= 0.0 and e1 <= 0.0:
+                    cur = R[R_ZONE_VMAX, r, i]
+                    if math.isnan(cur) or v_new > cur:
+                        R[R_ZONE_VMAX, r, i] = v_new
+                e0 = (xs - zone_end[r]) * ds
+                if e0 < 0.0 and e1 >= 0.0:
+                    zb |= ZB_LEFT
+                zbits[r, i] = zb
+                if zb != 0:
+                    evb |= EV_ZONE
+            if (x_new - F[F_EXIT, i]) * ds >= 0.0:
+                evb |= EV_EXITED
+                F[F_EXIT_S, i] = t
+                F[F_FINAL_LIMIT, i] = lim
+                F[F_FINAL_SPEED, i] = v_new
+                I[I_FINAL_STATE, i] = code
+        F[F_XN, i] = x_new
+        F[F_VN, i] = v_new
+        F[F_AN, i] = a_new
+        F[F_XOLD, i] = xs
+        F[F_VOLD, i] = vs
+        F[F_AOLD, i] = a_old
+        I[I_EVBITS, i] = evb
+    for i in range(lo, hi):
+        F[F_X, i] = F[F_XN, i]
+        F[F_V, i] = F[F_VN, i]
+        F[F_A, i] = F[F_AN, i]
+        if I[I_EVBITS, i] & EV_EXITED:
+            I[I_DONE, i] = 1
