@@ -10,15 +10,28 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, HTTPException, Path, Query, Request, Response, status
+from fastapi import (
+    APIRouter,
+    Depends,
+    Header,
+    HTTPException,
+    Path,
+    Query,
+    Request,
+    Response,
+    status,
+)
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
 from rfbump.errors import SettingsRejectedError
-from rfbump.server import services
+from rfbump.server import security, services
 from rfbump.server.db import now_ms
-from rfbump.server.deps import Admin, Cfg, Db, Device, Operator, Viewer
+from rfbump.server.deps import Admin, Cfg, Db, Device, Operator, Viewer, bearer
+from rfbump.server.devicesync import DeviceSyncBatcher, SyncRequest, SyncResult
 from rfbump.server.models import AuditEntry, Rsu, Shadow, Telemetry, User
 from rfbump.server.permissions import permissions_for
 from rfbump.server.schemas import (
@@ -33,6 +46,8 @@ from rfbump.server.schemas import (
     SettingsIn,
     SettingsOut,
     ShadowOut,
+    SyncIn,
+    SyncOut,
     TelemetryAck,
     TelemetryBatch,
     TelemetrySample,
@@ -45,6 +60,9 @@ router = APIRouter(prefix="/api/v1")
 
 #: An RSU id in a path: the beacon's rsu_id, 0 .. 2^32 - 1.
 RsuId = Annotated[int, Path(ge=0, le=0xFFFF_FFFF, description="the beacon's rsu_id")]
+
+#: The bearer credential, read without a database session (the device endpoints are async).
+BearerCreds = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
 _REJECTED: dict[int | str, dict[str, Any]] = {
     422: {"description": "refused: the body says which field and why"}
@@ -316,28 +334,124 @@ def list_audit(
 # --- device endpoints -------------------------------------------------------------
 
 
+async def _device_identity(request: Request, creds: BearerCreds) -> tuple[int, str]:
+    """The RSU id and the presented secret's digest, checked later by the batch.
+
+    A credential that is not a device's gets 403 if it is a valid user token
+    (looked up off the event loop: rare), else 401.
+    """
+    if creds is None or not creds.credentials:
+        raise _unauthorized("authentication required")
+    token = creds.credentials
+    parsed = security.parse_device_credential(token)
+    if parsed is None or parsed[0] > 0xFFFF_FFFF:
+        if not token.startswith(security.DEVICE_PREFIX):
+            user = await run_in_threadpool(_user_behind, request, token)
+            if user:
+                raise HTTPException(status.HTTP_403_FORBIDDEN, "this endpoint is for RSU devices")
+        raise _unauthorized("invalid or expired credentials")
+    rsu_id, secret = parsed
+    return rsu_id, security.token_digest(secret)
+
+
+#: ``(rsu_id, digest of the presented secret)``: an async dependency, no database session.
+DeviceIdentity = Annotated[tuple[int, str], Depends(_device_identity)]
+
+
+def _user_behind(request: Request, token: str) -> bool:
+    with request.app.state.sessionmaker() as db:
+        return services.principal_from_token(db, token, "bearer") is not None
+
+
+def _unauthorized(message: str) -> HTTPException:
+    return HTTPException(
+        status.HTTP_401_UNAUTHORIZED, message, headers={"WWW-Authenticate": "Bearer"}
+    )
+
+
+async def _submit(request: Request, req: SyncRequest) -> SyncResult:
+    batcher: DeviceSyncBatcher = request.app.state.device_sync
+    result = await batcher.submit(req)
+    if not result.authorized:
+        raise _unauthorized("invalid or expired credentials")
+    return result
+
+
+def _versions_in(if_none_match: str | None) -> frozenset[int]:
+    """The versions named by an ``If-None-Match`` header (``"v3", "v4"``)."""
+    if not if_none_match:
+        return frozenset()
+    out = set()
+    for tag in if_none_match.split(","):
+        tag = tag.strip().removeprefix("W/").strip('"')
+        if tag.startswith("v") and tag[1:].isdigit() and len(tag) < 12:
+            out.add(int(tag[1:]))
+    return frozenset(out)
+
+
+_DEVICE_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no valid device credential"},
+    403: {"description": "a user token: this endpoint is for RSU devices"},
+    503: {"description": "database unavailable"},
+}
+
+
+@router.post("/device/sync", tags=["device"], response_model=SyncOut, responses=_DEVICE_RESPONSES)
+async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> Any:
+    """One sync per poll interval: telemetry and the applied settings in, desired settings out.
+
+    The answer comes once the telemetry and the report are committed; it
+    carries the desired settings only when their version is not
+    ``desired_version``. This is what the RSU agent calls, in place of a
+    settings poll, a report and a telemetry upload.
+    """
+    rsu_id, digest = ident
+    have = frozenset() if body.desired_version is None else frozenset({body.desired_version})
+    result = await _submit(
+        request,
+        SyncRequest(
+            rsu_id,
+            digest,
+            have,
+            [s.model_dump() for s in body.telemetry],
+            body.reported.model_dump() if body.reported is not None else None,
+        ),
+    )
+    cfg = request.app.state.settings
+    desired = (
+        None if result.desired is None else {**result.desired, "version": result.desired_version}
+    )
+    return JSONResponse(
+        {
+            "desired_version": result.desired_version,
+            "desired": desired,
+            "accepted": result.accepted,
+            "duplicates": result.duplicates,
+            "poll_interval_s": cfg.poll_interval_s,
+        },
+        headers={"ETag": _etag(result.desired_version)},
+    )
+
+
 @router.get(
     "/device/settings",
     tags=["device"],
     response_model=SettingsOut,
-    responses={304: {"description": "unchanged"}},
+    responses={304: {"description": "unchanged"}, **_DEVICE_RESPONSES},
 )
-def device_settings(
-    device: Device,
-    db: Db,
-    cfg: Cfg,
+async def device_settings(
+    request: Request,
+    ident: DeviceIdentity,
     if_none_match: Annotated[str | None, Header(max_length=64)] = None,
 ) -> Any:
     """The device's own desired settings; ``If-None-Match`` with the last ETag gives 304."""
-    try:
-        version, doc = services.device_desired(db, device)
-    except LookupError:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such RSU") from None
-    tag = _etag(version)
-    headers = {"ETag": tag, "X-Poll-Interval": f"{cfg.poll_interval_s:g}"}
-    if if_none_match is not None and tag in [t.strip() for t in if_none_match.split(",")]:
+    rsu_id, digest = ident
+    result = await _submit(request, SyncRequest(rsu_id, digest, _versions_in(if_none_match)))
+    cfg = request.app.state.settings
+    headers = {"ETag": _etag(result.desired_version), "X-Poll-Interval": f"{cfg.poll_interval_s:g}"}
+    if result.desired is None:
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
-    return JSONResponse({**doc, "version": version}, headers=headers)
+    return JSONResponse({**result.desired, "version": result.desired_version}, headers=headers)
 
 
 @router.put("/device/reported", tags=["device"])
@@ -349,10 +463,14 @@ def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     return services.shadow_out(sh)
 
 
-@router.post("/device/telemetry", tags=["device"])
-def device_telemetry(body: TelemetryBatch, device: Device, db: Db) -> TelemetryAck:
+@router.post("/device/telemetry", tags=["device"], responses=_DEVICE_RESPONSES)
+async def device_telemetry(
+    body: TelemetryBatch, request: Request, ident: DeviceIdentity
+) -> TelemetryAck:
     """Store a batch of telemetry; resending a sample is harmless (idempotent)."""
-    assert device.rsu_id is not None
-    accepted, dup = services.store_telemetry(db, device.rsu_id, body.samples)
-    db.commit()
-    return TelemetryAck(accepted=accepted, duplicates=dup)
+    rsu_id, digest = ident
+    samples = [s.model_dump() for s in body.samples]
+    result = await _submit(
+        request, SyncRequest(rsu_id, digest, samples=samples, want_desired=False)
+    )
+    return TelemetryAck(accepted=result.accepted, duplicates=result.duplicates)

@@ -27,6 +27,7 @@ from rfbump.server import services
 from rfbump.server.config import ServerSettings, load_settings
 from rfbump.server.db import make_engine, make_sessionmaker, upgrade
 from rfbump.server.deps import AnyUser, Cfg, get_any_user
+from rfbump.server.devicesync import DeviceSyncBatcher
 from rfbump.server.schemas import Health
 
 DB_DOWN_MESSAGE = (
@@ -49,13 +50,16 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
     cfg = settings if settings is not None else load_settings()
     engine = make_engine(cfg.database_url, pool_size=cfg.db_pool_size)
     sessionmaker = make_sessionmaker(engine)
+    device_sync = DeviceSyncBatcher(engine)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if migrate:
             upgrade(engine)
             _bootstrap_admin(app)
+        device_sync.start()
         yield
+        device_sync.stop()
         engine.dispose()
 
     app = FastAPI(
@@ -70,6 +74,7 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
     app.state.settings = cfg
     app.state.engine = engine
     app.state.sessionmaker = sessionmaker
+    app.state.device_sync = device_sync
 
     _install_error_handlers(app)
     _install_security_headers(app)

@@ -15,7 +15,7 @@ from rfbump.server.services import ROLE_RANK, Principal
 
 SESSION_COOKIE = "rfbump_session"
 
-_bearer = HTTPBearer(auto_error=False, description="a user token or an RSU device credential")
+bearer = HTTPBearer(auto_error=False, description="a user token or an RSU device credential")
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -47,7 +47,7 @@ def _unauthorized(message: str = "authentication required") -> HTTPException:
 
 def get_principal(
     db: Db,
-    creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    creds: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Principal:
     """The user (bearer token) or RSU (device credential) making an API request."""
     if creds is None or not creds.credentials:

@@ -153,6 +153,38 @@ class ReportIn(SettingsOut):
     """The settings the RSU says it applies, with their version."""
 
 
+class SyncIn(_Strict):
+    """One device sync: what the RSU holds, applies and measured since the last one.
+
+    The RSU agent makes one of these per poll interval instead of a settings
+    poll, a report and a telemetry upload.
+    """
+
+    desired_version: int | None = Field(
+        None,
+        ge=0,
+        le=2**31 - 1,
+        description="version of the desired settings the device holds (null: none yet); "
+        "the answer carries the desired settings only when the server's differ",
+    )
+    reported: ReportIn | None = Field(
+        None, description="the settings the device applies, when that changed since its last sync"
+    )
+    telemetry: list[TelemetrySample] = Field(default_factory=list, max_length=1000)
+
+
+class SyncOut(_Strict):
+    """The answer to a sync: the telemetry is stored and the report recorded (durably)."""
+
+    desired_version: int
+    desired: SettingsOut | None = Field(
+        description="the desired settings if their version is not the device's, else null"
+    )
+    accepted: int
+    duplicates: int
+    poll_interval_s: float
+
+
 class Alarm(_Strict):
     """An active alarm."""
 
