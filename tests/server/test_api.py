@@ -391,3 +391,90 @@ def test_certificates_must_be_signed_by_the_trusted_root(make_client, tmp_path) 
     root_file.write_text(root_pem)
     r = client.post("/api/v1/rsus", json={"id": 4, "name": "x", "certificate": pem}, headers=admin)
     assert r.status_code == 201
+
+
+def _sample(i: int, soc: float = 0.9) -> dict:
+    return {"at_ms": 5_000 * i, "battery_soc": soc, "solar_power_w": 10.0,
+            "consumption_w": 2.0, "beacons_sent": i, "uptime_s": float(i), "errors": 0}  # fmt: skip
+
+
+def test_one_sync_call_carries_telemetry_report_and_brings_changed_settings(client, api) -> None:
+    admin = api.login()
+    dev = api.device(api.add_rsu(admin, 4))
+    # First sync: the device holds nothing, so the desired settings come back.
+    r = client.post("/api/v1/device/sync", json={"telemetry": [_sample(1)]}, headers=dev)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["desired_version"] == 1
+    assert body["desired"]["version"] == 1
+    assert (body["accepted"], body["duplicates"]) == (1, 0)
+    assert body["poll_interval_s"] == 10
+    assert r.headers["etag"] == '"v1"'
+    # It reports what it applies, resends the sample (a lost answer) and adds one.
+    sync = {"desired_version": 1, "reported": body["desired"],
+            "telemetry": [_sample(1), _sample(2, 0.1)]}  # fmt: skip
+    r = client.post("/api/v1/device/sync", json=sync, headers=dev)
+    assert r.json() == {"desired_version": 1, "desired": None, "accepted": 1, "duplicates": 1,
+                        "poll_interval_s": 10.0}  # fmt: skip
+    shadow = client.get("/api/v1/rsus/4/shadow", headers=admin).json()
+    assert shadow["in_sync"] is True
+    rsu = client.get("/api/v1/rsus/4", headers=admin).json()
+    assert rsu["battery_soc"] == 0.1  # the newest sample's
+    assert rsu["state"] == "on"
+    stored = client.get("/api/v1/rsus/4/telemetry", headers=admin).json()
+    assert [s["at_ms"] for s in stored] == [5000, 10000]
+    audit = client.get("/api/v1/audit", params={"target": "rsu:4"}, headers=admin).json()
+    assert [e["action"] for e in audit].count("settings.reported") == 1
+    # An operator's change comes back with the next sync, and only then.
+    changed = {**SETTINGS, "zone_speed_kmh": 9.0}
+    assert client.put("/api/v1/rsus/4/desired", json=changed, headers=admin).status_code == 200
+    r = client.post("/api/v1/device/sync", json={"desired_version": 1}, headers=dev)
+    assert r.json()["desired"]["zone_speed_kmh"] == 9.0
+    assert r.json()["desired_version"] == 2
+    r = client.post("/api/v1/device/sync", json={"desired_version": 2}, headers=dev)
+    assert r.json()["desired"] is None
+
+
+def test_sync_refuses_wrong_credentials_and_user_tokens(client, api) -> None:
+    admin = api.login()
+    cred = api.add_rsu(admin, 5)
+    api.add_rsu(admin, 6)
+    body = {"telemetry": [_sample(1)]}
+    forged = cred.replace("rsu-5.", "rsu-6.")  # RSU 5's secret presented as RSU 6
+    for headers, code in [
+        (api.device(forged), 401),
+        (api.device("rsu-99." + cred.split(".", 1)[1]), 401),
+        (api.device("rsu-5.x"), 401),
+        (api.device("rsu-99999999999.x"), 401),
+        ({}, 401),
+        (admin, 403),
+        ({"Authorization": "Bearer not-a-token"}, 401),
+    ]:
+        r = client.post("/api/v1/device/sync", json=body, headers=headers)
+        assert r.status_code == code, (headers, r.text)
+    assert client.get("/api/v1/rsus/6/telemetry", headers=admin).json() == []
+    bad = {"telemetry": [{**_sample(1), "battery_soc": 2.0}]}
+    assert client.post("/api/v1/device/sync", json=bad, headers=api.device(cred)).status_code == 422
+
+
+def test_a_batch_serves_many_rsus_in_one_transaction_and_isolates_bad_credentials(
+    client, api
+) -> None:
+    from rfbump.server import security
+    from rfbump.server.devicesync import SyncRequest
+
+    admin = api.login()
+    creds = {i: api.add_rsu(admin, i) for i in range(10, 20)}
+    batcher = client.app.state.device_sync
+    requests = []
+    for i, cred in creds.items():
+        rsu_id, secret = security.parse_device_credential(cred)
+        requests.append(SyncRequest(rsu_id, security.token_digest(secret), frozenset({1}),
+                                    [_sample(i)]))  # fmt: skip
+    requests.append(SyncRequest(10, security.token_digest("wrong"), samples=[_sample(99)]))
+    results = batcher.process(requests)
+    assert [r.authorized for r in results] == [True] * 10 + [False]
+    assert all(r.accepted == 1 and r.desired is None for r in results[:10])
+    for i in creds:
+        got = client.get(f"/api/v1/rsus/{i}/telemetry", headers=admin).json()
+        assert [s["at_ms"] for s in got] == [5000 * i]

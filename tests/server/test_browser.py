@@ -120,7 +120,8 @@ def test_change_in_the_browser_reaches_the_agents_beacons(
 ) -> None:
     from rfbump.rsu.sync import Credentials, ServerSync, wait_until
 
-    server = live_server_factory(sqlite_url)
+    # The agents sync once per poll interval the server suggests: 1 s here (10 s by default).
+    server = live_server_factory(sqlite_url, RFBUMP_POLL_INTERVAL_S="1")
     shots = pathlib.Path(os.environ.get("RFBUMP_SCREENSHOT_DIR", tmp_path))
     shots.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "RFBUMP_ADMIN_PASSWORD": ADMIN_PASSWORD}

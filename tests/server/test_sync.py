@@ -73,9 +73,11 @@ def test_register_poll_apply_report_and_conditional_polls(live_server, tmp_path)
     admin = live_server.admin_headers()
     shadow = httpx.get(f"{live_server.url}/api/v1/rsus/7/shadow", headers=admin).json()
     assert shadow["in_sync"] is True
-    # Unchanged: the poll is a 304.
-    sync.step()
-    assert sync.status.not_modified == 1
+    # Unchanged: one sync call, and it brings no settings.
+    calls, unchanged = sync.status.polls, sync.status.not_modified
+    st = sync.step()
+    assert not st.settings_changed
+    assert (sync.status.polls, sync.status.not_modified) == (calls + 1, unchanged + 1)
     assert len(applied) == 1
     # Operator change reaches the agent on its next poll, which reports it back.
     new = {**applied[0].to_dict(), "zone_speed_kmh": 9.5}

@@ -1,20 +1,30 @@
 """The RSU agent's client of the management server.
 
-One :class:`ServerSync` per RSU. Each :meth:`ServerSync.step`:
+One :class:`ServerSync` per RSU. Each :meth:`ServerSync.step` makes **one
+call**, ``POST /api/v1/device/sync``, that carries what the RSU has for the
+server and brings back what the server has for the RSU:
 
-1. **polls** its desired settings with a conditional GET (``If-None-Match``
-   with the last ``ETag``: an unchanged poll is a 304 with no body);
-2. **applies** new settings atomically: the settings file is written to a
-   temporary file, fsynced and renamed over the old one, and only then handed to
-   the agent's ``apply`` callback (which swaps them in as one object), so a
-   crash leaves either the old or the new settings, never a mix;
-3. **reports** what it applies (``PUT /api/v1/device/reported``), retried until
-   the server has it;
-4. **sends telemetry** in batches from an on-disk spool (:class:`TelemetrySpool`)
-   that holds at most ``max_samples`` (the oldest are dropped beyond, and
-   counted); after an outage the spool is backfilled oldest first. The server
-   ignores a sample it already has, so a batch resent after a lost
-   acknowledgement is harmless.
+- in: the version of the desired settings the RSU holds, the settings it
+  applies (only when that changed since its last sync), and a batch of
+  telemetry samples from its on-disk spool (:class:`TelemetrySpool`, at most
+  ``max_samples``: the oldest are dropped beyond, and counted);
+- out: the desired settings, only when their version is not the RSU's (an
+  unchanged sync costs the server one read), once the telemetry and the report
+  are committed.
+
+New settings are **applied atomically**: the settings file is written to a
+temporary file, fsynced and renamed over the old one, and only then handed to
+the agent's ``apply`` callback (which swaps them in as one object), so a crash
+leaves either the old or the new settings, never a mix; the next sync reports
+them. After an outage the spool is backfilled oldest first, one batch per call.
+The server ignores a sample it already has, so a batch resent after a lost
+acknowledgement is harmless. So a real RSU makes one request per poll interval
+(the server suggests 10 s), plus one when its settings change.
+
+The single-purpose calls (:meth:`ServerSync.poll_settings`,
+:meth:`ServerSync.report`, :meth:`ServerSync.flush_telemetry`: a conditional
+``GET`` of the settings, a ``PUT`` of the report, a ``POST`` of telemetry) stay
+for tools and tests.
 
 Through an outage (server or database down: network error, 5xx or 503) the
 agent keeps its last settings, keeps spooling telemetry, and catches up when
@@ -187,6 +197,11 @@ class ServerSync:
         Samples per telemetry request.
     timeout_s
         Per-request timeout [s].
+    auto_report
+        Report new settings as applied as soon as they are on disk (the
+        default). The agent's settings source turns it off and reports what the
+        agent really applies (:meth:`report_later`): it may refuse settings
+        its certificate does not allow.
     """
 
     def __init__(
@@ -198,6 +213,7 @@ class ServerSync:
         max_spool: int = 10_000,
         batch_size: int = 500,
         timeout_s: float = 5.0,
+        auto_report: bool = True,
     ) -> None:
         import httpx
 
@@ -214,8 +230,10 @@ class ServerSync:
             headers={"Authorization": f"Bearer {credentials.credential}"},
             timeout=timeout_s,
         )
+        self.auto_report = auto_report
         self._etag: str | None = None
         self._report_pending = False
+        self._report_doc: dict[str, Any] | None = None
         self.settings: dict[str, Any] | None = self._load_settings()
         #: The settings in force, as the agent applies them (None before the first).
         self.rsu_settings: RsuSettings | None = None
@@ -224,7 +242,7 @@ class ServerSync:
                 self.rsu_settings = RsuSettings.from_dict(self.settings)
             except SettingsError:
                 self.settings = None
-        if self.settings is not None:
+        if self.settings is not None and auto_report:
             self._report_pending = True  # tell the server what we run after a restart
 
     # --- settings -----------------------------------------------------------------
@@ -263,10 +281,14 @@ class ServerSync:
             self.status.not_modified += 1
             return False
         self._check_answer(r, "fetching settings")
-        settings = r.json()
+        self._take_settings(r.json(), r.headers.get("etag"))
+        return True
+
+    def _take_settings(self, settings: Any, etag: str | None) -> None:
+        """Check, persist and apply settings the server sent."""
         if not isinstance(settings, dict) or not isinstance(settings.get("version"), int):
             raise SyncError("fetching settings: the answer is not a settings document")
-        etag = r.headers.get("etag")
+        etag = etag or f'"v{settings["version"]}"'
         # Settings the RSU refuses raise SettingsError: the last good stay in force,
         # and the refused version is not fetched again until the server changes it.
         try:
@@ -283,9 +305,56 @@ class ServerSync:
         self.settings = settings
         self.rsu_settings = parsed
         self._etag = etag
-        self._report_pending = True
+        if self.auto_report:
+            self._report_pending = True
+            self._report_doc = None
         self.status.applied_version = settings["version"]
         self.status.history.append(f"applied v{settings['version']}")
+
+    @property
+    def held_version(self) -> int | None:
+        """The desired version this RSU holds (applied, or refused), from the last ETag."""
+        tag = (self._etag or "").strip('"')
+        return int(tag[1:]) if tag[:1] == "v" and tag[1:].isdigit() else None
+
+    def report_later(self, applied: Mapping[str, Any]) -> None:
+        """Send ``applied`` (a settings document with its version) with the next sync."""
+        self._report_doc = dict(applied)
+        self._report_pending = True
+
+    @property
+    def report_pending(self) -> bool:
+        """Whether the next sync carries a report."""
+        return self._report_pending
+
+    def sync(self) -> bool:
+        """One ``POST /api/v1/device/sync``; True if it brought new settings (applied).
+
+        Sends the held version, the pending report and the oldest spooled
+        samples (up to ``batch_size``); forgets those once the server has them.
+        """
+        batch = self.spool.peek(self.batch_size)
+        body: dict[str, Any] = {"desired_version": self.held_version, "telemetry": batch}
+        report = self._report_doc if self._report_doc is not None else self.settings
+        if self._report_pending and report is not None:
+            body["reported"] = report
+        r = self._client.post("/api/v1/device/sync", json=body)
+        self.status.polls += 1
+        self._check_answer(r, "syncing with the server")
+        answer = r.json()
+        if batch:
+            self.spool.remove_oldest(len(batch))
+            self.status.sent += len(batch)
+        if "reported" in body:
+            self._report_pending = False
+            self._report_doc = None
+            self.status.reported = True
+        with contextlib.suppress(TypeError, ValueError):
+            self.poll_interval_s = float(answer.get("poll_interval_s"))
+        if answer.get("desired") is None:
+            self.status.not_modified += 1
+            return False
+        self._take_settings(answer["desired"], r.headers.get("etag"))
         return True
 
     def report(self, applied: Mapping[str, Any] | None = None) -> None:
@@ -320,17 +389,21 @@ class ServerSync:
     # --- the loop -----------------------------------------------------------------
 
     def step(self) -> SyncStatus:
-        """One sync cycle; never raises on an outage (see :attr:`status`)."""
+        """Sync until nothing is pending (usually one call); never raises on an outage.
+
+        A second call follows at once only to report newly applied settings or
+        to go on backfilling a spool longer than one batch (at most 100 calls).
+        """
         import httpx
 
         st = self.status
         st.settings_changed = False
         st.sent = 0
         try:
-            st.settings_changed = self.poll_settings()
-            if self._report_pending:
-                self.report()
-            st.sent = self.flush_telemetry()
+            for _ in range(100):
+                st.settings_changed |= self.sync()
+                if not self._report_pending and len(self.spool) == 0:
+                    break
             st.online = True
             st.error = None
         except SettingsError as exc:
@@ -378,12 +451,18 @@ def make_server_source(
     """The agent's settings source backed by the server (``rfbump rsu run --server``).
 
     Returns a :class:`rfbump.rsu.agent.SettingsSource` (imported here, when the
-    agent is in use): ``poll`` fetches desired settings conditionally and
-    returns new :class:`RsuSettings` (or None); ``report`` (called by the agent
-    after each status write with what it applies) reports the applied settings
-    when their version changes, and every ``telemetry_interval_s`` spools one
-    telemetry sample built from the status and sends the spool. An unreachable
-    server raises :class:`SyncError`, which the agent logs and rides out.
+    agent is in use). The agent calls ``poll`` every ``settings_poll_s``; it
+    makes one :meth:`ServerSync.sync` call per poll interval the server
+    suggests (``poll_interval_s`` in its answers, 10 s by default; until the
+    first answer, ``telemetry_interval_s``), or at the next ``poll`` when a
+    report is waiting, and returns new :class:`RsuSettings` (or None).
+    ``report`` (called by the agent after each status write with what it
+    applies) queues the applied settings for the next sync when they change,
+    and every ``telemetry_interval_s`` spools one telemetry sample built from
+    the status; the spool goes with the next sync. So an agent makes one
+    request per poll interval, plus one after a settings change. An
+    unreachable server raises :class:`SyncError`, which the agent logs and
+    rides out (it retries at the next interval).
     """
     import httpx
 
@@ -394,31 +473,35 @@ def make_server_source(
 
         def __init__(self) -> None:
             self.sync = ServerSync(
-                credentials, pathlib.Path(state_dir) / "server-sync", max_spool=max_spool
+                credentials,
+                pathlib.Path(state_dir) / "server-sync",
+                max_spool=max_spool,
+                auto_report=False,
             )
             self._reported: tuple[int, str] | None = None
             self._next_sample_s = 0.0
+            self._next_sync_s = 0.0  # monotonic; the first poll syncs at once
 
         def poll(self) -> RsuSettings | None:
+            now = time.monotonic()
+            if now < self._next_sync_s and not self.sync.report_pending:
+                return None
+            self._next_sync_s = now + (self.sync.poll_interval_s or telemetry_interval_s)
             try:
-                changed = self.sync.poll_settings()
+                changed = self.sync.sync()
             except httpx.TransportError as exc:
                 raise SyncError(f"server unreachable, keeping last settings: {exc}") from None
             return self.sync.rsu_settings if changed else None
 
         def report(self, applied: RsuSettings, status: dict[str, Any]) -> None:
             now = time.time()
-            try:
-                key = (applied.version, applied.to_json())
-                if key != self._reported:
-                    self.sync.report(applied.to_dict())
-                    self._reported = key
-                if now >= self._next_sample_s:
-                    self._next_sample_s = now + telemetry_interval_s
-                    self.sync.record(telemetry_from_status(status, now))
-                    self.sync.flush_telemetry()
-            except httpx.TransportError as exc:
-                raise SyncError(f"server unreachable, spooling telemetry: {exc}") from None
+            key = (applied.version, applied.to_json())
+            if key != self._reported:
+                self.sync.report_later(applied.to_dict())  # goes with the next poll
+                self._reported = key
+            if now >= self._next_sample_s:
+                self._next_sample_s = now + telemetry_interval_s
+                self.sync.record(telemetry_from_status(status, now))
 
         def close(self) -> None:
             self.sync.close()

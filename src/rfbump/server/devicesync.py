@@ -41,7 +41,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import Engine, bindparam, case, insert, or_, select, update
+from sqlalchemy import Engine, Table, bindparam, case, insert, or_, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import DBAPIError, OperationalError
 
@@ -53,10 +53,10 @@ TOUCH_AFTER_MS = 120_000
 #: At most this many requests in one transaction.
 MAX_BATCH = 512
 
-_rsus = Rsu.__table__
-_shadows = Shadow.__table__
-_telemetry = Telemetry.__table__
-_audit = AuditEntry.__table__
+_rsus: Table = Rsu.__table__  # type: ignore[assignment]
+_shadows: Table = Shadow.__table__  # type: ignore[assignment]
+_telemetry: Table = Telemetry.__table__  # type: ignore[assignment]
+_audit: Table = AuditEntry.__table__  # type: ignore[assignment]
 
 
 @dataclass
