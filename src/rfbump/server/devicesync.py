@@ -112,6 +112,7 @@ class DeviceSyncBatcher:
         self.requests = 0
         dialect = engine.dialect.name
         self._insert = postgresql.insert if dialect == "postgresql" else sqlite.insert
+        self._pg = _PgPath(engine) if engine.dialect.driver == "psycopg" else None
 
     # --- the API side ------------------------------------------------------------------
 
@@ -135,6 +136,8 @@ class DeviceSyncBatcher:
         if thread is not None:
             thread.join(timeout_s)
         self._thread = None
+        if self._pg is not None:
+            self._pg.close()
 
     async def submit(self, request: SyncRequest) -> SyncResult:
         """Queue one request; return its result once its batch is committed."""
@@ -184,6 +187,12 @@ class DeviceSyncBatcher:
 
     def process(self, requests: list[SyncRequest]) -> list[SyncResult]:
         """Handle ``requests`` in one transaction; return their results in order."""
+        if self._pg is not None:
+            return self._pg.process(requests)
+        return self._process_core(requests)
+
+    def _process_core(self, requests: list[SyncRequest]) -> list[SyncResult]:
+        """The portable path (SQLAlchemy Core; SQLite)."""
         t = now_ms()
         ids = sorted({r.rsu_id for r in requests})
         with self.engine.begin() as conn:
@@ -350,6 +359,185 @@ class DeviceSyncBatcher:
                     after={**report, "version": version},
                 )
             )
+
+
+class _PgPath:
+    """The PostgreSQL path: psycopg on one connection of its own, four statements a batch.
+
+    Each statement has one shape whatever the batch size (arrays through
+    ``unnest``), so psycopg prepares it once and PostgreSQL plans it once: per
+    batch, a ``SELECT``, an ``INSERT``, an ``UPDATE`` and the ``COMMIT`` (plus
+    the rare reports and settings documents). No pool checkout and no ping per
+    batch: the connection is reopened only after it failed. Errors are raised
+    as SQLAlchemy's, so the API maps them like every other database error.
+    """
+
+    SELECT = (
+        "SELECT r.id, r.credential_hash, r.last_seen_ms, s.desired_version FROM rsus r "
+        "JOIN shadows s ON s.rsu_id = r.id WHERE r.id = ANY(%s::bigint[])"
+    )
+    INSERT = (
+        "INSERT INTO telemetry (rsu_id, at_ms, received_ms, battery_soc, solar_power_w, "
+        "consumption_w, beacons_sent, uptime_s, errors) SELECT * FROM unnest("
+        "%s::bigint[], %s::bigint[], %s::bigint[], %s::float8[], %s::float8[], %s::float8[], "
+        "%s::bigint[], %s::float8[], %s::int[]) ON CONFLICT DO NOTHING RETURNING rsu_id, at_ms"
+    )
+    # Last seen for every RSU in the arrays; battery and telemetry time where the
+    # newest sample is fresher than the stored one (at is null for a bare poll).
+    UPDATE = (
+        "UPDATE rsus AS r SET last_seen_ms = %s, "
+        "last_battery_soc = CASE WHEN v.at IS NOT NULL AND (r.last_telemetry_ms IS NULL OR "
+        "r.last_telemetry_ms <= v.at) THEN v.soc ELSE r.last_battery_soc END, "
+        "last_telemetry_ms = CASE WHEN v.at IS NOT NULL AND (r.last_telemetry_ms IS NULL OR "
+        "r.last_telemetry_ms <= v.at) THEN v.at ELSE r.last_telemetry_ms END "
+        "FROM unnest(%s::bigint[], %s::bigint[], %s::float8[]) AS v(id, at, soc) "
+        "WHERE r.id = v.id"
+    )
+    DESIRED = (
+        "SELECT rsu_id, desired_version, desired FROM shadows WHERE rsu_id = ANY(%s::bigint[])"
+    )
+    REPORTED_OLD = "SELECT reported_version, reported FROM shadows WHERE rsu_id = %s"
+    REPORT = (
+        "UPDATE shadows SET reported = %s, reported_version = %s, reported_ms = %s "
+        "WHERE rsu_id = %s"
+    )
+    AUDIT = (
+        "INSERT INTO audit_log (at_ms, actor, action, target, before, after) "
+        "VALUES (%s, %s, 'settings.reported', %s, NULL, %s)"
+    )
+
+    def __init__(self, engine: Engine) -> None:
+        u = engine.url
+        self._connect_args = {
+            "host": u.host or "localhost",
+            "port": u.port or 5432,
+            "user": u.username,
+            "password": u.password,
+            "dbname": u.database,
+            "connect_timeout": 5,
+            **{k: v for k, v in u.query.items() if isinstance(v, str)},
+        }
+        self._conn: Any = None
+
+    def close(self) -> None:
+        if self._conn is not None:
+            with contextlib.suppress(Exception):
+                self._conn.close()
+            self._conn = None
+
+    def process(self, requests: list[SyncRequest]) -> list[SyncResult]:
+        import psycopg
+
+        for attempt in range(3):
+            try:
+                if self._conn is None or self._conn.closed:
+                    self._conn = psycopg.connect(**self._connect_args)
+                try:
+                    return self._process(self._conn, requests)
+                except BaseException:
+                    if not (self._conn.closed or self._conn.broken):
+                        self._conn.rollback()
+                    raise
+            except (psycopg.errors.DeadlockDetected, psycopg.errors.SerializationFailure):
+                if attempt == 2:  # a deadlock with another worker, three times over
+                    raise
+            except psycopg.Error as exc:
+                conn = self._conn
+                lost = conn is None or conn.closed or conn.broken
+                if lost or isinstance(exc, psycopg.OperationalError | psycopg.InterfaceError):
+                    self.close()  # the database went away: reconnect at the next batch
+                    raise OperationalError("device sync", None, exc) from None
+                raise DBAPIError("device sync", None, exc) from None
+        raise AssertionError("unreachable")
+
+    def _process(self, conn: Any, requests: list[SyncRequest]) -> list[SyncResult]:
+        from psycopg.types.json import Json
+
+        t = now_ms()
+        ids = sorted({r.rsu_id for r in requests})
+        cur = conn.cursor()
+        known = {row[0]: row for row in cur.execute(self.SELECT, (ids,)).fetchall()}
+        results: list[SyncResult] = []
+        ok: list[int] = []
+        for i, r in enumerate(requests):
+            row = known.get(r.rsu_id)
+            if row is None or not hmac.compare_digest(row[1], r.digest):
+                results.append(_UNAUTHORIZED)
+                continue
+            results.append(SyncResult(authorized=True, desired_version=int(row[3])))
+            ok.append(i)
+        if not ok:
+            conn.rollback()
+            return results
+        # Telemetry: one INSERT for the whole batch.
+        cols: list[list[Any]] = [[] for _ in range(9)]
+        owner: dict[tuple[int, int], int] = {}
+        newest: dict[int, tuple[int, float]] = {}
+        seen: set[int] = set()
+        for i in ok:
+            r = requests[i]
+            last_seen = known[r.rsu_id][2]
+            if (
+                r.samples
+                or r.reported is not None
+                or last_seen is None
+                or (t - last_seen > TOUCH_AFTER_MS)
+            ):
+                seen.add(r.rsu_id)
+            for s in r.samples:
+                at = int(s["at_ms"])
+                key = (r.rsu_id, at)
+                if key in owner:
+                    continue
+                owner[key] = i
+                for col, v in zip(cols, (r.rsu_id, at, t, s["battery_soc"], s["solar_power_w"],
+                                         s["consumption_w"], s["beacons_sent"], s["uptime_s"],
+                                         s.get("errors", 0)), strict=True):  # fmt: skip
+                    col.append(v)
+                cur_newest = newest.get(r.rsu_id)
+                if cur_newest is None or at > cur_newest[0]:
+                    newest[r.rsu_id] = (at, s["battery_soc"])
+        if owner:
+            for rsu_id, at_ms in cur.execute(self.INSERT, cols).fetchall():
+                results[owner[(int(rsu_id), int(at_ms))]].accepted += 1
+        for i in ok:
+            results[i].duplicates = len(requests[i].samples) - results[i].accepted
+        # Last seen and battery: one UPDATE, in id order (the same lock order everywhere).
+        touch = sorted(seen)
+        if touch:
+            ats = [newest[rid][0] if rid in newest else None for rid in touch]
+            socs = [newest[rid][1] if rid in newest else None for rid in touch]
+            cur.execute(self.UPDATE, (t, touch, ats, socs))
+        for i in ok:
+            rep = requests[i].reported
+            if rep is None:
+                continue
+            report = dict(rep)
+            version = int(report.pop("version"))
+            rid = requests[i].rsu_id
+            old = cur.execute(self.REPORTED_OLD, (rid,)).fetchone()
+            cur.execute(self.REPORT, (Json(report), version, t, rid))
+            if old is None or old[0] != version or old[1] != report:
+                cur.execute(
+                    self.AUDIT,
+                    (t, f"device:{rid}", f"rsu:{rid}", Json({**report, "version": version})),
+                )
+        stale = [
+            i
+            for i in ok
+            if requests[i].want_desired
+            and results[i].desired_version not in requests[i].have_versions
+        ]
+        if stale:
+            want = sorted({requests[i].rsu_id for i in stale})
+            docs = {row[0]: (int(row[1]), row[2]) for row in cur.execute(self.DESIRED, (want,))}
+            for i in stale:
+                version, doc = docs[requests[i].rsu_id]
+                results[i].desired_version = version
+                if version not in requests[i].have_versions:
+                    results[i].desired = doc
+        conn.commit()
+        return results
 
 
 def _resolve(items: list[tuple[asyncio.Future[SyncResult], Any]]) -> None:
