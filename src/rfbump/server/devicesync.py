@@ -408,7 +408,7 @@ class _PgPath:
 
     def __init__(self, engine: Engine) -> None:
         u = engine.url
-        self._connect_args = {
+        self._connect_args: dict[str, Any] = {
             "host": u.host or "localhost",
             "port": u.port or 5432,
             "user": u.username,
