@@ -75,6 +75,40 @@ def test_wrong_password_is_401_and_login_is_rate_limited(make_client) -> None:
     assert "Retry-After" in r.headers
 
 
+def test_old_login_attempts_and_expired_tokens_are_pruned_at_login(make_client) -> None:
+    from sqlalchemy import func, select
+
+    from rfbump.server.db import now_ms
+    from rfbump.server.models import AuthToken, LoginAttempt
+
+    client = make_client(login_window_s=60.0, login_retention_s=3600.0)
+    t = now_ms()
+    with client.app.state.sessionmaker() as db:
+        db.add(LoginAttempt(username="admin", client="x", at_ms=t - 7_200_000, ok=False))
+        db.add(LoginAttempt(username="admin", client="x", at_ms=t - 1_800_000, ok=False))
+        db.add(AuthToken(token_hash="e" * 64, user_id=1, kind="bearer", created_ms=t - 10,
+                         expires_ms=t - 1))  # fmt: skip
+        db.commit()
+    r = client.post(
+        "/api/v1/auth/login", json={"username": "admin", "password": "admin-password-for-tests"}
+    )
+    assert r.status_code == 200
+    with client.app.state.sessionmaker() as db:
+        ages = sorted(t - a for a in db.scalars(select(LoginAttempt.at_ms)))
+        tokens = db.scalar(select(func.count()).select_from(AuthToken))
+    assert len(ages) == 2  # the 30-minute-old attempt and this login; not the 2-hour-old one
+    assert 1_700_000 < ages[-1] < 1_900_000
+    assert tokens == 1  # the new token only
+
+
+def test_retention_shorter_than_the_rate_limit_window_is_refused() -> None:
+    from rfbump.errors import ServerConfigError
+    from rfbump.server.config import load_settings
+
+    with pytest.raises(ServerConfigError, match="login_retention_s"):
+        load_settings(login_window_s=600.0, login_retention_s=60.0)
+
+
 def test_tokens_expire(make_client) -> None:
     client = make_client(token_ttl_s=1.0)
     r = client.post(

@@ -41,6 +41,9 @@ class ServerSettings(BaseSettings):
     login_max_failures, login_window_s
         Login rate limit: at most this many failed attempts per user name and
         per client address within the window [s].
+    login_retention_s
+        Login attempts older than this are deleted (at each login), and expired
+        tokens with them [s]; at least ``login_window_s``.
     offline_after_s
         An RSU not heard from for this long raises the *offline* alarm [s].
     battery_low_soc
@@ -67,6 +70,7 @@ class ServerSettings(BaseSettings):
     token_ttl_s: float = Field(default=8 * 3600.0, gt=0, le=30 * 86400.0)
     login_max_failures: int = Field(default=5, ge=1, le=1000)
     login_window_s: float = Field(default=300.0, gt=0)
+    login_retention_s: float = Field(default=7 * 86400.0, gt=0)
     offline_after_s: float = Field(default=300.0, gt=0)
     battery_low_soc: float = Field(default=0.2, ge=0, le=1)
     pending_alarm_after_s: float = Field(default=600.0, gt=0)
@@ -76,6 +80,15 @@ class ServerSettings(BaseSettings):
     trust_root_file: str | None = None
     argon2_time_cost: int = Field(default=3, ge=1, le=20)
     argon2_memory_kib: int = Field(default=65536, ge=8192, le=4 * 1024 * 1024)
+
+    @model_validator(mode="after")
+    def _retention_covers_the_window(self) -> ServerSettings:
+        if self.login_retention_s < self.login_window_s:
+            raise ValueError(
+                f"login_retention_s = {self.login_retention_s:g} is shorter than "
+                f"login_window_s = {self.login_window_s:g}: the rate limit needs the window"
+            )
+        return self
 
     @model_validator(mode="after")
     def _refuse_default_secret(self) -> ServerSettings:

@@ -9,7 +9,7 @@ Tables::
 
     users           accounts (viewer / operator / admin), argon2 password hashes
     auth_tokens     bearer tokens and dashboard sessions (SHA-256 of the token), expiring
-    login_attempts  failed and successful logins, for the rate limit
+    login_attempts  failed and successful logins, for the rate limit (pruned at each login)
     rsus            the roadside units, with the device credential's hash
     shadows         desired and reported settings with their versions (device shadow)
     telemetry       one row per (rsu, sample time): idempotent backfill
@@ -57,6 +57,7 @@ class AuthToken(Base):
     """A bearer token or a dashboard session; only its SHA-256 is stored."""
 
     __tablename__ = "auth_tokens"
+    __table_args__ = (Index("ix_auth_tokens_expires", "expires_ms"),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
@@ -72,6 +73,7 @@ class LoginAttempt(Base):
     __table_args__ = (
         Index("ix_login_attempts_user_at", "username", "at_ms"),
         Index("ix_login_attempts_client_at", "client", "at_ms"),
+        Index("ix_login_attempts_at", "at_ms"),
     )
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     username: Mapped[str] = mapped_column(String(64))

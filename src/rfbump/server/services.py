@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import case, func, or_, select, update
+from sqlalchemy import case, delete, func, or_, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -160,6 +160,7 @@ def authenticate(
     if user is not None and user.disabled:
         ok = False
     db.add(LoginAttempt(username=username[:64], client=client[:64], at_ms=t, ok=ok))
+    prune_logins(db, t, cfg.login_retention_s)
     if not ok or user is None:
         db.commit()
         return None
@@ -176,6 +177,25 @@ def authenticate(
     )
     db.commit()
     return user, token, expires
+
+
+def prune_logins(db: Session, at_ms: int, retention_s: float) -> None:
+    """Delete login attempts older than ``retention_s`` and tokens that have expired.
+
+    Called at each login, in its transaction: the tables stay as large as a
+    retention period of logins, not the server's whole life.
+    """
+    cutoff = at_ms - int(retention_s * 1000)
+    db.execute(
+        delete(LoginAttempt)
+        .where(LoginAttempt.at_ms < cutoff)
+        .execution_options(synchronize_session=False)
+    )
+    db.execute(
+        delete(AuthToken)
+        .where(AuthToken.expires_ms <= at_ms)
+        .execution_options(synchronize_session=False)
+    )
 
 
 def principal_from_token(db: Session, token: str, kind: str) -> Principal | None:
