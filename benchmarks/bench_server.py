@@ -1,28 +1,33 @@
 """Load on the management server from simulated RSUs (asyncio, loopback only).
 
-Each simulated RSU, every ``--period`` seconds (10 s), sends one telemetry
-sample (``POST /api/v1/device/telemetry``) and polls its desired settings with
-a conditional GET (``If-None-Match``: 304 when unchanged), at a random phase.
-The load is open-loop: requests are due at fixed times whether or not the
-server keeps up, and a request's latency is counted from the time it was due
-(so a server that falls behind shows it, no coordinated omission).
+A fleet of N RSUs: each RSU, every ``--period`` seconds (10 s, the server's
+suggested poll interval), makes the request the real agent makes
+(``rfbump.rsu.sync``): one ``POST /api/v1/device/sync`` carrying its telemetry
+sample and the desired-settings version it holds (the settings poll), at a
+random phase. The load is open-loop: requests are due at fixed times whether or
+not the server keeps up, and a request's latency is counted from the time it
+was due (so a server that falls behind shows it, no coordinated omission).
 
 For each database (SQLite file, and a PostgreSQL server this script starts
 itself with Debian's ``postgresql``), fleets of growing size are run for
-``--duration`` seconds each; for each it prints sustained requests/s,
-reports/s (telemetry samples stored per second), p50/p99 latency, and the
-largest fleet whose p99 stays under 100 ms. Baseline, measured in the same
-run: the same fleet's settings polls made *unconditionally* (full body each
-time) against the conditional ones, to show what the ETag saves.
+``--duration`` seconds each; for each it prints sustained syncs/s, reports/s
+(telemetry samples acknowledged per second), p50/p99 latency, the largest
+fleet whose p99 stays under 100 ms, and the CPU split over the measured window
+(cores used by the server's processes, PostgreSQL's, the load generator's,
+and everything else on the machine). Baseline, measured in the same run: the
+same fleet with the two calls the agent made before the combined one (a
+telemetry ``POST`` and a conditional settings ``GET``).
 
-The fleet is provisioned straight into the database (the credential digests
-the API would store), not through 10,000 admin API calls, as a fleet already
-online (seen just now), so the figures are the steady state.
+The load generator runs in its own process (raw asyncio streams, HTTP/1.1
+keep-alive over ``--conns`` connections, uvloop when installed), so its CPU is
+measured apart. The fleet is provisioned straight into the database (the
+credential digests the API would store), not through 10,000 admin API calls,
+as a fleet already online (seen just now), so the figures are the steady state.
 
 Run::
 
     .venv/bin/python benchmarks/bench_server.py            # SQLite and PostgreSQL
-    .venv/bin/python benchmarks/bench_server.py --json --fleets 500,1000,2000
+    .venv/bin/python benchmarks/bench_server.py --databases postgres --json
 """
 
 from __future__ import annotations
