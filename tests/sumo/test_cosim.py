@@ -149,6 +149,63 @@ def test_same_seed_same_metrics(
     assert again.metrics == arms[arm].metrics
 
 
+def test_queue_is_measured_at_the_site(arms: dict[str, ArmResult]) -> None:
+    """E2 detectors before the bump: no queue on the open road, one at the physical bump."""
+    none, phys = arms["none"].metrics["queue_m"], arms["physical"].metrics["queue_m"]
+    assert none["samples"] > 300  # one sample a second over the run
+    assert none["max_m"] == 0.0
+    # crossing speeds have a median of 12 km/h, below the 15 km/h halting speed
+    assert phys["max_m"] >= 4.5  # at least one car's length
+    assert phys["by_carriageway"]["eastbound"]["share_queued"] > 0.0
+    assert phys["by_carriageway"]["westbound"]["share_queued"] > 0.0
+
+
+def test_network_is_the_simulators_road_frame(prep: Prepared) -> None:
+    """SUMO's lanes lie where the site's simulator scenario has them (RSSI uses that frame)."""
+    import sumolib
+
+    from rfbump.sumo.scenario import site_scenario
+
+    net = sumolib.net.readNet(str(prep.network_file))
+    sim = site_scenario(prep.scenario)
+    for edge, lanes in (("eb_0", sim.lanes_forward_m), ("wb_0", sim.lanes_reverse_m)):
+        ys = sorted(round(lane.getShape()[0][1], 2) for lane in net.getEdge(edge).getLanes())
+        assert ys == pytest.approx(sorted(lanes))
+    xs = [net.getNode(n.getID()).getCoord()[0] for n in net.getNodes()]
+    assert min(xs) == pytest.approx(0.0)
+    assert max(xs) == pytest.approx(prep.scenario.road.length_m)
+
+
+def test_rsu_selection_modes_are_the_simulators() -> None:
+    from rfbump.ivu.controller import IvuMode
+    from rfbump.sim import engine
+    from rfbump.sumo.runner import IGNORING_MODE_NAMES, TRACKING_MODE_NAMES
+
+    assert {int(IvuMode[m]) for m in TRACKING_MODE_NAMES} == set(engine._TRACKING_MODES.tolist())
+    assert {int(IvuMode[m]) for m in IGNORING_MODE_NAMES} == set(engine._IGNORING_MODES.tolist())
+
+
+@needs_channel
+def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
+    """The IVU is stepped only while some equipped vehicle has a frame or is busy."""
+    from rfbump.sumo.scenario import Schedule
+
+    sc = replace(
+        _scenario(seed=4),
+        demand=replace(_scenario().demand, duration_s=90.0),
+        # on air for the first 40 s only: afterwards the IVUs fall idle
+        schedule=Schedule(start_clock_s=14 * 3600.0 - 40.0),
+    )
+    prep_ = prepare(sc, tmp_path)
+    skipping = run_arm(prep_, "rf_school")
+    stepping = run_arm(prep_, "rf_school", skip_idle=False)
+    assert skipping.timing_s["ivu_ticks_skipped"] > 100
+    assert stepping.timing_s["ivu_ticks_skipped"] == 0
+    assert skipping.metrics == stepping.metrics
+    assert skipping.commands == stepping.commands
+    assert skipping.commands  # the IVU did limit vehicles while on air
+
+
 def test_other_seed_other_demand(tmp_path: pathlib.Path, prep: Prepared) -> None:
     other = prepare(_scenario(seed=8), tmp_path)
     assert [v.depart_s for v in other.vehicles.values()] != [

@@ -11,7 +11,14 @@ from rfbump.errors import ParameterError, ScenarioError
 from rfbump.ivu.controller import IvuParams, init_state
 from rfbump.sumo.ivu_pool import IvuPool
 from rfbump.sumo.network import draw_demand
-from rfbump.sumo.scenario import Schedule, SumoScenario, load_scenario, parse_scenario
+from rfbump.sumo.scenario import (
+    Schedule,
+    SumoScenario,
+    check_ivu,
+    load_scenario,
+    parse_scenario,
+    site_scenario,
+)
 
 SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "src/rfbump/sumo/scenarios/highway.toml"
 
@@ -118,9 +125,12 @@ def test_simulator_scenarios_map_onto_sumo() -> None:
     assert hw.road.bump_position_m == pytest.approx(1300.0 + 80.0)
     assert hw.road.westbound_bump_m + hw.road.physical_bump_length_m == pytest.approx(1100 - 80)
     assert hw.road.lanes_per_direction == 2
-    assert hw.channel is not None
-    assert hw.channel.pathloss.model == "3gpp_highway"
-    assert hw.rsus[0].transmitter.height_m == pytest.approx(4.0)
+    assert hw.road.lane_width_m == pytest.approx(3.5)  # the file's lanes at 1.75 and 5.25 m
+    # the radios and the channel are the simulator's own, untouched
+    assert hw.sim is not None
+    assert site_scenario(hw) is hw.sim
+    assert hw.sim.channel.pathloss.model == "3gpp_highway"
+    assert [r.tx.height_m for r in hw.sim.rsus] == [4.0, 4.0]
     assert sum(c.share for c in hw.demand.classes) == pytest.approx(1.0)
     # about `vehicles` vehicles on average
     expected = (hw.demand.eastbound_vph + hw.demand.westbound_vph) * hw.demand.duration_s / 3600
@@ -130,9 +140,44 @@ def test_simulator_scenarios_map_onto_sumo() -> None:
     assert [r.carriageway for r in paper_sc.rsus] == ["eastbound"]
 
 
-def test_two_rsus_on_one_carriageway_are_refused() -> None:
-    with pytest.raises(ScenarioError, match="one RSU per carriageway"):
+def test_two_rsus_on_one_carriageway_are_refused_saying_why() -> None:
+    with pytest.raises(ScenarioError, match="one RSU per carriageway") as info:
         load_scenario(SIM_SCENARIOS / "two_rsus.toml")
+    message = str(info.value)
+    assert "RSUs 31, 32" in message
+    assert "one bump site per carriageway" in message
+
+
+@pytest.mark.parametrize("name", ["highway.toml", "paper.toml", "wet_trucks.toml"])
+def test_the_ivu_is_built_as_the_simulator_builds_it(name: str) -> None:
+    """Same file, same IVU: the co-simulation calls the simulator's make_ivu_params."""
+    import tomllib
+
+    from rfbump.sim.engine import make_ivu_params
+    from rfbump.sim.scenario import parse_scenario as parse_sim
+
+    path = SIM_SCENARIOS / name
+    sim = parse_sim(tomllib.loads(path.read_text(encoding="utf-8")), source=str(path))
+    assert check_ivu(load_scenario(path)) == make_ivu_params(sim)
+
+
+def test_native_scenario_has_a_simulator_site() -> None:
+    """The co-simulation's own format maps onto the simulator's road frame."""
+    sc = load_scenario(SHIPPED)
+    sim = site_scenario(sc)
+    w = sc.road.lane_width_m
+    assert sim.lanes_forward_m == pytest.approx((-w / 2, -1.5 * w))
+    (rsu,) = sim.rsus
+    assert rsu.carriageway == 1
+    assert rsu.zone_start_m == pytest.approx(sc.road.bump_position_m)
+    assert rsu.tx.y_m == pytest.approx(-(2 * w + sc.rsus[0].lateral_offset_m))
+    assert rsu.tx.antenna.front_to_back_db == 0.0  # antenna = "paper"
+    assert sim.ivu["estimator"] == sc.estimator
+    # [ivu] keys other than the estimator reach the controller's parameters
+    tuned = parse_scenario({"ivu": {"estimator": "fit", "min_samples": 7}}, name="x")
+    assert check_ivu(tuned).min_samples == 7
+    with pytest.raises(ScenarioError, match="ivu"):
+        check_ivu(parse_scenario({"ivu": {"no_such_field": 1}}, name="x"))
 
 
 def test_sumo_table_of_a_simulator_scenario(tmp_path: pathlib.Path) -> None:

@@ -1,4 +1,4 @@
-"""Metrics from SUMO's own output files (tripinfo, SSM, queue, statistics).
+"""Metrics from SUMO's own output files (tripinfo, SSM, E2 detectors, statistics).
 
 - ``tripinfo``: travel time (``duration``), delay (``timeLoss``: time lost
   against driving at the desired speed), insertion delay, and the emission
@@ -6,8 +6,8 @@
 - SSM device: conflicts whose time to collision fell below 3 s or whose
   deceleration to avoid a crash exceeded 3.35 m/s^2 (the thresholds passed
   to SUMO), their minimum TTC and maximum DRAC.
-- queue output: queue length per lane, back from the lane's end (vehicles
-  below the runner's 15 km/h threshold count as queued).
+- lane-area (E2) detectors before each bump site: the jam length, i.e. the
+  queue of halting vehicles (below the runner's 15 km/h threshold).
 - statistic output: teleports, collisions, emergency braking.
 """
 
@@ -134,23 +134,44 @@ def ssm_metrics(
     }
 
 
-def queue_metrics(path: pathlib.Path, lanes_prefix: tuple[str, ...] = ()) -> dict[str, Any]:
-    """Largest and mean queue over time [m] (longest lane queue at each sample)."""
+def queue_metrics(path: pathlib.Path, groups: tuple[str, ...]) -> dict[str, Any]:
+    """Queue length at the bump site from the lane-area (E2) detectors [m].
+
+    Each detector (id ``queue_<group>_<lane>``) reports every second the
+    longest jam it saw (``maxJamLengthInMeters``: halting vehicles, below the
+    runner's speed threshold, less than the jam gap apart). Per group
+    (carriageway) the queue at a second is the longest over its lanes; the
+    figures are its maximum, its 95th percentile and its mean over the run
+    (zeros included), and the share of seconds with a queue.
+    """
     root = _parse(path)
-    per_sample: list[float] = []
-    for data in root.iter("data"):
-        longest = 0.0
-        for lane in data.iter("lane"):
-            lane_id = lane.get("id", "")
-            if lanes_prefix and not lane_id.startswith(lanes_prefix):
-                continue
-            longest = max(longest, float(lane.get("queueing_length", "0")))
-        per_sample.append(longest)
-    return {
-        "max_m": max(per_sample) if per_sample else 0.0,
-        "mean_m": float(np.mean(per_sample)) if per_sample else 0.0,
-        "samples": len(per_sample),
-    }
+    per: dict[str, dict[float, float]] = {g: {} for g in groups}
+    for it in root.iter("interval"):
+        det = it.get("id", "")
+        group = next((g for g in groups if det.startswith(f"queue_{g}_")), None)
+        if group is None:
+            continue
+        begin = float(it.get("begin", "0"))
+        jam = float(it.get("maxJamLengthInMeters", "0"))
+        cur = per[group]
+        cur[begin] = max(cur.get(begin, 0.0), jam)
+
+    def block(values: list[float]) -> dict[str, float]:
+        if not values:
+            return {"max_m": 0.0, "p95_m": 0.0, "mean_m": 0.0, "share_queued": 0.0}
+        a = np.asarray(values)
+        return {
+            "max_m": float(a.max()),
+            "p95_m": float(np.percentile(a, 95)),
+            "mean_m": float(a.mean()),
+            "share_queued": float((a > 0).mean()),
+        }
+
+    out: dict[str, Any] = {"by_carriageway": {g: block(list(per[g].values())) for g in groups}}
+    times = sorted(set().union(*(per[g].keys() for g in groups)))
+    out.update(block([max(per[g].get(t, 0.0) for g in groups) for t in times]))
+    out["samples"] = len(times)
+    return out
 
 
 def statistics(path: pathlib.Path) -> dict[str, Any]:

@@ -3,7 +3,9 @@
 The network is written as SUMO plain XML (nodes and edges) and compiled by
 ``netconvert``. The road is straight along x; each carriageway is a chain of
 one-way edges between the same nodes, so netconvert lays the two
-carriageways side by side::
+carriageways side by side, the eastbound lanes at :math:`y = -(i + 1/2) w`
+and the westbound ones at :math:`+(i + 1/2) w` (lane 0 outermost): SUMO's
+coordinates are then the simulator's road frame (:mod:`rfbump.sim.scenario`)::
 
     x:  0 ---------- B0 == B1 ------------ L        (one bump site for both)
     eb: eb_0         eb_1       eb_2               (west to east)
@@ -109,6 +111,7 @@ def write_network(scenario: SumoScenario, out_dir: pathlib.Path) -> RoadNetwork:
     nodes.append("</nodes>")
     road = scenario.road
     speed = f"{road.speed_limit_mps:.4f}"
+    width = f"{road.lane_width_m:.3f}"
     lanes = road.lanes_per_direction
     edges = ["<edges>"]
     # One edge per segment and direction; both directions share the nodes so
@@ -116,11 +119,11 @@ def write_network(scenario: SumoScenario, out_dir: pathlib.Path) -> RoadNetwork:
     for i in range(len(xs) - 1):
         edges.append(
             f'  <edge id="eb_{i}" from="{names[i]}" to="{names[i + 1]}" '
-            f'numLanes="{lanes}" speed="{speed}"/>'
+            f'numLanes="{lanes}" speed="{speed}" width="{width}"/>'
         )
         edges.append(
             f'  <edge id="wb_{i}" from="{names[i + 1]}" to="{names[i]}" '
-            f'numLanes="{lanes}" speed="{speed}"/>'
+            f'numLanes="{lanes}" speed="{speed}" width="{width}"/>'
         )
     edges.append("</edges>")
     nod = out_dir / "road.nod.xml"
@@ -137,6 +140,11 @@ def write_network(scenario: SumoScenario, out_dir: pathlib.Path) -> RoadNetwork:
         "--output-file",
         str(net),
         "--no-turnarounds",
+        "true",
+        # Keep the nodes' coordinates: the network is then in the simulator's
+        # road frame (x along the road, eastbound lanes at y < 0), where the
+        # RSUs' transmitters are.
+        "--offset.disable-normalization",
         "true",
         "--no-warnings",
         "true",
@@ -245,5 +253,64 @@ def write_routes(
         )
     lines.append("</routes>")
     path = out_dir / "demand.rou.xml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+QUEUE_UPSTREAM_M = 500.0  # how far before the bump site the queue detectors reach
+
+
+def write_queue_detectors(
+    scenario: SumoScenario,
+    layout: RoadNetwork,
+    out_dir: pathlib.Path,
+    speed_threshold_mps: float,
+    jam_gap_m: float,
+) -> pathlib.Path:
+    """Lane-area (E2) detectors that measure the queue at each bump site.
+
+    One multi-lane E2 detector per carriageway and lane, from
+    :data:`QUEUE_UPSTREAM_M` before the carriageway's bump site to the end of
+    the longest of its zone (RF) or bump (physical), across the edges in
+    between. SUMO counts a vehicle as halting below ``speed_threshold_mps``
+    (for at least 1 s) and a jam as halting vehicles less than ``jam_gap_m``
+    apart; each detector writes its jam length every second to
+    ``queue_e2.xml`` (read by :func:`rfbump.sumo.metrics.queue_metrics`).
+    """
+    road = scenario.road
+    xs = layout.node_x_m
+    length = road.length_m
+    lines = ["<additional>"]
+    for cw in ("eastbound", "westbound"):
+        zone = max(
+            [r.zone_length_m for r in scenario.rsus if r.carriageway == cw]
+            + [road.physical_bump_length_m]
+        )
+        lo, hi = layout.bump_x_m[cw]
+        bump_along = lo if cw == "eastbound" else length - hi
+        start = max(bump_along - QUEUE_UPSTREAM_M, 0.5)
+        end = min(bump_along + zone, length - 0.5)
+        if cw == "eastbound":
+            spans = [(xs[i], xs[i + 1]) for i in range(len(xs) - 1)]
+        else:
+            spans = [(length - xs[i + 1], length - xs[i]) for i in reversed(range(len(xs) - 1))]
+        chosen = [
+            (edge, a, b)
+            for edge, (a, b) in zip(layout.edges[cw], spans, strict=True)
+            if b > start and a < end
+        ]
+        first, last = chosen[0], chosen[-1]
+        pos = max(start - first[1], 0.0)
+        end_pos = min(end - last[1], last[2] - last[1] - 0.05)
+        for lane in range(road.lanes_per_direction):
+            lanes = " ".join(f"{edge}_{lane}" for edge, _, _ in chosen)
+            lines.append(
+                f'  <laneAreaDetector id="queue_{cw}_{lane}" lanes="{lanes}" '
+                f'pos="{pos:.2f}" endPos="{end_pos:.2f}" period="1" file="queue_e2.xml" '
+                f'timeThreshold="1" speedThreshold="{speed_threshold_mps:.4f}" '
+                f'jamThreshold="{jam_gap_m:g}"/>'
+            )
+    lines.append("</additional>")
+    path = out_dir / "queue.add.xml"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

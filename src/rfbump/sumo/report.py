@@ -60,7 +60,18 @@ def summary_rows(
         ),
         ("SUMO timeLoss [s/veh] (see note)", lambda r: get(r, "delay_s", "mean")),
         ("throughput [veh/h]", lambda r: get(r, "throughput_vph")),
-        ("max queue [m]", lambda r: get(r, "queue_m", "max_m")),
+        (
+            f"max queue at the site, {served} [m]",
+            lambda r: get(r, "queue_m", "by_carriageway", served, "max_m"),
+        ),
+        (
+            f"mean queue at the site, {served} [m]",
+            lambda r: get(r, "queue_m", "by_carriageway", served, "mean_m"),
+        ),
+        (
+            f"max queue at the site, {other} [m]",
+            lambda r: get(r, "queue_m", "by_carriageway", other, "max_m"),
+        ),
         ("fuel [kg]", lambda r: get(r, "fuel_kg")),
         ("CO2 [kg]", lambda r: get(r, "co2_kg")),
         ("NOx [g]", lambda r: get(r, "nox_g")),

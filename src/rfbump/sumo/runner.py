@@ -43,7 +43,7 @@ import math
 import pathlib
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -53,14 +53,16 @@ from rfbump import paper
 from rfbump.errors import BackendUnavailableError, ParameterError, ScenarioError
 from rfbump.sumo import metrics as sm
 from rfbump.sumo.network import (
+    QUEUE_UPSTREAM_M,
     DemandVehicle,
     RoadNetwork,
     draw_demand,
     sumo_binary,
     write_network,
+    write_queue_detectors,
     write_routes,
 )
-from rfbump.sumo.scenario import SumoScenario, VehicleClass
+from rfbump.sumo.scenario import SumoScenario, VehicleClass, site_scenario
 from rfbump.units import kmh_to_mps, mps_to_kmh
 
 ARMS = ("none", "physical", "rf", "rf_school")
@@ -68,9 +70,11 @@ HARD_BRAKE_MPS2 = 3.0  # about 0.3 g, the usual telematics threshold
 TTC_THRESHOLD_S = 3.0
 DRAC_THRESHOLD_MPS2 = 3.35  # Archer (2005)
 MAX_DRAIN_S = 1800.0
-# A vehicle counts as queued below 15 km/h (SUMO's default, about 5 km/h,
-# would miss the RF zone's 6 km/h crawl).
+# Queue detectors (E2): a vehicle counts as halting below 15 km/h (SUMO's
+# default, 5 km/h, would miss the RF zone's 6 km/h crawl), halting vehicles
+# less than 10 m apart form one queue (SUMO's default jam gap).
 QUEUE_SPEED_MPS = 15.0 / 3.6
+QUEUE_GAP_M = 10.0
 PROFILE_BIN_M = 5.0
 PROFILE_RANGE_M = 600.0
 RELEASE_TOL = 0.999
@@ -259,11 +263,15 @@ class ArmResult:
     timing_s: dict[str, float] = field(default_factory=dict)
     profile: dict[str, dict[str, list[float]]] = field(default_factory=dict)
     samples: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    # The IVU's limiter commands as SUMO got them, (time [s], vehicle, max
+    # speed [m/s]): benchmarks replay them to time SUMO on the same traffic.
+    commands: list[tuple[float, str, float]] = field(default_factory=list)
 
 
-def _sumo_args(prep: Prepared, arm_dir: pathlib.Path, end_s: float) -> list[str]:
+def _sumo_args(prep: Prepared, arm_dir: pathlib.Path, end_s: float, ssm: bool = True) -> list[str]:
+    """SUMO's command line for one arm (``ssm=False`` only for benchmarks)."""
     sc = prep.scenario
-    return [
+    args = [
         sumo_binary("sumo"),
         "--net-file",
         str(prep.network_file),
@@ -287,72 +295,224 @@ def _sumo_args(prep: Prepared, arm_dir: pathlib.Path, end_s: float) -> list[str]
         "true",
         "--device.emissions.probability",
         "1",
-        "--device.ssm.probability",
-        "1",
-        "--device.ssm.measures",
-        "TTC DRAC",
-        "--device.ssm.thresholds",
-        f"{TTC_THRESHOLD_S:g} {DRAC_THRESHOLD_MPS2:g}",
-        "--device.ssm.range",
-        "50",
-        "--device.ssm.file",
-        str(arm_dir / "ssm.xml"),
-        "--queue-output",
-        str(arm_dir / "queue.xml"),
-        "--queue-output.period",
-        "1",
-        "--queue-output.speed-threshold",
-        f"{QUEUE_SPEED_MPS:.4f}",
         "--statistic-output",
         str(arm_dir / "statistics.xml"),
         "--collision.action",
         "warn",
     ]
+    if ssm:
+        args += [
+            "--device.ssm.probability",
+            "1",
+            "--device.ssm.measures",
+            "TTC DRAC",
+            "--device.ssm.thresholds",
+            f"{TTC_THRESHOLD_S:g} {DRAC_THRESHOLD_MPS2:g}",
+            "--device.ssm.range",
+            "50",
+            "--device.ssm.file",
+            str(arm_dir / "ssm.xml"),
+        ]
+    detectors = arm_dir / "queue.add.xml"
+    if detectors.exists():
+        args += ["--additional-files", str(detectors)]
+    return args
 
 
-class _Recorder:
-    """Per-step observations of every vehicle, from libsumo subscriptions.
+def _queue_detectors(prep: Prepared, arm_dir: pathlib.Path) -> None:
+    """Write the arm's E2 queue detectors (generated road, or the user's RSU edge)."""
+    sc = prep.scenario
+    if prep.layout is not None:
+        write_queue_detectors(sc, prep.layout, arm_dir, QUEUE_SPEED_MPS, QUEUE_GAP_M)
+        return
+    import sumolib
 
-    Positions are relative to the bump site's start along each vehicle's
-    path (``rel_m``; negative before it).
+    assert prep.site is not None
+    site = prep.site
+    edge = sumolib.net.readNet(str(prep.network_file)).getEdge(site.edge)
+    start = max(site.bump_pos_m - QUEUE_UPSTREAM_M, 0.0)
+    end = min(site.bump_pos_m + sc.rsus[0].zone_length_m, float(edge.getLength()) - 0.05)
+    lines = ["<additional>"]
+    for lane in range(edge.getLaneNumber()):
+        lines.append(
+            f'  <laneAreaDetector id="queue_served_{lane}" lane="{site.edge}_{lane}" '
+            f'pos="{start:.2f}" endPos="{end:.2f}" period="1" file="queue_e2.xml" '
+            f'timeThreshold="1" speedThreshold="{QUEUE_SPEED_MPS:.4f}" '
+            f'jamThreshold="{QUEUE_GAP_M:g}"/>'
+        )
+    lines.append("</additional>")
+    (arm_dir / "queue.add.xml").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+class _Fleet:
+    """Per-vehicle arrays for every vehicle of the run, indexed by an integer.
+
+    Static facts (carriageway code, equipped, class limits) and the running
+    observations (maximum speed on the bump site and in the zone, hard
+    braking, the IVU's bookkeeping) live in arrays, so that each step's
+    observations are a handful of vectorised operations over the vehicles in
+    the network rather than a Python call per vehicle.
     """
 
     def __init__(self, prep: Prepared) -> None:
         self.prep = prep
-        self.lo = -PROFILE_RANGE_M
-        n_bins = math.ceil(2 * PROFILE_RANGE_M / PROFILE_BIN_M)
-        self.n_bins = n_bins
-        self.speed_sum = {cw: np.zeros(n_bins) for cw in prep.carriageways}
-        self.speed_n = {cw: np.zeros(n_bins) for cw in prep.carriageways}
-        self.hard = set[str]()
-        self.hard_events = 0
-        self.hard_vehicles = set[str]()
-        self.bump_speed: dict[str, float] = {}
-        self.zone_max: dict[str, float] = {}
+        self.index: dict[str, int] = {}
+        self.ids: list[str] = []
+        self._n = 0
+        cap = max(len(prep.vehicles), 64)
+        self.cw = np.zeros(cap, dtype=np.int64)
+        self.equipped = np.zeros(cap, dtype=bool)
+        self.decel_mps2 = np.full(cap, 4.5)
+        self.length_m = np.full(cap, 5.0)
+        self.bump_kmh = np.full(cap, -1.0)
+        self.zone_kmh = np.full(cap, -1.0)
+        self.hard_now = np.zeros(cap, dtype=bool)
+        self.hard_any = np.zeros(cap, dtype=bool)
+        self.anchor_m = np.full(cap, np.nan)
+        # IVU bookkeeping: limited at all, limited now, lowest limit [km/h],
+        # where the limit started to rise and where it was fully lifted
+        # (relative to the bump site [m]).
+        self.limited_any = np.zeros(cap, dtype=bool)
+        self.limited_now = np.zeros(cap, dtype=bool)
+        self.min_limit_kmh = np.full(cap, np.inf)
+        self.release_start_m = np.full(cap, np.nan)
+        self.released_after_m = np.full(cap, np.nan)
+        for vid, dv in prep.vehicles.items():
+            self._add(vid, dv)
 
-    def observe(self, vid: str, cw: str, rel_m: float, speed_mps: float, accel_mps2: float) -> None:
-        if rel_m == rel_m:  # not NaN
-            b = int((rel_m - self.lo) // PROFILE_BIN_M)
-            if 0 <= b < self.n_bins:
-                self.speed_sum[cw][b] += speed_mps
-                self.speed_n[cw][b] += 1.0
-            if 0.0 <= rel_m < self.prep.bump_length_m:
-                kmh = mps_to_kmh(speed_mps)
-                if kmh > self.bump_speed.get(vid, -1.0):
-                    self.bump_speed[vid] = kmh
-        if accel_mps2 < -HARD_BRAKE_MPS2:
-            if vid not in self.hard:
-                self.hard.add(vid)
-                self.hard_events += 1
-                self.hard_vehicles.add(vid)
-        else:
-            self.hard.discard(vid)
+    _ARRAYS = (
+        "cw",
+        "equipped",
+        "decel_mps2",
+        "length_m",
+        "bump_kmh",
+        "zone_kmh",
+        "hard_now",
+        "hard_any",
+        "anchor_m",
+        "limited_any",
+        "limited_now",
+        "min_limit_kmh",
+        "release_start_m",
+        "released_after_m",
+    )
+
+    def _add(self, vid: str, dv: DemandVehicle) -> int:
+        i = self._n
+        if i >= self.cw.shape[0]:
+            for name in self._ARRAYS:
+                a = getattr(self, name)
+                setattr(self, name, np.concatenate([a, np.full(a.shape[0], _FILL[name], a.dtype)]))
+        self.index[vid] = i
+        self.ids.append(vid)
+        self._n += 1
+        self.cw[i] = CW_CODE.get(dv.carriageway, 1)
+        self.equipped[i] = dv.equipped
+        for c in self.prep.scenario.demand.classes:
+            if c.name == dv.vclass:
+                self.decel_mps2[i] = c.decel_mps2
+                self.length_m[i] = c.length_m
+        return i
+
+    def depart(self, ls: Any, vid: str, time_s: float) -> int:
+        """Index of a departing vehicle (a user network's vehicles are classified here)."""
+        i = self.index.get(vid)
+        if i is not None:
+            return i
+        prep = self.prep
+        dv = _user_vehicle(ls, prep, vid, time_s) if prep.site is not None else None
+        if dv is None:
+            dv = DemandVehicle(vid, time_s, "other", "", False)
+        prep.vehicles[vid] = dv
+        return self._add(vid, dv)
+
+    def as_dict(self, values: FloatArray, keep: npt.NDArray[np.bool_]) -> dict[str, float]:
+        """``{vehicle id: value}`` where ``keep``."""
+        return {self.ids[i]: float(values[i]) for i in np.flatnonzero(keep[: self._n])}
+
+
+_FILL = {
+    "cw": 1,
+    "equipped": False,
+    "decel_mps2": 4.5,
+    "length_m": 5.0,
+    "bump_kmh": -1.0,
+    "zone_kmh": -1.0,
+    "hard_now": False,
+    "hard_any": False,
+    "anchor_m": np.nan,
+    "limited_any": False,
+    "limited_now": False,
+    "min_limit_kmh": np.inf,
+    "release_start_m": np.nan,
+    "released_after_m": np.nan,
+}
+
+
+class _Recorder:
+    """Per-step observations, vectorised over the vehicles in the network.
+
+    Positions are relative to the bump site's start along each vehicle's
+    path (``rel_m``; negative before it): the mean speed profile in
+    :data:`PROFILE_BIN_M` bins, each vehicle's highest speed on the bump site
+    and in its carriageway's zone, and hard-braking events (an event starts
+    when a vehicle's acceleration drops below ``-HARD_BRAKE_MPS2``).
+    """
+
+    def __init__(self, prep: Prepared, fleet: _Fleet) -> None:
+        self.prep = prep
+        self.fleet = fleet
+        self.lo = -PROFILE_RANGE_M
+        self.n_bins = math.ceil(2 * PROFILE_RANGE_M / PROFILE_BIN_M)
+        self.speed_sum = np.zeros(2 * self.n_bins)
+        self.speed_n = np.zeros(2 * self.n_bins)
+        self.hard_events = 0
+        # Zone length per carriageway code (NaN: no RSU there).
+        self.zone_len = np.full(2, np.nan)
+        sc = prep.scenario
+        for r in sc.rsus if prep.site is None else sc.rsus[:1]:
+            cw = r.carriageway if prep.site is None else "served"
+            self.zone_len[CW_CODE[cw]] = r.zone_length_m
+
+    def observe(
+        self,
+        gidx: npt.NDArray[np.int64],
+        cw: npt.NDArray[np.int64],
+        rel_m: FloatArray,
+        speed_mps: FloatArray,
+        accel_mps2: FloatArray,
+        rf: bool,
+    ) -> None:
+        f = self.fleet
+        b = np.floor((rel_m - self.lo) / PROFILE_BIN_M)
+        ok = (b >= 0) & (b < self.n_bins)  # False where rel is NaN
+        if ok.any():
+            flat = (cw[ok] * self.n_bins + b[ok]).astype(np.int64)
+            size = 2 * self.n_bins
+            self.speed_sum += np.bincount(flat, weights=speed_mps[ok], minlength=size)
+            self.speed_n += np.bincount(flat, minlength=size)
+        kmh = speed_mps * 3.6
+        on = (rel_m >= 0.0) & (rel_m < self.prep.bump_length_m)
+        if on.any():
+            np.maximum.at(f.bump_kmh, gidx[on], kmh[on])
+        if rf:
+            inz = f.equipped[gidx] & (rel_m >= 0.0) & (rel_m <= self.zone_len[cw])
+            if inz.any():
+                np.maximum.at(f.zone_kmh, gidx[inz], kmh[inz])
+        hard = accel_mps2 < -HARD_BRAKE_MPS2
+        new = hard & ~f.hard_now[gidx]
+        if new.any():
+            self.hard_events += int(new.sum())
+            f.hard_any[gidx[new]] = True
+        f.hard_now[gidx] = hard
 
     def profile(self) -> dict[str, dict[str, list[float]]]:
         out = {}
         for cw in self.prep.carriageways:
-            n = self.speed_n[cw]
-            mean = np.where(n > 0, self.speed_sum[cw] / np.maximum(n, 1), np.nan)
+            k = CW_CODE[cw]
+            n = self.speed_n[k * self.n_bins : (k + 1) * self.n_bins]
+            s = self.speed_sum[k * self.n_bins : (k + 1) * self.n_bins]
+            mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
             out[cw] = {
                 "rel_m": list(self.lo + (np.arange(self.n_bins) + 0.5) * PROFILE_BIN_M),
                 "speed_kmh": [float(v) for v in mps_to_kmh(mean)],
@@ -360,242 +520,280 @@ class _Recorder:
         return out
 
 
-class _Locator:
-    """Position of each vehicle relative to the bump site along its path [m]."""
+def _rsu_frame(prep: Prepared, ls: Any) -> tuple[float, float, float, float]:
+    """On a user network: the RSU's road frame and the antenna's lateral offset.
 
-    def __init__(self, prep: Prepared) -> None:
-        self.prep = prep
-        self.anchor: dict[str, float] = {}
-        lay = prep.layout
-        if lay is not None:
-            self.bump = {cw: prep.bump_along_m(cw) for cw in prep.carriageways}
-            self.length = prep.scenario.road.length_m
-
-    def rel_m(
-        self, vid: str, cw: str, x_m: float, road: str, lane_pos_m: float, odo_m: float
-    ) -> float:
-        site = self.prep.site
-        if site is None:
-            along = x_m if cw == "eastbound" else self.length - x_m
-            return along - self.bump[cw]
-        if road == site.edge:
-            self.anchor[vid] = odo_m - lane_pos_m + site.bump_pos_m
-        a = self.anchor.get(vid)
-        return math.nan if a is None else odo_m - a
-
-
-def _rsu_sites(prep: Prepared, ls: Any) -> list[tuple[float, float, float]]:
-    """Antenna position (x, y) [m] and served heading [rad] of each RSU.
-
-    Right-hand traffic: the antenna stands beside the served lanes' right
-    edge, ``lateral_offset_m`` beyond lane 0 (the rightmost lane).
+    Returns ``(x, y, heading, lateral)``: the origin (the centre of the RSU
+    edge's lane 0 at the RSU's position, network coordinates [m]), the
+    edge's direction there [rad], and the antenna's y in that frame [m]
+    (negative: right of the lane, ``lateral_offset_m`` beyond its edge).
     """
-    sc = prep.scenario
-    out = []
-    for rsu in sc.rsus if prep.site is None else sc.rsus[:1]:
-        if prep.site is None:
-            assert prep.layout is not None
-            along = prep.bump_along_m(rsu.carriageway) - rsu.before_bump_m
-            edges = prep.layout.edges[rsu.carriageway]
-            xs = prep.layout.node_x_m
-            if rsu.carriageway == "eastbound":
-                starts = list(xs[:-1])
-            else:
-                starts = [sc.road.length_m - x for x in xs[::-1][:-1]]
-            i = max(k for k, start in enumerate(starts) if start <= along)
-            edge, pos = edges[i], along - starts[i]
-        else:
-            edge, pos = prep.site.edge, prep.site.rsu_pos_m
-        lane = f"{edge}_0"
-        length = ls.lane.getLength(lane)
-        a = ls.simulation.convert2D(edge, max(pos - 0.5, 0.0), 0)
-        b = ls.simulation.convert2D(edge, min(pos + 0.5, length), 0)
-        heading = math.atan2(b[1] - a[1], b[0] - a[0])
-        cx, cy = ls.simulation.convert2D(edge, pos, 0)
-        off = ls.lane.getWidth(lane) / 2.0 + rsu.lateral_offset_m
-        # right of the heading: (sin h, -cos h)
-        out.append((cx + off * math.sin(heading), cy - off * math.cos(heading), heading))
-    return out
+    assert prep.site is not None
+    rsu = prep.scenario.rsus[0]
+    edge, pos = prep.site.edge, prep.site.rsu_pos_m
+    lane = f"{edge}_0"
+    length = ls.lane.getLength(lane)
+    a = ls.simulation.convert2D(edge, max(pos - 0.5, 0.0), 0)
+    b = ls.simulation.convert2D(edge, min(pos + 0.5, length), 0)
+    heading = math.atan2(b[1] - a[1], b[0] - a[0])
+    cx, cy = ls.simulation.convert2D(edge, pos, 0)
+    lateral = -(ls.lane.getWidth(lane) / 2.0 + rsu.lateral_offset_m)
+    return cx, cy, heading, lateral
+
+
+# The RSU an IVU already tracks wins over stronger ones; one it ignores
+# (departing, other carriageway, passed) comes last: the simulator's rule
+# (rfbump.sim.engine, step 2), mode codes of rfbump.ivu.controller.IvuMode.
+TRACKING_MODE_NAMES = ("DECODING", "ACQUIRING", "RANGING", "ARMED", "BRAKING", "ZONE")
+IGNORING_MODE_NAMES = ("DEPARTING", "IGNORING", "RELEASED")
 
 
 class _RfControl:
-    """The IVU of every equipped vehicle, fed by the channel models."""
+    """The IVU of every equipped vehicle, fed by the channel models.
 
-    def __init__(self, prep: Prepared, ls: Any, school_only: bool) -> None:
-        from rfbump.ivu.controller import IvuParams, TickInputs, step
-        from rfbump.radio.antenna import YagiPattern
-        from rfbump.radio.channel import ChannelParams, Transmitter
+    Built from the site's simulator scenario (:func:`site_scenario`) exactly
+    as the simulator builds it: the controller's parameters from
+    :func:`rfbump.sim.engine.make_ivu_params`, the RSUs' transmitters and the
+    channel from the scenario, and the simulator's rules for which RSU's frame
+    a vehicle gets in a tick. The controller is stepped only in ticks where
+    some equipped vehicle has a frame or is not idle (LISTENING with no
+    frame is the controller's fixed point: nothing changes).
+    """
+
+    def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet, school_only: bool) -> None:
+        from rfbump.ivu.controller import IvuMode, TickInputs, step
+        from rfbump.sim.engine import make_ivu_params
         from rfbump.sumo.ivu_pool import IvuPool
-        from rfbump.sumo.radio_link import RadioLink, RsuSite
+        from rfbump.sumo.radio_link import RadioLink
 
         self._TickInputs = TickInputs
         self._step = step
         self.prep = prep
         self.ls = ls
+        self.fleet = fleet
         self.school_only = school_only
-        self.params = IvuParams(estimator=prep.scenario.estimator, **dict(prep.scenario.ivu))
+        sim = site_scenario(prep.scenario)
+        self.params = make_ivu_params(sim)
         self.release_mps = self.params.release_limit_mps
         self.pool = IvuPool(self.params, capacity=64)
         self.rng = np.random.default_rng([prep.scenario.seed, 3])
-        sc = prep.scenario
-        channel = sc.channel if sc.channel is not None else ChannelParams()
+        self.dt_s = prep.scenario.step_length_s
+        channel = sim.channel
         self.links = []
-        self.rsu_cw = []
-        for k, (rsu, (x, y, heading)) in enumerate(zip(sc.rsus, _rsu_sites(prep, ls), strict=True)):
-            cw = rsu.carriageway if prep.site is None else "served"
-            site = RsuSite(rsu_id=k + 1, x_m=x, y_m=y, heading_rad=heading)
-            pattern = YagiPattern()
-            if rsu.antenna == "paper":
-                pattern = YagiPattern(front_to_back_db=0.0, side_lobe_db=0.0)
-            tx = rsu.transmitter or Transmitter(
-                x_m=0.0, y_m=0.0, height_m=rsu.height_m, antenna=pattern
-            )
-            self.links.append(RadioLink(site, channel, tx, self.pool.capacity))
-            self.rsu_cw.append(cw)
-        from rfbump.ivu.controller import IvuMode
-
+        cw_codes = []
+        if prep.site is None:
+            specs = list(sim.rsus)
+            frame = (0.0, 0.0, 0.0)  # the generated network is the simulator's road frame
+            for spec in specs:
+                cw_codes.append(CW_CODE["eastbound" if spec.carriageway > 0 else "westbound"])
+        else:
+            x0, y0, heading, lateral = _rsu_frame(prep, ls)
+            spec0 = sim.rsus[0]
+            specs = [
+                replace(
+                    spec0,
+                    tx=replace(spec0.tx, x_m=0.0, y_m=lateral, boresight_deg=180.0),
+                    carriageway=1,
+                )
+            ]
+            frame = (x0, y0, heading)
+            cw_codes.append(CW_CODE["served"])
+        for spec in specs:
+            phase = float(self.rng.uniform(0.0, 1.0 / channel.beacon_rate_hz))
+            self.links.append(RadioLink(spec, channel, self.pool.capacity, frame, phase))
+        self.rsu_cw_code = np.array(cw_codes, dtype=np.int64)
+        self.rsu_ids = np.array([s.rsu_id for s in specs], dtype=np.int64)
+        self.zone_speed_kmh = np.array([s.zone_speed_kmh for s in specs])
+        self.zone_length_m = np.array([s.zone_length_m for s in specs])
+        self.zone_offset_m = np.array([s.payload_offset_m for s in specs])
+        n_modes = max(int(m) for m in IvuMode) + 1
+        self._tracking = np.zeros(n_modes, dtype=bool)
+        self._tracking[[int(IvuMode[m]) for m in TRACKING_MODE_NAMES]] = True
+        self._ignoring = np.zeros(n_modes, dtype=bool)
+        self._ignoring[[int(IvuMode[m]) for m in IGNORING_MODE_NAMES]] = True
+        self._listening = int(IvuMode.LISTENING)
         self._releasing = int(IvuMode.RELEASING)
-        self.release_start: dict[str, float] = {}
-        self.min_limit: dict[str, float] = {}
-        self.released_after: dict[str, float] = {}
-        self.limited_now: dict[str, float] = {}
-        self.limited_vehicles: set[str] = set()
-        self.rsu_cw_code = [CW_CODE[c] for c in self.rsu_cw]
-        self.zone_speed_kmh = [r.zone_speed_kmh for r in sc.rsus]
-        self.zone_length_m = [r.zone_length_m for r in sc.rsus]
-        self.zone_offset_m = [r.before_bump_m for r in sc.rsus]
-        self.row_cw = np.zeros(0, dtype=np.int64)
-        self.row_exempt = np.zeros(0, dtype=bool)
-        self.row_commanded = np.zeros(0)
-        self.row_type_max = np.zeros(0)
-        self.row_limited = np.zeros(0, dtype=bool)
-        self.row_release_seen = np.zeros(0, dtype=bool)
-        self._row_arrays()
+        self.steps_skipped = 0
+        self.skip_idle = True
+        self.commands: list[tuple[float, str, float]] = []
+        self._alloc(self.pool.capacity)
 
-    def _row_arrays(self) -> None:
-        """Grow the per-row bookkeeping to the pool's capacity."""
-        n = self.pool.capacity
-        extra = n - self.row_cw.shape[0]
-        if extra > 0:
-            self.row_cw = np.concatenate([self.row_cw, np.full(extra, -1, dtype=np.int64)])
-            self.row_exempt = np.concatenate([self.row_exempt, np.zeros(extra, dtype=bool)])
-            self.row_commanded = np.concatenate([self.row_commanded, np.full(extra, np.nan)])
-            self.row_type_max = np.concatenate([self.row_type_max, np.full(extra, np.nan)])
-            self.row_limited = np.concatenate([self.row_limited, np.zeros(extra, dtype=bool)])
-            self.row_release_seen = np.concatenate(
-                [self.row_release_seen, np.zeros(extra, dtype=bool)]
-            )
-            for link in self.links:
-                link.resize(n)
+    def _alloc(self, n: int) -> None:
+        """(Re)allocate the per-row arrays and the controller's input buffers."""
 
-    def depart(self, vid: str) -> None:
-        row = self.pool.add(vid)
-        self._row_arrays()
+        def grow(a: npt.NDArray[Any] | None, fill: Any, dtype: Any) -> npt.NDArray[Any]:
+            new = np.full(n, fill, dtype=dtype)
+            if a is not None:
+                new[: a.shape[0]] = a
+            return new
+
+        g = getattr
+        self.row_cw = grow(g(self, "row_cw", None), -1, np.int64)
+        self.row_gi = grow(g(self, "row_gi", None), -1, np.int64)
+        self.row_exempt = grow(g(self, "row_exempt", None), False, bool)
+        self.row_commanded = grow(g(self, "row_commanded", None), np.nan, np.float64)
+        self.row_type_max = grow(g(self, "row_type_max", None), np.nan, np.float64)
+        self.row_release_seen = grow(g(self, "row_release_seen", None), False, bool)
+        # Input buffers, refilled every tick (no per-tick allocation of them).
+        self.b_time = np.zeros(n)
+        self.b_speed = np.zeros(n)
+        self.b_odo = np.zeros(n)
+        self.b_received = np.zeros(n, dtype=bool)
+        self.b_rssi = np.full(n, np.nan)
+        self.b_zs = np.full(n, np.nan)
+        self.b_zl = np.full(n, np.nan)
+        self.b_zo = np.full(n, np.nan)
+        self.b_rid = np.full(n, -1, dtype=np.int64)
+        self.b_decoded = np.zeros(n, dtype=bool)
+        self.b_served = np.zeros(n, dtype=bool)
         for link in self.links:
-            link.reset_rows(np.array([row]), self.rng)
-        dv = self.prep.vehicles.get(vid)
-        self.row_cw[row] = CW_CODE.get(dv.carriageway, -1) if dv is not None else -1
+            link.resize(n)
+        self._cap = n
+
+    def depart(self, vid: str, gi: int) -> None:
+        row = self.pool.add(vid)
+        if self.pool.capacity != self._cap:
+            self._alloc(self.pool.capacity)
+        for link in self.links:
+            link.reset_rows(row)
+        self.row_cw[row] = self.fleet.cw[gi]
+        self.row_gi[row] = gi
         self.row_exempt[row] = self.ls.vehicle.getVehicleClass(vid) == "emergency"
         type_max = self.ls.vehicle.getMaxSpeed(vid)
         self.row_type_max[row] = type_max
         self.row_commanded[row] = type_max
-        self.row_limited[row] = False
         self.row_release_seen[row] = False
 
     def arrive(self, vid: str) -> None:
+        row = self.pool.row_of.get(vid)
+        if row is not None:
+            self.row_gi[row] = -1
+            self.row_cw[row] = -1
         self.pool.remove(vid)
 
     def tick(
         self,
         time_s: float,
         ids: list[str],
+        pos: npt.NDArray[np.int64],
+        gidx: npt.NDArray[np.int64],
         x: FloatArray,
         y: FloatArray,
         speed_mps: FloatArray,
         odometer_m: FloatArray,
         rel_m: FloatArray,
     ) -> None:
-        """One controller tick for the equipped vehicles ``ids`` present now.
+        """One controller tick for the equipped vehicles present now.
 
-        ``x, y, speed_mps, odometer_m, rel_m`` are their SUMO position [m],
-        speed [m/s], distance driven [m] and position relative to the bump
-        site along their path [m], shapes ``(k,)``.
+        ``pos`` are their positions in ``ids`` (this step's vehicles),
+        ``gidx`` their fleet indices; ``x, y, speed_mps, odometer_m, rel_m``
+        their SUMO position [m], speed [m/s], distance driven [m] and
+        position relative to the bump site along their path [m], shapes
+        ``(k,)``.
         """
         pool = self.pool
-        n = pool.capacity
+        st = pool.state
         row_of = pool.row_of
-        rows = np.fromiter((row_of[v] for v in ids), dtype=np.int64, count=len(ids))
-        speed = np.zeros(n)
-        odo = np.zeros(n)
-        speed[rows] = speed_mps
-        odo[rows] = odometer_m
-        rssi = np.full(n, np.nan)
-        received = np.zeros(n, dtype=bool)
-        decoded = np.zeros(n, dtype=bool)
-        rsu_id = np.zeros(n, dtype=np.int64)
-        served = np.zeros(n, dtype=bool)
-        zone_speed = np.full(n, self.zone_speed_kmh[0])
-        zone_length = np.full(n, self.zone_length_m[0])
-        zone_offset = np.full(n, self.zone_offset_m[0])
+        k = pos.shape[0]
+        rows = np.fromiter((row_of[ids[i]] for i in pos), dtype=np.int64, count=k)
+        mode = st.mode[rows]
+        busy = mode != self._listening
+        got = np.zeros(k, dtype=bool)
         on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
-        if on_air and rows.size:
-            # At most one RSU's frame per vehicle per tick: the strongest.
-            best = np.full(rows.size, -np.inf)
-            cw_rows = self.row_cw[rows]
-            for k, link in enumerate(self.links):
-                p, rec, dec, _along = link.receive(rows, x, y, self.rng)
-                better = rec & (np.where(rec, p, -np.inf) > best)
-                idx = rows[better]
-                best[better] = p[better]
-                rssi[idx] = p[better]
-                received[idx] = True
-                decoded[idx] = dec[better]
-                rsu_id[idx] = link.site.rsu_id
-                served[idx] = cw_rows[better] == self.rsu_cw_code[k]
-                zone_speed[idx] = self.zone_speed_kmh[k]
-                zone_length[idx] = self.zone_length_m[k]
-                zone_offset[idx] = self.zone_offset_m[k]
+        if on_air:
+            best = np.full(k, -np.inf)
+            best_r = np.full(k, -1, dtype=np.int64)
+            best_dec = np.zeros(k, dtype=bool)
+            tracked = st.rsu_id[rows]
+            tracking = self._tracking[mode]
+            ignoring = self._ignoring[mode]
+            for r, link in enumerate(self.links):
+                if not link.beacon_due(time_s, self.dt_s):
+                    continue
+                cand, rx, dec = link.receive(rows, x, y, self.rng)
+                if cand.size == 0:
+                    continue
+                received = np.isfinite(rx)
+                score = np.where(received, rx, -np.inf)
+                mine = (tracked[cand] == link.spec.rsu_id) & received
+                score = score + np.where(mine & tracking[cand], 1e6, 0.0)
+                score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
+                cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
+                take = received & (score > cur)
+                ti = cand[take]
+                best[ti] = rx[take]  # the RSSI itself, not the tracking bonus
+                best_r[ti] = r
+                best_dec[ti] = dec[take]
+            got = best_r >= 0
+        if self.skip_idle and not (got.any() or busy.any()):
+            self.steps_skipped += 1
+            return
+        # Inputs for the whole pool: rows without a vehicle or a frame get none.
+        self.b_time.fill(time_s)
+        self.b_received.fill(False)
+        self.b_decoded.fill(False)
+        self.b_served.fill(False)
+        self.b_rssi.fill(np.nan)
+        self.b_zs.fill(np.nan)
+        self.b_zl.fill(np.nan)
+        self.b_zo.fill(np.nan)
+        self.b_rid.fill(-1)
+        self.b_speed[rows] = speed_mps
+        self.b_odo[rows] = odometer_m
+        if got.any():
+            gr = rows[got]
+            sel = best_r[got]
+            self.b_received[gr] = True
+            self.b_rssi[gr] = best[got]
+            self.b_decoded[gr] = best_dec[got]
+            self.b_zs[gr] = self.zone_speed_kmh[sel]
+            self.b_zl[gr] = self.zone_length_m[sel]
+            self.b_zo[gr] = self.zone_offset_m[sel]
+            self.b_rid[gr] = self.rsu_ids[sel]
+            self.b_served[gr] = self.rsu_cw_code[sel] == self.row_cw[gr]
         inputs = self._TickInputs(
-            time_s=np.full(n, time_s),
-            speed_mps=speed,
-            odometer_m=odo,
-            frame_received=received,
-            rssi_dbm=rssi,
-            zone_speed_kmh=zone_speed,
-            zone_length_m=zone_length,
-            zone_offset_m=zone_offset,
-            rsu_id=rsu_id,
-            decoded=decoded,
-            verified=np.ones(n, dtype=bool),
-            served_direction=served,
-            exempt=self.row_exempt.copy(),
+            time_s=self.b_time,
+            speed_mps=self.b_speed,
+            odometer_m=self.b_odo,
+            frame_received=self.b_received,
+            rssi_dbm=self.b_rssi,
+            zone_speed_kmh=self.b_zs,
+            zone_length_m=self.b_zl,
+            zone_offset_m=self.b_zo,
+            rsu_id=self.b_rid,
+            decoded=self.b_decoded,
+            verified=self.b_decoded,
+            served_direction=self.b_served,
+            exempt=self.row_exempt,
         )
-        _, cmd = self._step(pool.state, inputs, self.params)
-        lim = cmd.limit_mps[rows]
+        _, cmd = self._step(st, inputs, self.params)
+        lim = np.asarray(cmd.limit_mps)[rows]
         limited = lim < self.release_mps * RELEASE_TOL
         target = np.where(limited, lim, self.row_type_max[rows])
         change = np.abs(target - self.row_commanded[rows]) > 1e-3
-        for i in np.flatnonzero(change):
-            self.ls.vehicle.setMaxSpeed(ids[i], float(target[i]))
-        self.row_commanded[rows[change]] = target[change]
-        # Bookkeeping for the metrics (only the few vehicles near an RSU).
-        releasing = (cmd.state[rows] == self._releasing) & ~self.row_release_seen[rows]
-        for i in np.flatnonzero(releasing):
-            self.release_start[ids[i]] = float(rel_m[i])
-        self.row_release_seen[rows[releasing]] = True
-        was = self.row_limited[rows]
-        for i in np.flatnonzero(limited):
-            v = ids[i]
-            self.limited_vehicles.add(v)
-            self.limited_now[v] = float(rel_m[i])
-            kmh = float(mps_to_kmh(lim[i]))
-            if kmh < self.min_limit.get(v, math.inf):
-                self.min_limit[v] = kmh
-        for i in np.flatnonzero(was & ~limited):
-            v = ids[i]
-            self.limited_now.pop(v, None)
-            self.released_after[v] = float(rel_m[i])
-        self.row_limited[rows] = limited
+        if change.any():
+            set_max = self.ls.vehicle.setMaxSpeed
+            for i in np.flatnonzero(change):
+                vid = ids[pos[i]]
+                speed = float(target[i])
+                set_max(vid, speed)
+                self.commands.append((time_s, vid, speed))
+            self.row_commanded[rows[change]] = target[change]
+        # Bookkeeping for the metrics, per vehicle.
+        f = self.fleet
+        releasing = (np.asarray(cmd.state)[rows] == self._releasing) & ~self.row_release_seen[rows]
+        if releasing.any():
+            f.release_start_m[gidx[releasing]] = rel_m[releasing]
+            self.row_release_seen[rows[releasing]] = True
+        was = f.limited_now[gidx]
+        if limited.any():
+            gl = gidx[limited]
+            f.limited_any[gl] = True
+            f.min_limit_kmh[gl] = np.minimum(f.min_limit_kmh[gl], lim[limited] * 3.6)
+        lifted = was & ~limited
+        if lifted.any():
+            f.released_after_m[gidx[lifted]] = rel_m[lifted]
+        f.limited_now[gidx] = limited
 
 
 def add_extra_travel_time(results: dict[str, ArmResult]) -> None:
@@ -628,44 +826,67 @@ def _user_vehicle(ls: Any, prep: Prepared, vid: str, time_s: float) -> DemandVeh
     )
 
 
-def _physical_control(
-    ls: Any,
-    prep: Prepared,
-    vid: str,
-    dv: DemandVehicle,
-    rel_m: float,
-    speed_mps: float,
-    crossing_mps: dict[str, float],
-    factor_set: dict[str, float],
-    lane_speed_mps: float,
-) -> None:
-    """Give a vehicle its crossing speed when it must start braking; restore it after.
+class _Physical:
+    """The physical bump with SUMO's means (see the module docstring).
 
-    The vehicle's SUMO speed factor becomes :math:`f_i = v_i / v_{lane}` once
-    the distance to the bump falls to the braking distance
+    A vehicle's SUMO speed factor becomes :math:`f_i = v_i / v_{lane}` once
+    the distance to the bump falls to its braking distance
     :math:`(v^2 - v_i^2) / (2 b) + v \\cdot 1\\,\\mathrm{s}` (``b``: the
     vType's deceleration), so the approach is driven at the vehicle's own
     speed up to there; the original factor is restored when the vehicle's
     rear has left the bump.
     """
-    state = factor_set.get(vid)
-    if state is not None and state < 0.0:
-        return  # restored already
-    vc = prep.vclass(dv.vclass)
-    end = prep.bump_length_m
-    v_i = crossing_mps.get(vid, lane_speed_mps)
-    if state is None:
-        brake_m = max(speed_mps**2 - v_i**2, 0.0) / (2.0 * vc.decel_mps2) + speed_mps * 1.0
-        if -brake_m <= rel_m < end:
-            factor_set[vid] = ls.vehicle.getSpeedFactor(vid)
-            ls.vehicle.setSpeedFactor(vid, v_i / lane_speed_mps)
-    elif rel_m >= end + vc.length_m:
-        ls.vehicle.setSpeedFactor(vid, state)
-        factor_set[vid] = -1.0
+
+    def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet) -> None:
+        sc = prep.scenario
+        bump = sc.physical_bump
+        self.lane_mps = kmh_to_mps(bump.crossing_speed_max_kmh)
+        assert prep.layout is not None
+        for edge in prep.layout.bump_edges.values():
+            for i in range(sc.road.lanes_per_direction):
+                ls.lane.setMaxSpeed(f"{edge}_{i}", self.lane_mps)
+        rng = np.random.default_rng([sc.seed, 2])
+        ids_sorted = sorted(prep.vehicles, key=lambda v: prep.vehicles[v].depart_s)
+        z = rng.standard_normal(len(ids_sorted))
+        draws = bump.crossing_speed_median_kmh * bump.crossing_speed_gsd**z
+        draws = np.clip(draws, bump.crossing_speed_min_kmh, bump.crossing_speed_max_kmh)
+        self.crossing_kmh = {v: float(d) for v, d in zip(ids_sorted, draws, strict=True)}
+        n = fleet.cw.shape[0]
+        self.crossing_mps = np.full(n, self.lane_mps)
+        for v, d in self.crossing_kmh.items():
+            self.crossing_mps[fleet.index[v]] = kmh_to_mps(d)
+        self.state = np.zeros(n, dtype=np.int8)  # 0 approaching, 1 slowed, 2 restored
+        self.factor0 = np.ones(n)
+        self.fleet = fleet
+        self.end_m = prep.bump_length_m
+        self.ls = ls
+
+    def control(
+        self, ids: list[str], gidx: npt.NDArray[np.int64], rel_m: FloatArray, v: FloatArray
+    ) -> None:
+        st = self.state[gidx]
+        vi = self.crossing_mps[gidx]
+        brake = np.maximum(v * v - vi * vi, 0.0) / (2.0 * self.fleet.decel_mps2[gidx]) + v
+        go = (st == 0) & (rel_m >= -brake) & (rel_m < self.end_m)
+        done = (st == 1) & (rel_m >= self.end_m + self.fleet.length_m[gidx])
+        veh = self.ls.vehicle
+        for i in np.flatnonzero(go):
+            g = gidx[i]
+            self.factor0[g] = veh.getSpeedFactor(ids[i])
+            veh.setSpeedFactor(ids[i], float(vi[i] / self.lane_mps))
+            self.state[g] = 1
+        for i in np.flatnonzero(done):
+            g = gidx[i]
+            veh.setSpeedFactor(ids[i], float(self.factor0[g]))
+            self.state[g] = 2
 
 
-def run_arm(prep: Prepared, arm: str) -> ArmResult:
+def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = True) -> ArmResult:
     """Run one arm to completion (every vehicle arrived, or the drain cap).
+
+    ``ssm=False`` leaves SUMO's SSM device out (benchmarks only: no safety
+    metrics then); ``skip_idle=False`` steps the IVU controller in every
+    tick (tests check that skipping idle ticks changes nothing).
 
     Raises
     ------
@@ -685,48 +906,36 @@ def run_arm(prep: Prepared, arm: str) -> ArmResult:
     sc = prep.scenario
     arm_dir = prep.out_dir / arm
     arm_dir.mkdir(parents=True, exist_ok=True)
+    _queue_detectors(prep, arm_dir)
     end_s = sc.demand.duration_s + MAX_DRAIN_S if prep.site is None else 86400.0
-    ls.start(_sumo_args(prep, arm_dir, end_s))
+    ls.start(_sumo_args(prep, arm_dir, end_s, ssm=ssm))
     var = ls.constants
-    sub_vars = [
-        var.VAR_POSITION,
-        var.VAR_SPEED,
-        var.VAR_ACCELERATION,
-        var.VAR_ROAD_ID,
-        var.VAR_DISTANCE,
-        var.VAR_LANEPOSITION,
-    ]
-    rec = _Recorder(prep)
-    loc = _Locator(prep)
-    rf = _RfControl(prep, ls, school_only=(arm == "rf_school")) if arm.startswith("rf") else None
-    crossing: dict[str, float] = {}
-    crossing_kmh: dict[str, float] = {}
-    factor_set: dict[str, float] = {}
-    v_lane = 1.0
-    if arm == "physical":
-        bump = sc.physical_bump
-        v_lane = kmh_to_mps(bump.crossing_speed_max_kmh)
-        assert prep.layout is not None
-        for edge in prep.layout.bump_edges.values():
-            for i in range(sc.road.lanes_per_direction):
-                ls.lane.setMaxSpeed(f"{edge}_{i}", v_lane)
-        rng = np.random.default_rng([sc.seed, 2])
-        ids_sorted = sorted(prep.vehicles, key=lambda v: prep.vehicles[v].depart_s)
-        z = rng.standard_normal(len(ids_sorted))
-        draws = bump.crossing_speed_median_kmh * bump.crossing_speed_gsd**z
-        draws = np.clip(draws, bump.crossing_speed_min_kmh, bump.crossing_speed_max_kmh)
-        crossing = {v: float(kmh_to_mps(d)) for v, d in zip(ids_sorted, draws, strict=True)}
-        crossing_kmh = {v: float(d) for v, d in zip(ids_sorted, draws, strict=True)}
-    present: set[str] = set()
-    if prep.site is None:
-        zone_len = {r_.carriageway: r_.zone_length_m for r_ in sc.rsus}
-    else:
-        zone_len = {"served": sc.rsus[0].zone_length_m}
-    in_sumo_s = 0.0
-    steps = 0
-    veh_steps = 0
-    wall0 = time.perf_counter()
+    P, S, A, D = var.VAR_POSITION, var.VAR_SPEED, var.VAR_ACCELERATION, var.VAR_DISTANCE
+    R, LP = var.VAR_ROAD_ID, var.VAR_LANEPOSITION
+    user = prep.site is not None
+    sub_vars = [P, S, A, D] + ([R, LP] if user else [])
+    fleet = _Fleet(prep)
+    rec = _Recorder(prep, fleet)
+    rf = None
+    phys = None
     try:
+        if arm.startswith("rf"):
+            rf = _RfControl(prep, ls, fleet, school_only=(arm == "rf_school"))
+            rf.skip_idle = skip_idle
+        if arm == "physical":
+            phys = _Physical(prep, ls, fleet)
+        if user:
+            assert prep.site is not None
+            site_edge, site_bump = prep.site.edge, prep.site.bump_pos_m
+        else:
+            road_len = sc.road.length_m
+            bump_along = np.array([prep.bump_along_m(cw) for cw in prep.carriageways])
+        in_sumo_s = 0.0
+        steps = 0
+        veh_steps = 0
+        wall0 = time.perf_counter()
+        subscribe = ls.vehicle.subscribe
+        index = fleet.index
         while True:
             t0 = time.perf_counter()
             ls.simulationStep()
@@ -734,50 +943,44 @@ def run_arm(prep: Prepared, arm: str) -> ArmResult:
             steps += 1
             t = ls.simulation.getTime()
             for vid in ls.simulation.getDepartedIDList():
-                ls.vehicle.subscribe(vid, sub_vars)
-                present.add(vid)
-                if prep.site is not None and vid not in prep.vehicles:
-                    prep.vehicles[vid] = _user_vehicle(ls, prep, vid, t)
-                dv = prep.vehicles.get(vid)
-                if rf is not None and dv is not None and dv.equipped:
-                    rf.depart(vid)
-            for vid in ls.simulation.getArrivedIDList():
-                present.discard(vid)
-                if rf is not None:
+                subscribe(vid, sub_vars)
+                gi = fleet.depart(ls, vid, t)
+                if rf is not None and fleet.equipped[gi]:
+                    rf.depart(vid, gi)
+            if rf is not None:
+                for vid in ls.simulation.getArrivedIDList():
                     rf.arrive(vid)
             res = ls.vehicle.getAllSubscriptionResults()
-            veh_steps += len(res)
-            eq_ids: list[str] = []
-            eq_obs: list[tuple[float, float, float, float, float]] = []
-            for vid, r in res.items():
-                pos = r[var.VAR_POSITION]
-                speed = r[var.VAR_SPEED]
-                road = r[var.VAR_ROAD_ID]
-                dv = prep.vehicles.get(vid)
-                if dv is None:
-                    continue  # not part of the demand (cannot happen on the generated road)
-                cw = dv.carriageway
-                odo = r[var.VAR_DISTANCE]
-                rel = loc.rel_m(vid, cw, pos[0], road, r[var.VAR_LANEPOSITION], odo)
-                rec.observe(vid, cw, rel, speed, r[var.VAR_ACCELERATION])
-                if rf is not None and dv.equipped:
-                    eq_ids.append(vid)
-                    eq_obs.append((pos[0], pos[1], speed, odo, rel))
-                    if cw in zone_len and 0.0 <= rel <= zone_len[cw]:
-                        kmh = mps_to_kmh(speed)
-                        if kmh > rec.zone_max.get(vid, -1.0):
-                            rec.zone_max[vid] = kmh
-                if arm == "physical":
-                    _physical_control(ls, prep, vid, dv, rel, speed, crossing, factor_set, v_lane)
-            if rf is not None and eq_ids:
-                a = np.array(eq_obs, dtype=np.float64).reshape(-1, 5)
-                rf.tick(t, eq_ids, a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4])
+            k = len(res)
+            veh_steps += k
+            if k:
+                ids = list(res)
+                vals = list(res.values())
+                gidx = np.fromiter(map(index.__getitem__, ids), dtype=np.int64, count=k)
+                obs = np.array([(r[P][0], r[P][1], r[S], r[A], r[D]) for r in vals])
+                x, y, v, a, odo = obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3], obs[:, 4]
+                cw = fleet.cw[gidx]
+                if user:
+                    on = np.fromiter((r[R] == site_edge for r in vals), dtype=bool, count=k)
+                    if on.any():
+                        lane_pos = np.array([vals[i][LP] for i in np.flatnonzero(on)])
+                        fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
+                    rel = odo - fleet.anchor_m[gidx]
+                else:
+                    rel = np.where(cw == 0, x, road_len - x) - bump_along[cw]
+                rec.observe(gidx, cw, rel, v, a, rf is not None)
+                if rf is not None:
+                    eq = np.flatnonzero(fleet.equipped[gidx])
+                    if eq.size:
+                        rf.tick(t, ids, eq, gidx[eq], x[eq], y[eq], v[eq], odo[eq], rel[eq])
+                if phys is not None:
+                    phys.control(ids, gidx, rel, v)
             if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                 break
     finally:
         ls.close()
     loop_s = time.perf_counter() - wall0
-    result = _collect(prep, arm, arm_dir, rec, rf, crossing_kmh)
+    result = _collect(prep, arm, arm_dir, rec, fleet, rf, phys, ssm)
     # Wall-clock split of the loop, for benchmarks/bench_sumo.py only (not a
     # metric: it differs between runs).
     result.timing_s = {
@@ -786,7 +989,10 @@ def run_arm(prep: Prepared, arm: str) -> ArmResult:
         "in_rfbump_s": loop_s - in_sumo_s,
         "steps": float(steps),
         "vehicle_steps": float(veh_steps),
+        "ivu_ticks_skipped": float(rf.steps_skipped if rf is not None else 0),
     }
+    if rf is not None:
+        result.commands = list(rf.commands)
     return result
 
 
@@ -795,8 +1001,10 @@ def _collect(
     arm: str,
     arm_dir: pathlib.Path,
     rec: _Recorder,
+    fleet: _Fleet,
     rf: _RfControl | None,
-    crossing_kmh: dict[str, float],
+    phys: _Physical | None,
+    ssm: bool,
 ) -> ArmResult:
     sc = prep.scenario
     trips = sm.read_tripinfo(arm_dir / "tripinfo.xml")
@@ -807,56 +1015,66 @@ def _collect(
     )
     metrics["vehicles"]["arrived"] = sum(1 for t in trips if t["arrival_s"] >= 0)
     metrics.update(sm.trip_metrics(trips, cw_of))
-    metrics["queue_m"] = sm.queue_metrics(arm_dir / "queue.xml")
+    metrics["queue_m"] = sm.queue_metrics(arm_dir / "queue_e2.xml", prep.carriageways)
     metrics["hard_braking"] = {
         "events": rec.hard_events,
-        "vehicles": len(rec.hard_vehicles),
+        "vehicles": int(fleet.hard_any.sum()),
         "threshold_mps2": HARD_BRAKE_MPS2,
     }
-    metrics["ssm"] = sm.ssm_metrics(arm_dir / "ssm.xml", TTC_THRESHOLD_S, DRAC_THRESHOLD_MPS2)
+    if ssm:
+        metrics["ssm"] = sm.ssm_metrics(arm_dir / "ssm.xml", TTC_THRESHOLD_S, DRAC_THRESHOLD_MPS2)
     served = {r.carriageway for r in sc.rsus} if prep.site is None else {"served"}
+    n = len(fleet.ids)
+    on_bump = fleet.bump_kmh[:n] >= 0.0
     bump: dict[str, Any] = {}
     for cw in prep.carriageways:
-        groups: dict[str, list[float]] = {"all": [], "equipped": [], "unequipped": []}
-        for vid, kmh in rec.bump_speed.items():
-            dv = prep.vehicles.get(vid)
-            if dv is None or dv.carriageway != cw:
-                continue
-            groups["all"].append(kmh)
-            groups["equipped" if dv.equipped else "unequipped"].append(kmh)
-        bump[cw] = {g: sm._stats(v) | {"n": len(v)} for g, v in groups.items()}
+        mine = on_bump & (fleet.cw[:n] == CW_CODE[cw])
+        eq = fleet.equipped[:n]
+        groups = {
+            "all": fleet.bump_kmh[:n][mine],
+            "equipped": fleet.bump_kmh[:n][mine & eq],
+            "unequipped": fleet.bump_kmh[:n][mine & ~eq],
+        }
+        bump[cw] = {g: sm._stats(list(v)) | {"n": int(v.size)} for g, v in groups.items()}
     metrics["bump_site_speed_kmh"] = bump
-    if arm == "physical":
+    if phys is not None:
         metrics["physical_bump"] = {
-            "drawn_crossing_speed_kmh": sm._stats(list(crossing_kmh.values())),
+            "drawn_crossing_speed_kmh": sm._stats(list(phys.crossing_kmh.values())),
             "lane_speed_kmh": sc.physical_bump.crossing_speed_max_kmh,
         }
-    result = ArmResult(arm=arm, metrics=metrics, bump_speed_kmh=dict(rec.bump_speed))
+    result = ArmResult(
+        arm=arm, metrics=metrics, bump_speed_kmh=fleet.as_dict(fleet.bump_kmh, on_bump)
+    )
     result.durations_s = {t["id"]: t["duration_s"] for t in trips if t["arrival_s"] >= 0}
     result.profile = rec.profile()
     if rf is not None:
-        equipped_served = [
-            v for v, d in prep.vehicles.items() if d.equipped and d.carriageway in served
-        ]
-        zone_max = [rec.zone_max[v] for v in equipped_served if v in rec.zone_max]
-        unserved_limited = [
-            v for v in rf.limited_vehicles if prep.vehicles[v].carriageway not in served
-        ]
-        not_released = sorted(rf.limited_now)
+        served_codes = [CW_CODE[c] for c in served]
+        eq_served = fleet.equipped[:n] & np.isin(fleet.cw[:n], served_codes)
+        in_zone = fleet.zone_kmh[:n] >= 0.0
+        zone_max = fleet.zone_kmh[:n][eq_served & in_zone]
+        limited = fleet.limited_any[:n]
         metrics["ivu"] = {
-            "equipped_served": len(equipped_served),
-            "limited": len(rf.limited_vehicles),
-            "zone_max_speed_kmh": sm._stats(zone_max) | {"n": len(zone_max)},
-            "over_bump_max_kmh": sum(1 for v in zone_max if v > paper.BUMP_SPEED_MAX_KMH),
-            "not_limited_served": len(set(equipped_served) - rf.limited_vehicles),
-            "limited_unserved": len(unserved_limited),
-            "not_released": len(not_released),
-            "release_starts_after_bump_m": sm._stats(list(rf.release_start.values())),
-            "fully_released_after_bump_m": sm._stats(list(rf.released_after.values())),
+            "equipped_served": int(eq_served.sum()),
+            "limited": int(limited.sum()),
+            "zone_max_speed_kmh": sm._stats(list(zone_max)) | {"n": int(zone_max.size)},
+            "over_bump_max_kmh": int((zone_max > paper.BUMP_SPEED_MAX_KMH).sum()),
+            "not_limited_served": int((eq_served & ~limited).sum()),
+            "limited_unserved": int((limited & ~np.isin(fleet.cw[:n], served_codes)).sum()),
+            "not_released": int(fleet.limited_now[:n].sum()),
+            "release_starts_after_bump_m": sm._stats(
+                list(fleet.release_start_m[:n][np.isfinite(fleet.release_start_m[:n])])
+            ),
+            "fully_released_after_bump_m": sm._stats(
+                list(fleet.released_after_m[:n][np.isfinite(fleet.released_after_m[:n])])
+            ),
             "schedule": "school" if arm == "rf_school" else "always",
         }
-        result.zone_max_kmh = dict(rec.zone_max)
-        result.min_limit_kmh = dict(rf.min_limit)
-        result.released_after_m = dict(rf.released_after)
-        result.release_start_m = dict(rf.release_start)
+        result.zone_max_kmh = fleet.as_dict(fleet.zone_kmh, in_zone & fleet.equipped[:n])
+        result.min_limit_kmh = fleet.as_dict(fleet.min_limit_kmh, limited)
+        result.released_after_m = fleet.as_dict(
+            fleet.released_after_m, np.isfinite(fleet.released_after_m[:n])
+        )
+        result.release_start_m = fleet.as_dict(
+            fleet.release_start_m, np.isfinite(fleet.release_start_m[:n])
+        )
     return result

@@ -62,6 +62,7 @@ import dataclasses
 import math
 import pathlib
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -153,8 +154,11 @@ class Road:
     bump_position_m: float = 700.0
     physical_bump_length_m: float = 4.0
     westbound_bump_position_m: float | None = None
+    lane_width_m: float = 3.2
 
     def __post_init__(self) -> None:
+        if not (2.5 <= self.lane_width_m <= 4.5):
+            raise ParameterError("road.lane_width_m", self.lane_width_m, "[2.5, 4.5] m")
         if not (200.0 <= self.length_m <= 20000.0):
             raise ParameterError("road.length_m", self.length_m, "[200, 20000] m")
         if not (1 <= self.lanes_per_direction <= 4):
@@ -215,7 +219,6 @@ class Rsu:
     lateral_offset_m: float = 1.0
     height_m: float = 1.5
     antenna: str = "paper"
-    transmitter: Any = None  # a rfbump.radio.channel.Transmitter from a simulator scenario
 
     def __post_init__(self) -> None:
         if self.carriageway not in CARRIAGEWAYS:
@@ -340,11 +343,17 @@ class SumoScenario:
     schedule: Schedule = field(default_factory=Schedule)
     step_length_s: float = 0.1
     estimator: str = "fit"
-    channel: Any = None  # rfbump.radio.channel.ChannelParams; None: its defaults
-    ivu: tuple[tuple[str, Any], ...] = ()  # extra IvuParams fields (simulator scenarios)
+    # The simulator's scenario of the same site (rfbump.sim.scenario.Scenario)
+    # when the file is in the simulator's format; None: derived from this one
+    # by site_scenario(). The IVU, the RSUs' radios and the channel are built
+    # from it exactly as the simulator builds them.
+    sim: Any = None
+    # The rest of the [ivu] table (the simulator's [ivu] keys: IvuParams
+    # fields, nested tables for its nested parameters).
+    ivu: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.estimator not in ESTIMATORS:
+        if self.sim is None and self.estimator not in ESTIMATORS:
             raise ParameterError("ivu.estimator", self.estimator, " | ".join(ESTIMATORS))
         if not (0 <= self.seed < 2**31):
             raise ParameterError("seed", self.seed, "[0, 2^31)")
@@ -353,7 +362,9 @@ class SumoScenario:
         seen = set()
         for rsu in self.rsus:
             if rsu.carriageway in seen:
-                raise ParameterError("rsu.carriageway", rsu.carriageway, "one RSU per carriageway")
+                raise ParameterError(
+                    "rsu.carriageway", rsu.carriageway, f"one RSU per carriageway ({TWO_RSUS_WHY})"
+                )
             seen.add(rsu.carriageway)
             road = self.road
             room = (
@@ -368,7 +379,111 @@ class SumoScenario:
 
     def with_seed(self, seed: int) -> SumoScenario:
         """The same scenario with another seed."""
-        return replace(self, seed=seed)
+        sim = None if self.sim is None else replace(self.sim, seed=seed)
+        return replace(self, seed=seed, sim=sim)
+
+
+# Why a carriageway takes one RSU: the IVU controller itself tracks one RSU at
+# a time and can serve RSUs one after the other (the simulator runs
+# scenarios/two_rsus.toml), but the co-simulation's generated road has one
+# bump site per carriageway: one bump edge (physical arm), one position
+# reference for the speed profile, the bump-site speeds and the queue
+# detectors.
+TWO_RSUS_WHY = (
+    "the co-simulation's road has one bump site per carriageway (bump edge, queue "
+    "detectors, bump-site metrics); the IVU itself can serve several RSUs in turn, "
+    "run such a file with `rfbump simulate`"
+)
+
+# Vehicle classes of the co-simulation -> the simulator's class of the same kind.
+SIM_CLASS = {
+    "car": "car",
+    "minibus": "bus",
+    "bus": "bus",
+    "truck": "truck",
+    "motorcycle": "motorcycle",
+    "emergency": "emergency",
+}
+
+
+def site_scenario(scenario: SumoScenario) -> Any:
+    """The simulator's scenario (:class:`rfbump.sim.scenario.Scenario`) of this site.
+
+    For a file in the simulator's format it is that file's own scenario; for
+    the co-simulation's format it is derived: the same road (the simulator's
+    x along the road, y lateral, forward = eastbound with lanes at
+    :math:`y = -(i + 1/2) w`), each RSU's transmitter where the SUMO network
+    puts it (``lateral_offset_m`` beyond the outer lane, ``before_bump_m``
+    before its bump site, the yagi facing the traffic it serves), the
+    default channel, the demand's flows and mix, and ``[ivu]`` as the
+    simulator's ``[ivu]`` table. The co-simulation builds the IVU's
+    parameters from it with :func:`rfbump.sim.engine.make_ivu_params`, so
+    both drivers give the same site the same IVU.
+    """
+    if scenario.sim is not None:
+        return scenario.sim
+    from rfbump.radio.antenna import YagiPattern
+    from rfbump.radio.channel import ChannelParams, Transmitter
+    from rfbump.sim.scenario import FlowSpec, RsuSpec
+    from rfbump.sim.scenario import Scenario as SimScenario
+
+    road = scenario.road
+    w = road.lane_width_m
+    n = road.lanes_per_direction
+    specs = []
+    for k, rsu in enumerate(scenario.rsus):
+        east = rsu.carriageway == "eastbound"
+        cw = 1 if east else -1
+        if east:
+            x = road.bump_position_m - rsu.before_bump_m
+        else:
+            x = road.westbound_bump_m + road.physical_bump_length_m + rsu.before_bump_m
+        pattern = (
+            YagiPattern(front_to_back_db=0.0, side_lobe_db=0.0)
+            if rsu.antenna == "paper"
+            else YagiPattern()
+        )
+        tx = Transmitter(
+            x_m=x,
+            y_m=-cw * (n * w + rsu.lateral_offset_m),
+            height_m=rsu.height_m,
+            boresight_deg=180.0 if east else 0.0,
+            antenna=pattern,
+        )
+        specs.append(
+            RsuSpec(
+                rsu_id=k + 1,
+                carriageway=cw,
+                tx=tx,
+                zone_speed_kmh=rsu.zone_speed_kmh,
+                zone_length_m=rsu.zone_length_m,
+                zone_offset_m=rsu.before_bump_m,
+            )
+        )
+    demand = scenario.demand
+    mix = tuple((SIM_CLASS.get(c.name, "car"), c.share) for c in demand.classes if c.share > 0.0)
+    total_vph = demand.eastbound_vph + demand.westbound_vph
+
+    def flow(vph: float) -> FlowSpec:
+        share = vph / total_vph if total_vph > 0 else 0.0
+        return FlowSpec(share=share, flow_vph=max(vph / n, 1.0), mix=mix or (("car", 1.0),))
+
+    return SimScenario(
+        name=scenario.name,
+        seed=scenario.seed,
+        dt_s=scenario.step_length_s,
+        max_time_s=demand.duration_s,
+        road_length_m=road.length_m,
+        lanes_forward_m=tuple(-(i + 0.5) * w for i in range(n)),
+        lanes_reverse_m=tuple((i + 0.5) * w for i in range(n)),
+        rsus=tuple(specs),
+        channel=ChannelParams(),
+        vehicles=round(total_vph * demand.duration_s / 3600.0),
+        forward=flow(demand.eastbound_vph),
+        reverse=flow(demand.westbound_vph),
+        release_speed_kmh=paper.MAX_SPEED_KMH,
+        ivu={**dict(scenario.ivu), "estimator": scenario.estimator},
+    )
 
 
 def _clock_s(text: str, key: str, file: str) -> float:
@@ -482,10 +597,7 @@ def parse_scenario(data: dict[str, Any], *, name: str, file: str = "<scenario>")
     unknown = sorted(set(sumo_table) - {"step_length_s"})
     if unknown:
         raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="sumo")
-    ivu_table = _table(data, "ivu", file)
-    unknown = sorted(set(ivu_table) - {"estimator"})
-    if unknown:
-        raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="ivu")
+    ivu_table = dict(_table(data, "ivu", file))
     seed = data.get("seed", 1)
     if not isinstance(seed, int):
         raise ScenarioError("expected an integer", file=file, key="seed")
@@ -498,7 +610,8 @@ def parse_scenario(data: dict[str, Any], *, name: str, file: str = "<scenario>")
         physical_bump=bump,
         schedule=schedule,
         step_length_s=float(sumo_table.get("step_length_s", 0.1)),
-        estimator=str(ivu_table.get("estimator", "fit")),
+        estimator=str(ivu_table.pop("estimator", "fit")),
+        ivu=ivu_table,
     )
 
 
@@ -520,8 +633,29 @@ def load_scenario(path: str | pathlib.Path) -> SumoScenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"not valid TOML: {exc}", file=str(p)) from exc
     if SIM_FORMAT_KEYS & set(data):
-        return from_sim_toml(data, file=str(p))
-    return parse_scenario(data, name=p.stem, file=str(p))
+        scenario = from_sim_toml(data, file=str(p))
+    else:
+        scenario = parse_scenario(data, name=p.stem, file=str(p))
+    check_ivu(scenario, file=str(p))
+    return scenario
+
+
+def check_ivu(scenario: SumoScenario, file: str = "<scenario>") -> Any:
+    """Build the IVU's parameters as the simulator does (and so validate ``[ivu]``).
+
+    Raises
+    ------
+    ScenarioError
+        ``[ivu]`` names an unknown field or a value out of range.
+    """
+    from rfbump.sim.engine import make_ivu_params
+
+    try:
+        return make_ivu_params(site_scenario(scenario))
+    except ScenarioError as exc:
+        if exc.file is not None:
+            raise
+        raise ScenarioError(str(exc), file=file) from exc
 
 
 # Keys only the simulator's scenario format (rfbump.sim.scenario) has.
@@ -575,18 +709,25 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="sumo")
     sim = parse_sim(doc, source=file)
     lanes = max(len(sim.lanes_forward_m), len(sim.lanes_reverse_m), 1)
+    # SUMO's lanes where the simulator's are: lane centres at (i + 1/2) w.
+    offsets = [abs(y) for y in sim.lanes_forward_m + sim.lanes_reverse_m]
+    lane_width = min(max(2.0 * min(offsets), 2.5), 4.5) if offsets else SUMO_LANE_WIDTH_M
     bump_len = float(extra.get("physical_bump_length_m", 4.0))
     rsus: list[Rsu] = []
     bump_x: dict[str, float] = {}
     for spec in sim.rsus:
         cw = "eastbound" if spec.carriageway > 0 else "westbound"
         if cw in bump_x:
+            same = ", ".join(str(r.rsu_id) for r in sim.rsus if r.carriageway == spec.carriageway)
             raise ScenarioError(
-                "the co-simulation takes at most one RSU per carriageway", file=file, key="rsus"
+                f"RSUs {same} serve the same carriageway: the co-simulation takes "
+                f"one RSU per carriageway ({TWO_RSUS_WHY})",
+                file=file,
+                key="rsus",
             )
         start = spec.zone_start_m
         bump_x[cw] = start if cw == "eastbound" else start - bump_len
-        lateral = max(abs(spec.tx.y_m) - lanes * SUMO_LANE_WIDTH_M, 0.0)
+        lateral = max(abs(spec.tx.y_m) - lanes * lane_width, 0.0)
         rsus.append(
             Rsu(
                 carriageway=cw,
@@ -595,7 +736,6 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
                 zone_length_m=spec.zone_length_m,
                 lateral_offset_m=min(lateral, 20.0),
                 height_m=min(max(spec.tx.height_m, 0.3), 20.0),
-                transmitter=replace(spec.tx, x_m=0.0, y_m=0.0, boresight_deg=180.0),
             )
         )
     east = bump_x.get("eastbound", bump_x.get("westbound", sim.road_length_m / 2.0))
@@ -608,6 +748,7 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         bump_position_m=east,
         physical_bump_length_m=bump_len,
         westbound_bump_position_m=None if west == east else west,
+        lane_width_m=lane_width,
     )
     n_f = len(sim.lanes_forward_m)
     n_r = len(sim.lanes_reverse_m)
@@ -649,8 +790,7 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         crossing_speed_median_kmh=float(extra.get("crossing_speed_median_kmh", 12.0)),
         crossing_speed_gsd=float(extra.get("crossing_speed_gsd", 1.4)),
     )
-    ivu = dict(sim.ivu)
-    estimator = str(ivu.pop("estimator", "fit"))
+    estimator = str(dict(sim.ivu).get("estimator", "fit"))
     return SumoScenario(
         name=sim.name,
         seed=sim.seed,
@@ -661,8 +801,7 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         schedule=sched,
         step_length_s=float(extra.get("step_length_s", sim.dt_s)),
         estimator=estimator,
-        channel=sim.channel,
-        ivu=tuple(sorted(ivu.items())),
+        sim=sim,
     )
 
 
