@@ -1,45 +1,65 @@
-"""Vehicle-steps per second: the SUMO co-simulation against plain SUMO stepping.
+"""Cost of the co-simulation against SUMO's own cost of the same traffic.
 
-Both runs use the same generated network, demand, SUMO options and seed, in
-this process, one after the other (libsumo holds one simulation at a time):
+Three runs of the same generated network, demand, SUMO options and seed, in
+this process, one after the other (libsumo holds one simulation at a time);
+each time is its stepping loop only (start-up and reading SUMO's output files
+excluded):
 
-- baseline: ``libsumo.simulationStep()`` until every vehicle has arrived;
-- co-simulation: the ``rf`` arm of :func:`rfbump.sumo.runner.run_arm`
+- ``cosim``: the ``rf`` arm of :func:`rfbump.sumo.runner.run_arm`
   (subscriptions, recording, the channel model and the IVU controller step
-  for every equipped vehicle, ``setMaxSpeed`` when the limit changes).
+  for the equipped vehicles, ``setMaxSpeed`` when a limit changes);
+- ``replay``: plain ``libsumo.simulationStep()`` that replays the
+  co-simulation's ``setMaxSpeed`` commands at the same steps: SUMO then
+  drives exactly the same traffic (checked: the trips' durations match) with
+  none of rfbump's work. This is the like-with-like baseline: *the IVU's
+  added cost* is ``cosim / replay - 1``, the issue's target at most +50 %;
+- ``plain``: plain stepping of the demand with no control at all (vehicles
+  never slow down, so SUMO itself, its SSM device above all, works less; the
+  figure of the previous session's ``+1099 %``-style comparison).
 
-Vehicle-steps are the sum over steps of the vehicles in the network. The
-issue's target: the IVU adds at most 50 % to SUMO's own cost. Two figures:
-the cost per vehicle-step against plain SUMO (whose vehicles never slow
-down, so SUMO's own work, the SSM device above all, is smaller there), and,
-inside the co-simulation run, rfbump's time against SUMO's time on the same
-traffic.
+SUMO's SSM device (surrogate safety measures) dominates SUMO's own cost when
+the IVU's slow zone packs vehicles together; ``--no-ssm`` runs all three
+without it to show the figure on a lighter SUMO.
 
-Usage: ``python benchmarks/bench_sumo.py [--vph 2400] [--duration 300] [--length 1200] [--json]``
+Usage: ``python benchmarks/bench_sumo.py [--vph 2400] [--duration 300]
+[--length 1200] [--repeat 2] [--no-ssm] [--json]``
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import tempfile
 import time
 from dataclasses import replace
+from typing import Any
 
-from rfbump.sumo.runner import _libsumo, _sumo_args, prepare, run_arm
+from rfbump.sumo import metrics as sm
+from rfbump.sumo.runner import MAX_DRAIN_S, Prepared, _libsumo, _sumo_args, prepare, run_arm
 from rfbump.sumo.scenario import Demand, Road, SumoScenario
 
 
-def plain(prep, out: pathlib.Path) -> tuple[float, int]:
+def _step_loop(
+    prep: Prepared, out: pathlib.Path, ssm: bool, commands: list[tuple[float, str, float]]
+) -> tuple[float, int]:
+    """Plain SUMO stepping, replaying ``commands`` (time, vehicle, max speed)."""
     ls = _libsumo()
     out.mkdir(parents=True, exist_ok=True)
-    ls.start(_sumo_args(prep, out, prep.scenario.demand.duration_s + 1800.0))
+    ls.start(_sumo_args(prep, out, prep.scenario.demand.duration_s + MAX_DRAIN_S, ssm=ssm))
     veh_steps = 0
+    j = 0
+    n = len(commands)
+    set_max = ls.vehicle.setMaxSpeed
     t0 = time.perf_counter()
     try:
         while True:
             ls.simulationStep()
+            t = ls.simulation.getTime()
+            while j < n and commands[j][0] <= t + 1e-6:
+                set_max(commands[j][1], commands[j][2])
+                j += 1
             veh_steps += ls.vehicle.getIDCount()
             if ls.simulation.getMinExpectedNumber() <= 0:
                 break
@@ -48,14 +68,20 @@ def plain(prep, out: pathlib.Path) -> tuple[float, int]:
     return time.perf_counter() - t0, veh_steps
 
 
+def _durations(path: pathlib.Path) -> dict[str, float]:
+    return {t["id"]: t["duration_s"] for t in sm.read_tripinfo(path) if t["arrival_s"] >= 0}
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--vph", type=float, default=2400.0, help="total flow, both directions")
     ap.add_argument("--duration", type=float, default=300.0, help="demand duration [s]")
     ap.add_argument("--length", type=float, default=1200.0, help="road length [m]")
     ap.add_argument("--repeat", type=int, default=2, help="runs of each, best kept")
+    ap.add_argument("--no-ssm", action="store_true", help="leave SUMO's SSM device out")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    ssm = not args.no_ssm
     sc = SumoScenario(
         name="bench",
         road=Road(length_m=args.length, bump_position_m=args.length - 500.0),
@@ -66,59 +92,76 @@ def main() -> None:
             westbound_vph=0.4 * args.vph,
         ),
     )
+    best: dict[str, float] = {"cosim": float("inf"), "replay": float("inf"), "plain": float("inf")}
+    split: dict[str, float] = {}
+    steps: dict[str, float] = {}
+    same = True
     with tempfile.TemporaryDirectory() as tmp:
         root = pathlib.Path(tmp)
         prep = prepare(sc, root / "net")
-        best_plain = best_co = float("inf")
-        steps = 0
-        split: dict[str, float] = {}
         for _ in range(args.repeat):
-            dt, steps = plain(prep, root / "plain")
-            best_plain = min(best_plain, dt)
-            co = run_arm(prep, "rf").timing_s
-            if co["loop_s"] < best_co:
-                best_co = co["loop_s"]
-                split = co
-    # Both times are the stepping loops only (start-up and reading SUMO's
-    # output files excluded). The co-simulation's vehicles slow down at the
-    # bump, which makes SUMO's own work (SSM device above all) larger than in
-    # the baseline; the split below separates SUMO's time inside the
-    # co-simulation from rfbump's (subscriptions, recording, channel, IVU).
-    result = {
+            co = run_arm(prep, "rf", ssm=ssm)
+            if co.timing_s["loop_s"] < best["cosim"]:
+                best["cosim"] = co.timing_s["loop_s"]
+                split = co.timing_s
+            steps["cosim"] = co.timing_s["vehicle_steps"]
+            dt, steps["replay"] = _step_loop(prep, root / "replay", ssm, co.commands)
+            best["replay"] = min(best["replay"], dt)
+            same = same and _durations(root / "replay" / "tripinfo.xml") == co.durations_s
+            dt, steps["plain"] = _step_loop(prep, root / "plain", ssm, [])
+            best["plain"] = min(best["plain"], dt)
+        vehicles = len(prep.vehicles)
+    load = os.getloadavg()
+    result: dict[str, Any] = {
+        "ssm_device": ssm,
+        "vehicles": vehicles,
+        "steps": split["steps"],
+        "vehicle_steps": steps,
+        "cosim_s": best["cosim"],
+        "replay_s": best["replay"],
+        "plain_s": best["plain"],
+        "replay_reproduces_cosim": same,
+        # the headline: the IVU's added cost against SUMO on the same traffic
+        "ivu_overhead_vs_replay_pct": 100.0 * (best["cosim"] / best["replay"] - 1.0),
         "cosim_in_sumo_s": split["in_sumo_s"],
         "cosim_in_rfbump_s": split["in_rfbump_s"],
         "rfbump_over_sumo_in_cosim_pct": 100.0 * split["in_rfbump_s"] / split["in_sumo_s"],
-        "vehicles": len(prep.vehicles),
-        "vehicle_steps": steps,
-        "plain_sumo_vehicle_steps_per_s": steps / best_plain,
-        "cosim_vehicle_steps": split["vehicle_steps"],
-        "cosim_vehicle_steps_per_s": split["vehicle_steps"] / best_co,
-        "plain_s": best_plain,
-        "cosim_s": best_co,
-        # cost per vehicle-step, co-simulation against plain SUMO
-        "overhead_pct": 100.0 * ((best_co / split["vehicle_steps"]) / (best_plain / steps) - 1.0),
+        "ivu_ticks_skipped": split["ivu_ticks_skipped"],
+        # cost per vehicle-step against plain, uncontrolled SUMO (other traffic)
+        "per_vehicle_step_vs_plain_pct": 100.0
+        * ((best["cosim"] / steps["cosim"]) / (best["plain"] / max(steps["plain"], 1.0)) - 1.0),
         "target_overhead_pct": 50.0,
+        "load_average_1m": load[0],
     }
     if args.json:
         print(json.dumps(result, indent=2))
-    else:
-        print(
-            f"vehicles {result['vehicles']}, vehicle-steps: plain {steps}, "
-            f"co-simulation {split['vehicle_steps']:.0f} (slowed vehicles stay longer)"
-        )
-        plain_rate = result["plain_sumo_vehicle_steps_per_s"]
-        co_rate = result["cosim_vehicle_steps_per_s"]
-        print(f"plain SUMO      {plain_rate:12.0f} veh-steps/s ({best_plain:.2f} s)")
-        print(f"co-simulation   {co_rate:12.0f} veh-steps/s ({best_co:.2f} s)")
-        print(
-            f"IVU overhead    {result['overhead_pct']:+.0f} % vs plain SUMO (target: at most +50 %)"
-        )
-        print(
-            f"inside the co-simulation: SUMO {split['in_sumo_s']:.2f} s, "
-            f"rfbump {split['in_rfbump_s']:.2f} s "
-            f"(+{result['rfbump_over_sumo_in_cosim_pct']:.0f} % over SUMO's own time; "
-            "target: at most +50 %)"
-        )
+        return
+    print(
+        f"vehicles {vehicles}, {split['steps']:.0f} steps, SSM device {'on' if ssm else 'off'}, "
+        f"load average {load[0]:.2f}"
+    )
+    print(
+        f"co-simulation    {best['cosim']:7.2f} s  (SUMO {split['in_sumo_s']:.2f} s, "
+        f"rfbump {split['in_rfbump_s']:.2f} s; IVU skipped in "
+        f"{split['ivu_ticks_skipped']:.0f} ticks)"
+    )
+    print(
+        f"replay           {best['replay']:7.2f} s  (SUMO alone, same traffic: "
+        f"{'trips identical' if same else 'TRIPS DIFFER'})"
+    )
+    print(f"plain SUMO       {best['plain']:7.2f} s  (no control: other, faster traffic)")
+    print(
+        f"IVU overhead     {result['ivu_overhead_vs_replay_pct']:+.0f} % over SUMO on the same "
+        f"traffic (target: at most +50 %)"
+    )
+    print(
+        f"                 {result['rfbump_over_sumo_in_cosim_pct']:+.0f} % rfbump over SUMO "
+        f"inside the co-simulation run"
+    )
+    print(
+        f"                 {result['per_vehicle_step_vs_plain_pct']:+.0f} % per vehicle-step "
+        "against uncontrolled plain SUMO (not like with like)"
+    )
 
 
 if __name__ == "__main__":

@@ -369,6 +369,7 @@ class _Fleet:
         self.hard_now = np.zeros(cap, dtype=bool)
         self.hard_any = np.zeros(cap, dtype=bool)
         self.anchor_m = np.full(cap, np.nan)
+        self.row = np.full(cap, -1, dtype=np.int64)  # IVU pool row (-1: none)
         # IVU bookkeeping: limited at all, limited now, lowest limit [km/h],
         # where the limit started to rise and where it was fully lifted
         # (relative to the bump site [m]).
@@ -390,6 +391,7 @@ class _Fleet:
         "hard_now",
         "hard_any",
         "anchor_m",
+        "row",
         "limited_any",
         "limited_now",
         "min_limit_kmh",
@@ -441,6 +443,7 @@ _FILL = {
     "hard_now": False,
     "hard_any": False,
     "anchor_m": np.nan,
+    "row": -1,
     "limited_any": False,
     "limited_now": False,
     "min_limit_kmh": np.inf,
@@ -658,6 +661,7 @@ class _RfControl:
             link.reset_rows(row)
         self.row_cw[row] = self.fleet.cw[gi]
         self.row_gi[row] = gi
+        self.fleet.row[gi] = row
         self.row_exempt[row] = self.ls.vehicle.getVehicleClass(vid) == "emergency"
         type_max = self.ls.vehicle.getMaxSpeed(vid)
         self.row_type_max[row] = type_max
@@ -667,6 +671,9 @@ class _RfControl:
     def arrive(self, vid: str) -> None:
         row = self.pool.row_of.get(vid)
         if row is not None:
+            gi = self.row_gi[row]
+            if gi >= 0:
+                self.fleet.row[gi] = -1
             self.row_gi[row] = -1
             self.row_cw[row] = -1
         self.pool.remove(vid)
@@ -691,11 +698,9 @@ class _RfControl:
         position relative to the bump site along their path [m], shapes
         ``(k,)``.
         """
-        pool = self.pool
-        st = pool.state
-        row_of = pool.row_of
+        st = self.pool.state
         k = pos.shape[0]
-        rows = np.fromiter((row_of[ids[i]] for i in pos), dtype=np.int64, count=k)
+        rows = self.fleet.row[gidx]
         mode = st.mode[rows]
         busy = mode != self._listening
         got = np.zeros(k, dtype=bool)
