@@ -125,6 +125,8 @@ def main() -> None:
         "ivu_overhead_vs_replay_pct": 100.0 * (best["cosim"] / best["replay"] - 1.0),
         "cosim_in_sumo_s": split["in_sumo_s"],
         "cosim_in_rfbump_s": split["in_rfbump_s"],
+        # of which in the IVU controller's step (rfbump.ivu.controller.step)
+        "cosim_in_ivu_step_s": split["in_ivu_step_s"],
         "rfbump_over_sumo_in_cosim_pct": 100.0 * split["in_rfbump_s"] / split["in_sumo_s"],
         "ivu_ticks_skipped": split["ivu_ticks_skipped"],
         # cost per vehicle-step against plain, uncontrolled SUMO (other traffic)
@@ -142,7 +144,8 @@ def main() -> None:
     )
     print(
         f"co-simulation    {best['cosim']:7.2f} s  (SUMO {split['in_sumo_s']:.2f} s, "
-        f"rfbump {split['in_rfbump_s']:.2f} s; IVU skipped in "
+        f"rfbump {split['in_rfbump_s']:.2f} s, of it the IVU's step {split['in_ivu_step_s']:.2f} s;"
+        f" IVU skipped in "
         f"{split['ivu_ticks_skipped']:.0f} ticks)"
     )
     print(

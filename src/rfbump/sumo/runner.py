@@ -617,6 +617,7 @@ class _RfControl:
         self._listening = int(IvuMode.LISTENING)
         self._releasing = int(IvuMode.RELEASING)
         self.steps_skipped = 0
+        self.step_s = 0.0  # wall time in the controller's step (benchmarks)
         self.skip_idle = True
         self.commands: list[tuple[float, str, float]] = []
         self._alloc(self.pool.capacity)
@@ -771,7 +772,9 @@ class _RfControl:
             served_direction=self.b_served,
             exempt=self.row_exempt,
         )
+        t0 = time.perf_counter()
         _, cmd = self._step(st, inputs, self.params)
+        self.step_s += time.perf_counter() - t0
         lim = np.asarray(cmd.limit_mps)[rows]
         limited = lim < self.release_mps * RELEASE_TOL
         target = np.where(limited, lim, self.row_type_max[rows])
@@ -995,6 +998,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         "steps": float(steps),
         "vehicle_steps": float(veh_steps),
         "ivu_ticks_skipped": float(rf.steps_skipped if rf is not None else 0),
+        "in_ivu_step_s": rf.step_s if rf is not None else 0.0,
     }
     if rf is not None:
         result.commands = list(rf.commands)
