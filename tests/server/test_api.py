@@ -75,6 +75,40 @@ def test_wrong_password_is_401_and_login_is_rate_limited(make_client) -> None:
     assert "Retry-After" in r.headers
 
 
+def test_old_login_attempts_and_expired_tokens_are_pruned_at_login(make_client) -> None:
+    from sqlalchemy import func, select
+
+    from rfbump.server.db import now_ms
+    from rfbump.server.models import AuthToken, LoginAttempt
+
+    client = make_client(login_window_s=60.0, login_retention_s=3600.0)
+    t = now_ms()
+    with client.app.state.sessionmaker() as db:
+        db.add(LoginAttempt(username="admin", client="x", at_ms=t - 7_200_000, ok=False))
+        db.add(LoginAttempt(username="admin", client="x", at_ms=t - 1_800_000, ok=False))
+        db.add(AuthToken(token_hash="e" * 64, user_id=1, kind="bearer", created_ms=t - 10,
+                         expires_ms=t - 1))  # fmt: skip
+        db.commit()
+    r = client.post(
+        "/api/v1/auth/login", json={"username": "admin", "password": "admin-password-for-tests"}
+    )
+    assert r.status_code == 200
+    with client.app.state.sessionmaker() as db:
+        ages = sorted(t - a for a in db.scalars(select(LoginAttempt.at_ms)))
+        tokens = db.scalar(select(func.count()).select_from(AuthToken))
+    assert len(ages) == 2  # the 30-minute-old attempt and this login; not the 2-hour-old one
+    assert 1_700_000 < ages[-1] < 1_900_000
+    assert tokens == 1  # the new token only
+
+
+def test_retention_shorter_than_the_rate_limit_window_is_refused() -> None:
+    from rfbump.errors import ServerConfigError
+    from rfbump.server.config import load_settings
+
+    with pytest.raises(ServerConfigError, match="login_retention_s"):
+        load_settings(login_window_s=600.0, login_retention_s=60.0)
+
+
 def test_tokens_expire(make_client) -> None:
     client = make_client(token_ttl_s=1.0)
     r = client.post(
@@ -391,3 +425,90 @@ def test_certificates_must_be_signed_by_the_trusted_root(make_client, tmp_path) 
     root_file.write_text(root_pem)
     r = client.post("/api/v1/rsus", json={"id": 4, "name": "x", "certificate": pem}, headers=admin)
     assert r.status_code == 201
+
+
+def _sample(i: int, soc: float = 0.9) -> dict:
+    return {"at_ms": 5_000 * i, "battery_soc": soc, "solar_power_w": 10.0,
+            "consumption_w": 2.0, "beacons_sent": i, "uptime_s": float(i), "errors": 0}  # fmt: skip
+
+
+def test_one_sync_call_carries_telemetry_report_and_brings_changed_settings(client, api) -> None:
+    admin = api.login()
+    dev = api.device(api.add_rsu(admin, 4))
+    # First sync: the device holds nothing, so the desired settings come back.
+    r = client.post("/api/v1/device/sync", json={"telemetry": [_sample(1)]}, headers=dev)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["desired_version"] == 1
+    assert body["desired"]["version"] == 1
+    assert (body["accepted"], body["duplicates"]) == (1, 0)
+    assert body["poll_interval_s"] == 10
+    assert r.headers["etag"] == '"v1"'
+    # It reports what it applies, resends the sample (a lost answer) and adds one.
+    sync = {"desired_version": 1, "reported": body["desired"],
+            "telemetry": [_sample(1), _sample(2, 0.1)]}  # fmt: skip
+    r = client.post("/api/v1/device/sync", json=sync, headers=dev)
+    assert r.json() == {"desired_version": 1, "desired": None, "accepted": 1, "duplicates": 1,
+                        "poll_interval_s": 10.0}  # fmt: skip
+    shadow = client.get("/api/v1/rsus/4/shadow", headers=admin).json()
+    assert shadow["in_sync"] is True
+    rsu = client.get("/api/v1/rsus/4", headers=admin).json()
+    assert rsu["battery_soc"] == 0.1  # the newest sample's
+    assert rsu["state"] == "on"
+    stored = client.get("/api/v1/rsus/4/telemetry", headers=admin).json()
+    assert [s["at_ms"] for s in stored] == [5000, 10000]
+    audit = client.get("/api/v1/audit", params={"target": "rsu:4"}, headers=admin).json()
+    assert [e["action"] for e in audit].count("settings.reported") == 1
+    # An operator's change comes back with the next sync, and only then.
+    changed = {**SETTINGS, "zone_speed_kmh": 9.0}
+    assert client.put("/api/v1/rsus/4/desired", json=changed, headers=admin).status_code == 200
+    r = client.post("/api/v1/device/sync", json={"desired_version": 1}, headers=dev)
+    assert r.json()["desired"]["zone_speed_kmh"] == 9.0
+    assert r.json()["desired_version"] == 2
+    r = client.post("/api/v1/device/sync", json={"desired_version": 2}, headers=dev)
+    assert r.json()["desired"] is None
+
+
+def test_sync_refuses_wrong_credentials_and_user_tokens(client, api) -> None:
+    admin = api.login()
+    cred = api.add_rsu(admin, 5)
+    api.add_rsu(admin, 6)
+    body = {"telemetry": [_sample(1)]}
+    forged = cred.replace("rsu-5.", "rsu-6.")  # RSU 5's secret presented as RSU 6
+    for headers, code in [
+        (api.device(forged), 401),
+        (api.device("rsu-99." + cred.split(".", 1)[1]), 401),
+        (api.device("rsu-5.x"), 401),
+        (api.device("rsu-99999999999.x"), 401),
+        ({}, 401),
+        (admin, 403),
+        ({"Authorization": "Bearer not-a-token"}, 401),
+    ]:
+        r = client.post("/api/v1/device/sync", json=body, headers=headers)
+        assert r.status_code == code, (headers, r.text)
+    assert client.get("/api/v1/rsus/6/telemetry", headers=admin).json() == []
+    bad = {"telemetry": [{**_sample(1), "battery_soc": 2.0}]}
+    assert client.post("/api/v1/device/sync", json=bad, headers=api.device(cred)).status_code == 422
+
+
+def test_a_batch_serves_many_rsus_in_one_transaction_and_isolates_bad_credentials(
+    client, api
+) -> None:
+    from rfbump.server import security
+    from rfbump.server.devicesync import SyncRequest
+
+    admin = api.login()
+    creds = {i: api.add_rsu(admin, i) for i in range(10, 20)}
+    batcher = client.app.state.device_sync
+    requests = []
+    for i, cred in creds.items():
+        rsu_id, secret = security.parse_device_credential(cred)
+        requests.append(SyncRequest(rsu_id, security.token_digest(secret), frozenset({1}),
+                                    [_sample(i)]))  # fmt: skip
+    requests.append(SyncRequest(10, security.token_digest("wrong"), samples=[_sample(99)]))
+    results = batcher.process(requests)
+    assert [r.authorized for r in results] == [True] * 10 + [False]
+    assert all(r.accepted == 1 and r.desired is None for r in results[:10])
+    for i in creds:
+        got = client.get(f"/api/v1/rsus/{i}/telemetry", headers=admin).json()
+        assert [s["at_ms"] for s in got] == [5000 * i]
