@@ -29,7 +29,9 @@ PACKAGED = REPO / "src" / "rfbump" / "scenarios" / "paper.toml"
 SCENARIO = (
     PACKAGED if PACKAGED.exists() else pathlib.Path(__file__).parent / "data" / "hil_paper.toml"
 )
-START = ["--start-before-rsu", "450", "--max-time", "90"]
+# 150 s: the IVU holds the zone speed until the pass detector puts the zone's
+# end behind (for this omnidirectional RSU some 50 m past it), then ramps up.
+START = ["--start-before-rsu", "450", "--max-time", "150"]
 DEFAULT_IVU = ["--ivu-params", "default"]
 
 RUNS: dict[str, list[str]] = {
@@ -76,7 +78,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
         "--keep",
         str(base / "compare"),
         "--max-time",
-        "90",
+        "150",
     ]
     procs["compare"] = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True

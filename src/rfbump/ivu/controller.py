@@ -225,6 +225,12 @@ class IvuParams:
         before the pole, so neither the peak nor a falling RSSI alone marks it.
     pass_confirm_m
         ... for this much travel [m] (a fade recovers, a pass does not).
+    pass_credit_m
+        How far past the pole the pass detector fires at the least: the
+        release point counts from the detection minus this [m]. Default: the
+        detector's own delay (smoothing and confirmation, 2 x 15 m); a site's
+        commissioning survey raises it to where the detector fires on the
+        site's median RSSI, less 30 m.
     pass_smoothing_m
         Length of the pass detector's exponential smoother over distance [m]
         (longer than the peak detector's: bursts of blocked frames average out).
@@ -287,6 +293,7 @@ class IvuParams:
     pass_drop_db: float = 20.0
     pass_confirm_m: float = 15.0
     pass_smoothing_m: float = 15.0
+    pass_credit_m: float = 30.0
     near_drop_db: float = 8.0
     near_window_m: float = 150.0
     near_hold_db: float = 3.0
@@ -328,6 +335,7 @@ class IvuParams:
             "pass_drop_db": (1.0, 100.0),
             "pass_confirm_m": (0.0, 1000.0),
             "pass_smoothing_m": (0.1, 1000.0),
+            "pass_credit_m": (0.0, 1000.0),
             "near_drop_db": (0.5, 100.0),
             "near_window_m": (1.0, 10000.0),
             "near_hold_db": (0.0, 100.0),
@@ -947,7 +955,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     gone = limited & np.isnan(st.passed_m) & (since_frame > p.lost_s)
     gone &= np.isfinite(st.pass_max_dbm)
     st.passed_m[gone] = s[gone]
-    passed = st.passed_m
+    passed = st.passed_m - p.pass_credit_m
     zone_start = np.fmin(zone_start, passed + st.zone_offset_m)
     release_at = np.where(
         np.isfinite(passed), np.fmax(zone_end, passed + st.zone_offset_m + st.zone_length_m), np.inf

@@ -53,6 +53,8 @@ PEAK_SEARCH_AFTER_M = 20.0
 #: Planned deceleration as a share of the worst achievable one [-]; the rest
 #: is the margin that lets the estimate move closer while braking.
 PLAN_SHARE = 0.5
+#: The pass detector's credit keeps this margin to the survey's earliest firing [m].
+PASS_CREDIT_MARGIN_M = 30.0
 #: Calibration modes of the ``[ivu] calibration`` key.
 CALIBRATIONS = ("site", "none")
 
@@ -68,6 +70,33 @@ def _fading_sigma_db(scenario: Scenario) -> float:
         return 0.0
     rng = np.random.default_rng(0)
     return float(np.std(fading_db(fd, 20_000, rng)))
+
+
+def pass_fires_past_pole_m(
+    along_m: np.ndarray, rssi_dbm: np.ndarray, drop_db: float, smoothing_m: float, confirm_m: float
+) -> float:
+    """Where the IVU's pass detector fires on a median RSSI profile [m past the pole].
+
+    ``along_m`` runs from before the pole (negative) to past it (positive), in
+    even steps; the detector is the controller's (exponential smoother over
+    distance, ``drop_db`` below the running maximum for ``confirm_m``). NaN if
+    it never fires.
+    """
+    step = float(along_m[1] - along_m[0])
+    alpha = -math.expm1(-step / smoothing_m)
+    sm = float(rssi_dbm[0])
+    mx = sm
+    cand = math.nan
+    for a, r in zip(along_m, rssi_dbm, strict=True):
+        sm += alpha * (float(r) - sm)
+        mx = max(mx, sm)
+        if sm <= mx - drop_db:
+            cand = float(a) if math.isnan(cand) else cand
+            if float(a) - cand >= confirm_m:
+                return float(a)
+        else:
+            cand = math.nan
+    return math.nan
 
 
 def site_survey(scenario: Scenario) -> dict[str, Any]:
@@ -88,6 +117,11 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
     rssis: list[np.ndarray] = []
     laterals: list[float] = []
     peaks: list[float] = []
+    fires: list[float] = []
+    from rfbump.ivu.controller import IvuParams
+
+    defaults = IvuParams()
+    past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
     along = np.arange(SURVEY_NEAR_M, SURVEY_FAR_M + 1e-9, 2.0)
     fine = np.arange(-PEAK_SEARCH_AFTER_M, PEAK_SEARCH_BEFORE_M + 1e-9, 0.5)
     for r in scenario.rsus:
@@ -103,6 +137,17 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
             xf = r.tx.x_m - r.carriageway * fine
             mf = np.asarray(mean_rx_power_dbm(ch, r.tx, xf, np.full(xf.size, y)))
             peaks.append(float(fine[int(np.argmax(mf))]))
+            xp = r.tx.x_m + r.carriageway * past
+            mp = np.asarray(mean_rx_power_dbm(ch, r.tx, xp, np.full(xp.size, y)))
+            fires.append(
+                pass_fires_past_pole_m(
+                    past,
+                    mp,
+                    defaults.pass_drop_db,
+                    defaults.pass_smoothing_m,
+                    defaults.pass_confirm_m,
+                )
+            )
     out: dict[str, Any] = {}
     if dists:
         from rfbump.ivu.ranging import calibrate
@@ -125,6 +170,8 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         }
         peak_before = float(np.mean(peaks))
         spread = float(np.max(peaks) - np.min(peaks)) / 2.0
+        if fires and all(math.isfinite(f) for f in fires):
+            out["pass_credit_m"] = max(min(fires) - PASS_CREDIT_MARGIN_M, 0.0)
         out["fit"] = {
             "peak_offset_m": -peak_before,
             "peak_sigma_m": math.hypot(8.0, spread),

@@ -547,7 +547,7 @@ def _rsu_frame(prep: Prepared, ls: Any) -> tuple[float, float, float, float]:
 # The RSU an IVU already tracks wins over stronger ones; one it ignores
 # (departing, other carriageway, passed) comes last: the simulator's rule
 # (rfbump.sim.engine, step 2), mode codes of rfbump.ivu.controller.IvuMode.
-TRACKING_MODE_NAMES = ("DECODING", "ACQUIRING", "RANGING", "ARMED", "BRAKING", "ZONE")
+TRACKING_MODE_NAMES = ("BRAKING", "ZONE")  # as sim.engine: the strongest frame before braking
 IGNORING_MODE_NAMES = ("DEPARTING", "IGNORING", "RELEASED")
 
 
