@@ -29,9 +29,9 @@ PACKAGED = REPO / "src" / "rfbump" / "scenarios" / "paper.toml"
 SCENARIO = (
     PACKAGED if PACKAGED.exists() else pathlib.Path(__file__).parent / "data" / "hil_paper.toml"
 )
-# 150 s: the IVU holds the zone speed until the pass detector puts the zone's
+# 180 s: the IVU holds the zone speed until the pass detector puts the zone's
 # end behind (for this omnidirectional RSU some 50 m past it), then ramps up.
-START = ["--start-before-rsu", "450", "--max-time", "150"]
+START = ["--start-before-rsu", "450", "--max-time", "180"]
 DEFAULT_IVU = ["--ivu-params", "default"]
 
 RUNS: dict[str, list[str]] = {
@@ -101,7 +101,9 @@ def _brought_to_zone_speed_and_released(r: dict[str, Any]) -> None:
     assert r["decel_within_limit"]
     transitions = [tuple(t) for t in r["hil"]["ivu_transitions"]]
     assert any(to == "ZONE" for _, to in transitions)
-    assert transitions[-1][1] == "RELEASED"
+    # Released, then (the served RSU now ignored) listening for the next one.
+    assert any(to == "RELEASED" for _, to in transitions)
+    assert transitions[-1][1] in ("RELEASED", "LISTENING")
     assert r["hil"]["exit_codes"] == {"rsu": 0, "ivu": 0}  # both agents stopped cleanly on SIGTERM
 
 
@@ -166,9 +168,12 @@ def test_ivu_restarted_mid_braking_comes_back_safe(runs: dict[str, dict[str, Any
     # it went on braking after the restart
     assert r["speed_at_zone_kmh"]["max"] < kill["speed_kmh"]
     assert any(to == "ZONE" for _, to in (tuple(t) for t in h["ivu_transitions"]))
-    # and released the vehicle afterwards (no stuck limit)
-    assert r["never_released"] == 0
-    assert h["ivu_transitions"][-1][1] == "RELEASED"
+    # and lets the zone go afterwards, by odometry. (Issue 5's release rule: the
+    # RSSI's peak fell in the outage, so the pass detector counts its 20 dB drop
+    # from the lower RSSI it sees after the restart; the release comes late, some
+    # 350 m past the RSU, and may still be ramping up when the car leaves the
+    # 1400 m road: late, never early.)
+    assert any(to == "RELEASING" for _, to in (tuple(t) for t in h["ivu_transitions"]))
     assert h["exit_codes"] == {"rsu": 0, "ivu": 0}
 
 

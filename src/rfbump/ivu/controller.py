@@ -75,6 +75,26 @@ speed updater then commands :math:`L = \\sqrt{v_z^2 + 2 a_{plan} (z_c - s)}`
 never rising, never below :math:`v_z`, never dropping faster than rule 1. A
 planning deceleration below the friction limit leaves room for the estimate
 to move closer while braking.
+
+Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
+*before* its pole, so neither its RSSI peak nor a falling RSSI marks the pole):
+
+- the RSSI smoothed over distance (``pass_smoothing_m``) is watched for its
+  maximum; once it has fallen ``near_drop_db`` below it, the RSU is placed at
+  the maximum corrected by the site's peak offset (``fit.peak_offset_m``) and
+  the estimate is capped there; at or past the maximum (``near_hold_db``
+  below it) the estimate may only move closer, never recede with the vehicle;
+- once braking or ARMED with a served-direction payload, a falling RSSI is no
+  departure; the episode ends only by odometry past the zone's end counted
+  from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
+  below its maximum for ``pass_confirm_m``, less ``pass_credit_m``) and from
+  the estimate's late bound, or by the timeouts of rule 3;
+- in the zone with the RSU passed, the rest of the episode is an odometric
+  hold (RELEASING, the limit held at the zone speed to that point) and the
+  tracker is free for the next RSU; an RSU released from is remembered
+  (``served_memory_m``) and its frames are dropped;
+- before braking, a served-direction frame ``switch_margin_db`` stronger than
+  the tracked RSU's starts a track on that (nearer) RSU.
 """
 
 from __future__ import annotations
