@@ -32,10 +32,11 @@ from rfbump.server import security, services
 from rfbump.server.db import now_ms
 from rfbump.server.deps import Admin, Cfg, Db, Device, Operator, Viewer, bearer
 from rfbump.server.devicesync import DeviceSyncBatcher, SyncRequest, SyncResult
-from rfbump.server.models import AuditEntry, Rsu, Shadow, Telemetry, User
+from rfbump.server.models import AlarmEvent, AuditEntry, Rsu, Shadow, Telemetry, User
 from rfbump.server.permissions import permissions_for
 from rfbump.server.schemas import (
     Alarm,
+    AlarmEventOut,
     AuditOut,
     Credential,
     LoginIn,
@@ -304,6 +305,32 @@ def rsu_alarms(rsu_id: RsuId, _: Viewer, db: Db, cfg: Cfg) -> list[Alarm]:
     """One RSU's active alarms."""
     rsu = _rsu_or_404(db, rsu_id)
     return services.alarms_for(rsu, _shadow(db, rsu_id), cfg, now_ms())
+
+
+@router.get("/alarm-history", tags=["alarms"])
+def alarm_history(
+    _: Viewer,
+    db: Db,
+    rsu_id: Annotated[int | None, Query(ge=0, le=0xFFFF_FFFF)] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[AlarmEventOut]:
+    """Alarms raised and cleared, newest first (of one RSU with ``rsu_id``)."""
+    stmt = select(AlarmEvent).order_by(AlarmEvent.at_ms.desc(), AlarmEvent.id.desc()).limit(limit)
+    if rsu_id is not None:
+        stmt = stmt.where(AlarmEvent.rsu_id == rsu_id)
+    return [_alarm_event_out(e) for e in db.scalars(stmt)]
+
+
+def _alarm_event_out(e: AlarmEvent) -> AlarmEventOut:
+    return AlarmEventOut(
+        id=e.id,
+        rsu_id=e.rsu_id,
+        kind=e.kind,  # type: ignore[arg-type]
+        event=e.event,  # type: ignore[arg-type]
+        at_ms=e.at_ms,
+        since_ms=e.since_ms,
+        message=e.message,
+    )
 
 
 @router.get("/audit", tags=["audit"])

@@ -9,6 +9,8 @@ instance behind a load balancer sees the same database and answers alike.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import secrets
 import sys
 from collections.abc import AsyncIterator
@@ -23,7 +25,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 
-from rfbump.server import services
+from rfbump.server import alarms, services
 from rfbump.server.config import ServerSettings, load_settings
 from rfbump.server.db import make_engine, make_sessionmaker, upgrade
 from rfbump.server.deps import AnyUser, Cfg, get_any_user
@@ -58,7 +60,11 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
             upgrade(engine)
             _bootstrap_admin(app)
         device_sync.start()
+        alarm_task = asyncio.create_task(alarms.run_periodically(sessionmaker, cfg))
         yield
+        alarm_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await alarm_task
         device_sync.stop()
         engine.dispose()
 

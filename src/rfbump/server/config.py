@@ -53,6 +53,9 @@ class ServerSettings(BaseSettings):
         *settings pending* alarm [s].
     poll_interval_s
         The poll interval the server suggests to RSU agents [s].
+    alarm_check_s
+        How often each worker records alarms raised and cleared in the alarm
+        history [s].
     admin_password
         If set and no account exists yet, an ``admin`` account is created with it.
     trust_root_file
@@ -75,6 +78,7 @@ class ServerSettings(BaseSettings):
     battery_low_soc: float = Field(default=0.2, ge=0, le=1)
     pending_alarm_after_s: float = Field(default=600.0, gt=0)
     poll_interval_s: float = Field(default=10.0, gt=0, le=3600)
+    alarm_check_s: float = Field(default=60.0, gt=0, le=86400)
     admin_password: str | None = Field(default=None, min_length=8)
     db_pool_size: int = Field(default=10, ge=1, le=200)
     trust_root_file: str | None = None

@@ -14,6 +14,8 @@ Tables::
     shadows         desired and reported settings with their versions (device shadow)
     telemetry       one row per (rsu, sample time): idempotent backfill
     audit_log       append-only (database triggers refuse UPDATE and DELETE)
+    alarms_open     the alarms recorded as raised and not yet cleared
+    alarm_events    alarm history: each raise and clear, with its time
 """
 
 from __future__ import annotations
@@ -147,3 +149,32 @@ class AuditEntry(Base):
     target: Mapped[str] = mapped_column(String(80))
     before: Mapped[Any] = mapped_column(JSON, nullable=True)
     after: Mapped[Any] = mapped_column(JSON, nullable=True)
+
+
+class AlarmOpen(Base):
+    """An alarm recorded as raised and not cleared yet (one per RSU and kind)."""
+
+    __tablename__ = "alarms_open"
+    rsu_id: Mapped[int] = mapped_column(
+        BigInteger, ForeignKey("rsus.id", ondelete="CASCADE"), primary_key=True
+    )
+    kind: Mapped[str] = mapped_column(String(32), primary_key=True)
+    raised_ms: Mapped[int] = mapped_column(BigInteger)
+    message: Mapped[str] = mapped_column(String(200))
+
+
+class AlarmEvent(Base):
+    """One alarm raised or cleared (``event``), when it was recorded."""
+
+    __tablename__ = "alarm_events"
+    __table_args__ = (
+        Index("ix_alarm_events_rsu_at", "rsu_id", "at_ms"),
+        Index("ix_alarm_events_at", "at_ms"),
+    )
+    id: Mapped[int] = mapped_column(BigInteger().with_variant(Integer, "sqlite"), primary_key=True)
+    rsu_id: Mapped[int] = mapped_column(BigInteger, ForeignKey("rsus.id", ondelete="CASCADE"))
+    kind: Mapped[str] = mapped_column(String(32))
+    event: Mapped[str] = mapped_column(String(8))  # "raised" | "cleared"
+    at_ms: Mapped[int] = mapped_column(BigInteger)
+    since_ms: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    message: Mapped[str] = mapped_column(String(200))

@@ -194,6 +194,20 @@ class Alarm(_Strict):
     message: str
 
 
+class AlarmEventOut(_Strict):
+    """One entry of the alarm history: an alarm raised or cleared."""
+
+    id: int
+    rsu_id: int
+    kind: Literal["offline", "battery_low", "settings_pending"]
+    event: Literal["raised", "cleared"]
+    at_ms: int = Field(description="when the server recorded it")
+    since_ms: int | None = Field(
+        description="raised: since when the condition holds; cleared: when it was raised"
+    )
+    message: str
+
+
 class AuditOut(_Strict):
     """One audit-log entry."""
 

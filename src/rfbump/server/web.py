@@ -29,7 +29,7 @@ from rfbump.server.charts import line_chart, week_grid
 from rfbump.server.config import ServerSettings
 from rfbump.server.db import now_ms
 from rfbump.server.deps import SESSION_COOKIE
-from rfbump.server.models import AuditEntry, Rsu, Shadow, Telemetry
+from rfbump.server.models import AlarmEvent, AuditEntry, Rsu, Shadow, Telemetry
 from rfbump.server.schemas import WEEKDAYS, SettingsIn
 from rfbump.server.services import ROLE_RANK, Principal
 
@@ -249,6 +249,14 @@ def make_router() -> APIRouter:
                     .limit(50)
                 )
             )
+            alarm_events = list(
+                db.scalars(
+                    select(AlarmEvent)
+                    .where(AlarmEvent.rsu_id == rsu_id)
+                    .order_by(AlarmEvent.at_ms.desc(), AlarmEvent.id.desc())
+                    .limit(20)
+                )
+            )
             shadow = services.shadow_out(sh)
         desired = form if form is not None else shadow.desired.model_dump()
         t = [s[0] for s in samples]
@@ -279,6 +287,7 @@ def make_router() -> APIRouter:
             shadow=shadow,
             desired=desired,
             alarms=alarms,
+            alarm_events=alarm_events,
             audit=audit_rows,
             battery_svg=battery,
             solar_svg=solar,
