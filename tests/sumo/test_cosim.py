@@ -206,6 +206,50 @@ def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
     assert skipping.commands  # the IVU did limit vehicles while on air
 
 
+@pytest.fixture(scope="module")
+def two_sites(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
+    """Two RSUs on the eastbound carriageway, zones 250 m apart."""
+    from rfbump.sumo.scenario import Rsu
+
+    sc = replace(
+        _scenario(seed=5),
+        road=Road(length_m=1300.0, bump_position_m=600.0, more_bump_positions_m=(850.0,)),
+        rsus=(Rsu(bump_position_m=600.0), Rsu(bump_position_m=850.0)),
+        demand=replace(_scenario().demand, duration_s=60.0),
+    )
+    return prepare(sc, tmp_path_factory.mktemp("two_sites"))
+
+
+def test_physical_arm_slows_at_every_site(two_sites: Prepared) -> None:
+    r = run_arm(two_sites, "physical")
+    v = r.metrics["vehicles"]
+    assert v["arrived"] == v["demand"] > 20
+    assert set(r.episodes.values()) == {2}  # every vehicle crossed both bumps
+    for cw in ("eastbound", "westbound"):
+        assert r.metrics["bump_site_speed_kmh"][cw]["all"]["max"] <= 30.0 * 1.05
+    # one queue detector per site and lane, on both carriageways
+    text = (two_sites.out_dir / "physical" / "queue.add.xml").read_text(encoding="utf-8")
+    assert text.count("<laneAreaDetector") == 2 * 2 * two_sites.scenario.road.lanes_per_direction
+
+
+@needs_channel
+def test_rf_arm_with_two_rsus_on_a_carriageway(two_sites: Prepared) -> None:
+    """Both RSUs are on air and the simulator's selection rule picks the frame.
+
+    Whether each vehicle is brought to the zone speed at both zones, and
+    released after the second, is a result of the IVU (reported in the
+    README: the simulator finds the same failures on two_rsus.toml), not
+    asserted here.
+    """
+    r = run_arm(two_sites, "rf")
+    ivu = r.metrics["ivu"]
+    assert r.metrics["vehicles"]["arrived"] == r.metrics["vehicles"]["demand"]
+    assert ivu["limited"] > 0
+    assert ivu["limited_unserved"] == 0
+    eq = {v for v, d in two_sites.vehicles.items() if d.equipped}
+    assert set(r.min_limit_kmh) <= eq
+
+
 def test_other_seed_other_demand(tmp_path: pathlib.Path, prep: Prepared) -> None:
     other = prepare(_scenario(seed=8), tmp_path)
     assert [v.depart_s for v in other.vehicles.values()] != [

@@ -140,12 +140,34 @@ def test_simulator_scenarios_map_onto_sumo() -> None:
     assert [r.carriageway for r in paper_sc.rsus] == ["eastbound"]
 
 
-def test_two_rsus_on_one_carriageway_are_refused_saying_why() -> None:
-    with pytest.raises(ScenarioError, match="one RSU per carriageway") as info:
-        load_scenario(SIM_SCENARIOS / "two_rsus.toml")
-    message = str(info.value)
-    assert "RSUs 31, 32" in message
-    assert "one bump site per carriageway" in message
+def test_two_rsus_on_one_carriageway_map_to_two_sites() -> None:
+    """two_rsus.toml: two zones 250 m apart on the forward carriageway."""
+    sc = load_scenario(SIM_SCENARIOS / "two_rsus.toml")
+    assert [(r.carriageway, r.bump_position_m) for r in sc.rsus] == [
+        ("eastbound", 1080.0),
+        ("eastbound", 1330.0),
+    ]
+    # a carriageway's further sites span the road: physical bumps on both
+    assert sc.road.sites_m("eastbound") == (1080.0, 1330.0)
+    assert sc.road.sites_m("westbound") == (1080.0, 1330.0)
+    assert [r.tx.x_m for r in site_scenario(sc).rsus] == [1000.0, 1250.0]
+
+
+def test_bump_sites_are_validated() -> None:
+    with pytest.raises(ParameterError, match="more_bump_positions_m"):
+        parse_scenario({"road": {"more_bump_positions_m": [702.0]}}, name="x")
+    with pytest.raises(ParameterError, match=r"rsu\.bump_position_m"):
+        parse_scenario({"rsu": [{"bump_position_m": 500.0}]}, name="x")
+    with pytest.raises(ParameterError, match="one RSU per bump site"):
+        parse_scenario({"rsu": [{}, {}]}, name="x")
+    two = parse_scenario(
+        {
+            "road": {"more_bump_positions_m": [950.0]},
+            "rsu": [{}, {"bump_position_m": 950.0}],
+        },
+        name="x",
+    )
+    assert [r.tx.x_m for r in site_scenario(two).rsus] == [620.0, 870.0]
 
 
 @pytest.mark.parametrize("name", ["highway.toml", "paper.toml", "wet_trucks.toml"])

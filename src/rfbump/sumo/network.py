@@ -12,16 +12,17 @@ coordinates are then the simulator's road frame (:mod:`rfbump.sim.scenario`)::
     wb: wb_0         wb_1       wb_2               (each wb_i runs east to west)
 
 ``B0..B1`` is a bump site, as long as the physical bump. Each carriageway
-may have its own bump site (``road.westbound_bump_position_m``), which adds
-nodes; the edge of each carriageway's bump site is in
-:attr:`RoadNetwork.bump_edges`. The demand is Poisson arrivals per
-carriageway with a class mix, drawn from the scenario's seed; whether a
-vehicle carries an IVU is drawn from a separate stream so that the demand
-is the same for every penetration rate.
+may have its own bump site (``road.westbound_bump_position_m``) and the road
+further sites (``road.more_bump_positions_m``), which add nodes; the edges
+of each carriageway's bump sites are in :attr:`RoadNetwork.bump_edges`.
+The demand is Poisson arrivals per carriageway with a class mix, drawn
+from the scenario's seed; whether a vehicle carries an IVU is drawn from a
+separate stream so that the demand is the same for every penetration rate.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 import shutil
@@ -73,24 +74,26 @@ class RoadNetwork:
     edges
         Carriageway -> its edges in driving order.
     bump_edges
-        Carriageway -> the edge that is its bump site.
+        Carriageway -> the edges that are its bump sites, in driving order.
     bump_x_m
-        Carriageway -> (west, east) x of its bump site [m].
+        Carriageway -> (west, east) x of each of its bump sites [m], in
+        driving order.
     """
 
     net_file: pathlib.Path
     node_x_m: tuple[float, ...]
     edges: dict[str, tuple[str, ...]]
-    bump_edges: dict[str, str]
-    bump_x_m: dict[str, tuple[float, float]]
+    bump_edges: dict[str, tuple[str, ...]]
+    bump_x_m: dict[str, tuple[tuple[float, float], ...]]
 
 
 def node_positions(scenario: SumoScenario) -> tuple[float, ...]:
-    """x of the nodes [m]: the road's ends and each carriageway's bump site."""
+    """x of the nodes [m]: the road's ends and each carriageway's bump sites."""
     road = scenario.road
     xs = {0.0, road.length_m}
-    for lo in (road.bump_position_m, road.westbound_bump_m):
-        xs.update((lo, lo + road.physical_bump_length_m))
+    for cw in ("eastbound", "westbound"):
+        for lo in road.sites_m(cw):
+            xs.update((lo, lo + road.physical_bump_length_m))
     return tuple(sorted(xs))
 
 
@@ -153,9 +156,9 @@ def write_network(scenario: SumoScenario, out_dir: pathlib.Path) -> RoadNetwork:
     if proc.returncode != 0:
         raise BackendError(f"netconvert failed: {proc.stderr.strip()[-500:]}")
     k = len(xs) - 1
-    eb = xs.index(road.bump_position_m)
-    wb = xs.index(road.westbound_bump_m)
     length = road.physical_bump_length_m
+    east = road.sites_m("eastbound")
+    west = road.sites_m("westbound")[::-1]  # driving order
     return RoadNetwork(
         net_file=net,
         node_x_m=xs,
@@ -163,10 +166,13 @@ def write_network(scenario: SumoScenario, out_dir: pathlib.Path) -> RoadNetwork:
             "eastbound": tuple(f"eb_{i}" for i in range(k)),
             "westbound": tuple(f"wb_{i}" for i in reversed(range(k))),
         },
-        bump_edges={"eastbound": f"eb_{eb}", "westbound": f"wb_{wb}"},
+        bump_edges={
+            "eastbound": tuple(f"eb_{xs.index(lo)}" for lo in east),
+            "westbound": tuple(f"wb_{xs.index(lo)}" for lo in west),
+        },
         bump_x_m={
-            "eastbound": (road.bump_position_m, road.bump_position_m + length),
-            "westbound": (road.westbound_bump_m, road.westbound_bump_m + length),
+            "eastbound": tuple((lo, lo + length) for lo in east),
+            "westbound": tuple((lo, lo + length) for lo in west),
         },
     )
 
@@ -269,47 +275,56 @@ def write_queue_detectors(
 ) -> pathlib.Path:
     """Lane-area (E2) detectors that measure the queue at each bump site.
 
-    One multi-lane E2 detector per carriageway and lane, from
-    :data:`QUEUE_UPSTREAM_M` before the carriageway's bump site to the end of
-    the longest of its zone (RF) or bump (physical), across the edges in
-    between. SUMO counts a vehicle as halting below ``speed_threshold_mps``
-    (for at least 1 s) and a jam as halting vehicles less than ``jam_gap_m``
-    apart; each detector writes its jam length every second to
-    ``queue_e2.xml`` (read by :func:`rfbump.sumo.metrics.queue_metrics`).
+    One multi-lane E2 detector per carriageway, bump site and lane, from
+    :data:`QUEUE_UPSTREAM_M` before the site (at most back to the previous
+    site's detector) to the end of the longer of its zone (RF) or bump
+    (physical), across the edges in between. SUMO counts a vehicle as
+    halting below ``speed_threshold_mps`` (for at least 1 s) and a jam as
+    halting vehicles less than ``jam_gap_m`` apart; each detector writes its
+    jam length every second to ``queue_e2.xml`` (read by :func:`rfbump.sumo.metrics.queue_metrics`).
     """
     road = scenario.road
     xs = layout.node_x_m
     length = road.length_m
     lines = ["<additional>"]
     for cw in ("eastbound", "westbound"):
-        zone = max(
-            [r.zone_length_m for r in scenario.rsus if r.carriageway == cw]
-            + [road.physical_bump_length_m]
-        )
-        lo, hi = layout.bump_x_m[cw]
-        bump_along = lo if cw == "eastbound" else length - hi
-        start = max(bump_along - QUEUE_UPSTREAM_M, 0.5)
-        end = min(bump_along + zone, length - 0.5)
         if cw == "eastbound":
             spans = [(xs[i], xs[i + 1]) for i in range(len(xs) - 1)]
         else:
             spans = [(length - xs[i + 1], length - xs[i]) for i in reversed(range(len(xs) - 1))]
-        chosen = [
-            (edge, a, b)
-            for edge, (a, b) in zip(layout.edges[cw], spans, strict=True)
-            if b > start and a < end
-        ]
-        first, last = chosen[0], chosen[-1]
-        pos = max(start - first[1], 0.0)
-        end_pos = min(end - last[1], last[2] - last[1] - 0.05)
-        for lane in range(road.lanes_per_direction):
-            lanes = " ".join(f"{edge}_{lane}" for edge, _, _ in chosen)
-            lines.append(
-                f'  <laneAreaDetector id="queue_{cw}_{lane}" lanes="{lanes}" '
-                f'pos="{pos:.2f}" endPos="{end_pos:.2f}" period="1" file="queue_e2.xml" '
-                f'timeThreshold="1" speedThreshold="{speed_threshold_mps:.4f}" '
-                f'jamThreshold="{jam_gap_m:g}"/>'
+        prev_end = 0.5
+        for j, (lo, hi) in enumerate(layout.bump_x_m[cw]):
+            site_x = lo
+            zone = max(
+                [
+                    r.zone_length_m
+                    for r in scenario.rsus
+                    if r.carriageway == cw and math.isclose(scenario.rsu_site_m(r), site_x)
+                ]
+                + [road.physical_bump_length_m]
             )
+            bump_along = lo if cw == "eastbound" else length - hi
+            # From QUEUE_UPSTREAM_M before the site (or the previous site's
+            # detector end) to the end of its zone or bump.
+            start = max(bump_along - QUEUE_UPSTREAM_M, prev_end)
+            end = min(bump_along + zone, length - 0.5)
+            prev_end = end
+            chosen = [
+                (edge, a, b)
+                for edge, (a, b) in zip(layout.edges[cw], spans, strict=True)
+                if b > start and a < end
+            ]
+            first, last = chosen[0], chosen[-1]
+            pos = max(start - first[1], 0.0)
+            end_pos = min(end - last[1], last[2] - last[1] - 0.05)
+            for lane in range(road.lanes_per_direction):
+                lanes = " ".join(f"{edge}_{lane}" for edge, _, _ in chosen)
+                lines.append(
+                    f'  <laneAreaDetector id="queue_{cw}_{j}_{lane}" lanes="{lanes}" '
+                    f'pos="{pos:.2f}" endPos="{end_pos:.2f}" period="1" file="queue_e2.xml" '
+                    f'timeThreshold="1" speedThreshold="{speed_threshold_mps:.4f}" '
+                    f'jamThreshold="{jam_gap_m:g}"/>'
+                )
     lines.append("</additional>")
     path = out_dir / "queue.add.xml"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")

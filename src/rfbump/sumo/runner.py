@@ -138,12 +138,50 @@ class Prepared:
         """Distance along a carriageway from its start [m]."""
         return x_m if carriageway == "eastbound" else self.scenario.road.length_m - x_m
 
-    def bump_along_m(self, carriageway: str) -> float:
-        """Start of the bump site along a carriageway [m] (generated road only)."""
+    def sites_along_m(self, carriageway: str) -> tuple[float, ...]:
+        """Starts of a carriageway's bump sites along it, in driving order [m].
+
+        On a user network: the one site on the RSU's edge, at 0 (positions
+        there are measured from it).
+        """
         lay = self.layout
-        assert lay is not None
-        lo, hi = lay.bump_x_m[carriageway]
-        return lo if carriageway == "eastbound" else self.scenario.road.length_m - hi
+        if lay is None:
+            return (0.0,)
+        length = self.scenario.road.length_m
+        if carriageway == "eastbound":
+            return tuple(lo for lo, _ in lay.bump_x_m[carriageway])
+        return tuple(length - hi for _, hi in lay.bump_x_m[carriageway])
+
+    def bump_along_m(self, carriageway: str) -> float:
+        """Start of a carriageway's first bump site along it [m]."""
+        return self.sites_along_m(carriageway)[0]
+
+    def site_table(self) -> tuple[FloatArray, FloatArray]:
+        """Sites (by carriageway code) and the zone length of each site's RSU.
+
+        Returns ``(starts, zones)``, shapes ``(2, s)``: each carriageway's site
+        starts along it in driving order [m], padded with +inf, and the zone
+        length [m] of the RSU protecting that site (NaN: none).
+        """
+        sc = self.scenario
+        groups = self.carriageways
+        sites = [self.sites_along_m(cw) for cw in groups]
+        width = max(len(x) for x in sites)
+        starts = np.full((2, width), np.inf)
+        zones = np.full((2, width), np.nan)
+        for code, xs in enumerate(sites):
+            starts[code, : len(xs)] = xs
+        if self.site is not None:
+            zones[0, 0] = sc.rsus[0].zone_length_m
+            return starts, zones
+        length = sc.road.length_m
+        for r in sc.rsus:
+            code = CW_CODE[r.carriageway]
+            lo = sc.rsu_site_m(r)
+            along = lo if r.carriageway == "eastbound" else length - lo - self.bump_length_m
+            j = int(np.argmin(np.abs(starts[code] - along)))
+            zones[code, j] = r.zone_length_m
+        return starts, zones
 
 
 @dataclass(frozen=True)
@@ -266,6 +304,9 @@ class ArmResult:
     # The IVU's limiter commands as SUMO got them, (time [s], vehicle, max
     # speed [m/s]): benchmarks replay them to time SUMO on the same traffic.
     commands: list[tuple[float, str, float]] = field(default_factory=list)
+    # RF arms: how many times each limited vehicle's limit was lifted (once
+    # per zone it was slowed for); physical arm: bump sites crossed.
+    episodes: dict[str, int] = field(default_factory=dict)
 
 
 def _sumo_args(prep: Prepared, arm_dir: pathlib.Path, end_s: float, ssm: bool = True) -> list[str]:
@@ -378,6 +419,7 @@ class _Fleet:
         self.min_limit_kmh = np.full(cap, np.inf)
         self.release_start_m = np.full(cap, np.nan)
         self.released_after_m = np.full(cap, np.nan)
+        self.episodes = np.zeros(cap, dtype=np.int64)  # limits lifted (one per zone served)
         for vid, dv in prep.vehicles.items():
             self._add(vid, dv)
 
@@ -397,6 +439,7 @@ class _Fleet:
         "min_limit_kmh",
         "release_start_m",
         "released_after_m",
+        "episodes",
     )
 
     def _add(self, vid: str, dv: DemandVehicle) -> int:
@@ -449,14 +492,16 @@ _FILL = {
     "min_limit_kmh": np.inf,
     "release_start_m": np.nan,
     "released_after_m": np.nan,
+    "episodes": 0,
 }
 
 
 class _Recorder:
     """Per-step observations, vectorised over the vehicles in the network.
 
-    Positions are relative to the bump site's start along each vehicle's
-    path (``rel_m``; negative before it): the mean speed profile in
+    Positions are relative to the start of the last bump site each vehicle
+    has reached along its path, or of the first one before it reaches any
+    (``rel_m``; negative before it): the mean speed profile in
     :data:`PROFILE_BIN_M` bins, each vehicle's highest speed on the bump site
     and in its carriageway's zone, and hard-braking events (an event starts
     when a vehicle's acceleration drops below ``-HARD_BRAKE_MPS2``).
@@ -470,17 +515,14 @@ class _Recorder:
         self.speed_sum = np.zeros(2 * self.n_bins)
         self.speed_n = np.zeros(2 * self.n_bins)
         self.hard_events = 0
-        # Zone length per carriageway code (NaN: no RSU there).
-        self.zone_len = np.full(2, np.nan)
-        sc = prep.scenario
-        for r in sc.rsus if prep.site is None else sc.rsus[:1]:
-            cw = r.carriageway if prep.site is None else "served"
-            self.zone_len[CW_CODE[cw]] = r.zone_length_m
+        # Zone length of each (carriageway code, site) (NaN: no RSU there).
+        _, self.zone_len = prep.site_table()
 
     def observe(
         self,
         gidx: npt.NDArray[np.int64],
         cw: npt.NDArray[np.int64],
+        site: npt.NDArray[np.int64],
         rel_m: FloatArray,
         speed_mps: FloatArray,
         accel_mps2: FloatArray,
@@ -499,7 +541,7 @@ class _Recorder:
         if on.any():
             np.maximum.at(f.bump_kmh, gidx[on], kmh[on])
         if rf:
-            inz = f.equipped[gidx] & (rel_m >= 0.0) & (rel_m <= self.zone_len[cw])
+            inz = f.equipped[gidx] & (rel_m >= 0.0) & (rel_m <= self.zone_len[cw, site])
             if inz.any():
                 np.maximum.at(f.zone_kmh, gidx[inz], kmh[inz])
         hard = accel_mps2 < -HARD_BRAKE_MPS2
@@ -801,6 +843,7 @@ class _RfControl:
         lifted = was & ~limited
         if lifted.any():
             f.released_after_m[gidx[lifted]] = rel_m[lifted]
+            f.episodes[gidx[lifted]] += 1
         f.limited_now[gidx] = limited
 
 
@@ -835,14 +878,15 @@ def _user_vehicle(ls: Any, prep: Prepared, vid: str, time_s: float) -> DemandVeh
 
 
 class _Physical:
-    """The physical bump with SUMO's means (see the module docstring).
+    """The physical bumps with SUMO's means (see the module docstring).
 
-    A vehicle's SUMO speed factor becomes :math:`f_i = v_i / v_{lane}` once
-    the distance to the bump falls to its braking distance
-    :math:`(v^2 - v_i^2) / (2 b) + v \\cdot 1\\,\\mathrm{s}` (``b``: the
-    vType's deceleration), so the approach is driven at the vehicle's own
-    speed up to there; the original factor is restored when the vehicle's
-    rear has left the bump.
+    At each bump site in turn, a vehicle's SUMO speed factor becomes
+    :math:`f_i = v_i / v_{lane}` once the distance to the site falls to its
+    braking distance :math:`(v^2 - v_i^2) / (2 b) + v \\cdot 1\\,\\mathrm{s}`
+    (``b``: the vType's deceleration), so the approach is driven at the
+    vehicle's own speed up to there; the original factor is restored when the
+    vehicle's rear has left the bump. Crossing speeds are drawn per vehicle
+    and site (the first site's from the stream the single-site runs used).
     """
 
     def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet) -> None:
@@ -850,43 +894,60 @@ class _Physical:
         bump = sc.physical_bump
         self.lane_mps = kmh_to_mps(bump.crossing_speed_max_kmh)
         assert prep.layout is not None
-        for edge in prep.layout.bump_edges.values():
-            for i in range(sc.road.lanes_per_direction):
-                ls.lane.setMaxSpeed(f"{edge}_{i}", self.lane_mps)
-        rng = np.random.default_rng([sc.seed, 2])
+        for edges in prep.layout.bump_edges.values():
+            for edge in edges:
+                for i in range(sc.road.lanes_per_direction):
+                    ls.lane.setMaxSpeed(f"{edge}_{i}", self.lane_mps)
+        self.starts, _ = prep.site_table()
+        n_sites = self.starts.shape[1]
         ids_sorted = sorted(prep.vehicles, key=lambda v: prep.vehicles[v].depart_s)
-        z = rng.standard_normal(len(ids_sorted))
+        z = np.empty((len(ids_sorted), n_sites))
+        z[:, 0] = np.random.default_rng([sc.seed, 2]).standard_normal(len(ids_sorted))
+        for j in range(1, n_sites):
+            z[:, j] = np.random.default_rng([sc.seed, 2, j]).standard_normal(len(ids_sorted))
         draws = bump.crossing_speed_median_kmh * bump.crossing_speed_gsd**z
         draws = np.clip(draws, bump.crossing_speed_min_kmh, bump.crossing_speed_max_kmh)
-        self.crossing_kmh = {v: float(d) for v, d in zip(ids_sorted, draws, strict=True)}
+        self.crossing_kmh = {v: float(d) for v, d in zip(ids_sorted, draws[:, 0], strict=True)}
         n = fleet.cw.shape[0]
-        self.crossing_mps = np.full(n, self.lane_mps)
-        for v, d in self.crossing_kmh.items():
-            self.crossing_mps[fleet.index[v]] = kmh_to_mps(d)
-        self.state = np.zeros(n, dtype=np.int8)  # 0 approaching, 1 slowed, 2 restored
+        self.crossing_mps = np.full((n, n_sites), self.lane_mps)
+        for k, v in enumerate(ids_sorted):
+            self.crossing_mps[fleet.index[v]] = kmh_to_mps(draws[k])
+        self.all_crossing_kmh = [float(d) for d in draws.ravel()]
+        self.site = np.zeros(n, dtype=np.int64)  # the site each vehicle handles next
+        self.slowed = np.zeros(n, dtype=bool)
         self.factor0 = np.ones(n)
         self.fleet = fleet
         self.end_m = prep.bump_length_m
         self.ls = ls
 
     def control(
-        self, ids: list[str], gidx: npt.NDArray[np.int64], rel_m: FloatArray, v: FloatArray
+        self,
+        ids: list[str],
+        gidx: npt.NDArray[np.int64],
+        cw: npt.NDArray[np.int64],
+        along_m: FloatArray,
+        v: FloatArray,
     ) -> None:
-        st = self.state[gidx]
-        vi = self.crossing_mps[gidx]
+        j = self.site[gidx]
+        n_sites = self.starts.shape[1]
+        jj = np.minimum(j, n_sites - 1)
+        rel = np.where(j < n_sites, along_m - self.starts[cw, jj], -np.inf)
+        slowed = self.slowed[gidx]
+        vi = self.crossing_mps[gidx, jj]
         brake = np.maximum(v * v - vi * vi, 0.0) / (2.0 * self.fleet.decel_mps2[gidx]) + v
-        go = (st == 0) & (rel_m >= -brake) & (rel_m < self.end_m)
-        done = (st == 1) & (rel_m >= self.end_m + self.fleet.length_m[gidx])
+        go = ~slowed & (rel >= -brake) & (rel < self.end_m)
+        done = slowed & (rel >= self.end_m + self.fleet.length_m[gidx])
         veh = self.ls.vehicle
         for i in np.flatnonzero(go):
             g = gidx[i]
             self.factor0[g] = veh.getSpeedFactor(ids[i])
             veh.setSpeedFactor(ids[i], float(vi[i] / self.lane_mps))
-            self.state[g] = 1
+            self.slowed[g] = True
         for i in np.flatnonzero(done):
             g = gidx[i]
             veh.setSpeedFactor(ids[i], float(self.factor0[g]))
-            self.state[g] = 2
+            self.slowed[g] = False
+            self.site[g] += 1
 
 
 def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = True) -> ArmResult:
@@ -937,7 +998,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
             site_edge, site_bump = prep.site.edge, prep.site.bump_pos_m
         else:
             road_len = sc.road.length_m
-            bump_along = np.array([prep.bump_along_m(cw) for cw in prep.carriageways])
+        starts, _ = prep.site_table()
         in_sumo_s = 0.0
         steps = 0
         veh_steps = 0
@@ -973,16 +1034,20 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                     if on.any():
                         lane_pos = np.array([vals[i][LP] for i in np.flatnonzero(on)])
                         fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
-                    rel = odo - fleet.anchor_m[gidx]
+                    along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
                 else:
-                    rel = np.where(cw == 0, x, road_len - x) - bump_along[cw]
-                rec.observe(gidx, cw, rel, v, a, rf is not None)
+                    along = np.where(cw == 0, x, road_len - x)
+                # The last site reached (the first before any): rel to its start.
+                st = starts[cw]
+                site = np.maximum((along[:, None] >= st).sum(axis=1) - 1, 0)
+                rel = along - st[np.arange(k), site]
+                rec.observe(gidx, cw, site, rel, v, a, rf is not None)
                 if rf is not None:
                     eq = np.flatnonzero(fleet.equipped[gidx])
                     if eq.size:
                         rf.tick(t, ids, eq, gidx[eq], x[eq], y[eq], v[eq], odo[eq], rel[eq])
                 if phys is not None:
-                    phys.control(ids, gidx, rel, v)
+                    phys.control(ids, gidx, cw, along, v)
             if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                 break
     finally:
@@ -1047,8 +1112,9 @@ def _collect(
         bump[cw] = {g: sm._stats(list(v)) | {"n": int(v.size)} for g, v in groups.items()}
     metrics["bump_site_speed_kmh"] = bump
     if phys is not None:
+        result_episodes = {fleet.ids[i]: int(phys.site[i]) for i in range(n)}
         metrics["physical_bump"] = {
-            "drawn_crossing_speed_kmh": sm._stats(list(phys.crossing_kmh.values())),
+            "drawn_crossing_speed_kmh": sm._stats(phys.all_crossing_kmh),
             "lane_speed_kmh": sc.physical_bump.crossing_speed_max_kmh,
         }
     result = ArmResult(
@@ -1056,6 +1122,8 @@ def _collect(
     )
     result.durations_s = {t["id"]: t["duration_s"] for t in trips if t["arrival_s"] >= 0}
     result.profile = rec.profile()
+    if phys is not None:
+        result.episodes = result_episodes
     if rf is not None:
         served_codes = [CW_CODE[c] for c in served]
         eq_served = fleet.equipped[:n] & np.isin(fleet.cw[:n], served_codes)
@@ -1086,4 +1154,5 @@ def _collect(
         result.release_start_m = fleet.as_dict(
             fleet.release_start_m, np.isfinite(fleet.release_start_m[:n])
         )
+        result.episodes = {fleet.ids[i]: int(fleet.episodes[i]) for i in np.flatnonzero(limited)}
     return result

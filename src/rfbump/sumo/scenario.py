@@ -59,6 +59,7 @@ accepted too: see :func:`load_scenario`.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import pathlib
 import tomllib
@@ -139,13 +140,14 @@ DEFAULT_CLASSES: dict[str, VehicleClass] = {
 
 @dataclass(frozen=True)
 class Road:
-    """The generated road: straight, two carriageways, one bump site.
+    """The generated road: straight, two carriageways, one or more bump sites.
 
     The eastbound carriageway runs from x = 0 to ``length_m``; the westbound
-    one back. The bump site spans x = ``bump_position_m`` to
+    one back. A bump site spans x = ``bump_position_m`` to
     ``bump_position_m + physical_bump_length_m`` on both carriageways (a
     physical bump spans the road), unless ``westbound_bump_position_m`` puts
-    the westbound one elsewhere.
+    the westbound one elsewhere; ``more_bump_positions_m`` adds further sites
+    (west edges [m]) that span both carriageways, e.g. a second RSU's zone.
     """
 
     length_m: float = 1200.0
@@ -155,8 +157,12 @@ class Road:
     physical_bump_length_m: float = 4.0
     westbound_bump_position_m: float | None = None
     lane_width_m: float = 3.2
+    more_bump_positions_m: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "more_bump_positions_m", tuple(float(x) for x in self.more_bump_positions_m)
+        )
         if not (2.5 <= self.lane_width_m <= 4.5):
             raise ParameterError("road.lane_width_m", self.lane_width_m, "[2.5, 4.5] m")
         if not (200.0 <= self.length_m <= 20000.0):
@@ -182,6 +188,24 @@ class Road:
             raise ParameterError(
                 "road.westbound_bump_position_m", wb, "the eastbound site or clear of it"
             )
+        for value in self.more_bump_positions_m:
+            if not (lo <= value <= hi):
+                raise ParameterError("road.more_bump_positions_m", value, f"[{lo:g}, {hi:g}] m")
+        for cw in ("eastbound", "westbound"):
+            sites = self.sites_m(cw)
+            gaps = [b - a for a, b in itertools.pairwise(sites)]
+            if any(g < self.physical_bump_length_m + 1.0 for g in gaps):
+                raise ParameterError(
+                    "road.more_bump_positions_m",
+                    self.more_bump_positions_m,
+                    f"sites of the {cw} carriageway at least one bump length + 1 m apart, "
+                    "none repeated",
+                )
+
+    def sites_m(self, carriageway: str) -> tuple[float, ...]:
+        """West edges x of a carriageway's bump sites, ascending [m]."""
+        first = self.bump_position_m if carriageway == "eastbound" else self.westbound_bump_m
+        return tuple(sorted((first, *self.more_bump_positions_m)))
 
     @property
     def speed_limit_mps(self) -> float:
@@ -209,6 +233,10 @@ class Rsu:
     antenna
         ``"paper"`` (15 dBi toward every vehicle, eq. (4)) or ``"yagi"``
         (20 degree pattern with floors, :mod:`rfbump.radio.antenna`).
+    bump_position_m
+        West edge x of the bump site it protects [m], one of the road's
+        sites of its carriageway; ``None``: the carriageway's first site
+        (``road.bump_position_m`` or ``road.westbound_bump_position_m``).
     """
 
     carriageway: str = "eastbound"
@@ -219,6 +247,7 @@ class Rsu:
     lateral_offset_m: float = 1.0
     height_m: float = 1.5
     antenna: str = "paper"
+    bump_position_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.carriageway not in CARRIAGEWAYS:
@@ -360,40 +389,43 @@ class SumoScenario:
         if not (0.01 <= self.step_length_s <= 1.0):
             raise ParameterError("sumo.step_length_s", self.step_length_s, "[0.01, 1] s")
         seen = set()
+        road = self.road
         for rsu in self.rsus:
-            if rsu.carriageway in seen:
+            site = self.rsu_site_m(rsu)
+            sites = road.sites_m(rsu.carriageway)
+            if not any(math.isclose(site, x) for x in sites):
                 raise ParameterError(
-                    "rsu.carriageway", rsu.carriageway, f"one RSU per carriageway ({TWO_RSUS_WHY})"
+                    "rsu.bump_position_m",
+                    site,
+                    f"a bump site of the {rsu.carriageway} carriageway: {list(sites)}",
                 )
-            seen.add(rsu.carriageway)
-            road = self.road
+            if (rsu.carriageway, site) in seen:
+                raise ParameterError(
+                    "rsu.bump_position_m", site, f"one RSU per bump site ({rsu.carriageway})"
+                )
+            seen.add((rsu.carriageway, site))
             room = (
-                road.bump_position_m
+                site
                 if rsu.carriageway == "eastbound"
-                else road.length_m - road.westbound_bump_m - road.physical_bump_length_m
+                else road.length_m - site - road.physical_bump_length_m
             )
             if rsu.before_bump_m + 20.0 > room:
                 raise ParameterError(
                     "rsu.before_bump_m", rsu.before_bump_m, f"at most {room - 20.0:g} m (the road)"
                 )
 
+    def rsu_site_m(self, rsu: Rsu) -> float:
+        """West edge x of the bump site ``rsu`` protects [m]."""
+        if rsu.bump_position_m is not None:
+            return rsu.bump_position_m
+        road = self.road
+        return road.bump_position_m if rsu.carriageway == "eastbound" else road.westbound_bump_m
+
     def with_seed(self, seed: int) -> SumoScenario:
         """The same scenario with another seed."""
         sim = None if self.sim is None else replace(self.sim, seed=seed)
         return replace(self, seed=seed, sim=sim)
 
-
-# Why a carriageway takes one RSU: the IVU controller itself tracks one RSU at
-# a time and can serve RSUs one after the other (the simulator runs
-# scenarios/two_rsus.toml), but the co-simulation's generated road has one
-# bump site per carriageway: one bump edge (physical arm), one position
-# reference for the speed profile, the bump-site speeds and the queue
-# detectors.
-TWO_RSUS_WHY = (
-    "the co-simulation's road has one bump site per carriageway (bump edge, queue "
-    "detectors, bump-site metrics); the IVU itself can serve several RSUs in turn, "
-    "run such a file with `rfbump simulate`"
-)
 
 # Vehicle classes of the co-simulation -> the simulator's class of the same kind.
 SIM_CLASS = {
@@ -434,10 +466,11 @@ def site_scenario(scenario: SumoScenario) -> Any:
     for k, rsu in enumerate(scenario.rsus):
         east = rsu.carriageway == "eastbound"
         cw = 1 if east else -1
+        site = scenario.rsu_site_m(rsu)
         if east:
-            x = road.bump_position_m - rsu.before_bump_m
+            x = site - rsu.before_bump_m
         else:
-            x = road.westbound_bump_m + road.physical_bump_length_m + rsu.before_bump_m
+            x = site + road.physical_bump_length_m + rsu.before_bump_m
         pattern = (
             YagiPattern(front_to_back_db=0.0, side_lobe_db=0.0)
             if rsu.antenna == "paper"
@@ -685,8 +718,10 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
     - road length and lanes per carriageway (the larger of the two), forward
       = eastbound, reverse = westbound;
     - each RSU's bump site is its zone start (``x_m`` plus or minus
-      ``zone_offset_m``); at most one RSU per carriageway; the RSU keeps its
-      transmitter (height, tilt, pattern, power) and the channel its model;
+      ``zone_offset_m``): a carriageway's first site is its own, further
+      sites (a second RSU on a carriageway, as in ``two_rsus.toml``) span the
+      road (a physical bump there on both carriageways); the radios, the
+      channel and the IVU stay the simulator's (:func:`site_scenario`);
     - the demand: the flow per lane times the lanes, per carriageway, for as
       long as it takes to send ``vehicles`` vehicles on average; the class mix
       of both carriageways weighted by their shares;
@@ -696,7 +731,7 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
     ------
     ScenarioError
         The file does not validate, or uses what the co-simulation cannot
-        represent (two RSUs on one carriageway, an unknown class).
+        represent (two RSUs announcing the same zone, an unknown class).
     """
     from rfbump.sim.scenario import parse_scenario as parse_sim
 
@@ -714,19 +749,21 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
     lane_width = min(max(2.0 * min(offsets), 2.5), 4.5) if offsets else SUMO_LANE_WIDTH_M
     bump_len = float(extra.get("physical_bump_length_m", 4.0))
     rsus: list[Rsu] = []
-    bump_x: dict[str, float] = {}
+    bump_x: dict[str, list[float]] = {"eastbound": [], "westbound": []}
     for spec in sim.rsus:
         cw = "eastbound" if spec.carriageway > 0 else "westbound"
-        if cw in bump_x:
-            same = ", ".join(str(r.rsu_id) for r in sim.rsus if r.carriageway == spec.carriageway)
-            raise ScenarioError(
-                f"RSUs {same} serve the same carriageway: the co-simulation takes "
-                f"one RSU per carriageway ({TWO_RSUS_WHY})",
-                file=file,
-                key="rsus",
-            )
         start = spec.zone_start_m
-        bump_x[cw] = start if cw == "eastbound" else start - bump_len
+        site = start if cw == "eastbound" else start - bump_len
+        if any(math.isclose(site, x) for x in bump_x[cw]):
+            same = ", ".join(
+                str(r.rsu_id)
+                for r in sim.rsus
+                if r.carriageway == spec.carriageway and math.isclose(r.zone_start_m, start)
+            )
+            raise ScenarioError(
+                f"RSUs {same} announce the same zone on one carriageway", file=file, key="rsus"
+            )
+        bump_x[cw].append(site)
         lateral = max(abs(spec.tx.y_m) - lanes * lane_width, 0.0)
         rsus.append(
             Rsu(
@@ -736,10 +773,16 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
                 zone_length_m=spec.zone_length_m,
                 lateral_offset_m=min(lateral, 20.0),
                 height_m=min(max(spec.tx.height_m, 0.3), 20.0),
+                bump_position_m=site,
             )
         )
-    east = bump_x.get("eastbound", bump_x.get("westbound", sim.road_length_m / 2.0))
-    west = bump_x.get("westbound", east)
+    # Each carriageway's first site is its own; any further sites span the road.
+    east_sites = sorted(bump_x["eastbound"])
+    west_sites = sorted(bump_x["westbound"], reverse=True)  # first met driving west
+    first_any = (east_sites or west_sites or [sim.road_length_m / 2.0])[0]
+    east = east_sites[0] if east_sites else first_any
+    west = west_sites[0] if west_sites else east
+    more = sorted(set(east_sites[1:] + west_sites[1:]) - {east, west})
     speeds = [f.speed_kmh for f in (sim.forward, sim.reverse) if f.speed_kmh is not None]
     road = Road(
         length_m=sim.road_length_m,
@@ -749,6 +792,7 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         physical_bump_length_m=bump_len,
         westbound_bump_position_m=None if west == east else west,
         lane_width_m=lane_width,
+        more_bump_positions_m=tuple(more),
     )
     n_f = len(sim.lanes_forward_m)
     n_r = len(sim.lanes_reverse_m)
