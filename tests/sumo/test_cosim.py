@@ -6,6 +6,7 @@ import importlib.util
 import pathlib
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from rfbump import paper
@@ -177,12 +178,12 @@ def test_network_is_the_simulators_road_frame(prep: Prepared) -> None:
 
 
 def test_rsu_selection_modes_are_the_simulators() -> None:
-    from rfbump.ivu.controller import IvuMode
     from rfbump.sim import engine
-    from rfbump.sumo.runner import IGNORING_MODE_NAMES, TRACKING_MODE_NAMES
+    from rfbump.sumo.runner import _selection_modes
 
-    assert {int(IvuMode[m]) for m in TRACKING_MODE_NAMES} == set(engine._TRACKING_MODES.tolist())
-    assert {int(IvuMode[m]) for m in IGNORING_MODE_NAMES} == set(engine._IGNORING_MODES.tolist())
+    tracking, ignoring = _selection_modes()
+    assert set(np.flatnonzero(tracking)) == {int(m) for m in engine._TRACKING_MODES}
+    assert set(np.flatnonzero(ignoring)) == {int(m) for m in engine._IGNORING_MODES}
 
 
 @needs_channel

@@ -586,11 +586,23 @@ def _rsu_frame(prep: Prepared, ls: Any) -> tuple[float, float, float, float]:
     return cx, cy, heading, lateral
 
 
-# The RSU an IVU already tracks wins over stronger ones; one it ignores
-# (departing, other carriageway, passed) comes last: the simulator's rule
-# (rfbump.sim.engine, step 2), mode codes of rfbump.ivu.controller.IvuMode.
-TRACKING_MODE_NAMES = ("DECODING", "ACQUIRING", "RANGING", "ARMED", "BRAKING", "ZONE")
-IGNORING_MODE_NAMES = ("DEPARTING", "IGNORING", "RELEASED")
+def _selection_modes() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """The simulator's rule for which RSU's frame an IVU gets, as mode lookup tables.
+
+    The RSU an IVU tracks wins over stronger ones in the simulator's
+    tracking modes; one it ignores comes last in its ignoring modes
+    (:mod:`rfbump.sim.engine`, step 2). Taken from the engine itself, so
+    that a change of the rule there (issue 5) holds here too.
+    """
+    from rfbump.ivu.controller import IvuMode
+    from rfbump.sim import engine
+
+    n_modes = max(int(m) for m in IvuMode) + 1
+    tracking = np.zeros(n_modes, dtype=bool)
+    tracking[np.asarray(engine._TRACKING_MODES, dtype=np.int64)] = True
+    ignoring = np.zeros(n_modes, dtype=bool)
+    ignoring[np.asarray(engine._IGNORING_MODES, dtype=np.int64)] = True
+    return tracking, ignoring
 
 
 class _RfControl:
@@ -651,11 +663,7 @@ class _RfControl:
         self.zone_speed_kmh = np.array([s.zone_speed_kmh for s in specs])
         self.zone_length_m = np.array([s.zone_length_m for s in specs])
         self.zone_offset_m = np.array([s.payload_offset_m for s in specs])
-        n_modes = max(int(m) for m in IvuMode) + 1
-        self._tracking = np.zeros(n_modes, dtype=bool)
-        self._tracking[[int(IvuMode[m]) for m in TRACKING_MODE_NAMES]] = True
-        self._ignoring = np.zeros(n_modes, dtype=bool)
-        self._ignoring[[int(IvuMode[m]) for m in IGNORING_MODE_NAMES]] = True
+        self._tracking, self._ignoring = _selection_modes()
         self._listening = int(IvuMode.LISTENING)
         self._releasing = int(IvuMode.RELEASING)
         self.steps_skipped = 0
