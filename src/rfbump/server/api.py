@@ -58,6 +58,10 @@ from rfbump.server.schemas import (
 )
 
 router = APIRouter(prefix="/api/v1")
+#: The devices' endpoints, on their own router that the app puts first: a
+#: request is matched against the routes in order, and these carry the fleet's
+#: load (1,000 requests/s for 10,000 RSUs).
+device_router = APIRouter(prefix="/api/v1")
 
 #: An RSU id in a path: the beacon's rsu_id, 0 .. 2^32 - 1.
 RsuId = Annotated[int, Path(ge=0, le=0xFFFF_FFFF, description="the beacon's rsu_id")]
@@ -423,7 +427,9 @@ _DEVICE_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-@router.post("/device/sync", tags=["device"], response_model=SyncOut, responses=_DEVICE_RESPONSES)
+@device_router.post(
+    "/device/sync", tags=["device"], response_model=SyncOut, responses=_DEVICE_RESPONSES
+)
 async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> Any:
     """One sync per poll interval: telemetry and the applied settings in, desired settings out.
 
@@ -460,7 +466,7 @@ async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> 
     )
 
 
-@router.get(
+@device_router.get(
     "/device/settings",
     tags=["device"],
     response_model=SettingsOut,
@@ -481,7 +487,7 @@ async def device_settings(
     return JSONResponse({**result.desired, "version": result.desired_version}, headers=headers)
 
 
-@router.put("/device/reported", tags=["device"])
+@device_router.put("/device/reported", tags=["device"])
 def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     """Report the settings the device applies."""
     assert device.rsu_id is not None
@@ -490,7 +496,7 @@ def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     return services.shadow_out(sh)
 
 
-@router.post("/device/telemetry", tags=["device"], responses=_DEVICE_RESPONSES)
+@device_router.post("/device/telemetry", tags=["device"], responses=_DEVICE_RESPONSES)
 async def device_telemetry(
     body: TelemetryBatch, request: Request, ident: DeviceIdentity
 ) -> TelemetryAck:

@@ -85,6 +85,10 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
     _install_error_handlers(app)
     _install_security_headers(app)
 
+    from rfbump.server.api import device_router
+
+    app.include_router(device_router)  # first: the fleet's requests match at once
+
     @app.get("/health", tags=["health"], responses={503: {"description": "database down"}})
     def health(cfg: Cfg) -> Health:
         """Liveness and database reachability (no authentication)."""
