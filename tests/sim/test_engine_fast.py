@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rfbump import scenarios
+from rfbump.radio.channel import link_table, mean_rx_power_dbm
 from rfbump.sim import engine, kernels
 from rfbump.sim.metrics import summarize
 from rfbump.sim.scenario import Scenario
@@ -124,3 +125,54 @@ def test_links_out_of_range_are_counted_as_skipped() -> None:
     # Every tick the vehicle is on the road, the far RSU's link is skipped.
     assert two.vehicle_rsu_steps == one.vehicle_rsu_steps
     assert two.skipped_vehicle_rsu_steps == one.vehicle_rsu_steps
+
+
+def _keep(rx_a: float, rx_b: float, mode: int, order: tuple[int, int]) -> int:
+    """RSU (0 = A, 1 = B) whose frame a vehicle tracking A keeps, A and B heard."""
+    sc = scenarios.load("two_rsus")
+    ch = sc.channel
+    lanes = np.array([-1.75])
+    tabs = [link_table(ch, r.tx, lanes, 0.0, 2200.0) for r in sc.rsus]
+    npts = max(t.values.shape[1] for t in tabs)
+    vals = np.zeros((2, 1, npts, 3))
+    for i, t in enumerate(tabs):
+        vals[i, :, : t.values.shape[1]] = t.values
+    x = np.array([900.0])
+    # Fading draws set each link's power: rx = median + fade.
+    med = [float(mean_rx_power_dbm(ch, r.tx, x, np.array([-1.75]))[0]) for r in sc.rsus]
+    want = {0: rx_a, 1: rx_b}
+    pair_r = np.array(order, dtype=np.int64)
+    fade = np.array([want[r] - med[r] for r in order])
+    best = np.zeros(1, dtype=np.int64)
+    out = {k: np.zeros(1) for k in ("rssi", "zs", "zl", "zo", "score")}
+    flags = {k: np.zeros(1, dtype=np.bool_) for k in ("got", "dec", "served")}
+    rid = np.zeros(1, dtype=np.int64)
+    tracking = np.zeros(12, dtype=np.bool_)
+    tracking[[1, 2, 4, 5, 6, 7]] = True
+    ignoring = np.zeros(12, dtype=np.bool_)
+    ignoring[[3, 9, 10]] = True
+    ids = np.array([r.rsu_id for r in sc.rsus], dtype=np.int64)
+    kernels.channel(
+        0, 1, 2, np.zeros(2, dtype=np.int64), pair_r, x, np.zeros(1, dtype=np.int64),
+        np.array([t.u0 for t in tabs]), np.array([t.du for t in tabs]),
+        np.array([t.scale_m for t in tabs]), np.array([t.x_tx_m for t in tabs]), vals,
+        np.array([t.values.shape[1] for t in tabs]), np.zeros((kernels.R_ROWS, 2, 1)),
+        0.0, 20.0, np.zeros(2), fade, True, np.zeros(2), np.zeros(2), 0.0, np.ones(2),
+        -1e9, -200.0, 0.01, np.zeros(2),
+        np.array([ids[0]]), np.array([mode], dtype=np.int8), tracking, ignoring,
+        ids, np.array([6.0, 6.0]), np.array([20.0, 20.0]), np.array([80.0, 80.0]),
+        np.array([1, 1]), np.ones(1), out["score"], best, flags["got"], out["rssi"],
+        flags["dec"], out["zs"], out["zl"], out["zo"], rid, flags["served"],
+    )  # fmt: skip
+    assert flags["got"][0]
+    return int(best[0])
+
+
+@pytest.mark.parametrize("order", [(0, 1), (1, 0)])
+def test_the_tracked_rsu_wins_over_a_stronger_one_in_any_order(order: tuple[int, int]) -> None:
+    acquiring, ignoring = 2, 10
+    assert _keep(-80.0, -60.0, acquiring, order) == 0
+    # An RSU the IVU ignores comes last, even when it is the strongest.
+    assert _keep(-60.0, -80.0, ignoring, order) == 1
+    # Not tracking anything: the strongest.
+    assert _keep(-60.0, -80.0, 0, order) == 0

@@ -242,9 +242,7 @@ def channel(
             if ignoring_tab[mode[i]]:
                 sc -= 1e6
         if sc > score[i]:
-            # As the NumPy engine did: the bar for the next RSU is this one's
-            # RSSI, not its score.
-            score[i] = rx
+            score[i] = sc
             best_r[i] = r
             out_rssi[i] = rx
             out_dec[i] = decoded
