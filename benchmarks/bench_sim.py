@@ -63,7 +63,7 @@ def _scenario(n: int, ticks: int) -> Any:
 
 def _chunk(n: int) -> int:
     # Two chunks at least, so that two cores have something to share.
-    return max(1, min(4096, -(-n // 2)))
+    return max(1, min(8192, -(-n // 2)))
 
 
 def _warm_up() -> None:

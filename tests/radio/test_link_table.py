@@ -11,6 +11,7 @@ from rfbump.radio.channel import (
     link_table,
     mean_rx_power_dbm,
 )
+from rfbump.radio.fading import rician_k_linear, rician_los_scatter
 from rfbump.radio.pathloss import highway_blockage_mean_std_db, highway_los_probability
 from rfbump.sim import kernels
 
@@ -81,7 +82,8 @@ def test_kernel_channel_is_the_channel_model() -> None:
         0, n, n, np.arange(n), np.zeros(n, dtype=np.int64), x, lane,
         np.array([tab.u0]), np.array([tab.du]), np.array([tab.scale_m]), np.array([tab.x_tx_m]),
         tab.values[None], np.array([tab.values.shape[1]]), R,
-        ch.shadowing_db, ch.decorrelation_m, z, fade, True, ub, zb, blockage_std_db(ch), ud,
+        ch.shadowing_db, ch.decorrelation_m, np.stack([z, zb]), np.stack([ud, ub]), 0,
+        kernels.FADE_GAIN, -1, 0.0, 0.0, 10.0 ** (fade / 10.0), blockage_std_db(ch), 1, 1,
         -1e9, -200.0, 0.01, np.zeros(2),
         np.full(n, -1), np.zeros(n, dtype=np.int8), modes, modes,
         np.array([11]), np.array([6.0]), np.array([20.0]), np.array([80.0]), np.array([1]),
@@ -103,3 +105,36 @@ def test_kernel_channel_is_the_channel_model() -> None:
     assert flags["dec"].all()  # PER table of zeros: every received frame decodes
     assert (rid == 11).all()
     assert flags["served"].all()
+
+
+def test_kernel_rician_fading_is_the_fading_model() -> None:
+    sc = scenarios.load("highway")
+    ch = sc.channel
+    rsu = sc.rsus[0]
+    tab = link_table(ch, rsu.tx, np.array([-1.75]), 0.0, 2400.0)
+    rng = np.random.default_rng(4)
+    n = 500
+    x = rng.uniform(0.0, 2400.0, n)
+    z = rng.standard_normal((2, n))
+    los, scatter = rician_los_scatter(rician_k_linear(ch.fading))
+    rssi = np.zeros(n)
+    got = np.zeros(n, dtype=np.bool_)
+    modes = np.zeros(12, dtype=np.bool_)
+    kernels.channel(
+        0, n, n, np.arange(n), np.zeros(n, dtype=np.int64), x, np.zeros(n, dtype=np.int64),
+        np.array([tab.u0]), np.array([tab.du]), np.array([tab.scale_m]), np.array([tab.x_tx_m]),
+        tab.values[None], np.array([tab.values.shape[1]]), np.zeros((kernels.R_ROWS, 1, n)),
+        0.0, 20.0, z, np.ones((1, n)), -1, kernels.FADE_RICIAN, 0, los, scatter, np.zeros(0),
+        0.0, -1, -1, -1e9, -200.0, 0.01, np.zeros(2),
+        np.full(n, -1), np.zeros(n, dtype=np.int8), modes, modes,
+        np.array([11]), np.array([6.0]), np.array([20.0]), np.array([80.0]), np.array([1]),
+        np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), got, rssi,
+        np.zeros(n, dtype=np.bool_), np.zeros(n), np.zeros(n), np.zeros(n),
+        np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_),
+    )  # fmt: skip
+    gain = (los + scatter * z[0]) ** 2 + (scatter * z[1]) ** 2
+    expected = mean_rx_power_dbm(ch, rsu.tx, x, np.full(n, -1.75)) + 10.0 * np.log10(gain)
+    assert got.all()
+    np.testing.assert_allclose(rssi, expected, atol=0.02)
+    # And those coefficients are the fading module's: mean power 1.
+    assert los**2 + 2 * scatter**2 == pytest.approx(1.0)

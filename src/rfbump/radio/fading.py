@@ -53,10 +53,23 @@ class FadingParams:
             raise ParameterError("channel.nakagami_m", self.nakagami_m, "[0.5, 100]")
 
 
+def rician_los_scatter(k_linear: float) -> tuple[float, float]:
+    """Direct amplitude and scatter deviation of a Rician channel of mean power 1.
+
+    :math:`h = \\sqrt{K/(K+1)} + \\sqrt{1/(2(K+1))}\\,(z_1 + j z_2)` with
+    :math:`z_i \\sim \\mathcal N(0, 1)`; returns the two coefficients.
+    """
+    return float(np.sqrt(k_linear / (k_linear + 1.0))), float(np.sqrt(0.5 / (k_linear + 1.0)))
+
+
+def rician_k_linear(params: FadingParams) -> float:
+    """Linear K factor of a Rician or Rayleigh (K = 0) model [-]."""
+    return 0.0 if params.model == "rayleigh" else float(10.0 ** (params.k_factor_db / 10.0))
+
+
 def rician_gain(n: int, k_linear: float, rng: np.random.Generator) -> FloatArray:
     """Power gains :math:`|h|^2` of a Rician channel with mean 1, shape (n,)."""
-    los = np.sqrt(k_linear / (k_linear + 1.0))
-    scatter = np.sqrt(0.5 / (k_linear + 1.0))
+    los, scatter = rician_los_scatter(k_linear)
     z = rng.standard_normal((2, n))
     re = los + scatter * z[0]
     im = scatter * z[1]
@@ -70,6 +83,5 @@ def fading_db(params: FadingParams, n: int, rng: np.random.Generator) -> FloatAr
     if params.model == "nakagami":
         gain = rng.gamma(params.nakagami_m, 1.0 / params.nakagami_m, n)
     else:
-        k = 0.0 if params.model == "rayleigh" else 10.0 ** (params.k_factor_db / 10.0)
-        gain = rician_gain(n, k, rng)
+        gain = rician_gain(n, rician_k_linear(params), rng)
     return np.asarray(10.0 * np.log10(np.maximum(gain, 1e-12)))

@@ -53,7 +53,7 @@ from rfbump.errors import ParameterError, ScenarioError
 from rfbump.ivu import controller as ivu
 from rfbump.physics.vehicle import sample_speed_kmh
 from rfbump.radio.channel import blockage_std_db, link_table, radio_range_m
-from rfbump.radio.fading import fading_db
+from rfbump.radio.fading import rician_k_linear, rician_los_scatter
 from rfbump.sim import kernels
 from rfbump.sim.scenario import FlowSpec, Scenario
 from rfbump.units import kmh_to_mps, mps_to_kmh
@@ -375,7 +375,7 @@ class RunOptions:
     replicas: int = 1
     trace_vehicles: int = 0
     independent: bool = False
-    chunk_vehicles: int = 4096
+    chunk_vehicles: int = 8192
     workers: int = 1
     jit: bool = True
 
@@ -682,8 +682,25 @@ def _run_chunk(
     ignoring_tab = _mode_table(_IGNORING_MODES)
     limiting_tab = _mode_table(_LIMITING_MODES)
     sigma = float(ch.shadowing_db)
-    use_fading = ch.fading.model != "none"
+    if ch.fading.model == "none":
+        fade_kind = kernels.FADE_NONE
+    elif ch.fading.model == "nakagami":
+        fade_kind = kernels.FADE_GAIN
+    else:
+        fade_kind = kernels.FADE_RICIAN
+    fade_los, fade_scatter = rician_los_scatter(rician_k_linear(ch.fading))
+    # Rows of the per-link draws (one Generator call each per tick).
+    n_normal_rows = 0
+    row_shadow = row_fade = row_block_z = -1
+    if sigma > 0:
+        row_shadow, n_normal_rows = n_normal_rows, n_normal_rows + 1
+    if fade_kind == kernels.FADE_RICIAN:
+        row_fade, n_normal_rows = n_normal_rows, n_normal_rows + 2
     blocking = sh.block_std_db > 0.0
+    if blocking:
+        row_block_z, n_normal_rows = n_normal_rows, n_normal_rows + 1
+    row_block_u = 1 if blocking else -1
+    n_uniform_rows = 2 if blocking else 1
     idm = sc.idm
     hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
     ev = _Events()
@@ -731,11 +748,13 @@ def _run_chunk(
         )
         pairs += n_pairs
         skipped += n_skip
-        z_shadow = rng.standard_normal(n_pairs) if sigma > 0 else empty
-        fade = fading_db(ch.fading, n_pairs, rng) if use_fading else empty
-        u_block = rng.random(n_pairs) if blocking else empty
-        z_block = rng.standard_normal(n_pairs) if blocking else empty
-        u_decode = rng.random(n_pairs)
+        normals = rng.standard_normal((n_normal_rows, n_pairs))
+        uniforms = rng.random((n_uniform_rows, n_pairs))
+        fade_gain = (
+            rng.gamma(ch.fading.nakagami_m, 1.0 / ch.fading.nakagami_m, n_pairs)
+            if fade_kind == kernels.FADE_GAIN
+            else empty
+        )
         k_channel(
             lo,
             hi,
@@ -753,13 +772,17 @@ def _run_chunk(
             R,
             sigma,
             float(ch.decorrelation_m),
-            z_shadow,
-            fade,
-            use_fading,
-            u_block,
-            z_block,
+            normals,
+            uniforms,
+            row_shadow,
+            fade_kind,
+            row_fade,
+            fade_los,
+            fade_scatter,
+            fade_gain,
             sh.block_std_db,
-            u_decode,
+            row_block_z,
+            row_block_u,
             float(ch.detect_dbm),
             sh.per_lo_dbm,
             sh.per_step_db,

@@ -77,6 +77,11 @@ EV_EXITED = 128
 EV_ZONE = 256
 ZB_ENTERED = 1
 ZB_LEFT = 2
+# How the channel kernel gets its fading: none; Rician (Rayleigh: K = 0) from
+# two normals per link; a drawn power gain per link (Nakagami).
+FADE_NONE = 0
+FADE_RICIAN = 1
+FADE_GAIN = 2
 
 # physics/vehicle.py and physics/idm.py constants, repeated as plain floats.
 _AIR_DENSITY_KGPM3 = 1.225
@@ -136,13 +141,17 @@ def channel(
     R: Any,
     sigma_db: float,
     decorrelation_m: float,
-    z_shadow: Any,
-    fade_db: Any,
-    use_fading: bool,
-    u_block: Any,
-    z_block: Any,
+    normals: Any,
+    uniforms: Any,
+    row_shadow: int,
+    fade_kind: int,
+    row_fade: int,
+    fade_los: float,
+    fade_scatter: float,
+    fade_gain: Any,
     block_std_db: float,
-    u_decode: Any,
+    row_block_z: int,
+    row_block_u: int,
     detect_dbm: float,
     per_lo_dbm: float,
     per_step_db: float,
@@ -179,10 +188,15 @@ def channel(
         \\rho = e^{-|\\Delta x|/d_c}
 
     with :math:`\\bar P` interpolated in the RSU's :class:`~rfbump.radio.channel.LinkTable`,
-    :math:`F` the fading draw [dB], :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)`
+    :math:`F = 10\\log_{10}|h|^2` the fading (:mod:`rfbump.radio.fading`: Rician
+    from the normals of rows ``row_fade`` and ``row_fade + 1``, or the gains
+    ``fade_gain``), :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)`
     when the link is drawn NLOSv (:math:`u_B \\ge P_{LOS}(d)`, TR 37.885 6.2.1).
     The frame is received when :math:`P \\ge` ``detect_dbm`` and decoded when
     also :math:`u \\ge \\mathrm{PER}(P)` (``per_tab``, :mod:`rfbump.radio.per`).
+    Draws: ``normals`` (rows: shadowing ``row_shadow``, fading, blockage
+    ``row_block_z``) and ``uniforms`` (row 0: decoding, ``row_block_u``: LOS),
+    one column per link.
     Each vehicle keeps one frame: from the RSU its IVU tracks, else the
     strongest; an RSU it ignores comes last. Outputs are per slot.
     """
@@ -210,17 +224,22 @@ def channel(
         if sigma_db > 0.0:
             prev = R[R_SHADOW_X, r, i]
             rho = 0.0 if math.isnan(prev) else math.exp(-abs(x[i] - prev) / decorrelation_m)
-            s = rho * R[R_SHADOW, r, i] + sigma_db * math.sqrt(1.0 - rho * rho) * z_shadow[p]
+            z = normals[row_shadow, p]
+            s = rho * R[R_SHADOW, r, i] + sigma_db * math.sqrt(1.0 - rho * rho) * z
             R[R_SHADOW, r, i] = s
             R[R_SHADOW_X, r, i] = x[i]
             rx += s
-        if use_fading:
-            rx += fade_db[p]
+        if fade_kind == FADE_RICIAN:
+            re = fade_los + fade_scatter * normals[row_fade, p]
+            im = fade_scatter * normals[row_fade + 1, p]
+            rx += 10.0 * math.log10(max(re * re + im * im, 1e-12))
+        elif fade_kind == FADE_GAIN:
+            rx += 10.0 * math.log10(max(fade_gain[p], 1e-12))
         if block_std_db > 0.0:
             p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
-            if u_block[p] >= p_los:
+            if uniforms[row_block_u, p] >= p_los:
                 mb = tab_vals[r, ln, k, 2] * (1.0 - f) + tab_vals[r, ln, k + 1, 2] * f
-                loss = mb + block_std_db * z_block[p]
+                loss = mb + block_std_db * normals[row_block_z, p]
                 if loss > 0.0:
                     rx -= loss
         if not rx >= detect_dbm:
@@ -234,7 +253,7 @@ def channel(
             kq = int(q)
             fq = q - kq
             per = per_tab[kq] * (1.0 - fq) + per_tab[kq + 1] * fq
-        decoded = u_decode[p] >= per
+        decoded = uniforms[0, p] >= per
         sc = rx
         if tracked[i] == rsu_ids[r]:
             if tracking_tab[mode[i]]:
