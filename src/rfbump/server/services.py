@@ -11,8 +11,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import case, delete, func, or_, select, update
-from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -26,7 +25,6 @@ from rfbump.server.models import (
     LoginAttempt,
     Rsu,
     Shadow,
-    Telemetry,
     User,
 )
 from rfbump.server.schemas import (
@@ -37,7 +35,6 @@ from rfbump.server.schemas import (
     SettingsIn,
     SettingsOut,
     ShadowOut,
-    TelemetrySample,
 )
 from rfbump.server.validation import check_settings
 
@@ -380,68 +377,6 @@ def record_report(db: Session, rsu_id: int, report: SettingsOut) -> Shadow:
             db, f"device:{rsu_id}", "settings.reported", f"rsu:{rsu_id}", None, report.model_dump()
         )
     return sh
-
-
-def store_telemetry(db: Session, rsu_id: int, samples: list[TelemetrySample]) -> tuple[int, int]:
-    """Insert samples; a sample already stored (same RSU and time) is skipped.
-
-    Returns ``(accepted, duplicates)``.
-    """
-    t = now_ms()
-    rows = [{"rsu_id": rsu_id, "received_ms": t, **s.model_dump()} for s in samples]
-    # Within one batch, keep the first sample of a given time.
-    unique: dict[int, dict[str, Any]] = {}
-    for r in rows:
-        unique.setdefault(r["at_ms"], r)
-    dialect = db.get_bind().dialect.name
-    ins = postgresql.insert if dialect == "postgresql" else sqlite.insert
-    stmt = (
-        ins(Telemetry)
-        .values(list(unique.values()))
-        .on_conflict_do_nothing()
-        .returning(Telemetry.at_ms)
-    )
-    accepted = len(db.execute(stmt).all())
-    newest = max(samples, key=lambda s: s.at_ms)
-    # One statement; every right-hand side sees the row's old values.
-    fresher = or_(Rsu.last_telemetry_ms.is_(None), Rsu.last_telemetry_ms <= newest.at_ms)
-    db.execute(
-        update(Rsu)
-        .where(Rsu.id == rsu_id)
-        .values(
-            last_seen_ms=t,
-            last_battery_soc=case((fresher, newest.battery_soc), else_=Rsu.last_battery_soc),
-            last_telemetry_ms=case((fresher, newest.at_ms), else_=Rsu.last_telemetry_ms),
-        )
-        .execution_options(synchronize_session=False)
-    )
-    return accepted, len(samples) - accepted
-
-
-def device_desired(
-    db: Session, device: Principal, touch_after_ms: int = 120_000
-) -> tuple[int, Any]:
-    """The device's desired ``(version, settings document)``; marks it seen now and then.
-
-    ``last_seen_ms`` is written at most every ``touch_after_ms`` by polls (telemetry
-    writes it anyway), so an unchanged poll is one read and no write.
-    """
-    assert device.rsu_id is not None
-    row = db.execute(
-        select(Shadow.desired_version, Shadow.desired).where(Shadow.rsu_id == device.rsu_id)
-    ).first()
-    if row is None:
-        raise LookupError(device.rsu_id)
-    t = now_ms()
-    if device.last_seen_ms is None or t - device.last_seen_ms > touch_after_ms:
-        db.execute(
-            update(Rsu)
-            .where(Rsu.id == device.rsu_id)
-            .values(last_seen_ms=t)
-            .execution_options(synchronize_session=False)
-        )
-        db.commit()
-    return int(row[0]), row[1]
 
 
 # --- state, alarms ----------------------------------------------------------------
