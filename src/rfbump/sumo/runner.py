@@ -760,9 +760,11 @@ class _RfControl:
             best = np.full(k, -np.inf)
             best_r = np.full(k, -1, dtype=np.int64)
             best_dec = np.zeros(k, dtype=bool)
-            tracked = st.rsu_id[rows]
-            tracking = self._tracking[mode]
-            ignoring = self._ignoring[mode]
+            single = len(self.links) == 1
+            if not single:
+                tracked = st.rsu_id[rows]
+                tracking = self._tracking[mode]
+                ignoring = self._ignoring[mode]
             for r, link in enumerate(self.links):
                 if not link.beacon_due(time_s, self.dt_s):
                     continue
@@ -770,12 +772,15 @@ class _RfControl:
                 if cand.size == 0:
                     continue
                 received = np.isfinite(rx)
-                score = np.where(received, rx, -np.inf)
-                mine = (tracked[cand] == link.spec.rsu_id) & received
-                score = score + np.where(mine & tracking[cand], 1e6, 0.0)
-                score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
-                cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
-                take = received & (score > cur)
+                if single:
+                    take = received  # one RSU: its frame is the only one
+                else:
+                    score = np.where(received, rx, -np.inf)
+                    mine = (tracked[cand] == link.spec.rsu_id) & received
+                    score = score + np.where(mine & tracking[cand], 1e6, 0.0)
+                    score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
+                    cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
+                    take = received & (score > cur)
                 ti = cand[take]
                 best[ti] = rx[take]  # the RSSI itself, not the tracking bonus
                 best_r[ti] = r
