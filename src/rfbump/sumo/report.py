@@ -144,7 +144,12 @@ def _plots(
     rsu0 = prep.scenario.rsus[0]
     ax.axvline(-rsu0.before_bump_m, color="#1f77b4", ls=":", lw=1.0)
     ax.text(-rsu0.before_bump_m + 5, 15, "RSU", fontsize=9, color="#1f77b4")
-    ax.set_xlabel(f"distance from the bump site along the path, {served} vehicles [m]")
+    sites = prep.sites_along_m(served) if prep.layout is not None else (0.0,)
+    for x in sites[1:]:
+        ax.axvline(x - sites[0], color="k", ls="--", lw=1.0)
+        ax.text(x - sites[0] + 5, 5, "bump site", fontsize=9)
+    first = "first " if len(sites) > 1 else ""
+    ax.set_xlabel(f"distance from the {first}bump site along the path, {served} vehicles [m]")
     ax.set_ylabel("mean speed of all vehicles [km/h]")
     ax.set_title(f"Speed profile, {served} (the RSU's served direction)")
     ax.set_ylim(bottom=0)

@@ -501,7 +501,8 @@ class _Recorder:
 
     Positions are relative to the start of the last bump site each vehicle
     has reached along its path, or of the first one before it reaches any
-    (``rel_m``; negative before it): the mean speed profile in
+    (``rel_m``; negative before it), and, for the speed profile, to its
+    carriageway's first site (``rel_first_m``): the mean speed profile in
     :data:`PROFILE_BIN_M` bins, each vehicle's highest speed on the bump site
     and in its carriageway's zone, and hard-braking events (an event starts
     when a vehicle's acceleration drops below ``-HARD_BRAKE_MPS2``).
@@ -524,12 +525,13 @@ class _Recorder:
         cw: npt.NDArray[np.int64],
         site: npt.NDArray[np.int64],
         rel_m: FloatArray,
+        rel_first_m: FloatArray,
         speed_mps: FloatArray,
         accel_mps2: FloatArray,
         rf: bool,
     ) -> None:
         f = self.fleet
-        b = np.floor((rel_m - self.lo) / PROFILE_BIN_M)
+        b = np.floor((rel_first_m - self.lo) / PROFILE_BIN_M)
         ok = (b >= 0) & (b < self.n_bins)  # False where rel is NaN
         if ok.any():
             flat = (cw[ok] * self.n_bins + b[ok]).astype(np.int64)
@@ -1054,7 +1056,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                 st = starts[cw]
                 site = np.maximum((along[:, None] >= st).sum(axis=1) - 1, 0)
                 rel = along - st[np.arange(k), site]
-                rec.observe(gidx, cw, site, rel, v, a, rf is not None)
+                rec.observe(gidx, cw, site, rel, along - st[:, 0], v, a, rf is not None)
                 if rf is not None:
                     eq = np.flatnonzero(fleet.equipped[gidx])
                     if eq.size:
