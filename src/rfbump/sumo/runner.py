@@ -501,7 +501,8 @@ class _Recorder:
 
     Positions are relative to the start of the last bump site each vehicle
     has reached along its path, or of the first one before it reaches any
-    (``rel_m``; negative before it): the mean speed profile in
+    (``rel_m``; negative before it), and, for the speed profile, to its
+    carriageway's first site (``rel_first_m``): the mean speed profile in
     :data:`PROFILE_BIN_M` bins, each vehicle's highest speed on the bump site
     and in its carriageway's zone, and hard-braking events (an event starts
     when a vehicle's acceleration drops below ``-HARD_BRAKE_MPS2``).
@@ -524,12 +525,13 @@ class _Recorder:
         cw: npt.NDArray[np.int64],
         site: npt.NDArray[np.int64],
         rel_m: FloatArray,
+        rel_first_m: FloatArray,
         speed_mps: FloatArray,
         accel_mps2: FloatArray,
         rf: bool,
     ) -> None:
         f = self.fleet
-        b = np.floor((rel_m - self.lo) / PROFILE_BIN_M)
+        b = np.floor((rel_first_m - self.lo) / PROFILE_BIN_M)
         ok = (b >= 0) & (b < self.n_bins)  # False where rel is NaN
         if ok.any():
             flat = (cw[ok] * self.n_bins + b[ok]).astype(np.int64)
@@ -760,9 +762,11 @@ class _RfControl:
             best = np.full(k, -np.inf)
             best_r = np.full(k, -1, dtype=np.int64)
             best_dec = np.zeros(k, dtype=bool)
-            tracked = st.rsu_id[rows]
-            tracking = self._tracking[mode]
-            ignoring = self._ignoring[mode]
+            single = len(self.links) == 1
+            if not single:
+                tracked = st.rsu_id[rows]
+                tracking = self._tracking[mode]
+                ignoring = self._ignoring[mode]
             for r, link in enumerate(self.links):
                 if not link.beacon_due(time_s, self.dt_s):
                     continue
@@ -770,12 +774,15 @@ class _RfControl:
                 if cand.size == 0:
                     continue
                 received = np.isfinite(rx)
-                score = np.where(received, rx, -np.inf)
-                mine = (tracked[cand] == link.spec.rsu_id) & received
-                score = score + np.where(mine & tracking[cand], 1e6, 0.0)
-                score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
-                cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
-                take = received & (score > cur)
+                if single:
+                    take = received  # one RSU: its frame is the only one
+                else:
+                    score = np.where(received, rx, -np.inf)
+                    mine = (tracked[cand] == link.spec.rsu_id) & received
+                    score = score + np.where(mine & tracking[cand], 1e6, 0.0)
+                    score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
+                    cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
+                    take = received & (score > cur)
                 ti = cand[take]
                 best[ti] = rx[take]  # the RSSI itself, not the tracking bonus
                 best_r[ti] = r
@@ -1049,7 +1056,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                 st = starts[cw]
                 site = np.maximum((along[:, None] >= st).sum(axis=1) - 1, 0)
                 rel = along - st[np.arange(k), site]
-                rec.observe(gidx, cw, site, rel, v, a, rf is not None)
+                rec.observe(gidx, cw, site, rel, along - st[:, 0], v, a, rf is not None)
                 if rf is not None:
                     eq = np.flatnonzero(fleet.equipped[gidx])
                     if eq.size:
