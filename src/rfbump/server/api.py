@@ -32,10 +32,11 @@ from rfbump.server import security, services
 from rfbump.server.db import now_ms
 from rfbump.server.deps import Admin, Cfg, Db, Device, Operator, Viewer, bearer
 from rfbump.server.devicesync import DeviceSyncBatcher, SyncRequest, SyncResult
-from rfbump.server.models import AuditEntry, Rsu, Shadow, Telemetry, User
+from rfbump.server.models import AlarmEvent, AuditEntry, Rsu, Shadow, Telemetry, User
 from rfbump.server.permissions import permissions_for
 from rfbump.server.schemas import (
     Alarm,
+    AlarmEventOut,
     AuditOut,
     Credential,
     LoginIn,
@@ -57,6 +58,10 @@ from rfbump.server.schemas import (
 )
 
 router = APIRouter(prefix="/api/v1")
+#: The devices' endpoints, on their own router that the app puts first: a
+#: request is matched against the routes in order, and these carry the fleet's
+#: load (1,000 requests/s for 10,000 RSUs).
+device_router = APIRouter(prefix="/api/v1")
 
 #: An RSU id in a path: the beacon's rsu_id, 0 .. 2^32 - 1.
 RsuId = Annotated[int, Path(ge=0, le=0xFFFF_FFFF, description="the beacon's rsu_id")]
@@ -306,6 +311,32 @@ def rsu_alarms(rsu_id: RsuId, _: Viewer, db: Db, cfg: Cfg) -> list[Alarm]:
     return services.alarms_for(rsu, _shadow(db, rsu_id), cfg, now_ms())
 
 
+@router.get("/alarm-history", tags=["alarms"])
+def alarm_history(
+    _: Viewer,
+    db: Db,
+    rsu_id: Annotated[int | None, Query(ge=0, le=0xFFFF_FFFF)] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[AlarmEventOut]:
+    """Alarms raised and cleared, newest first (of one RSU with ``rsu_id``)."""
+    stmt = select(AlarmEvent).order_by(AlarmEvent.at_ms.desc(), AlarmEvent.id.desc()).limit(limit)
+    if rsu_id is not None:
+        stmt = stmt.where(AlarmEvent.rsu_id == rsu_id)
+    return [_alarm_event_out(e) for e in db.scalars(stmt)]
+
+
+def _alarm_event_out(e: AlarmEvent) -> AlarmEventOut:
+    return AlarmEventOut(
+        id=e.id,
+        rsu_id=e.rsu_id,
+        kind=e.kind,  # type: ignore[arg-type]
+        event=e.event,  # type: ignore[arg-type]
+        at_ms=e.at_ms,
+        since_ms=e.since_ms,
+        message=e.message,
+    )
+
+
 @router.get("/audit", tags=["audit"])
 def list_audit(
     _: Viewer,
@@ -396,7 +427,9 @@ _DEVICE_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-@router.post("/device/sync", tags=["device"], response_model=SyncOut, responses=_DEVICE_RESPONSES)
+@device_router.post(
+    "/device/sync", tags=["device"], response_model=SyncOut, responses=_DEVICE_RESPONSES
+)
 async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> Any:
     """One sync per poll interval: telemetry and the applied settings in, desired settings out.
 
@@ -433,7 +466,7 @@ async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> 
     )
 
 
-@router.get(
+@device_router.get(
     "/device/settings",
     tags=["device"],
     response_model=SettingsOut,
@@ -454,7 +487,7 @@ async def device_settings(
     return JSONResponse({**result.desired, "version": result.desired_version}, headers=headers)
 
 
-@router.put("/device/reported", tags=["device"])
+@device_router.put("/device/reported", tags=["device"])
 def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     """Report the settings the device applies."""
     assert device.rsu_id is not None
@@ -463,7 +496,7 @@ def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     return services.shadow_out(sh)
 
 
-@router.post("/device/telemetry", tags=["device"], responses=_DEVICE_RESPONSES)
+@device_router.post("/device/telemetry", tags=["device"], responses=_DEVICE_RESPONSES)
 async def device_telemetry(
     body: TelemetryBatch, request: Request, ident: DeviceIdentity
 ) -> TelemetryAck:
