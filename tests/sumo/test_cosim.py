@@ -193,14 +193,17 @@ def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
 
     sc = replace(
         _scenario(seed=4),
-        demand=replace(_scenario().demand, duration_s=90.0),
-        # on air for the first 40 s only: afterwards the IVUs fall idle
+        demand=replace(_scenario().demand, duration_s=150.0),
+        # on air for the first 40 s only: afterwards the IVUs fall idle (those
+        # holding a zone or braking once their release or beacon timeout came)
         schedule=Schedule(start_clock_s=14 * 3600.0 - 40.0),
     )
     prep_ = prepare(sc, tmp_path)
     skipping = run_arm(prep_, "rf_school")
     stepping = run_arm(prep_, "rf_school", skip_idle=False)
-    assert skipping.timing_s["ivu_ticks_skipped"] > 100
+    # (IVUs holding a zone stay busy until the pass detector's hold ends,
+    # which keeps them busy longer than before issue 5's release rule.)
+    assert skipping.timing_s["ivu_ticks_skipped"] > 20
     assert stepping.timing_s["ivu_ticks_skipped"] == 0
     assert skipping.metrics == stepping.metrics
     assert skipping.commands == stepping.commands
