@@ -11,7 +11,9 @@ one RSU).
 
 Each size runs ``engine.run`` once in this process (1 core) and once with
 ``workers=2`` (2 cores: a process pool over chunks of vehicles; the wall time
-includes starting the pool). Both runs use the same chunks, so their results
+includes starting the pool). Rates are links per wall-clock second; ``runs``
+also gives them per CPU-second of the processes involved (``per_cpu_s``), which
+the machine's other load disturbs less. Both runs use the same chunks, so their results
 must be identical (checked, ``identical_across_cores``). On the 1-core run the
 time spent inside the controller's ``step`` is measured by wrapping it
 (``controller_share``).
@@ -92,21 +94,33 @@ def engine_rate(n: int, ticks: int, workers: int) -> dict[str, Any]:
     if workers == 1:
         engine.ivu.step = timed  # type: ignore[attr-defined]
     try:
+        cpu0 = _cpu_s()
         t0 = time.perf_counter()
         res = engine.run(
             sc, engine.RunOptions(independent=True, chunk_vehicles=_chunk(n), workers=workers)
         )
         el = time.perf_counter() - t0
+        cpu = _cpu_s() - cpu0
     finally:
         engine.ivu.step = real  # type: ignore[attr-defined]
     return {
         "value": res.vehicle_rsu_steps / el,
+        "per_cpu_s": res.vehicle_rsu_steps / cpu,
         "pairs": res.vehicle_rsu_steps,
         "skipped": res.skipped_vehicle_rsu_steps,
         "seconds": el,
         "controller_share": spent[0] / el if workers == 1 else None,
         "summary": summarize(res),
     }
+
+
+def _cpu_s() -> float:
+    # CPU seconds of this process and of its finished children (the pool's
+    # workers are joined when engine.run returns): less sensitive to the
+    # machine's other load than wall time.
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def stub_controller_rate(n: int, ticks: int) -> float:
@@ -227,9 +241,13 @@ def sumo_rate(n: int, steps: int) -> tuple[float, int] | None:
     front to back so that every insertion is safe; then ``steps`` steps of
     0.1 s are timed, counting the vehicles SUMO reports in each.
     """
+    import contextlib
+
     try:
-        import libsumo
-        import sumolib  # noqa: F401
+        # libsumo prints a version warning on stdout, which would break --json.
+        with contextlib.redirect_stdout(sys.stderr):
+            import libsumo
+            import sumolib  # noqa: F401
     except ImportError:
         return None
     import shutil
@@ -343,6 +361,7 @@ def main() -> None:
                 "skipped_out_of_range": one["skipped"],
                 "controller_share_1_core": one["controller_share"],
                 "seconds": {"1": one["seconds"], "2": two["seconds"]},
+                "per_cpu_s": {"1": one["per_cpu_s"], "2": two["per_cpu_s"]},
                 "identical_across_cores": same,
             }
         )
@@ -350,7 +369,8 @@ def main() -> None:
             print(
                 f"engine {n:>9,} vehicles x {ticks[n]} ticks: {one['value'] / 1e6:6.2f} M/s "
                 f"on 1 core ({one['controller_share']:.0%} in the controller), "
-                f"{two['value'] / 1e6:6.2f} M/s on 2; {one['pairs']:,} links computed, "
+                f"{two['value'] / 1e6:6.2f} M/s on 2 ({one['per_cpu_s'] / 1e6:.2f} and "
+                f"{two['per_cpu_s'] / 1e6:.2f} M per CPU-second); {one['pairs']:,} links computed, "
                 f"{one['skipped']:,} skipped out of range; "
                 f"results identical on 1 and 2 cores: {same}",
                 flush=True,
