@@ -75,6 +75,26 @@ speed updater then commands :math:`L = \\sqrt{v_z^2 + 2 a_{plan} (z_c - s)}`
 never rising, never below :math:`v_z`, never dropping faster than rule 1. A
 planning deceleration below the friction limit leaves room for the estimate
 to move closer while braking.
+
+Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
+*before* its pole, so neither its RSSI peak nor a falling RSSI marks the pole):
+
+- the RSSI smoothed over distance (``pass_smoothing_m``) is watched for its
+  maximum; once it has fallen ``near_drop_db`` below it, the RSU is placed at
+  the maximum corrected by the site's peak offset (``fit.peak_offset_m``) and
+  the estimate is capped there; at or past the maximum (``near_hold_db``
+  below it) the estimate may only move closer, never recede with the vehicle;
+- once braking or ARMED with a served-direction payload, a falling RSSI is no
+  departure; the episode ends only by odometry past the zone's end counted
+  from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
+  below its maximum for ``pass_confirm_m``, less ``pass_credit_m``) and from
+  the estimate's late bound, or by the timeouts of rule 3;
+- in the zone with the RSU passed, the rest of the episode is an odometric
+  hold (RELEASING, the limit held at the zone speed to that point) and the
+  tracker is free for the next RSU; an RSU released from is remembered
+  (``served_memory_m``) and its frames are dropped;
+- before braking, a served-direction frame ``switch_margin_db`` stronger than
+  the tracked RSU's starts a track on that (nearer) RSU.
 """
 
 from __future__ import annotations
@@ -118,6 +138,8 @@ class IvuMode(enum.IntEnum):
 
 
 _M = IvuMode
+#: RSUs a vehicle remembers having been released from (two close zones in a row).
+SERVED_SLOTS = 2
 
 
 def _table(*modes: IvuMode) -> BoolArray:
@@ -137,6 +159,9 @@ _TRACKING = _table(
 _PRE_BRAKE = _table(_M.DECODING, _M.ACQUIRING, _M.RANGING, _M.ARMED)
 _IGNORE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING)  # left when out of range
 _LIMITED = _table(_M.BRAKING, _M.ZONE, _M.RELEASING)
+# A frame of another RSU starts a new track from these (RELEASING: the zone
+# just served is behind; the next one may be close, two_rsus has 250 m).
+_SWITCHABLE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING, _M.RELEASING)
 _HOLDING = _table(_M.BRAKING, _M.ZONE)
 _RANGED = _table(_M.RANGING, _M.ARMED)
 
@@ -211,6 +236,48 @@ class IvuParams:
     lost_s
         A track before braking, or an ignored RSU, is dropped after this long
         without a frame [s].
+    pass_drop_db
+        The RSU counts as passed (its pole behind the vehicle) once the
+        distance-smoothed RSSI has stayed this far below its maximum for
+        ``pass_confirm_m`` [dB]. A limited episode is released only past the
+        zone's end counted from there (and from the late bound of the
+        estimate): a yagi beside the road peaks, and its RSSI falls, well
+        before the pole, so neither the peak nor a falling RSSI alone marks it.
+    pass_confirm_m
+        ... for this much travel [m] (a fade recovers, a pass does not).
+    pass_credit_m
+        How far past the pole the pass detector fires at the least: the
+        release point counts from the detection minus this [m]. Default: the
+        detector's own delay (smoothing and confirmation, 2 x 15 m); a site's
+        commissioning survey raises it to where the detector fires on the
+        site's median RSSI, less 30 m.
+    pass_smoothing_m
+        Length of the pass detector's exponential smoother over distance [m]
+        (longer than the peak detector's: bursts of blocked frames average out).
+    near_drop_db
+        Once that smoothed RSSI has fallen this far below its maximum, the
+        maximum is taken for the RSU's peak: the RSU lies at the maximum's
+        position corrected by the site's peak offset (``fit.peak_offset_m``)
+        give or take ``fit.peak_sigma_m``, and the median and the near bound
+        of the estimate are capped at 2 and ``-k_sigma`` sigmas of that [dB].
+        (The EKF alone reads the falling RSSI past a yagi's peak as an RSU
+        still far ahead and drifts away with the vehicle.)
+    near_hold_db
+        While the smoothed RSSI is this far below its maximum (the vehicle at
+        or past the RSSI's peak), the estimate of the RSU may only move closer,
+        never recede with the vehicle [dB].
+    near_window_m
+        ... provided the estimate put the RSU within this distance ahead when
+        that maximum was reached (a shadowing maximum far out is not the RSU's
+        peak) [m].
+    switch_margin_db
+        Before braking, a served-direction frame of another RSU this much
+        stronger than the tracked RSU's smoothed RSSI starts a new track on it
+        (of two RSUs in a row, the nearer one first) [dB].
+    served_memory_m
+        An RSU whose zone this vehicle has been released from is ignored
+        (its frames dropped) until it has not been heard for ``lost_s`` or the
+        vehicle has driven this far [m] (no re-acquiring its back lobe).
     beacon_timeout_s
         A limited episode is released after this long without a beacon [s].
     max_limited_s
@@ -243,6 +310,15 @@ class IvuParams:
     fallback_zone_offset_m: float = paper.RSU_BEFORE_BUMP_M
     fallback_margin_db: float = 6.0
     lost_s: float = 5.0
+    pass_drop_db: float = 20.0
+    pass_confirm_m: float = 15.0
+    pass_smoothing_m: float = 15.0
+    pass_credit_m: float = 30.0
+    near_drop_db: float = 8.0
+    near_window_m: float = 150.0
+    near_hold_db: float = 3.0
+    served_memory_m: float = 2000.0
+    switch_margin_db: float = 6.0
     beacon_timeout_s: float = 60.0
     max_limited_s: float = 300.0
 
@@ -276,6 +352,15 @@ class IvuParams:
             "fallback_zone_offset_m": (0.0, 10000.0),
             "fallback_margin_db": (0.0, 100.0),
             "lost_s": (0.0, 3600.0),
+            "pass_drop_db": (1.0, 100.0),
+            "pass_confirm_m": (0.0, 1000.0),
+            "pass_smoothing_m": (0.1, 1000.0),
+            "pass_credit_m": (0.0, 1000.0),
+            "near_drop_db": (0.5, 100.0),
+            "near_window_m": (1.0, 10000.0),
+            "near_hold_db": (0.0, 100.0),
+            "served_memory_m": (0.0, 1e6),
+            "switch_margin_db": (0.0, 100.0),
             "beacon_timeout_s": (0.0, 3600.0),
             "max_limited_s": (1.0, 86400.0),
         }
@@ -334,6 +419,22 @@ class IvuState:
     rsu_high_m: FloatArray
     frozen: BoolArray
     samples: IntArray
+    pass_smooth_dbm: FloatArray
+    pass_last_m: FloatArray
+    pass_max_dbm: FloatArray
+    pass_lag_m: FloatArray
+    pass_max_s_m: FloatArray
+    pass_max_ahead_m: FloatArray
+    near_cap_m: FloatArray
+    pass_cand_m: FloatArray
+    passed_m: FloatArray
+    hold_end_m: FloatArray  # odometric zone hold handed over from a passed RSU [m]
+    hold_speed_mps: FloatArray
+    hold_lim_mps: FloatArray  # its own limit, NaN when no hold
+    hold_since_s: FloatArray
+    served_ids: IntArray  # (SERVED_SLOTS, n): RSUs released from, -1 free
+    served_odo_m: FloatArray  # (SERVED_SLOTS, n): odometer at release [m]
+    served_heard_s: FloatArray  # (SERVED_SLOTS, n): last frame heard from it [s]
     trend: FloatArray  # (5, n): weighted sums w, t, f, tt, tf
     fir: FirBank
     bank: RangeBank
@@ -368,6 +469,22 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         rsu_high_m=np.full(n, np.nan),
         frozen=np.zeros(n, dtype=np.bool_),
         samples=np.zeros(n, dtype=np.int64),
+        pass_smooth_dbm=np.full(n, np.nan),
+        pass_last_m=np.zeros(n),
+        pass_max_dbm=np.full(n, -np.inf),
+        pass_lag_m=np.zeros(n),
+        pass_max_s_m=np.full(n, np.nan),
+        pass_max_ahead_m=np.full(n, np.inf),
+        near_cap_m=np.full(n, np.nan),
+        pass_cand_m=np.full(n, np.nan),
+        passed_m=np.full(n, np.nan),
+        hold_end_m=np.full(n, np.nan),
+        hold_speed_mps=np.full(n, np.nan),
+        hold_lim_mps=np.full(n, np.nan),
+        hold_since_s=np.zeros(n),
+        served_ids=np.full((SERVED_SLOTS, n), -1, dtype=np.int64),
+        served_odo_m=np.zeros((SERVED_SLOTS, n)),
+        served_heard_s=np.zeros((SERVED_SLOTS, n)),
         trend=np.zeros((5, n)),
         fir=FirBank.empty(n, p.fir_order),
         bank=RangeBank.empty(n, p.fit),
@@ -575,9 +692,23 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     heard = inputs.frame_received & np.isfinite(inputs.rssi_dbm)
     if p.secured:
         heard &= ~(inputs.decoded & ~inputs.verified)
+    # RSUs this vehicle was released from: forget them once unheard for
+    # ``lost_s`` or far behind, else drop their frames (no re-acquiring).
+    sid = st.served_ids
+    forget = (sid >= 0) & (
+        (t[None, :] - st.served_heard_s > p.lost_s)
+        | (s[None, :] - st.served_odo_m > p.served_memory_m)
+    )
+    sid[forget] = -1
+    mine = (sid >= 0) & (sid == inputs.rsu_id[None, :]) & (heard & inputs.decoded)[None, :]
+    st.served_heard_s[mine] = np.broadcast_to(t, mine.shape)[mine]
+    heard &= ~mine.any(axis=0)
     pay = heard & inputs.decoded
     other = pay & (st.rsu_id >= 0) & (inputs.rsu_id != st.rsu_id)
-    switch = other & _isin(st.mode, _IGNORE)
+    switch = other & _isin(st.mode, _SWITCHABLE)
+    nearer = other & inputs.served_direction & _isin(st.mode, _PRE_BRAKE)
+    nearer &= inputs.rssi_dbm > st.pass_smooth_dbm + p.switch_margin_db
+    switch |= nearer
     tk.go(switch, _M.LISTENING)
     heard &= ~(other & ~switch)
     pay &= heard
@@ -610,6 +741,14 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.rsu_sigma_m[start] = np.nan
         st.rsu_low_m[start] = np.nan
         st.rsu_high_m[start] = np.nan
+        st.pass_max_dbm[start] = -np.inf
+        st.pass_smooth_dbm[start] = np.nan
+        st.pass_lag_m[start] = 0.0
+        st.pass_max_s_m[start] = np.nan
+        st.pass_max_ahead_m[start] = np.inf
+        st.near_cap_m[start] = np.nan
+        st.pass_cand_m[start] = np.nan
+        st.passed_m[start] = np.nan
         tk.go(start, _M.DECODING)
 
     # --- samples of the tracked RSU -------------------------------------------
@@ -629,8 +768,46 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         tr[2, pi] += ff
         tr[3, pi] += tt * tt
         tr[4, pi] += tt * ff
-    if p.estimator == "fit" or p.fallback_enabled:
-        st.bank.update(proc, s, inputs.rssi_dbm, p.pathloss, p.fit)
+    # The bank runs for every estimator: its distance-smoothed RSSI also feeds
+    # the pass detector below.
+    st.bank.update(proc, s, inputs.rssi_dbm, p.pathloss, p.fit)
+    if pi.size:
+        # Pass detector: the smoothed RSSI stays ``pass_drop_db`` below its
+        # maximum for ``pass_confirm_m`` (the odometer then marks a point past the pole).
+        r_i = inputs.rssi_dbm[pi]
+        prev_sm = st.pass_smooth_dbm[pi]
+        step_m = np.abs(s[pi] - st.pass_last_m[pi])
+        alpha = -np.expm1(-step_m / p.pass_smoothing_m)
+        first = np.isnan(prev_sm)
+        sm = np.where(first, r_i, prev_sm + alpha * (r_i - prev_sm))
+        lag = np.where(first, 0.0, (1.0 - alpha) * (st.pass_lag_m[pi] + step_m))
+        st.pass_smooth_dbm[pi] = sm
+        st.pass_lag_m[pi] = lag
+        st.pass_last_m[pi] = s[pi]
+        higher = sm > st.pass_max_dbm[pi]
+        mx = np.maximum(st.pass_max_dbm[pi], sm)
+        st.pass_max_dbm[pi] = mx
+        hi_i = pi[higher]
+        st.pass_max_s_m[hi_i] = s[hi_i] - lag[higher]
+        st.pass_max_ahead_m[hi_i] = np.where(
+            np.isfinite(st.rsu_pos_m[hi_i]), st.rsu_pos_m[hi_i] - s[hi_i], np.inf
+        )
+        # A new maximum shows an earlier cap was a shadowing maximum: drop it
+        # (not while limited: the braking target never recedes).
+        unlimited = ~_isin(st.mode[hi_i], _HOLDING)
+        st.near_cap_m[hi_i[unlimited]] = np.nan
+        fell = (sm <= mx - p.near_drop_db) & (st.bank.samples[pi] >= p.min_samples)
+        fell &= st.pass_max_ahead_m[pi] <= p.near_window_m
+        # The cap is the peak's position (corrected by the site's peak offset);
+        # the median and the near bound are capped at it and 2 sigma before it.
+        cap = st.pass_max_s_m[pi] - p.fit.peak_offset_m
+        st.near_cap_m[pi] = np.where(fell, np.fmin(st.near_cap_m[pi], cap), st.near_cap_m[pi])
+        low_now = (sm <= mx - p.pass_drop_db) & (st.bank.samples[pi] >= p.min_samples)
+        cand = st.pass_cand_m[pi]
+        cand = np.where(low_now, np.where(np.isnan(cand), s[pi], cand), np.nan)
+        st.pass_cand_m[pi] = cand
+        done = low_now & (s[pi] - cand >= p.pass_confirm_m) & np.isnan(st.passed_m[pi])
+        st.passed_m[pi[done]] = s[pi[done]]
 
     # --- payload ---------------------------------------------------------------
     pay_ok = (
@@ -688,13 +865,21 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         decide &= elapsed >= p.acquisition_s
     tk.go(decide & ~depart, _M.RANGING)
     tk.go(decide & depart, _M.DEPARTING)
-    tk.go(_isin(st.mode, _RANGED) & depart, _M.DEPARTING)
+    # After an approach call, a served-direction payload's zone lies past the
+    # RSU: a falling RSSI (a yagi's falls before its pole) is no departure
+    # until the late bound of the zone's end is behind by odometry.
+    late_end = st.rsu_high_m + st.zone_offset_m + st.zone_length_m
+    # (Only once ARMED: the position is then known well enough to say so.)
+    zone_ahead = st.have_payload & ~(s >= late_end) & (st.mode == _M.ARMED)
+    tk.go(_isin(st.mode, _RANGED) & depart & ~zone_ahead, _M.DEPARTING)
     if p.estimator == "fit":
         # A departure call is revoked if the evidence swings to a confident approach.
         tk.go((st.mode == _M.DEPARTING) & confident & st.have_payload, _M.RANGING)
 
     # --- ranging: where is the RSU on the odometer axis -----------------------
     updating = _isin(st.mode, _TRACKING) & ~st.frozen
+    prev_pos = st.rsu_pos_m.copy()
+    prev_low = st.rsu_low_m.copy()
     if p.estimator == "fit":
         pos, sig, low, high = st.bank.rsu_position_m(p.k_sigma)
         st.rsu_pos_m[updating] = pos[updating]
@@ -722,6 +907,15 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.rsu_low_m[crossed] = st.rsu_pos_m[crossed]
         st.rsu_high_m[crossed] = st.rsu_pos_m[crossed]
         st.frozen[crossed] = True
+    # The near-peak cap (on the median and the near bound, not on the late
+    # bound: the release waits for the pass detector).
+    past_peak = st.pass_smooth_dbm <= st.pass_max_dbm - p.near_hold_db
+    past_peak &= st.pass_max_ahead_m <= p.near_window_m
+    st.rsu_pos_m[past_peak] = np.fmin(prev_pos, st.rsu_pos_m)[past_peak]
+    st.rsu_low_m[past_peak] = np.fmin(prev_low, st.rsu_low_m)[past_peak]
+    cap = st.near_cap_m
+    st.rsu_pos_m[:] = np.fmin(st.rsu_pos_m, cap + 2.0 * p.fit.peak_sigma_m)
+    st.rsu_low_m[:] = np.fmin(st.rsu_low_m, cap - p.k_sigma * p.fit.peak_sigma_m)
     tk.go((st.mode == _M.RANGING) & (st.rsu_sigma_m <= p.arm_sigma_m), _M.ARMED)
 
     # --- braking point ------------------------------------------------------------
@@ -730,8 +924,10 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     # just the maximum deceleration's distance.
     ready = _isin(st.mode, _RANGED) | (acq & ~depart)
     ready &= st.have_payload & (st.samples >= p.min_samples)
+    # Once the RSU is known to be passed, it is no farther than that point.
+    near_low = np.fmin(st.rsu_low_m, st.passed_m)
     trig = ready & _brake_now(
-        st.rsu_pos_m, st.rsu_low_m, st.zone_offset_m, st.zone_speed_mps, s, v, p
+        np.fmin(st.rsu_pos_m, st.passed_m), near_low, st.zone_offset_m, st.zone_speed_mps, s, v, p
     )
 
     # Fallback: the payload never decoded, but the RSSI says an RSU is near and ahead.
@@ -769,13 +965,48 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     timeout = limited & (
         (since_frame > p.beacon_timeout_s) | (t - st.limited_since_s > p.max_limited_s)
     )
-    tk.go(limited & depart & ~st.fallback & (p.estimator == "fit"), _M.RELEASING)
+    # Once braking, a falling RSSI is not a departure (a yagi's RSSI falls
+    # before its pole): the episode ends only past the zone by odometry, from
+    # the late bound of the estimate and from the point the RSU was passed,
+    # or by the timeouts.
     tk.go(timeout, _M.RELEASING)
+    # Frames that stop for ``lost_s`` after the pass detector saw a maximum
+    # (behind the yagi, out of its beam) also mark the RSU as passed, here.
+    gone = limited & np.isnan(st.passed_m) & (since_frame > p.lost_s)
+    gone &= np.isfinite(st.pass_max_dbm)
+    st.passed_m[gone] = s[gone]
+    passed = st.passed_m - p.pass_credit_m
+    zone_start = np.fmin(zone_start, passed + st.zone_offset_m)
+    release_at = np.where(
+        np.isfinite(passed), np.fmax(zone_end, passed + st.zone_offset_m + st.zone_length_m), np.inf
+    )
 
     braking = st.mode == _M.BRAKING
     tk.go(braking & (s >= zone_start), _M.ZONE)
     zone = st.mode == _M.ZONE
-    tk.go(zone & (s >= zone_end), _M.RELEASING)
+    rel = zone & (s >= release_at)
+    tk.go(rel, _M.RELEASING)
+    # In the zone with the RSU passed, the rest of the episode is odometry
+    # alone (hold the zone speed to ``release_at``): hand it to the odometric
+    # hold, go RELEASING (the limit ramps up only once the hold ends) and free
+    # the tracker for the next RSU (two zones 250 m apart).
+    handover = (st.mode == _M.ZONE) & np.isfinite(release_at) & np.isnan(st.hold_lim_mps)
+    if handover.any():
+        st.hold_end_m[handover] = release_at[handover]
+        st.hold_speed_mps[handover] = vz[handover]
+        st.hold_lim_mps[handover] = st.limit_mps[handover]
+        st.hold_since_s[handover] = st.limited_since_s[handover]
+        tk.go(handover, _M.RELEASING)
+    # Remember the RSU released from, so that its back lobe is not re-acquired.
+    remember = (rel | handover) & (st.rsu_id >= 0)
+    if remember.any():
+        ri = np.flatnonzero(remember)
+        sid[1:, ri] = sid[:-1, ri]
+        st.served_odo_m[1:, ri] = st.served_odo_m[:-1, ri]
+        st.served_heard_s[1:, ri] = st.served_heard_s[:-1, ri]
+        sid[0, ri] = st.rsu_id[ri]
+        st.served_odo_m[0, ri] = s[ri]
+        st.served_heard_s[0, ri] = t[ri]
 
     lim = st.limit_mps
     floor = np.minimum(lim, v) - p.max_decel_mps2 * dt
@@ -796,6 +1027,19 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         tk.go(relm & (lim >= release), _M.RELEASED)
     free = ~_isin(st.mode, _LIMITED)
     lim[free] = release
+    # The odometric hold: the zone speed until ``hold_end_m``, then a ramp up.
+    held = np.isfinite(st.hold_lim_mps)
+    if held.any():
+        hl = st.hold_lim_mps
+        inside = held & (s < st.hold_end_m) & (t - st.hold_since_s <= p.max_limited_s)
+        hold_floor = np.minimum(hl, v) - p.max_decel_mps2 * dt
+        hl[inside] = np.maximum(np.minimum(hl, st.hold_speed_mps), hold_floor)[inside]
+        ramp = held & ~inside
+        hl[ramp] = hl[ramp] + p.release_accel_mps2 * dt[ramp]
+        lim[held] = np.minimum(lim[held], hl[held])
+        over = held & (hl >= release)
+        hl[over] = np.nan
+        st.hold_end_m[over] = np.nan
 
     # --- outputs -----------------------------------------------------------------
     known_pos = np.isfinite(st.rsu_pos_m)

@@ -86,9 +86,10 @@ EVENT_NAMES = (
 EVENT_CODE = {name: i for i, name in enumerate(EVENT_NAMES)}
 
 _MODE = ivu.IvuMode
-_TRACKING_MODES = np.array(
-    [_MODE.DECODING, _MODE.ACQUIRING, _MODE.RANGING, _MODE.ARMED, _MODE.BRAKING, _MODE.ZONE]
-)
+# The RSU an IVU brakes for wins over stronger ones; before braking the
+# strongest frame goes to the IVU, which decides whether to switch to a nearer
+# RSU (IvuParams.switch_margin_db).
+_TRACKING_MODES = np.array([_MODE.BRAKING, _MODE.ZONE])
 _IGNORING_MODES = np.array([_MODE.DEPARTING, _MODE.IGNORING, _MODE.RELEASED])
 _LIMITING_MODES = np.array([_MODE.BRAKING, _MODE.ZONE])
 
@@ -200,8 +201,29 @@ def _store_state(full: Any, sl: slice, sub: Any, axes: dict[str, Any]) -> None:
 
 
 def make_ivu_params(scenario: Scenario) -> Any:
-    """Build the controller's ``IvuParams`` from the scenario's ``[ivu]`` table."""
-    kwargs = dict(scenario.ivu)
+    """Build the controller's ``IvuParams``: the site's calibration, then the ``[ivu]`` table.
+
+    ``[ivu] calibration = "site"`` (the default) starts from what a
+    commissioning survey of the scenario's RSU sites measures
+    (:func:`rfbump.sim.calibration.site_survey`: path loss fitted to the site's
+    channel, where the yagi's RSSI peaks, the fleet's braking on this surface);
+    ``"none"`` starts from the paper's defaults (free space, mu g). Keys given
+    in ``[ivu]`` (and ``[ivu.pathloss]``/``[ivu.fit]`` fields) win over both.
+    """
+    from rfbump.sim.calibration import CALIBRATIONS, site_survey
+
+    given = dict(scenario.ivu)
+    mode = given.pop("calibration", "site")
+    if mode not in CALIBRATIONS:
+        raise ScenarioError(
+            f"{mode!r} is not allowed; allowed: {', '.join(CALIBRATIONS)}", key="ivu.calibration"
+        )
+    kwargs: dict[str, Any] = site_survey(scenario) if mode == "site" else {}
+    for key, value in given.items():
+        if isinstance(value, dict) and isinstance(kwargs.get(key), dict):
+            kwargs[key] = {**kwargs[key], **value}
+        else:
+            kwargs[key] = value
     # Nested tables build the controller's nested parameter dataclasses
     # ([ivu.pathloss] -> PathLossModel, [ivu.fit] -> FitParams).
     defaults = ivu.IvuParams()
