@@ -289,13 +289,7 @@ class DeviceSyncBatcher:
         seen: set[int] = set()
         for i in ok:
             r = requests[i]
-            last_seen = known[r.rsu_id][2]
-            if (
-                r.samples
-                or r.reported is not None
-                or last_seen is None
-                or (t - last_seen > TOUCH_AFTER_MS)
-            ):
+            if _needs_touch(r, known[r.rsu_id][2], t):
                 seen.add(r.rsu_id)
             for s in r.samples:
                 cur = newest.get(r.rsu_id)
@@ -476,13 +470,7 @@ class _PgPath:
         seen: set[int] = set()
         for i in ok:
             r = requests[i]
-            last_seen = known[r.rsu_id][2]
-            if (
-                r.samples
-                or r.reported is not None
-                or last_seen is None
-                or (t - last_seen > TOUCH_AFTER_MS)
-            ):
+            if _needs_touch(r, known[r.rsu_id][2], t):
                 seen.add(r.rsu_id)
             for s in r.samples:
                 at = int(s["at_ms"])
@@ -538,6 +526,20 @@ class _PgPath:
                     results[i].desired = doc
         conn.commit()
         return results
+
+
+def _needs_touch(request: SyncRequest, last_seen_ms: int | None, t_ms: int) -> bool:
+    """Whether a request must write its RSU's last-seen time.
+
+    Anything carrying data does; a bare poll only when last-seen is unset or
+    older than :data:`TOUCH_AFTER_MS` (so an idle fleet's polls stay read-only).
+    """
+    return bool(
+        request.samples
+        or request.reported is not None
+        or last_seen_ms is None
+        or (t_ms - last_seen_ms > TOUCH_AFTER_MS)
+    )
 
 
 def _resolve(items: list[tuple[asyncio.Future[SyncResult], Any]]) -> None:
