@@ -207,15 +207,7 @@ class DeviceSyncBatcher:
                 .where(_rsus.c.id.in_(ids))
             ).all()
             known = {row[0]: row for row in rows}
-            results: list[SyncResult] = []
-            ok: list[int] = []  # indexes of the authorized requests
-            for i, r in enumerate(requests):
-                row = known.get(r.rsu_id)
-                if row is None or not hmac.compare_digest(row[1], r.digest):
-                    results.append(_UNAUTHORIZED)
-                    continue
-                results.append(SyncResult(authorized=True, desired_version=int(row[3])))
-                ok.append(i)
+            results, ok = _authorize(requests, known)
             if not ok:
                 return results
             self._store_telemetry(conn, requests, results, ok, t)
@@ -451,15 +443,7 @@ class _PgPath:
         ids = sorted({r.rsu_id for r in requests})
         cur = conn.cursor()
         known = {row[0]: row for row in cur.execute(self.SELECT, (ids,)).fetchall()}
-        results: list[SyncResult] = []
-        ok: list[int] = []
-        for i, r in enumerate(requests):
-            row = known.get(r.rsu_id)
-            if row is None or not hmac.compare_digest(row[1], r.digest):
-                results.append(_UNAUTHORIZED)
-                continue
-            results.append(SyncResult(authorized=True, desired_version=int(row[3])))
-            ok.append(i)
+        results, ok = _authorize(requests, known)
         if not ok:
             conn.rollback()
             return results
@@ -526,6 +510,27 @@ class _PgPath:
                     results[i].desired = doc
         conn.commit()
         return results
+
+
+def _authorize(
+    requests: list[SyncRequest], known: dict[int, Any]
+) -> tuple[list[SyncResult], list[int]]:
+    """Check each request's credential digest against its RSU's row.
+
+    ``known`` maps an RSU id to its row ``(id, digest, _, desired_version, ...)``.
+    Returns one result per request (unauthorized ones final) and the indexes of
+    the authorized requests. The digest comparison is constant-time.
+    """
+    results: list[SyncResult] = []
+    ok: list[int] = []
+    for i, r in enumerate(requests):
+        row = known.get(r.rsu_id)
+        if row is None or not hmac.compare_digest(row[1], r.digest):
+            results.append(_UNAUTHORIZED)
+            continue
+        results.append(SyncResult(authorized=True, desired_version=int(row[3])))
+        ok.append(i)
+    return results, ok
 
 
 def _needs_touch(request: SyncRequest, last_seen_ms: int | None, t_ms: int) -> bool:
