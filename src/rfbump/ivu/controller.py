@@ -2,9 +2,9 @@
 
 One call, :func:`step`, advances every vehicle of a batch by one tick. The
 simulator, the SUMO co-simulation and the runtime daemon all call it; a batch
-of one and a batch of a million take the same code path (NumPy array
-operations only, no Python loop over vehicles, O(1) work and memory per
-vehicle per tick).
+of one and a batch of a million take the same code path: one compiled pass
+over the rows of the structure-of-arrays state (:mod:`rfbump.ivu.kernel`, the
+rules' only implementation; O(1) work and memory per vehicle per tick).
 
 Interface
 ---------
@@ -100,6 +100,7 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
@@ -109,6 +110,7 @@ import numpy.typing as npt
 
 from rfbump import paper
 from rfbump.errors import ParameterError
+from rfbump.ivu import kernel
 from rfbump.ivu.filters import FirBank
 from rfbump.ivu.ranging import ESTIMATOR_NAMES, FitParams, PathLossModel, RangeBank
 from rfbump.radio.link_budget import rx_power_dbm
@@ -140,30 +142,6 @@ class IvuMode(enum.IntEnum):
 _M = IvuMode
 #: RSUs a vehicle remembers having been released from (two close zones in a row).
 SERVED_SLOTS = 2
-
-
-def _table(*modes: IvuMode) -> BoolArray:
-    """A boolean lookup table indexed by mode code: ``table[mode]`` is membership.
-
-    Built once at import; indexing costs one gather per call, where
-    ``numpy.isin`` sorts and searches every time (about 2 ms a tick at n = 1).
-    """
-    table = np.zeros(len(IvuMode), dtype=np.bool_)
-    table[[int(m) for m in modes]] = True
-    return table
-
-
-_TRACKING = _table(
-    _M.DECODING, _M.ACQUIRING, _M.DEPARTING, _M.RANGING, _M.ARMED, _M.BRAKING, _M.ZONE
-)
-_PRE_BRAKE = _table(_M.DECODING, _M.ACQUIRING, _M.RANGING, _M.ARMED)
-_IGNORE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING)  # left when out of range
-_LIMITED = _table(_M.BRAKING, _M.ZONE, _M.RELEASING)
-# A frame of another RSU starts a new track from these (RELEASING: the zone
-# just served is behind; the next one may be close, two_rsus has 250 m).
-_SWITCHABLE = _table(_M.DEPARTING, _M.RELEASED, _M.IGNORING, _M.RELEASING)
-_HOLDING = _table(_M.BRAKING, _M.ZONE)
-_RANGED = _table(_M.RANGING, _M.ARMED)
 
 
 def _paper_rssi_1m_dbm() -> float:
@@ -611,51 +589,12 @@ def transitions(commands: Commands) -> list[Transition]:
     return out
 
 
-def _isin(mode: Int8Array, table: BoolArray) -> BoolArray:
-    """Membership of each vehicle's mode in a group built by :func:`_table`."""
-    return np.asarray(table[mode])
-
-
-class _Tick:
-    """Mutable helpers for one call of :func:`step` (mode changes with logging)."""
-
-    def __init__(self, state: IvuState) -> None:
-        self.state = state
-        self.entered = np.zeros(state.n, dtype=np.int32)
-
-    def go(self, mask: BoolArray, mode: IvuMode) -> None:
-        if mask.any():
-            self.state.mode[mask] = mode
-            self.entered[mask] |= np.int32(1 << int(mode))
-
-
-def _profile(togo_m: FloatArray, vz_mps: FloatArray, decel_mps2: float) -> FloatArray:
-    """Speed allowed ``togo_m`` before the zone, eq. (2): :math:`\\sqrt{v_z^2 + 2 a x}`.
-
-    Unknown distances (NaN) allow only the zone speed.
-    """
-    x = np.where(np.isfinite(togo_m), np.maximum(togo_m, 0.0), 0.0)
-    return np.asarray(np.sqrt(vz_mps * vz_mps + 2.0 * decel_mps2 * x))
-
-
-def _brake_now(
-    pos_m: FloatArray,
-    low_m: FloatArray,
-    offset_m: FloatArray,
-    vz_mps: FloatArray,
-    s_m: FloatArray,
-    v_mps: FloatArray,
-    p: IvuParams,
-) -> BoolArray:
-    """Whether the braking point is reached (see the module docstring)."""
-    excess = np.maximum(v_mps * v_mps - vz_mps * vz_mps, 0.0)
-    lag = v_mps * p.limiter_lag_s
-    need_plan = excess / (2.0 * p.plan_decel_mps2) + lag
-    need_max = excess / (2.0 * p.max_decel_mps2) + lag
-    mid_left = pos_m + offset_m - s_m
-    low_left = low_m + offset_m - s_m
-    ok = np.isfinite(mid_left) & np.isfinite(low_left)
-    return np.asarray(ok & ((mid_left <= need_plan) | (low_left <= need_max)))
+@functools.lru_cache(maxsize=64)
+def _packed(params: IvuParams) -> FloatArray:
+    """The kernel's parameter vector for ``params`` (frozen and hashable: packed once)."""
+    out = kernel.pack(params)
+    out.setflags(write=False)
+    return out
 
 
 def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuState, Commands]:
@@ -677,383 +616,41 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     """
     n = state.n
     inputs.check(n)
-    p = params
     st = state
-    tk = _Tick(st)
-    prev = st.mode.copy()
-    t = inputs.time_s
-    s = inputs.odometer_m
-    v = np.maximum(inputs.speed_mps, 0.0)
-    dt = np.where(np.isfinite(st.last_time_s), np.maximum(t - st.last_time_s, 0.0), 0.0)
-    st.last_time_s[:] = t
-    release = p.release_limit_mps
-
-    # --- which frames count -------------------------------------------------
-    heard = inputs.frame_received & np.isfinite(inputs.rssi_dbm)
-    if p.secured:
-        heard &= ~(inputs.decoded & ~inputs.verified)
-    # RSUs this vehicle was released from: forget them once unheard for
-    # ``lost_s`` or far behind, else drop their frames (no re-acquiring).
-    sid = st.served_ids
-    forget = (sid >= 0) & (
-        (t[None, :] - st.served_heard_s > p.lost_s)
-        | (s[None, :] - st.served_odo_m > p.served_memory_m)
-    )
-    sid[forget] = -1
-    mine = (sid >= 0) & (sid == inputs.rsu_id[None, :]) & (heard & inputs.decoded)[None, :]
-    st.served_heard_s[mine] = np.broadcast_to(t, mine.shape)[mine]
-    heard &= ~mine.any(axis=0)
-    pay = heard & inputs.decoded
-    other = pay & (st.rsu_id >= 0) & (inputs.rsu_id != st.rsu_id)
-    switch = other & _isin(st.mode, _SWITCHABLE)
-    nearer = other & inputs.served_direction & _isin(st.mode, _PRE_BRAKE)
-    nearer &= inputs.rssi_dbm > st.pass_smooth_dbm + p.switch_margin_db
-    switch |= nearer
-    tk.go(switch, _M.LISTENING)
-    heard &= ~(other & ~switch)
-    pay &= heard
-    st.last_frame_s[heard] = t[heard]
-    since_frame = t - st.last_frame_s
-
-    # --- exempt vehicles are never limited ----------------------------------
-    ex = inputs.exempt
-    tk.go(ex & (st.mode != _M.EXEMPT), _M.EXEMPT)
-    tk.go(~ex & (st.mode == _M.EXEMPT), _M.LISTENING)
-
-    # --- losing an RSU before braking, or leaving an ignored one behind -------
-    tk.go(_isin(st.mode, _IGNORE) & (since_frame > p.lost_s), _M.LISTENING)
-    tk.go(_isin(st.mode, _PRE_BRAKE) & (since_frame > p.lost_s), _M.LISTENING)
-
-    # --- a new track ----------------------------------------------------------
-    start = heard & (st.mode == _M.LISTENING)
-    if start.any():
-        st.fir.reset(start)
-        st.bank.reset(start)
-        st.samples[start] = 0
-        st.trend[:, start] = 0.0
-        st.track_start_s[start] = t[start]
-        st.rsu_id[start] = np.where(pay[start], inputs.rsu_id[start], -1)
-        st.have_payload[start] = False
-        st.fallback[start] = False
-        st.frozen[start] = False
-        st.rsu_pos_m[start] = np.nan
-        st.limit_mps[start] = release
-        st.rsu_sigma_m[start] = np.nan
-        st.rsu_low_m[start] = np.nan
-        st.rsu_high_m[start] = np.nan
-        st.pass_max_dbm[start] = -np.inf
-        st.pass_smooth_dbm[start] = np.nan
-        st.pass_lag_m[start] = 0.0
-        st.pass_max_s_m[start] = np.nan
-        st.pass_max_ahead_m[start] = np.inf
-        st.near_cap_m[start] = np.nan
-        st.pass_cand_m[start] = np.nan
-        st.passed_m[start] = np.nan
-        tk.go(start, _M.DECODING)
-
-    # --- samples of the tracked RSU -------------------------------------------
-    proc = heard & _isin(st.mode, _TRACKING)
-    taps = st.fir.taps
-    pi = np.flatnonzero(proc)
-    fir = st.fir.push(inputs.rssi_dbm, proc)
-    st.samples[proc] += 1
-    lam = p.trend_forgetting
-    tr = st.trend
-    if pi.size:
-        tt = t[pi] - st.track_start_s[pi]
-        ff = fir[pi]
-        tr[:, pi] *= lam
-        tr[0, pi] += 1.0
-        tr[1, pi] += tt
-        tr[2, pi] += ff
-        tr[3, pi] += tt * tt
-        tr[4, pi] += tt * ff
-    # The bank runs for every estimator: its distance-smoothed RSSI also feeds
-    # the pass detector below.
-    st.bank.update(proc, s, inputs.rssi_dbm, p.pathloss, p.fit)
-    if pi.size:
-        # Pass detector: the smoothed RSSI stays ``pass_drop_db`` below its
-        # maximum for ``pass_confirm_m`` (the odometer then marks a point past the pole).
-        r_i = inputs.rssi_dbm[pi]
-        prev_sm = st.pass_smooth_dbm[pi]
-        step_m = np.abs(s[pi] - st.pass_last_m[pi])
-        alpha = -np.expm1(-step_m / p.pass_smoothing_m)
-        first = np.isnan(prev_sm)
-        sm = np.where(first, r_i, prev_sm + alpha * (r_i - prev_sm))
-        lag = np.where(first, 0.0, (1.0 - alpha) * (st.pass_lag_m[pi] + step_m))
-        st.pass_smooth_dbm[pi] = sm
-        st.pass_lag_m[pi] = lag
-        st.pass_last_m[pi] = s[pi]
-        higher = sm > st.pass_max_dbm[pi]
-        mx = np.maximum(st.pass_max_dbm[pi], sm)
-        st.pass_max_dbm[pi] = mx
-        hi_i = pi[higher]
-        st.pass_max_s_m[hi_i] = s[hi_i] - lag[higher]
-        st.pass_max_ahead_m[hi_i] = np.where(
-            np.isfinite(st.rsu_pos_m[hi_i]), st.rsu_pos_m[hi_i] - s[hi_i], np.inf
-        )
-        # A new maximum shows an earlier cap was a shadowing maximum: drop it
-        # (not while limited: the braking target never recedes).
-        unlimited = ~_isin(st.mode[hi_i], _HOLDING)
-        st.near_cap_m[hi_i[unlimited]] = np.nan
-        fell = (sm <= mx - p.near_drop_db) & (st.bank.samples[pi] >= p.min_samples)
-        fell &= st.pass_max_ahead_m[pi] <= p.near_window_m
-        # The cap is the peak's position (corrected by the site's peak offset);
-        # the median and the near bound are capped at it and 2 sigma before it.
-        cap = st.pass_max_s_m[pi] - p.fit.peak_offset_m
-        st.near_cap_m[pi] = np.where(fell, np.fmin(st.near_cap_m[pi], cap), st.near_cap_m[pi])
-        low_now = (sm <= mx - p.pass_drop_db) & (st.bank.samples[pi] >= p.min_samples)
-        cand = st.pass_cand_m[pi]
-        cand = np.where(low_now, np.where(np.isnan(cand), s[pi], cand), np.nan)
-        st.pass_cand_m[pi] = cand
-        done = low_now & (s[pi] - cand >= p.pass_confirm_m) & np.isnan(st.passed_m[pi])
-        st.passed_m[pi[done]] = s[pi[done]]
-
-    # --- payload ---------------------------------------------------------------
-    pay_ok = (
-        pay
-        & np.isfinite(inputs.zone_speed_kmh)
-        & np.isfinite(inputs.zone_length_m)
-        & np.isfinite(inputs.zone_offset_m)
-        & (inputs.zone_length_m >= 0.0)
-        & (inputs.zone_offset_m >= 0.0)
-    )
-    pay_ok &= _isin(st.mode, _TRACKING)
-    if pay_ok.any():
-        zs = np.clip(
-            kmh_to_mps(inputs.zone_speed_kmh[pay_ok]), p.min_zone_speed_mps, p.max_zone_speed_mps
-        )
-        st.zone_speed_mps[pay_ok] = zs
-        st.zone_length_m[pay_ok] = inputs.zone_length_m[pay_ok]
-        st.zone_offset_m[pay_ok] = inputs.zone_offset_m[pay_ok]
-        st.rsu_id[pay_ok] = inputs.rsu_id[pay_ok]
-        st.have_payload[pay_ok] = True
-        st.fallback[pay_ok] = False
-    unserved = pay_ok & ~inputs.served_direction
-    tk.go(unserved & _isin(st.mode, _PRE_BRAKE), _M.IGNORING)
-    tk.go(unserved & _isin(st.mode, _HOLDING), _M.RELEASING)
-    tk.go(pay_ok & (st.mode == _M.DECODING), _M.ACQUIRING)
-
-    # --- direction --------------------------------------------------------------
-    # ``confident``: the test says approach; ``depart``: it says departure.
-    # With a decoded payload for this carriageway the vehicle is taken to be
-    # approaching unless the test says departure (a served-direction beacon is
-    # heard before the zone; only a vehicle that started past it departs).
-    if p.estimator == "fit":
-        llr = st.bank.llr
-        confident = llr > p.direction_llr
-        depart = llr < -p.direction_llr
-        direction = st.bank.direction(p.direction_llr)
-    else:
-        w, ts, fs, tts, tfs = tr
-        den = w * tts - ts * ts
-        with np.errstate(invalid="ignore", divide="ignore"):
-            slope = np.where(den > 1e-12, (w * tfs - ts * fs) / den, 0.0)
-        enough = st.samples >= p.min_samples
-        confident = enough & (slope > 0.0)
-        depart = enough & (slope < 0.0)
-        direction = np.where(confident, 1, np.where(depart, -1, 0)).astype(np.int8)
-
-    acq = st.mode == _M.ACQUIRING
-    elapsed = t - st.track_start_s
-    decide = acq & (st.samples >= p.min_samples)
-    if p.early_decision and p.estimator == "fit":
-        # Only the likelihood test has a confidence to stop early on; the FIR
-        # trend waits for the whole acquisition window, as in the paper.
-        decide &= (elapsed >= p.acquisition_s) | confident | depart
-    else:
-        decide &= elapsed >= p.acquisition_s
-    tk.go(decide & ~depart, _M.RANGING)
-    tk.go(decide & depart, _M.DEPARTING)
-    # After an approach call, a served-direction payload's zone lies past the
-    # RSU: a falling RSSI (a yagi's falls before its pole) is no departure
-    # until the late bound of the zone's end is behind by odometry.
-    late_end = st.rsu_high_m + st.zone_offset_m + st.zone_length_m
-    # (Only once ARMED: the position is then known well enough to say so.)
-    zone_ahead = st.have_payload & ~(s >= late_end) & (st.mode == _M.ARMED)
-    tk.go(_isin(st.mode, _RANGED) & depart & ~zone_ahead, _M.DEPARTING)
-    if p.estimator == "fit":
-        # A departure call is revoked if the evidence swings to a confident approach.
-        tk.go((st.mode == _M.DEPARTING) & confident & st.have_payload, _M.RANGING)
-
-    # --- ranging: where is the RSU on the odometer axis -----------------------
-    updating = _isin(st.mode, _TRACKING) & ~st.frozen
-    prev_pos = st.rsu_pos_m.copy()
-    prev_low = st.rsu_low_m.copy()
-    if p.estimator == "fit":
-        pos, sig, low, high = st.bank.rsu_position_m(p.k_sigma)
-        st.rsu_pos_m[updating] = pos[updating]
-        st.rsu_sigma_m[updating] = sig[updating]
-        st.rsu_low_m[updating] = low[updating]
-        st.rsu_high_m[updating] = high[updating]
-    elif p.estimator == "inversion":
-        m = p.pathloss
-        d = m.distance_m(fir)
-        along = m.along_road_m(d)
-        sig_db = m.sigma_db / math.sqrt(taps)
-        new_sig = d * math.log(10.0) / (10.0 * m.exponent) * sig_db
-        # Keep the most precise inversion so far (the error grows with the
-        # distance, so this is the closest approach; it also stops a passed
-        # RSU from seeming to move ahead with the vehicle).
-        fresh = updating & proc & np.isfinite(fir) & ~(st.rsu_sigma_m <= new_sig)
-        st.rsu_pos_m[fresh] = s[fresh] + along[fresh]
-        st.rsu_sigma_m[fresh] = new_sig[fresh]
-        st.rsu_low_m[fresh] = st.rsu_pos_m[fresh] - p.k_sigma * new_sig[fresh]
-        st.rsu_high_m[fresh] = st.rsu_pos_m[fresh] + p.k_sigma * new_sig[fresh]
-    else:  # threshold
-        crossed = updating & proc & (fir >= p.reference_rssi_dbm)
-        st.rsu_pos_m[crossed] = s[crossed] + p.reference_distance_m
-        st.rsu_sigma_m[crossed] = 0.0
-        st.rsu_low_m[crossed] = st.rsu_pos_m[crossed]
-        st.rsu_high_m[crossed] = st.rsu_pos_m[crossed]
-        st.frozen[crossed] = True
-    # The near-peak cap (on the median and the near bound, not on the late
-    # bound: the release waits for the pass detector).
-    past_peak = st.pass_smooth_dbm <= st.pass_max_dbm - p.near_hold_db
-    past_peak &= st.pass_max_ahead_m <= p.near_window_m
-    st.rsu_pos_m[past_peak] = np.fmin(prev_pos, st.rsu_pos_m)[past_peak]
-    st.rsu_low_m[past_peak] = np.fmin(prev_low, st.rsu_low_m)[past_peak]
-    cap = st.near_cap_m
-    st.rsu_pos_m[:] = np.fmin(st.rsu_pos_m, cap + 2.0 * p.fit.peak_sigma_m)
-    st.rsu_low_m[:] = np.fmin(st.rsu_low_m, cap - p.k_sigma * p.fit.peak_sigma_m)
-    tk.go((st.mode == _M.RANGING) & (st.rsu_sigma_m <= p.arm_sigma_m), _M.ARMED)
-
-    # --- braking point ------------------------------------------------------------
-    # Two conditions, either starts braking: the median estimate leaves just
-    # the planning deceleration's distance, or the k-sigma near bound leaves
-    # just the maximum deceleration's distance.
-    ready = _isin(st.mode, _RANGED) | (acq & ~depart)
-    ready &= st.have_payload & (st.samples >= p.min_samples)
-    # Once the RSU is known to be passed, it is no farther than that point.
-    near_low = np.fmin(st.rsu_low_m, st.passed_m)
-    trig = ready & _brake_now(
-        np.fmin(st.rsu_pos_m, st.passed_m), near_low, st.zone_offset_m, st.zone_speed_mps, s, v, p
-    )
-
-    # Fallback: the payload never decoded, but the RSSI says an RSU is near and ahead.
-    if p.fallback_enabled and not p.secured:
-        fb_cand = (st.mode == _M.DECODING) & ~st.have_payload
-        fb_cand &= st.bank.llr > p.direction_llr
-        fb_cand &= st.bank.peak_rssi_dbm >= p.reference_rssi_dbm - p.fallback_margin_db
-        fb = fb_cand
-        if fb_cand.any():
-            fpos, fsig, flow, fhigh = st.bank.rsu_position_m(p.k_sigma)
-            vzf = np.full(n, p.fallback_zone_speed_mps)
-            off = np.full(n, p.fallback_zone_offset_m)
-            fb = fb_cand & _brake_now(fpos, flow, off, vzf, s, v, p)
-        if fb.any():
-            st.fallback[fb] = True
-            st.zone_speed_mps[fb] = vzf[fb]
-            st.zone_length_m[fb] = p.fallback_zone_length_m
-            st.zone_offset_m[fb] = p.fallback_zone_offset_m
-            st.rsu_pos_m[fb] = fpos[fb]
-            st.rsu_sigma_m[fb] = fsig[fb]
-            st.rsu_low_m[fb] = flow[fb]
-            st.rsu_high_m[fb] = fhigh[fb]
-            trig |= fb
-
-    if trig.any():
-        st.limited_since_s[trig] = t[trig]
-        tk.go(trig, _M.BRAKING)
-
-    # --- limited episodes: braking, zone, timeouts -------------------------------
-    vz = st.zone_speed_mps
-    zone_mid = st.rsu_pos_m + st.zone_offset_m
-    zone_start = st.rsu_low_m + st.zone_offset_m
-    zone_end = st.rsu_high_m + st.zone_offset_m + st.zone_length_m
-    limited = _isin(st.mode, _HOLDING)
-    timeout = limited & (
-        (since_frame > p.beacon_timeout_s) | (t - st.limited_since_s > p.max_limited_s)
-    )
-    # Once braking, a falling RSSI is not a departure (a yagi's RSSI falls
-    # before its pole): the episode ends only past the zone by odometry, from
-    # the late bound of the estimate and from the point the RSU was passed,
-    # or by the timeouts.
-    tk.go(timeout, _M.RELEASING)
-    # Frames that stop for ``lost_s`` after the pass detector saw a maximum
-    # (behind the yagi, out of its beam) also mark the RSU as passed, here.
-    gone = limited & np.isnan(st.passed_m) & (since_frame > p.lost_s)
-    gone &= np.isfinite(st.pass_max_dbm)
-    st.passed_m[gone] = s[gone]
-    passed = st.passed_m - p.pass_credit_m
-    zone_start = np.fmin(zone_start, passed + st.zone_offset_m)
-    release_at = np.where(
-        np.isfinite(passed), np.fmax(zone_end, passed + st.zone_offset_m + st.zone_length_m), np.inf
-    )
-
-    braking = st.mode == _M.BRAKING
-    tk.go(braking & (s >= zone_start), _M.ZONE)
-    zone = st.mode == _M.ZONE
-    rel = zone & (s >= release_at)
-    tk.go(rel, _M.RELEASING)
-    # In the zone with the RSU passed, the rest of the episode is odometry
-    # alone (hold the zone speed to ``release_at``): hand it to the odometric
-    # hold, go RELEASING (the limit ramps up only once the hold ends) and free
-    # the tracker for the next RSU (two zones 250 m apart).
-    handover = (st.mode == _M.ZONE) & np.isfinite(release_at) & np.isnan(st.hold_lim_mps)
-    if handover.any():
-        st.hold_end_m[handover] = release_at[handover]
-        st.hold_speed_mps[handover] = vz[handover]
-        st.hold_lim_mps[handover] = st.limit_mps[handover]
-        st.hold_since_s[handover] = st.limited_since_s[handover]
-        tk.go(handover, _M.RELEASING)
-    # Remember the RSU released from, so that its back lobe is not re-acquired.
-    remember = (rel | handover) & (st.rsu_id >= 0)
-    if remember.any():
-        ri = np.flatnonzero(remember)
-        sid[1:, ri] = sid[:-1, ri]
-        st.served_odo_m[1:, ri] = st.served_odo_m[:-1, ri]
-        st.served_heard_s[1:, ri] = st.served_heard_s[:-1, ri]
-        sid[0, ri] = st.rsu_id[ri]
-        st.served_odo_m[0, ri] = s[ri]
-        st.served_heard_s[0, ri] = t[ri]
-
-    lim = st.limit_mps
-    floor = np.minimum(lim, v) - p.max_decel_mps2 * dt
-    braking = st.mode == _M.BRAKING
-    zone = st.mode == _M.ZONE
-    if braking.any() or zone.any():
-        plan = _profile(zone_mid - s, vz, p.plan_decel_mps2)
-        hard = _profile(zone_start - s, vz, p.max_decel_mps2)
-        target = np.where(zone, vz, np.minimum(plan, hard))
-        new = np.maximum(np.maximum(np.minimum(lim, target), floor), vz)
-        new = np.minimum(new, lim)
-        hold = braking | zone
-        lim[hold] = new[hold]
-
-    relm = st.mode == _M.RELEASING
-    if relm.any():
-        lim[relm] = np.minimum(lim[relm] + p.release_accel_mps2 * dt[relm], release)
-        tk.go(relm & (lim >= release), _M.RELEASED)
-    free = ~_isin(st.mode, _LIMITED)
-    lim[free] = release
-    # The odometric hold: the zone speed until ``hold_end_m``, then a ramp up.
-    held = np.isfinite(st.hold_lim_mps)
-    if held.any():
-        hl = st.hold_lim_mps
-        inside = held & (s < st.hold_end_m) & (t - st.hold_since_s <= p.max_limited_s)
-        hold_floor = np.minimum(hl, v) - p.max_decel_mps2 * dt
-        hl[inside] = np.maximum(np.minimum(hl, st.hold_speed_mps), hold_floor)[inside]
-        ramp = held & ~inside
-        hl[ramp] = hl[ramp] + p.release_accel_mps2 * dt[ramp]
-        lim[held] = np.minimum(lim[held], hl[held])
-        over = held & (hl >= release)
-        hl[over] = np.nan
-        st.hold_end_m[over] = np.nan
-
-    # --- outputs -----------------------------------------------------------------
-    known_pos = np.isfinite(st.rsu_pos_m)
-    dist = np.where(known_pos, st.rsu_pos_m + st.zone_offset_m - s, np.nan)
-    changed = st.mode != prev
+    fir, bank = st.fir, st.bank
+    prev = np.empty(n, dtype=np.int8)
+    entered = np.empty(n, dtype=np.int32)
+    dist = np.empty(n)
+    sigma = np.empty(n)
+    direction = np.empty(n, dtype=np.int8)
+    kernel.step_rows(
+        inputs.time_s, inputs.speed_mps, inputs.odometer_m, inputs.frame_received,
+        inputs.rssi_dbm, inputs.zone_speed_kmh, inputs.zone_length_m, inputs.zone_offset_m,
+        inputs.rsu_id, inputs.decoded, inputs.verified, inputs.served_direction, inputs.exempt,
+        st.mode, st.rsu_id, st.last_time_s, st.last_frame_s, st.track_start_s,
+        st.limited_since_s, st.limit_mps, st.fallback, st.have_payload, st.zone_speed_mps,
+        st.zone_length_m, st.zone_offset_m, st.rsu_pos_m, st.rsu_sigma_m, st.rsu_low_m,
+        st.rsu_high_m, st.frozen, st.samples, st.pass_smooth_dbm, st.pass_last_m,
+        st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.near_cap_m,
+        st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
+        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.trend,
+        fir.buffer, fir.count, fir.head,
+        bank.x, bank.p, bank.s0_m, bank.last_s_m, bank.llr, bank.samples, bank.peak_rssi_dbm,
+        bank.peak_s_m, bank.peak_fixed, bank.smooth_dbm, bank.cand_s_m, bank.peak_rise_db,
+        bank.smooth_lag_m, bank.ring_s_m, bank.ring_dbm, bank.ring_head, bank.ring_last_s_m,
+        float(bank.position_floor_m),
+        _packed(params),
+        prev, entered, dist, sigma, direction,
+    )  # fmt: skip
     return st, Commands(
-        limit_mps=lim.copy(),
+        limit_mps=st.limit_mps.copy(),
         state=st.mode.copy(),
         prev_state=prev,
-        changed=changed,
-        entered=tk.entered,
+        changed=st.mode != prev,
+        entered=entered,
         distance_estimate_m=dist,
-        distance_sigma_m=np.where(known_pos, st.rsu_sigma_m, np.nan),
-        direction=np.asarray(direction, dtype=np.int8).copy(),
+        distance_sigma_m=sigma,
+        direction=direction,
         fallback=st.fallback.copy(),
         rsu_id=st.rsu_id.copy(),
     )

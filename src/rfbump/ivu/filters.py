@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfbump.errors import ParameterError
+from rfbump.ivu import kernel
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -101,9 +102,8 @@ class FirBank:
 
     def reset(self, mask: BoolArray) -> None:
         """Forget the history of the vehicles where ``mask`` is true."""
-        self.buffer[mask] = 0.0
-        self.count[mask] = 0
-        self.head[mask] = 0
+        for i in np.flatnonzero(mask):
+            kernel.fir_reset(int(i), self.buffer, self.count, self.head)
 
     def push(self, x: FloatArray, mask: BoolArray) -> FloatArray:
         """Feed ``x`` to the filters where ``mask`` is true; return all outputs.
@@ -121,11 +121,13 @@ class FirBank:
             Current filter output per vehicle, shape ``(n,)``; NaN for a vehicle
             that has received no sample since its last reset.
         """
-        idx = np.flatnonzero(mask)
-        if idx.size:
-            self.buffer[idx, self.head[idx]] = x[idx]
-            self.head[idx] = (self.head[idx] + 1) % self.taps
-            self.count[idx] = np.minimum(self.count[idx] + 1, self.taps)
+        kernel.fir_push_rows(
+            np.asarray(x, dtype=np.float64),
+            np.asarray(mask, dtype=np.bool_),
+            self.buffer,
+            self.count,
+            self.head,
+        )
         return self.output()
 
     def output(self) -> FloatArray:
@@ -134,7 +136,6 @@ class FirBank:
         Slots not yet written hold zero, so the sum over the ring divided by
         the number of samples seen is the eq. (6) mean over what has arrived.
         """
-        total = self.buffer.sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = total / self.count
-        return np.asarray(np.where(self.count > 0, out, np.nan), dtype=np.float64)
+        out = np.empty(self.count.shape[0])
+        kernel.fir_output_rows(self.buffer, self.count, out)
+        return out

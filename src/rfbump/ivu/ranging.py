@@ -43,23 +43,23 @@ Tracking and Navigation*, ch. 10); SPRT (Wald, 1945).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from rfbump.errors import ParameterError
+from rfbump.ivu import kernel
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
-LN10 = math.log(10.0)
+LN10 = kernel.LN10
 
 #: The peak detector's bounded history: slots, and odometer step between them [m].
-RING_SLOTS = 16
-RING_STEP_M = 5.0
+RING_SLOTS = kernel.RING_SLOTS
+RING_STEP_M = kernel.RING_STEP_M
 
 #: Names of the estimators, in the order ``rfbump replay --list-estimators`` prints them.
 ESTIMATOR_NAMES: tuple[str, ...] = ("threshold", "inversion", "fit")
@@ -386,14 +386,11 @@ class RangeBank:
 
     def reset(self, mask: BoolArray) -> None:
         """Forget the track of the vehicles where ``mask`` is true."""
-        self.samples[mask] = 0
-        self.llr[mask] = 0.0
-        self.peak_rssi_dbm[mask] = -np.inf
-        self.peak_fixed[mask] = False
-        self.cand_s_m[mask] = np.nan
-        self.peak_rise_db[mask] = 0.0
-        self.ring_s_m[:, mask] = np.inf
-        self.ring_last_s_m[mask] = -np.inf
+        for i in np.flatnonzero(mask):
+            kernel.bank_reset(
+                int(i), self.samples, self.llr, self.peak_rssi_dbm, self.peak_fixed,
+                self.cand_s_m, self.peak_rise_db, self.ring_s_m, self.ring_last_s_m,
+            )  # fmt: skip
 
     def update(
         self,
@@ -417,227 +414,33 @@ class RangeBank:
         model, fit
             Path-loss model and tuning.
         """
-        idx = np.flatnonzero(mask)
-        if idx.size == 0:
-            return
-        s = odometer_m[idx]
-        r = rssi_dbm[idx]
-        n_exp = model.exponent
-        c = LN10 / (10.0 * n_exp)
-        f_var = model.fading_sigma_db**2
-        b_var = model.shadow_sigma_db**2
-        a_var = max(model.intercept_sigma_db**2, 1e-6)
-        h2 = model.lateral_offset_m**2
-        new = self.samples[idx] == 0
-        if np.any(new):
-            ni = idx[new]
-            d0 = np.maximum(model.along_road_m(model.distance_m(r[new])), 1.0)
-            th0 = np.log(d0)
-            for hyp in (0, 1):
-                self.x[:, hyp, ni] = [th0, np.full(ni.size, model.rssi_1m_dbm), np.zeros(ni.size)]
-                tt = c * c * (a_var + b_var + f_var)
-                self.p[:, hyp, ni] = np.array([tt, c * a_var, c * b_var, a_var, 0.0, b_var])[
-                    :, None
-                ]
-            self.s0_m[ni] = s[new]
-            self.peak_rssi_dbm[ni] = -np.inf
-            self.smooth_dbm[ni] = r[new]
-            self.smooth_lag_m[ni] = 0.0
-        old_i = ~new
-        if np.any(old_i):
-            oi = idx[old_i]
-            # Dense path (whole rows, masked write-back) when most vehicles have
-            # a sample: cheaper than gathering and scattering index arrays.
-            dense = oi.size * 3 > self.llr.size
-            m_old = np.zeros(self.llr.size, dtype=np.bool_)
-            m_old[oi] = True
-            if dense:
-
-                def take(arr: FloatArray) -> FloatArray:
-                    return arr
-
-                def put(dst: FloatArray, val: FloatArray) -> None:
-                    np.copyto(dst, val, where=m_old)
-
-                so, ro = odometer_m, rssi_dbm
-            else:
-
-                def take(arr: FloatArray) -> FloatArray:
-                    return np.asarray(arr[..., oi])
-
-                def put(dst: FloatArray, val: FloatArray) -> None:
-                    dst[..., oi] = val
-
-                so, ro = s[old_i], r[old_i]
-            self._ekf_step(take, put, so, ro, model, fit, c_=c, f_var=f_var, b_var=b_var, h2=h2)
-        # Smooth over distance for the peak detector: fast fading averages out
-        # over metres, not over samples (a slow vehicle takes many per metre).
-        old = idx[~new]
-        if old.size:
-            step_m = np.abs(odometer_m[old] - self.last_s_m[old])
-            alpha = np.minimum(1.0 - np.exp(-step_m / fit.peak_smoothing_m), fit.peak_alpha_max)
-            self.smooth_dbm[old] += alpha * (rssi_dbm[old] - self.smooth_dbm[old])
-            # Mean delay of the exponential smoother, in metres travelled.
-            self.smooth_lag_m[old] = (1.0 - alpha) * (self.smooth_lag_m[old] + step_m)
-        self.samples[idx] += 1
-        self.last_s_m[idx] = s
-        self._peak(idx, odometer_m, model, fit)
-
-    def _ekf_step(
-        self,
-        take: Callable[[FloatArray], FloatArray],
-        put: Callable[[FloatArray, FloatArray], None],
-        so: FloatArray,
-        ro: FloatArray,
-        model: PathLossModel,
-        fit: FitParams,
-        *,
-        c_: float,
-        f_var: float,
-        b_var: float,
-        h2: float,
-    ) -> None:
-        """One predict/update of both hypotheses on the selected vehicles."""
-        n_exp = model.exponent
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            travel = np.abs(so - take(self.last_s_m))
-            rho = np.exp(-travel / model.decorrelation_m)
-            q_a = fit.intercept_drift_db**2
-            ds = so - take(self.s0_m)
-            llr_old = take(self.llr)
-            ll = []
-            frozen_ahead = take(self.peak_fixed.astype(np.float64)) > 0.5
-            for hyp, sign in ((0, 1.0), (1, -1.0)):
-                th, a, b = (take(self.x[k, hyp]) for k in range(3))
-                ptt, pta, ptb, paa, pab, pbb = (take(self.p[k, hyp]) for k in range(6))
-                # Predict: shadowing decays toward 0, its variance toward b_var.
-                b = rho * b
-                ptb = rho * ptb
-                pab = rho * pab
-                pbb = rho * rho * pbb + (1.0 - rho * rho) * b_var
-                paa = paa + q_a
-                e = np.exp(th)
-                xr = sign * e - ds
-                q = xr * xr + h2
-                pred = a + b - 5.0 * n_exp * np.log10(q)
-                ht = -(10.0 * n_exp / LN10) * xr * sign * e / q
-                innov = ro - pred
-                # P H^T with H = [ht, 1, 1]
-                pht = ptt * ht + pta + ptb
-                pha = pta * ht + paa + pab
-                phb = ptb * ht + pab + pbb
-                s_var = pht * ht + pha + phb + f_var
-                lim = fit.gate_sigma * np.sqrt(s_var)
-                y = np.clip(innov, -lim, lim)
-                inv = 1.0 / s_var
-                # The "ahead" state is not updated after the peak fix, nor near
-                # the estimated RSU, where the model's gradient flips sign and
-                # the linearization misleads; while it is frozen the likelihood
-                # ratio is not advanced either (a frozen filter against an
-                # adapting one is no fair test).
-                ll.append(-0.5 * (y * y * inv + np.log(s_var)))
-                if hyp == 0:
-                    if fit.near_freeze_m > 0.0:
-                        frozen_ahead = frozen_ahead | (
-                            (np.abs(xr) < fit.near_freeze_m) & (llr_old > 0.0)
-                        )
-                    w = np.where(frozen_ahead, 0.0, inv)
-                else:
-                    w = inv
-                g = y * w
-                put(self.x[0, hyp], np.clip(th + pht * g, 0.0, 12.0))
-                put(self.x[1, hyp], a + pha * g)
-                put(self.x[2, hyp], b + phb * g)
-                put(self.p[0, hyp], np.maximum(ptt - pht * pht * w, 1e-8))
-                put(self.p[1, hyp], pta - pht * pha * w)
-                put(self.p[2, hyp], ptb - pht * phb * w)
-                put(self.p[3, hyp], np.maximum(paa - pha * pha * w, 1e-6))
-                put(self.p[4, hyp], pab - pha * phb * w)
-                put(self.p[5, hyp], np.maximum(pbb - phb * phb * w, 1e-6))
-            step_llr = np.where(frozen_ahead, 0.0, ll[0] - ll[1])
-            put(self.llr, np.clip(llr_old + step_llr, -fit.llr_cap, fit.llr_cap))
-
-    def _peak(
-        self, idx: IntArray, odometer_m: FloatArray, model: PathLossModel, fit: FitParams
-    ) -> None:
-        f = self.smooth_dbm[idx]
-        s_all = odometer_m[idx]
-        higher = (f > self.peak_rssi_dbm[idx]) & ~self.peak_fixed[idx]
-        hi = idx[higher]
-        self.peak_rssi_dbm[hi] = f[higher]
-        # The exponential smoother lags behind the vehicle by its mean delay.
-        self.peak_s_m[hi] = odometer_m[hi] - self.smooth_lag_m[hi]
-        due = s_all - self.ring_last_s_m[idx] >= RING_STEP_M
-        di = idx[due]
-        if di.size:
-            slot = self.ring_head[di]
-            self.ring_s_m[slot, di] = s_all[due]
-            self.ring_dbm[slot, di] = f[due]
-            self.ring_head[di] = (slot + 1) % self.ring_s_m.shape[0]
-            self.ring_last_s_m[di] = s_all[due]
-        # A shadowing dip recovers, a pass keeps falling: a candidate is
-        # dropped when the RSSI climbs back to within half the drop of the peak.
-        recovered = f > self.peak_rssi_dbm[idx] - 0.5 * fit.peak_drop_db
-        self.cand_s_m[idx[recovered | higher]] = np.nan
-        # A fix: filtered RSSI well below its maximum, the vehicle well past it,
-        # the ahead hypothesis winning, and the filter agreeing roughly.
-        e0 = np.exp(self.x[0, 0, idx])
-        rsu = self.s0_m[idx] + e0
-        gate_var = e0 * e0 * self.p[0, 0, idx]
-        at = self.peak_s_m[idx] - fit.peak_offset_m
-        # A shadowing maximum far out is weaker than the pass: the peak must be
-        # at least as strong as the model (with this vehicle's intercept) says
-        # the RSSI is ``peak_level_m`` from the RSU.
-        level = self.x[1, 0, idx] - 10.0 * model.exponent * math.log10(fit.peak_level_m)
-        cand = (
-            ~self.peak_fixed[idx]
-            & (f <= self.peak_rssi_dbm[idx] - fit.peak_drop_db)
-            & (odometer_m[idx] - self.peak_s_m[idx] >= fit.peak_min_travel_m)
-            & (self.llr[idx] > 0.0)
-            & (np.abs(rsu - at) <= fit.peak_gate_m)
-            & (self.peak_rssi_dbm[idx] >= level)
-            & (
-                ~np.bool_(fit.peak_chi2_gate)
-                | ((rsu - at) ** 2 <= fit.gate_sigma**2 * (gate_var + fit.peak_sigma_m**2))
-            )
-            & (at > self.s0_m[idx] + 1.0)
-        )
-        s_now = odometer_m[idx]
-        first = cand & np.isnan(self.cand_s_m[idx])
-        fi = idx[first]
-        if fi.size:
-            # How much the RSSI rose into the maximum: the smoothed RSSI at
-            # least ``peak_min_travel_m`` before it, from the ring sampled every
-            # ``RING_STEP_M`` (a pass rises as steeply as it falls; a shadowing
-            # maximum seldom does both).
-            cut = self.peak_s_m[fi] - fit.peak_min_travel_m
-            back = self.ring_s_m[:, fi] <= cut[None, :]
-            k = np.argmax(np.where(back, self.ring_s_m[:, fi], -np.inf), axis=0)
-            before = self.ring_dbm[k, fi]
-            rise = np.where(back.any(axis=0), self.peak_rssi_dbm[fi] - before, 0.0)
-            self.peak_rise_db[fi] = rise
-            ok = rise >= fit.peak_rise_db
-            self.cand_s_m[fi[ok]] = s_now[first][ok]
-        with np.errstate(invalid="ignore"):
-            cand &= s_now - self.cand_s_m[idx] >= fit.peak_confirm_m
-        ci = idx[cand]
-        if ci.size == 0:
-            return
-        z = np.log(at[cand] - self.s0_m[ci])
-        e = at[cand] - self.s0_m[ci]
-        r_fix = (fit.peak_sigma_m / e) ** 2
-        # Linear measurement of theta: H = [1, 0, 0].
-        ph = self.p[0:3, 0, ci]  # P H^T = (ptt, pta, ptb)
-        s_var = ph[0] + r_fix
-        y = z - self.x[0, 0, ci]
-        self.x[:, 0, ci] += ph * (y / s_var)
-        tri = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-        for k, (i, j) in enumerate(tri):
-            self.p[k, 0, ci] -= ph[i] * ph[j] / s_var
-        self.p[0, 0, ci] = np.maximum(self.p[0, 0, ci], 1e-8)
-        self.peak_fixed[ci] = True
+        P = np.zeros(kernel.P_SIZE)
+        kernel.pack_model(P, model)
+        kernel.pack_fit(P, fit)
+        kernel.bank_update_rows(
+            np.asarray(mask, dtype=np.bool_),
+            np.asarray(odometer_m, dtype=np.float64),
+            np.asarray(rssi_dbm, dtype=np.float64),
+            self.x, self.p, self.s0_m, self.last_s_m, self.llr, self.samples,
+            self.peak_rssi_dbm, self.peak_s_m, self.peak_fixed, self.smooth_dbm, self.cand_s_m,
+            self.peak_rise_db, self.smooth_lag_m, self.ring_s_m, self.ring_dbm, self.ring_head,
+            self.ring_last_s_m, P,
+        )  # fmt: skip
 
     # -- read-outs ------------------------------------------------------------
+    def _readout(
+        self, k_sigma: float, threshold: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, npt.NDArray[np.int8]]:
+        n = self.llr.shape[0]
+        pos, sig, low, high = (np.empty(n) for _ in range(4))
+        direction = np.empty(n, dtype=np.int8)
+        kernel.bank_readout_rows(
+            float(k_sigma), float(threshold), float(self.position_floor_m),
+            self.x, self.p, self.s0_m, self.last_s_m, self.llr, self.samples, self.peak_fixed,
+            pos, sig, low, high, direction,
+        )  # fmt: skip
+        return pos, sig, low, high, direction
+
     def direction(self, threshold: float) -> npt.NDArray[np.int8]:
         """Direction relative to the RSU from the likelihood test, shape ``(n,)``.
 
@@ -645,15 +448,7 @@ class RangeBank:
         ahead; -1: the "behind" hypothesis wins, or the RSU has been passed;
         0: undecided or no samples.
         """
-        ahead = self.llr > threshold
-        behind = self.llr < -threshold
-        pos = self.s0_m + np.exp(self.x[0, 0])
-        passed = (ahead | self.peak_fixed) & (self.peak_fixed | (pos < self.last_s_m))
-        out = np.zeros(self.llr.shape, dtype=np.int8)
-        out[ahead] = 1
-        out[passed | behind] = -1
-        out[self.samples == 0] = 0
-        return out
+        return self._readout(0.0, threshold)[4]
 
     def rsu_position_m(
         self, k_sigma: float = 2.0
@@ -669,14 +464,5 @@ class RangeBank:
             (the log-normal quantile: never behind the first-heard position).
             NaN for vehicles without samples. Shapes ``(n,)``.
         """
-        none = self.samples == 0
-        e = np.exp(self.x[0, 0])
-        # Model error the filter does not know about: a floor on the position's spread.
-        # (the peak fix's own spread already includes it).
-        floor = np.where(self.peak_fixed, 0.0, self.position_floor_m)
-        sd = np.sqrt(self.p[0, 0] + (floor / np.maximum(e, 1.0)) ** 2)
-        pos = np.where(none, np.nan, self.s0_m + e)
-        sig = np.where(none, np.nan, e * sd)
-        low = np.where(none, np.nan, self.s0_m + e * np.exp(-k_sigma * sd))
-        high = np.where(none, np.nan, self.s0_m + e * np.exp(k_sigma * sd))
-        return np.asarray(pos), np.asarray(sig), np.asarray(low), np.asarray(high)
+        pos, sig, low, high, _ = self._readout(k_sigma, 0.0)
+        return pos, sig, low, high

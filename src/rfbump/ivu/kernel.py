@@ -1,0 +1,1206 @@
+"""The IVU controller's tick, one vehicle at a time, compiled (the one implementation).
+
+:func:`rfbump.ivu.controller.step` (the public entry point the simulator, the
+SUMO co-simulation, the runtime daemon and the HIL rig call) checks its inputs
+and calls :func:`step_rows` here, which runs the operation protocol for every
+row of the structure-of-arrays state in one loop. The ``fit`` estimator's
+filter bank (:class:`rfbump.ivu.ranging.RangeBank`) and the eq. (6) filter bank
+(:class:`rfbump.ivu.filters.FirBank`) call the same per-row functions, so there
+is one copy of every rule.
+
+Why a per-vehicle loop and not NumPy expressions: a tick is some 300 array
+expressions, each walking every vehicle whether or not anything happens to it.
+At the batch sizes the callers use (one vehicle in the daemon, tens in SUMO,
+8,192 per chunk in the simulator) NumPy's per-call overhead (about 1 µs an
+expression) or its full passes dominate; one compiled pass does only the work
+each vehicle's state needs (a vehicle that hears nothing and holds nothing is
+a handful of comparisons). The logic reads as the paper's protocol does, one
+vehicle at a time. Measured with ``benchmarks/bench_ivu.py``.
+
+With Numba (``rfbump.jit``) these functions are compiled; without it the same
+Python runs as it is (slow for big batches, identical results).
+
+Parameters reach the kernel packed into one float64 vector (:func:`pack`),
+index names ``P_*``; the state's arrays are passed one by one, in the order of
+:data:`STATE_FIELDS`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from rfbump.jit import jit, jit_inline
+
+# --- modes (the codes of rfbump.ivu.controller.IvuMode) ---------------------------
+LISTENING, DECODING, ACQUIRING, DEPARTING, RANGING, ARMED = 0, 1, 2, 3, 4, 5
+BRAKING, ZONE, RELEASING, RELEASED, IGNORING, EXEMPT = 6, 7, 8, 9, 10, 11
+N_MODES = 12
+
+#: The peak detector's bounded history: slots, and odometer step between them [m].
+RING_SLOTS = 16
+RING_STEP_M = 5.0
+LN10 = math.log(10.0)
+
+EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
+
+# --- packed parameters ---------------------------------------------------------
+(
+    P_EST,
+    P_SECURED,
+    P_FALLBACK,
+    P_ACQ_S,
+    P_EARLY,
+    P_MIN_SAMPLES,
+    P_REF_DBM,
+    P_DIR_LLR,
+    P_LAMBDA,
+    P_K,
+    P_ARM_SIGMA,
+    P_MAX_DEC,
+    P_PLAN_DEC,
+    P_LAG_S,
+    P_RELEASE,
+    P_REL_ACC,
+    P_MAX_VZ,
+    P_MIN_VZ,
+    P_FB_VZ,
+    P_FB_LEN,
+    P_FB_OFF,
+    P_FB_MARGIN,
+    P_LOST_S,
+    P_PASS_DROP,
+    P_PASS_CONFIRM,
+    P_PASS_SMOOTH,
+    P_PASS_CREDIT,
+    P_NEAR_DROP,
+    P_NEAR_WINDOW,
+    P_NEAR_HOLD,
+    P_SERVED_MEM,
+    P_SWITCH_DB,
+    P_BEACON_TO,
+    P_MAX_LIMITED,
+    P_REF_DIST,
+    # path-loss model
+    P_A,
+    P_N,
+    P_SIGMA_DB,
+    P_A_SIGMA,
+    P_H,
+    P_SHADOW_SIGMA,
+    P_FADE_SIGMA,
+    P_DECORR,
+    # fit estimator
+    P_GATE,
+    P_DRIFT,
+    P_LLR_CAP,
+    P_PEAK_DROP,
+    P_PEAK_TRAVEL,
+    P_PEAK_SIGMA,
+    P_PEAK_GATE,
+    P_PEAK_OFFSET,
+    P_PEAK_SMOOTH,
+    P_PEAK_ALPHA,
+    P_NEAR_FREEZE,
+    P_PEAK_CONFIRM,
+    P_PEAK_RISE,
+    P_PEAK_LEVEL,
+    P_CHI2,
+    P_SIZE,
+) = range(59)
+
+
+def pack_model(out: np.ndarray, model: Any) -> None:
+    """Write a :class:`~rfbump.ivu.ranging.PathLossModel` into a parameter vector."""
+    out[P_A] = model.rssi_1m_dbm
+    out[P_N] = model.exponent
+    out[P_SIGMA_DB] = model.sigma_db
+    out[P_A_SIGMA] = model.intercept_sigma_db
+    out[P_H] = model.lateral_offset_m
+    out[P_SHADOW_SIGMA] = model.shadow_sigma_db
+    out[P_FADE_SIGMA] = model.fading_sigma_db
+    out[P_DECORR] = model.decorrelation_m
+
+
+def pack_fit(out: np.ndarray, fit: Any) -> None:
+    """Write a :class:`~rfbump.ivu.ranging.FitParams` into a parameter vector."""
+    out[P_GATE] = fit.gate_sigma
+    out[P_DRIFT] = fit.intercept_drift_db
+    out[P_LLR_CAP] = fit.llr_cap
+    out[P_PEAK_DROP] = fit.peak_drop_db
+    out[P_PEAK_TRAVEL] = fit.peak_min_travel_m
+    out[P_PEAK_SIGMA] = fit.peak_sigma_m
+    out[P_PEAK_GATE] = fit.peak_gate_m
+    out[P_PEAK_OFFSET] = fit.peak_offset_m
+    out[P_PEAK_SMOOTH] = fit.peak_smoothing_m
+    out[P_PEAK_ALPHA] = fit.peak_alpha_max
+    out[P_NEAR_FREEZE] = fit.near_freeze_m
+    out[P_PEAK_CONFIRM] = fit.peak_confirm_m
+    out[P_PEAK_RISE] = fit.peak_rise_db
+    out[P_PEAK_LEVEL] = fit.peak_level_m
+    out[P_CHI2] = 1.0 if fit.peak_chi2_gate else 0.0
+
+
+def pack(p: Any) -> np.ndarray:
+    """Pack an :class:`~rfbump.ivu.controller.IvuParams` into the kernel's vector."""
+    out = np.zeros(P_SIZE)
+    out[P_EST] = {"threshold": EST_THRESHOLD, "inversion": EST_INVERSION, "fit": EST_FIT}[
+        p.estimator
+    ]
+    out[P_SECURED] = 1.0 if p.secured else 0.0
+    out[P_FALLBACK] = 1.0 if p.fallback_enabled and not p.secured else 0.0
+    out[P_ACQ_S] = p.acquisition_s
+    out[P_EARLY] = 1.0 if p.early_decision else 0.0
+    out[P_MIN_SAMPLES] = p.min_samples
+    out[P_REF_DBM] = p.reference_rssi_dbm
+    out[P_DIR_LLR] = p.direction_llr
+    out[P_LAMBDA] = p.trend_forgetting
+    out[P_K] = p.k_sigma
+    out[P_ARM_SIGMA] = p.arm_sigma_m
+    out[P_MAX_DEC] = p.max_decel_mps2
+    out[P_PLAN_DEC] = p.plan_decel_mps2
+    out[P_LAG_S] = p.limiter_lag_s
+    out[P_RELEASE] = p.release_limit_mps
+    out[P_REL_ACC] = p.release_accel_mps2
+    out[P_MAX_VZ] = p.max_zone_speed_mps
+    out[P_MIN_VZ] = p.min_zone_speed_mps
+    out[P_FB_VZ] = p.fallback_zone_speed_mps
+    out[P_FB_LEN] = p.fallback_zone_length_m
+    out[P_FB_OFF] = p.fallback_zone_offset_m
+    out[P_FB_MARGIN] = p.fallback_margin_db
+    out[P_LOST_S] = p.lost_s
+    out[P_PASS_DROP] = p.pass_drop_db
+    out[P_PASS_CONFIRM] = p.pass_confirm_m
+    out[P_PASS_SMOOTH] = p.pass_smoothing_m
+    out[P_PASS_CREDIT] = p.pass_credit_m
+    out[P_NEAR_DROP] = p.near_drop_db
+    out[P_NEAR_WINDOW] = p.near_window_m
+    out[P_NEAR_HOLD] = p.near_hold_db
+    out[P_SERVED_MEM] = p.served_memory_m
+    out[P_SWITCH_DB] = p.switch_margin_db
+    out[P_BEACON_TO] = p.beacon_timeout_s
+    out[P_MAX_LIMITED] = p.max_limited_s
+    out[P_REF_DIST] = p.reference_distance_m
+    pack_model(out, p.pathloss)
+    pack_fit(out, p.fit)
+    return out
+
+
+# --- scalar helpers with NumPy's NaN rules ------------------------------------------
+@jit_inline
+def _mn(a: float, b: float) -> float:
+    """``numpy.minimum``: NaN if either is NaN."""
+    if a != a or b != b:
+        return math.nan
+    return a if a < b else b
+
+
+@jit_inline
+def _mx(a: float, b: float) -> float:
+    """``numpy.maximum``: NaN if either is NaN."""
+    if a != a or b != b:
+        return math.nan
+    return a if a > b else b
+
+
+@jit_inline
+def _fmin(a: float, b: float) -> float:
+    """``numpy.fmin``: the other one if one is NaN."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a < b else b
+
+
+@jit_inline
+def _fmax(a: float, b: float) -> float:
+    """``numpy.fmax``: the other one if one is NaN."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a > b else b
+
+
+@jit_inline
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``numpy.clip``."""
+    return _mn(_mx(x, lo), hi)
+
+
+@jit_inline
+def _finite(x: float) -> bool:
+    return not (math.isnan(x) or math.isinf(x))
+
+
+# --- the eq. (6) filter bank ------------------------------------------------------
+@jit_inline
+def fir_reset(i: int, buf: Any, count: Any, head: Any) -> None:
+    """Forget row ``i``'s history."""
+    for k in range(buf.shape[1]):
+        buf[i, k] = 0.0
+    count[i] = 0
+    head[i] = 0
+
+
+@jit_inline
+def fir_push(i: int, x: float, buf: Any, count: Any, head: Any) -> None:
+    """Feed ``x`` to row ``i``'s filter."""
+    taps = buf.shape[1]
+    buf[i, head[i]] = x
+    head[i] = (head[i] + 1) % taps
+    count[i] = min(count[i] + 1, taps)
+
+
+@jit_inline
+def fir_output(i: int, buf: Any, count: Any) -> float:
+    """Row ``i``'s eq. (6) mean over the samples it has (NaN before any)."""
+    if count[i] <= 0:
+        return math.nan
+    total = 0.0
+    for k in range(buf.shape[1]):
+        total += buf[i, k]
+    return total / float(count[i])
+
+
+@jit
+def fir_push_rows(x: Any, mask: Any, buf: Any, count: Any, head: Any) -> None:
+    """:func:`fir_push` on every row where ``mask`` is true."""
+    for i in range(mask.shape[0]):
+        if mask[i]:
+            fir_push(i, x[i], buf, count, head)
+
+
+@jit
+def fir_output_rows(buf: Any, count: Any, out: Any) -> None:
+    """:func:`fir_output` of every row into ``out``."""
+    for i in range(out.shape[0]):
+        out[i] = fir_output(i, buf, count)
+
+
+# --- the fit estimator's bank -------------------------------------------------------
+@jit_inline
+def bank_reset(
+    i: int,
+    samples: Any,
+    llr: Any,
+    peak_rssi: Any,
+    peak_fixed: Any,
+    cand_s: Any,
+    peak_rise: Any,
+    ring_s: Any,
+    ring_last: Any,
+) -> None:
+    """Forget row ``i``'s track."""
+    samples[i] = 0
+    llr[i] = 0.0
+    peak_rssi[i] = -math.inf
+    peak_fixed[i] = False
+    cand_s[i] = math.nan
+    peak_rise[i] = 0.0
+    for k in range(ring_s.shape[0]):
+        ring_s[k, i] = math.inf
+    ring_last[i] = -math.inf
+
+
+@jit_inline
+def bank_update(
+    i: int,
+    s: float,
+    r: float,
+    x: Any,
+    pc: Any,
+    s0: Any,
+    last_s: Any,
+    llr: Any,
+    samples: Any,
+    peak_rssi: Any,
+    peak_s: Any,
+    peak_fixed: Any,
+    smooth: Any,
+    cand_s: Any,
+    peak_rise: Any,
+    smooth_lag: Any,
+    ring_s: Any,
+    ring_dbm: Any,
+    ring_head: Any,
+    ring_last: Any,
+    P: Any,
+) -> None:
+    """Advance row ``i`` of the bank by one raw RSSI sample ``r`` at odometer ``s``.
+
+    The equations are in :class:`rfbump.ivu.ranging.RangeBank`'s docstring.
+    """
+    n_exp = P[P_N]
+    c = LN10 / (10.0 * n_exp)
+    f_var = P[P_FADE_SIGMA] ** 2
+    b_var = P[P_SHADOW_SIGMA] ** 2
+    a_var = max(P[P_A_SIGMA] ** 2, 1e-6)
+    h2 = P[P_H] ** 2
+    if samples[i] == 0:
+        d = 10.0 ** ((P[P_A] - r) / (10.0 * n_exp))
+        d0 = _mx(math.sqrt(_mx(d * d - h2, 0.0)), 1.0)
+        th0 = math.log(d0)
+        tt = c * c * (a_var + b_var + f_var)
+        for hyp in range(2):
+            x[0, hyp, i] = th0
+            x[1, hyp, i] = P[P_A]
+            x[2, hyp, i] = 0.0
+            pc[0, hyp, i] = tt
+            pc[1, hyp, i] = c * a_var
+            pc[2, hyp, i] = c * b_var
+            pc[3, hyp, i] = a_var
+            pc[4, hyp, i] = 0.0
+            pc[5, hyp, i] = b_var
+        s0[i] = s
+        peak_rssi[i] = -math.inf
+        smooth[i] = r
+        smooth_lag[i] = 0.0
+    else:
+        _ekf(i, s, r, x, pc, s0, last_s, llr, peak_fixed, P, f_var, b_var, h2)
+        # Smooth over distance for the peak detector: fast fading averages out
+        # over metres, not over samples (a slow vehicle takes many per metre).
+        step_m = abs(s - last_s[i])
+        alpha = _mn(1.0 - math.exp(-step_m / P[P_PEAK_SMOOTH]), P[P_PEAK_ALPHA])
+        smooth[i] += alpha * (r - smooth[i])
+        smooth_lag[i] = (1.0 - alpha) * (smooth_lag[i] + step_m)
+    samples[i] += 1
+    last_s[i] = s
+    _peak(
+        i, s, x, pc, s0, llr, peak_rssi, peak_s, peak_fixed, smooth, cand_s, peak_rise,
+        smooth_lag, ring_s, ring_dbm, ring_head, ring_last, P,
+    )  # fmt: skip
+
+
+@jit_inline
+def _ekf(
+    i: int,
+    s: float,
+    r: float,
+    x: Any,
+    pc: Any,
+    s0: Any,
+    last_s: Any,
+    llr: Any,
+    peak_fixed: Any,
+    P: Any,
+    f_var: float,
+    b_var: float,
+    h2: float,
+) -> None:
+    """One predict/update of both hypotheses of row ``i``."""
+    n_exp = P[P_N]
+    travel = abs(s - last_s[i])
+    rho = math.exp(-travel / P[P_DECORR])
+    q_a = P[P_DRIFT] ** 2
+    ds = s - s0[i]
+    llr_old = llr[i]
+    frozen_ahead = bool(peak_fixed[i])
+    ll0 = 0.0
+    ll1 = 0.0
+    for hyp in range(2):
+        sign = 1.0 if hyp == 0 else -1.0
+        th = x[0, hyp, i]
+        a = x[1, hyp, i]
+        b = x[2, hyp, i]
+        ptt = pc[0, hyp, i]
+        pta = pc[1, hyp, i]
+        ptb = pc[2, hyp, i]
+        paa = pc[3, hyp, i]
+        pab = pc[4, hyp, i]
+        pbb = pc[5, hyp, i]
+        # Predict: shadowing decays toward 0, its variance toward b_var.
+        b = rho * b
+        ptb = rho * ptb
+        pab = rho * pab
+        pbb = rho * rho * pbb + (1.0 - rho * rho) * b_var
+        paa = paa + q_a
+        e = math.exp(th)
+        xr = sign * e - ds
+        q = xr * xr + h2
+        pred = a + b - 5.0 * n_exp * math.log10(q)
+        ht = -(10.0 * n_exp / LN10) * xr * sign * e / q
+        innov = r - pred
+        # P H^T with H = [ht, 1, 1]
+        pht = ptt * ht + pta + ptb
+        pha = pta * ht + paa + pab
+        phb = ptb * ht + pab + pbb
+        s_var = pht * ht + pha + phb + f_var
+        lim = P[P_GATE] * math.sqrt(s_var)
+        y = _clip(innov, -lim, lim)
+        inv = 1.0 / s_var
+        ll = -0.5 * (y * y * inv + math.log(s_var))
+        # The "ahead" state is not updated after the peak fix, nor near the
+        # estimated RSU, where the model's gradient flips sign and the
+        # linearization misleads; while it is frozen the likelihood ratio is
+        # not advanced either (a frozen filter against an adapting one is no
+        # fair test).
+        if hyp == 0:
+            ll0 = ll
+            if P[P_NEAR_FREEZE] > 0.0:
+                frozen_ahead = frozen_ahead or (abs(xr) < P[P_NEAR_FREEZE] and llr_old > 0.0)
+            w = 0.0 if frozen_ahead else inv
+        else:
+            ll1 = ll
+            w = inv
+        g = y * w
+        x[0, hyp, i] = _clip(th + pht * g, 0.0, 12.0)
+        x[1, hyp, i] = a + pha * g
+        x[2, hyp, i] = b + phb * g
+        pc[0, hyp, i] = _mx(ptt - pht * pht * w, 1e-8)
+        pc[1, hyp, i] = pta - pht * pha * w
+        pc[2, hyp, i] = ptb - pht * phb * w
+        pc[3, hyp, i] = _mx(paa - pha * pha * w, 1e-6)
+        pc[4, hyp, i] = pab - pha * phb * w
+        pc[5, hyp, i] = _mx(pbb - phb * phb * w, 1e-6)
+    step_llr = 0.0 if frozen_ahead else ll0 - ll1
+    llr[i] = _clip(llr_old + step_llr, -P[P_LLR_CAP], P[P_LLR_CAP])
+
+
+@jit_inline
+def _peak(
+    i: int,
+    s: float,
+    x: Any,
+    pc: Any,
+    s0: Any,
+    llr: Any,
+    peak_rssi: Any,
+    peak_s: Any,
+    peak_fixed: Any,
+    smooth: Any,
+    cand_s: Any,
+    peak_rise: Any,
+    smooth_lag: Any,
+    ring_s: Any,
+    ring_dbm: Any,
+    ring_head: Any,
+    ring_last: Any,
+    P: Any,
+) -> None:
+    """The RSSI peak as a position fix (see ``FitParams``), row ``i``."""
+    f = smooth[i]
+    higher = f > peak_rssi[i] and not peak_fixed[i]
+    if higher:
+        peak_rssi[i] = f
+        # The exponential smoother lags behind the vehicle by its mean delay.
+        peak_s[i] = s - smooth_lag[i]
+    if s - ring_last[i] >= RING_STEP_M:
+        slot = ring_head[i]
+        ring_s[slot, i] = s
+        ring_dbm[slot, i] = f
+        ring_head[i] = (slot + 1) % ring_s.shape[0]
+        ring_last[i] = s
+    # A shadowing dip recovers, a pass keeps falling: a candidate is dropped
+    # when the RSSI climbs back to within half the drop of the peak.
+    if f > peak_rssi[i] - 0.5 * P[P_PEAK_DROP] or higher:
+        cand_s[i] = math.nan
+    # A fix: filtered RSSI well below its maximum, the vehicle well past it,
+    # the ahead hypothesis winning, and the filter agreeing roughly.
+    e0 = math.exp(x[0, 0, i])
+    rsu = s0[i] + e0
+    gate_var = e0 * e0 * pc[0, 0, i]
+    at = peak_s[i] - P[P_PEAK_OFFSET]
+    # A shadowing maximum far out is weaker than the pass: the peak must be at
+    # least as strong as the model (with this vehicle's intercept) says the
+    # RSSI is ``peak_level_m`` from the RSU.
+    level = x[1, 0, i] - 10.0 * P[P_N] * math.log10(P[P_PEAK_LEVEL])
+    gate = P[P_GATE]
+    cand = (
+        not peak_fixed[i]
+        and f <= peak_rssi[i] - P[P_PEAK_DROP]
+        and s - peak_s[i] >= P[P_PEAK_TRAVEL]
+        and llr[i] > 0.0
+        and abs(rsu - at) <= P[P_PEAK_GATE]
+        and peak_rssi[i] >= level
+        and (P[P_CHI2] == 0.0 or (rsu - at) ** 2 <= gate * gate * (gate_var + P[P_PEAK_SIGMA] ** 2))
+        and at > s0[i] + 1.0
+    )
+    if cand and math.isnan(cand_s[i]):
+        # How much the RSSI rose into the maximum: the smoothed RSSI at least
+        # ``peak_min_travel_m`` before it, from the ring sampled every
+        # ``RING_STEP_M`` (a pass rises as steeply as it falls; a shadowing
+        # maximum seldom does both).
+        cut = peak_s[i] - P[P_PEAK_TRAVEL]
+        best = -math.inf
+        k = 0
+        back = False
+        for j in range(ring_s.shape[0]):
+            if ring_s[j, i] <= cut:
+                if not back or ring_s[j, i] > best:
+                    best = ring_s[j, i]
+                    k = j
+                back = True
+        rise = peak_rssi[i] - ring_dbm[k, i] if back else 0.0
+        peak_rise[i] = rise
+        if rise >= P[P_PEAK_RISE]:
+            cand_s[i] = s
+    if not (cand and s - cand_s[i] >= P[P_PEAK_CONFIRM]):
+        return
+    e = at - s0[i]
+    z = math.log(e)
+    r_fix = (P[P_PEAK_SIGMA] / e) ** 2
+    # Linear measurement of theta: H = [1, 0, 0].
+    ph0 = pc[0, 0, i]
+    ph1 = pc[1, 0, i]
+    ph2 = pc[2, 0, i]
+    s_var = ph0 + r_fix
+    y = z - x[0, 0, i]
+    x[0, 0, i] += ph0 * (y / s_var)
+    x[1, 0, i] += ph1 * (y / s_var)
+    x[2, 0, i] += ph2 * (y / s_var)
+    pc[0, 0, i] -= ph0 * ph0 / s_var
+    pc[1, 0, i] -= ph0 * ph1 / s_var
+    pc[2, 0, i] -= ph0 * ph2 / s_var
+    pc[3, 0, i] -= ph1 * ph1 / s_var
+    pc[4, 0, i] -= ph1 * ph2 / s_var
+    pc[5, 0, i] -= ph2 * ph2 / s_var
+    pc[0, 0, i] = _mx(pc[0, 0, i], 1e-8)
+    peak_fixed[i] = True
+
+
+@jit_inline
+def bank_direction(
+    i: int, threshold: float, x: Any, s0: Any, last_s: Any, llr: Any, samples: Any, peak_fixed: Any
+) -> int:
+    """+1 approaching, -1 departing or passed, 0 undecided (``RangeBank.direction``)."""
+    if samples[i] == 0:
+        return 0
+    ahead = llr[i] > threshold
+    behind = llr[i] < -threshold
+    pos = s0[i] + math.exp(x[0, 0, i])
+    fixed = bool(peak_fixed[i])
+    passed = (ahead or fixed) and (fixed or pos < last_s[i])
+    if passed or behind:
+        return -1
+    return 1 if ahead else 0
+
+
+@jit_inline
+def bank_position(
+    i: int, k_sigma: float, floor_m: float, x: Any, pc: Any, s0: Any, samples: Any, peak_fixed: Any
+) -> tuple[float, float, float, float]:
+    """Median, sigma, low and high bound of row ``i``'s RSU position (``rsu_position_m``)."""
+    if samples[i] == 0:
+        return math.nan, math.nan, math.nan, math.nan
+    e = math.exp(x[0, 0, i])
+    # Model error the filter does not know about: a floor on the position's
+    # spread (the peak fix's own spread already includes it).
+    floor = 0.0 if peak_fixed[i] else floor_m
+    sd = math.sqrt(pc[0, 0, i] + (floor / _mx(e, 1.0)) ** 2)
+    return (
+        s0[i] + e,
+        e * sd,
+        s0[i] + e * math.exp(-k_sigma * sd),
+        s0[i] + e * math.exp(k_sigma * sd),
+    )
+
+
+@jit
+def bank_update_rows(
+    mask: Any,
+    odometer: Any,
+    rssi: Any,
+    x: Any,
+    pc: Any,
+    s0: Any,
+    last_s: Any,
+    llr: Any,
+    samples: Any,
+    peak_rssi: Any,
+    peak_s: Any,
+    peak_fixed: Any,
+    smooth: Any,
+    cand_s: Any,
+    peak_rise: Any,
+    smooth_lag: Any,
+    ring_s: Any,
+    ring_dbm: Any,
+    ring_head: Any,
+    ring_last: Any,
+    P: Any,
+) -> None:
+    """:func:`bank_update` on every row where ``mask`` is true."""
+    for i in range(mask.shape[0]):
+        if mask[i]:
+            bank_update(
+                i, odometer[i], rssi[i], x, pc, s0, last_s, llr, samples, peak_rssi, peak_s,
+                peak_fixed, smooth, cand_s, peak_rise, smooth_lag, ring_s, ring_dbm, ring_head,
+                ring_last, P,
+            )  # fmt: skip
+
+
+@jit
+def bank_readout_rows(
+    k_sigma: float,
+    threshold: float,
+    floor_m: float,
+    x: Any,
+    pc: Any,
+    s0: Any,
+    last_s: Any,
+    llr: Any,
+    samples: Any,
+    peak_fixed: Any,
+    pos: Any,
+    sig: Any,
+    low: Any,
+    high: Any,
+    direction: Any,
+) -> None:
+    """Position bounds and direction of every row (``rsu_position_m``, ``direction``)."""
+    for i in range(pos.shape[0]):
+        pos[i], sig[i], low[i], high[i] = bank_position(
+            i, k_sigma, floor_m, x, pc, s0, samples, peak_fixed
+        )
+        direction[i] = bank_direction(i, threshold, x, s0, last_s, llr, samples, peak_fixed)
+
+
+# --- the operation protocol -----------------------------------------------------------
+@jit_inline
+def _profile(togo_m: float, vz: float, decel: float) -> float:
+    """Speed allowed ``togo_m`` before the zone, eq. (2); unknown (NaN) allows only ``vz``."""
+    xx = _mx(togo_m, 0.0) if _finite(togo_m) else 0.0
+    return math.sqrt(vz * vz + 2.0 * decel * xx)
+
+
+@jit_inline
+def _brake_now(pos: float, low: float, off: float, vz: float, s: float, v: float, P: Any) -> bool:
+    """Whether the braking point is reached (see the controller's docstring)."""
+    excess = _mx(v * v - vz * vz, 0.0)
+    lag = v * P[P_LAG_S]
+    need_plan = excess / (2.0 * P[P_PLAN_DEC]) + lag
+    need_max = excess / (2.0 * P[P_MAX_DEC]) + lag
+    mid_left = pos + off - s
+    low_left = low + off - s
+    if not (_finite(mid_left) and _finite(low_left)):
+        return False
+    return bool(mid_left <= need_plan or low_left <= need_max)
+
+
+@jit_inline
+def _tracking(m: int) -> bool:
+    return DECODING <= m <= ZONE
+
+
+@jit_inline
+def _pre_brake(m: int) -> bool:
+    return m in (DECODING, ACQUIRING, RANGING, ARMED)
+
+
+@jit_inline
+def _ignore(m: int) -> bool:
+    return m in (DEPARTING, RELEASED, IGNORING)
+
+
+@jit_inline
+def _limited(m: int) -> bool:
+    return m in (BRAKING, ZONE, RELEASING)
+
+
+@jit_inline
+def _switchable(m: int) -> bool:
+    # RELEASING: the zone just served is behind; the next may be close.
+    return m in (DEPARTING, RELEASED, IGNORING, RELEASING)
+
+
+@jit_inline
+def _holding(m: int) -> bool:
+    return m in (BRAKING, ZONE)
+
+
+@jit_inline
+def _ranged(m: int) -> bool:
+    return m in (RANGING, ARMED)
+
+
+@jit
+def step_rows(
+    # inputs
+    t_in: Any,
+    v_in: Any,
+    s_in: Any,
+    frame_in: Any,
+    rssi_in: Any,
+    zs_kmh_in: Any,
+    zl_in: Any,
+    zo_in: Any,
+    rsu_in: Any,
+    decoded_in: Any,
+    verified_in: Any,
+    served_in: Any,
+    exempt_in: Any,
+    # state
+    mode: Any,
+    rsu_id: Any,
+    last_time: Any,
+    last_frame: Any,
+    track_start: Any,
+    limited_since: Any,
+    limit: Any,
+    fallback: Any,
+    have_payload: Any,
+    zone_speed: Any,
+    zone_length: Any,
+    zone_offset: Any,
+    rsu_pos: Any,
+    rsu_sigma: Any,
+    rsu_low: Any,
+    rsu_high: Any,
+    frozen: Any,
+    samples: Any,
+    pass_smooth: Any,
+    pass_last: Any,
+    pass_max: Any,
+    pass_lag: Any,
+    pass_max_s: Any,
+    pass_max_ahead: Any,
+    near_cap: Any,
+    pass_cand: Any,
+    passed_m: Any,
+    hold_end: Any,
+    hold_speed: Any,
+    hold_lim: Any,
+    hold_since: Any,
+    served_ids: Any,
+    served_odo: Any,
+    served_heard: Any,
+    trend: Any,
+    fir_buf: Any,
+    fir_count: Any,
+    fir_head: Any,
+    bx: Any,
+    bp: Any,
+    bs0: Any,
+    blast: Any,
+    bllr: Any,
+    bsamples: Any,
+    bpeak_rssi: Any,
+    bpeak_s: Any,
+    bpeak_fixed: Any,
+    bsmooth: Any,
+    bcand: Any,
+    brise: Any,
+    blag: Any,
+    bring_s: Any,
+    bring_dbm: Any,
+    bring_head: Any,
+    bring_last: Any,
+    bfloor_m: float,
+    # parameters
+    P: Any,
+    # outputs
+    o_prev: Any,
+    o_entered: Any,
+    o_dist: Any,
+    o_sigma: Any,
+    o_dir: Any,
+) -> None:
+    """Advance every row by one tick of the operation protocol (``controller.step``).
+
+    The rules and their reasons are in :mod:`rfbump.ivu.controller`'s docstring;
+    this function is their only implementation.
+    """
+    est = int(P[P_EST])
+    fit = est == EST_FIT
+    lost = P[P_LOST_S]
+    k_sig = P[P_K]
+    min_samples = P[P_MIN_SAMPLES]
+    release = P[P_RELEASE]
+    max_dec = P[P_MAX_DEC]
+    taps = fir_buf.shape[1]
+    slots = served_ids.shape[0]
+    for i in range(mode.shape[0]):
+        t = t_in[i]
+        s = s_in[i]
+        v = _mx(v_in[i], 0.0)
+        md = int(mode[i])
+        prev = md
+        ent = 0
+        lt = last_time[i]
+        dt = _mx(t - lt, 0.0) if _finite(lt) else 0.0
+        last_time[i] = t
+        r_i = rssi_in[i]
+        dec = bool(decoded_in[i])
+
+        # --- which frames count ---------------------------------------------
+        heard = bool(frame_in[i]) and _finite(r_i)
+        if P[P_SECURED] != 0.0 and dec and not verified_in[i]:
+            heard = False
+        # RSUs this vehicle was released from: forget them once unheard for
+        # ``lost_s`` or far behind, else drop their frames (no re-acquiring).
+        mine = False
+        for k in range(slots):
+            if served_ids[k, i] >= 0 and (
+                t - served_heard[k, i] > lost or s - served_odo[k, i] > P[P_SERVED_MEM]
+            ):
+                served_ids[k, i] = -1
+            if served_ids[k, i] >= 0 and served_ids[k, i] == rsu_in[i] and heard and dec:
+                served_heard[k, i] = t
+                mine = True
+        heard = heard and not mine
+        pay = heard and dec
+        other = pay and rsu_id[i] >= 0 and rsu_in[i] != rsu_id[i]
+        switch = other and _switchable(md)
+        if other and served_in[i] and _pre_brake(md) and r_i > pass_smooth[i] + P[P_SWITCH_DB]:
+            switch = True
+        if switch:
+            md = LISTENING
+            ent |= 1 << LISTENING
+        if other and not switch:
+            heard = False
+        pay = pay and heard
+        if heard:
+            last_frame[i] = t
+        since = t - last_frame[i]
+
+        # --- exempt vehicles are never limited --------------------------------
+        ex = bool(exempt_in[i])
+        if ex and md != EXEMPT:
+            md = EXEMPT
+            ent |= 1 << EXEMPT
+        if not ex and md == EXEMPT:
+            md = LISTENING
+            ent |= 1 << LISTENING
+
+        # --- losing an RSU before braking, or leaving an ignored one behind -----
+        if (_ignore(md) or _pre_brake(md)) and since > lost:
+            md = LISTENING
+            ent |= 1 << LISTENING
+
+        # --- a new track --------------------------------------------------------
+        if heard and md == LISTENING:
+            fir_reset(i, fir_buf, fir_count, fir_head)
+            bank_reset(
+                i, bsamples, bllr, bpeak_rssi, bpeak_fixed, bcand, brise, bring_s, bring_last
+            )
+            samples[i] = 0
+            for k in range(trend.shape[0]):
+                trend[k, i] = 0.0
+            track_start[i] = t
+            rsu_id[i] = rsu_in[i] if pay else -1
+            have_payload[i] = False
+            fallback[i] = False
+            frozen[i] = False
+            rsu_pos[i] = math.nan
+            limit[i] = release
+            rsu_sigma[i] = math.nan
+            rsu_low[i] = math.nan
+            rsu_high[i] = math.nan
+            pass_max[i] = -math.inf
+            pass_smooth[i] = math.nan
+            pass_lag[i] = 0.0
+            pass_max_s[i] = math.nan
+            pass_max_ahead[i] = math.inf
+            near_cap[i] = math.nan
+            pass_cand[i] = math.nan
+            passed_m[i] = math.nan
+            md = DECODING
+            ent |= 1 << DECODING
+
+        # --- samples of the tracked RSU -------------------------------------------
+        proc = heard and _tracking(md)
+        fir = math.nan
+        if proc:
+            fir_push(i, r_i, fir_buf, fir_count, fir_head)
+            fir = fir_output(i, fir_buf, fir_count)
+            samples[i] += 1
+            lam = P[P_LAMBDA]
+            tt = t - track_start[i]
+            for k in range(5):
+                trend[k, i] *= lam
+            trend[0, i] += 1.0
+            trend[1, i] += tt
+            trend[2, i] += fir
+            trend[3, i] += tt * tt
+            trend[4, i] += tt * fir
+            # The bank runs for every estimator: its distance-smoothed RSSI
+            # also feeds the pass detector.
+            bank_update(
+                i, s, r_i, bx, bp, bs0, blast, bllr, bsamples, bpeak_rssi, bpeak_s, bpeak_fixed,
+                bsmooth, bcand, brise, blag, bring_s, bring_dbm, bring_head, bring_last, P,
+            )  # fmt: skip
+            # Pass detector: the smoothed RSSI stays ``pass_drop_db`` below its
+            # maximum for ``pass_confirm_m`` (the odometer then marks a point past the pole).
+            prev_sm = pass_smooth[i]
+            step_m = abs(s - pass_last[i])
+            alpha = -math.expm1(-step_m / P[P_PASS_SMOOTH])
+            first = math.isnan(prev_sm)
+            sm = r_i if first else prev_sm + alpha * (r_i - prev_sm)
+            lag = 0.0 if first else (1.0 - alpha) * (pass_lag[i] + step_m)
+            pass_smooth[i] = sm
+            pass_lag[i] = lag
+            pass_last[i] = s
+            higher = sm > pass_max[i]
+            mx = _mx(pass_max[i], sm)
+            pass_max[i] = mx
+            if higher:
+                pass_max_s[i] = s - lag
+                pass_max_ahead[i] = rsu_pos[i] - s if _finite(rsu_pos[i]) else math.inf
+                # A new maximum shows an earlier cap was a shadowing maximum:
+                # drop it (not while limited: the braking target never recedes).
+                if not _holding(md):
+                    near_cap[i] = math.nan
+            enough = bsamples[i] >= min_samples
+            if sm <= mx - P[P_NEAR_DROP] and enough and pass_max_ahead[i] <= P[P_NEAR_WINDOW]:
+                # The cap is the peak's position (corrected by the site's peak
+                # offset); the median and the near bound are capped at it and
+                # 2 sigma before it.
+                near_cap[i] = _fmin(near_cap[i], pass_max_s[i] - P[P_PEAK_OFFSET])
+            low_now = sm <= mx - P[P_PASS_DROP] and enough
+            if low_now:
+                if math.isnan(pass_cand[i]):
+                    pass_cand[i] = s
+                if s - pass_cand[i] >= P[P_PASS_CONFIRM] and math.isnan(passed_m[i]):
+                    passed_m[i] = s
+            else:
+                pass_cand[i] = math.nan
+
+        # --- payload ------------------------------------------------------------
+        pay_ok = (
+            pay
+            and _finite(zs_kmh_in[i])
+            and _finite(zl_in[i])
+            and _finite(zo_in[i])
+            and zl_in[i] >= 0.0
+            and zo_in[i] >= 0.0
+            and _tracking(md)
+        )
+        if pay_ok:
+            zone_speed[i] = _clip(zs_kmh_in[i] / 3.6, P[P_MIN_VZ], P[P_MAX_VZ])
+            zone_length[i] = zl_in[i]
+            zone_offset[i] = zo_in[i]
+            rsu_id[i] = rsu_in[i]
+            have_payload[i] = True
+            fallback[i] = False
+            if not served_in[i]:
+                if _pre_brake(md):
+                    md = IGNORING
+                    ent |= 1 << IGNORING
+                if _holding(md):
+                    md = RELEASING
+                    ent |= 1 << RELEASING
+            if md == DECODING:
+                md = ACQUIRING
+                ent |= 1 << ACQUIRING
+
+        # --- direction ------------------------------------------------------------
+        # ``confident``: the test says approach; ``depart``: it says departure.
+        # With a decoded payload for this carriageway the vehicle is taken to
+        # be approaching unless the test says departure.
+        if fit:
+            confident = bllr[i] > P[P_DIR_LLR]
+            depart = bllr[i] < -P[P_DIR_LLR]
+            direction = bank_direction(i, P[P_DIR_LLR], bx, bs0, blast, bllr, bsamples, bpeak_fixed)
+        else:
+            w = trend[0, i]
+            ts = trend[1, i]
+            fs = trend[2, i]
+            tts = trend[3, i]
+            tfs = trend[4, i]
+            den = w * tts - ts * ts
+            slope = (w * tfs - ts * fs) / den if den > 1e-12 else 0.0
+            enough = samples[i] >= min_samples
+            confident = enough and slope > 0.0
+            depart = enough and slope < 0.0
+            direction = 1 if confident else (-1 if depart else 0)
+
+        acq = md == ACQUIRING
+        decide = acq and samples[i] >= min_samples
+        elapsed = t - track_start[i]
+        if P[P_EARLY] != 0.0 and fit:
+            # Only the likelihood test has a confidence to stop early on; the
+            # FIR trend waits for the whole acquisition window, as in the paper.
+            decide = decide and (elapsed >= P[P_ACQ_S] or confident or depart)
+        else:
+            decide = decide and elapsed >= P[P_ACQ_S]
+        if decide:
+            md = DEPARTING if depart else RANGING
+            ent |= 1 << md
+        # After an approach call (once ARMED), a served-direction payload's zone
+        # lies past the RSU: a falling RSSI (a yagi's falls before its pole) is
+        # no departure until the late bound of the zone's end is behind.
+        late_end = rsu_high[i] + zone_offset[i] + zone_length[i]
+        zone_ahead = have_payload[i] and not (s >= late_end) and md == ARMED
+        if _ranged(md) and depart and not zone_ahead:
+            md = DEPARTING
+            ent |= 1 << DEPARTING
+        # A departure call is revoked if the evidence swings to a confident approach.
+        if fit and md == DEPARTING and confident and have_payload[i]:
+            md = RANGING
+            ent |= 1 << RANGING
+
+        # --- ranging: where is the RSU on the odometer axis -----------------------
+        updating = _tracking(md) and not frozen[i]
+        prev_pos = rsu_pos[i]
+        prev_low = rsu_low[i]
+        if fit:
+            if updating:
+                rsu_pos[i], rsu_sigma[i], rsu_low[i], rsu_high[i] = bank_position(
+                    i, k_sig, bfloor_m, bx, bp, bs0, bsamples, bpeak_fixed
+                )
+        elif est == EST_INVERSION:
+            if updating and proc and _finite(fir):
+                n_exp = P[P_N]
+                d = 10.0 ** ((P[P_A] - fir) / (10.0 * n_exp))
+                along = math.sqrt(_mx(d * d - P[P_H] ** 2, 0.0))
+                sig_db = P[P_SIGMA_DB] / math.sqrt(taps)
+                new_sig = d * LN10 / (10.0 * n_exp) * sig_db
+                # Keep the most precise inversion so far (the error grows with
+                # the distance, so this is the closest approach; it also stops
+                # a passed RSU from seeming to move ahead with the vehicle).
+                if not (rsu_sigma[i] <= new_sig):
+                    rsu_pos[i] = s + along
+                    rsu_sigma[i] = new_sig
+                    rsu_low[i] = rsu_pos[i] - k_sig * new_sig
+                    rsu_high[i] = rsu_pos[i] + k_sig * new_sig
+        elif updating and proc and fir >= P[P_REF_DBM]:  # threshold
+            rsu_pos[i] = s + P[P_REF_DIST]
+            rsu_sigma[i] = 0.0
+            rsu_low[i] = rsu_pos[i]
+            rsu_high[i] = rsu_pos[i]
+            frozen[i] = True
+        # The near-peak cap (on the median and the near bound, not on the late
+        # bound: the release waits for the pass detector).
+        if pass_smooth[i] <= pass_max[i] - P[P_NEAR_HOLD] and pass_max_ahead[i] <= P[P_NEAR_WINDOW]:
+            rsu_pos[i] = _fmin(prev_pos, rsu_pos[i])
+            rsu_low[i] = _fmin(prev_low, rsu_low[i])
+        cap = near_cap[i]
+        rsu_pos[i] = _fmin(rsu_pos[i], cap + 2.0 * P[P_PEAK_SIGMA])
+        rsu_low[i] = _fmin(rsu_low[i], cap - k_sig * P[P_PEAK_SIGMA])
+        if md == RANGING and rsu_sigma[i] <= P[P_ARM_SIGMA]:
+            md = ARMED
+            ent |= 1 << ARMED
+
+        # --- braking point ----------------------------------------------------------
+        # Either starts braking: the median estimate leaves just the planning
+        # deceleration's distance, or the k-sigma near bound just the maximum's.
+        ready = (_ranged(md) or (acq and not depart)) and have_payload[i]
+        ready = ready and samples[i] >= min_samples
+        # Once the RSU is known to be passed, it is no farther than that point.
+        trig = ready and _brake_now(
+            _fmin(rsu_pos[i], passed_m[i]),
+            _fmin(rsu_low[i], passed_m[i]),
+            zone_offset[i],
+            zone_speed[i],
+            s,
+            v,
+            P,
+        )
+        # Fallback: the payload never decoded, but the RSSI says an RSU is near and ahead.
+        if (
+            P[P_FALLBACK] != 0.0
+            and md == DECODING
+            and not have_payload[i]
+            and bllr[i] > P[P_DIR_LLR]
+            and bpeak_rssi[i] >= P[P_REF_DBM] - P[P_FB_MARGIN]
+        ):
+            fpos, fsig, flow, fhigh = bank_position(
+                i, k_sig, bfloor_m, bx, bp, bs0, bsamples, bpeak_fixed
+            )
+            if _brake_now(fpos, flow, P[P_FB_OFF], P[P_FB_VZ], s, v, P):
+                fallback[i] = True
+                zone_speed[i] = P[P_FB_VZ]
+                zone_length[i] = P[P_FB_LEN]
+                zone_offset[i] = P[P_FB_OFF]
+                rsu_pos[i] = fpos
+                rsu_sigma[i] = fsig
+                rsu_low[i] = flow
+                rsu_high[i] = fhigh
+                trig = True
+        if trig:
+            limited_since[i] = t
+            md = BRAKING
+            ent |= 1 << BRAKING
+
+        # --- limited episodes: braking, zone, timeouts ------------------------------
+        vz = zone_speed[i]
+        zone_mid = rsu_pos[i] + zone_offset[i]
+        zone_start = rsu_low[i] + zone_offset[i]
+        zone_end = rsu_high[i] + zone_offset[i] + zone_length[i]
+        limited = _holding(md)
+        # Once braking, a falling RSSI is not a departure: the episode ends only
+        # past the zone by odometry, or by the timeouts.
+        if limited and (since > P[P_BEACON_TO] or t - limited_since[i] > P[P_MAX_LIMITED]):
+            md = RELEASING
+            ent |= 1 << RELEASING
+        # Frames that stop for ``lost_s`` after the pass detector saw a maximum
+        # (behind the yagi, out of its beam) also mark the RSU as passed.
+        if limited and math.isnan(passed_m[i]) and since > lost and _finite(pass_max[i]):
+            passed_m[i] = s
+        passed = passed_m[i] - P[P_PASS_CREDIT]
+        zone_start = _fmin(zone_start, passed + zone_offset[i])
+        if _finite(passed):
+            release_at = _fmax(zone_end, passed + zone_offset[i] + zone_length[i])
+        else:
+            release_at = math.inf
+        if md == BRAKING and s >= zone_start:
+            md = ZONE
+            ent |= 1 << ZONE
+        rel = md == ZONE and s >= release_at
+        if rel:
+            md = RELEASING
+            ent |= 1 << RELEASING
+        # In the zone with the RSU passed, the rest of the episode is odometry
+        # alone: hand it to the odometric hold and free the tracker.
+        handover = md == ZONE and _finite(release_at) and math.isnan(hold_lim[i])
+        if handover:
+            hold_end[i] = release_at
+            hold_speed[i] = vz
+            hold_lim[i] = limit[i]
+            hold_since[i] = limited_since[i]
+            md = RELEASING
+            ent |= 1 << RELEASING
+        # Remember the RSU released from, so that its back lobe is not re-acquired.
+        if (rel or handover) and rsu_id[i] >= 0:
+            for k in range(slots - 1, 0, -1):
+                served_ids[k, i] = served_ids[k - 1, i]
+                served_odo[k, i] = served_odo[k - 1, i]
+                served_heard[k, i] = served_heard[k - 1, i]
+            served_ids[0, i] = rsu_id[i]
+            served_odo[0, i] = s
+            served_heard[0, i] = t
+
+        lim = limit[i]
+        floor = _mn(lim, v) - max_dec * dt
+        if md in (BRAKING, ZONE):
+            plan = _profile(zone_mid - s, vz, P[P_PLAN_DEC])
+            hard = _profile(zone_start - s, vz, max_dec)
+            target = vz if md == ZONE else _mn(plan, hard)
+            new = _mx(_mx(_mn(lim, target), floor), vz)
+            lim = _mn(new, lim)
+        if md == RELEASING:
+            lim = _mn(lim + P[P_REL_ACC] * dt, release)
+            if lim >= release:
+                md = RELEASED
+                ent |= 1 << RELEASED
+        if not _limited(md):
+            lim = release
+        # The odometric hold: the zone speed until ``hold_end_m``, then a ramp up.
+        hl = hold_lim[i]
+        if _finite(hl):
+            if s < hold_end[i] and t - hold_since[i] <= P[P_MAX_LIMITED]:
+                hl = _mx(_mn(hl, hold_speed[i]), _mn(hl, v) - max_dec * dt)
+            else:
+                hl = hl + P[P_REL_ACC] * dt
+            lim = _mn(lim, hl)
+            if hl >= release:
+                hl = math.nan
+                hold_end[i] = math.nan
+            hold_lim[i] = hl
+        limit[i] = lim
+        mode[i] = md
+
+        # --- outputs ------------------------------------------------------------------
+        o_prev[i] = prev
+        o_entered[i] = ent
+        if _finite(rsu_pos[i]):
+            o_dist[i] = rsu_pos[i] + zone_offset[i] - s
+            o_sigma[i] = rsu_sigma[i]
+        else:
+            o_dist[i] = math.nan
+            o_sigma[i] = math.nan
+        o_dir[i] = direction

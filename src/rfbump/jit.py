@@ -1,0 +1,52 @@
+"""Optional Numba compilation for the pure core's per-element loops.
+
+:func:`jit` compiles a function with Numba when it is installed (the ``sim``
+and ``sumo`` extras bring it) and returns it unchanged otherwise, so the very
+same Python code runs either way and gives the same results; compiled, it is
+hundreds of times faster. :data:`HAVE_NUMBA` says which.
+
+Compiled functions are cached on disk (``cache=True``), release the GIL
+(``nogil``) and follow NumPy's floating-point rules (``error_model="numpy"``:
+a division by zero gives ``inf`` or NaN, not an exception), with no fast-math,
+so NaN propagates exactly as in NumPy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+try:
+    import numba
+
+    _numba: Any = numba
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without the extra
+    _numba = None
+    HAVE_NUMBA = False
+
+
+def jit(fn: _F) -> _F:
+    """Compile ``fn`` with Numba if available, else return it as it is."""
+    if _numba is None:  # pragma: no cover
+        return fn
+    compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    return compiled  # type: ignore[no-any-return]
+
+
+def jit_inline(fn: _F) -> _F:
+    """:func:`jit`, inlined into its callers at Numba's IR level.
+
+    For helpers that take arrays and are called once per element: a call
+    between compiled functions costs a reference-count increment and decrement
+    (atomic operations) for every array argument, which for a helper taking
+    twenty arrays is hundreds of nanoseconds, more than its arithmetic.
+    Inlined, the caller's arrays are used directly. (A compiled function is
+    still callable on its own.)
+    """
+    if _numba is None:  # pragma: no cover
+        return fn
+    compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    return compiled  # type: ignore[no-any-return]

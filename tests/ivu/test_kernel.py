@@ -1,0 +1,57 @@
+"""The compiled controller kernel: its mode codes, and the plain-Python fallback."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rfbump.ivu import kernel
+from rfbump.ivu.controller import IvuMode
+from rfbump.jit import HAVE_NUMBA
+
+HERE = Path(__file__).parent
+
+
+def test_mode_codes_match_the_kernel() -> None:
+    for mode in IvuMode:
+        assert getattr(kernel, mode.name) == int(mode)
+    assert len(IvuMode) == kernel.N_MODES
+
+
+def _run(tmp_path: Path, name: str, *, jit: bool) -> dict[str, np.ndarray]:
+    out = tmp_path / f"{name}.npz"
+    env = dict(os.environ)
+    if not jit:
+        env["NUMBA_DISABLE_JIT"] = "1"
+    subprocess.run(
+        [sys.executable, str(HERE / "kernel_drives.py"), str(out)], check=True, env=env, timeout=600
+    )
+    with np.load(out) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="needs numba to compare compiled with plain Python")
+def test_plain_python_fallback_gives_the_compiled_results(tmp_path: Path) -> None:
+    compiled = _run(tmp_path, "compiled", jit=True)
+    plain = _run(tmp_path, "plain", jit=False)
+    assert compiled.keys() == plain.keys()
+    for key, a in compiled.items():
+        b = plain[key]
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=key)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=key)
+    # The cases did exercise the branches they are named for.
+    brake = int(IvuMode.BRAKING)
+    assert (compiled["fit.state"] == brake).any()
+    assert (compiled["fallback.state"] == brake).any()
+    assert (compiled["threshold.state"] == brake).any()
+    assert not (compiled["fit_depart.state"] == brake).any()
+    assert not (compiled["unserved.state"] == brake).any()
+    assert (compiled["exempt.state"] == int(IvuMode.EXEMPT)).all()
+    assert (compiled["secured.state"] == int(IvuMode.LISTENING)).all()
