@@ -76,7 +76,9 @@ def test_a_track_lost_while_decoding_goes_back_to_listening() -> None:
 
 def test_acquiring_ranging_armed_braking_at_moderate_speed() -> None:
     # 60 km/h, first heard 600 m out: the fit settles before the braking point.
-    edges, entered, _ = scene(IvuParams(), seconds=60.0, speed=60 / 3.6, rsu_m=600.0)
+    # (One stage: with two, the first stage may start in the very tick of arming.)
+    p = IvuParams(two_stage=False)
+    edges, entered, _ = scene(p, seconds=60.0, speed=60 / 3.6, rsu_m=600.0)
     assert {M.ACQUIRING, M.RANGING, M.ARMED, M.BRAKING, M.ZONE, M.RELEASING} <= entered
     assert (M.ARMED, M.BRAKING) in edges
 

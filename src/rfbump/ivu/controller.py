@@ -57,7 +57,8 @@ Safety rules (each has a test in ``tests/ivu/test_controller.py``):
 1. the commanded limit never falls faster than ``max_decel_mps2`` (paper
    :math:`\\mu g`) below what the vehicle does now:
    :math:`\\min(L_{k-1}, v_k) - L_k \\le a_{max} \\Delta t`;
-2. while braking toward a zone the limit never rises;
+2. while braking toward a zone the limit never rises, except back up to the
+   approach speed before the RSU's RSSI peak (two stages, below);
 3. a zone is left after its length by odometry, and any limited episode ends
    after ``beacon_timeout_s`` without a beacon and after ``max_limited_s`` in
    any case;
@@ -75,6 +76,18 @@ speed updater then commands :math:`L = \\sqrt{v_z^2 + 2 a_{plan} (z_c - s)}`
 never rising, never below :math:`v_z`, never dropping faster than rule 1. A
 planning deceleration below the friction limit leaves room for the estimate
 to move closer while braking.
+
+Two stages (issue 5: far from the RSU the position estimate can be 50-180 m
+late while claiming a fraction of that; from 120 km/h nothing near the RSU can
+then save the zone). With ``two_stage``, braking also starts, and the limit
+also follows :math:`\\sqrt{v_a^2 + 2 a_{plan} (z_w - h - s)}`, where
+:math:`z_w` is the zone start ``approach_k_sigma`` standard deviations nearer
+than the median and :math:`h` is ``approach_hold_m``: the vehicle reaches the
+approach speed :math:`v_a` (30 km/h) well before the zone and covers the last
+stretch at it, from where the fixes near the RSU (the RSSI peak, the pass) can
+still bring it to the zone speed in a few metres. Only a vehicle whose
+direction test has called an approach (RANGING or ARMED) starts the first
+stage.
 
 Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
 *before* its pole, so neither its RSSI peak nor a falling RSSI marks the pole):
@@ -260,6 +273,26 @@ class IvuParams:
         A limited episode is released after this long without a beacon [s].
     max_limited_s
         No limited episode lasts longer than this [s].
+    two_stage
+        Brake in two stages (see the module docstring): first to
+        ``approach_speed_mps`` on a wide bound of the zone's start, then to the
+        zone speed on the usual bounds and the fixes near the RSU.
+    approach_speed_mps
+        The first stage's speed [m/s].
+    approach_k_sigma
+        The first stage plans against the zone starting this many standard
+        deviations of the position estimate nearer than the median [-].
+    approach_hold_m
+        ... and reaches the approach speed this far before that wide bound [m]:
+        the distance over which a late position estimate can still be put
+        right from the approach speed. A zone that starts at least this far
+        past its RSU cannot have begun before the vehicle has passed the RSU's
+        RSSI peak: until then (frames still arriving, the smoothed RSSI within
+        ``near_drop_db`` of its maximum) the limit may be the approach speed,
+        rising back to it if an early estimate had put the zone speed in force.
+    approach_frame_gap_s
+        ... provided a frame of the RSU arrived within this time [s] (without
+        frames the RSSI cannot say where the vehicle is).
     """
 
     estimator: str = "fit"
@@ -299,6 +332,11 @@ class IvuParams:
     switch_margin_db: float = 6.0
     beacon_timeout_s: float = 60.0
     max_limited_s: float = 300.0
+    two_stage: bool = True
+    approach_speed_mps: float = kmh_to_mps(30.0)
+    approach_k_sigma: float = 3.0
+    approach_hold_m: float = 80.0
+    approach_frame_gap_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -341,6 +379,10 @@ class IvuParams:
             "switch_margin_db": (0.0, 100.0),
             "beacon_timeout_s": (0.0, 3600.0),
             "max_limited_s": (1.0, 86400.0),
+            "approach_speed_mps": (0.1, 100.0),
+            "approach_k_sigma": (0.0, 10.0),
+            "approach_hold_m": (0.0, 10000.0),
+            "approach_frame_gap_s": (0.0, 60.0),
         }
         for f in fields(self):
             if f.name in ranges:
@@ -355,6 +397,8 @@ class IvuParams:
                 self.plan_decel_mps2,
                 f"<= max_decel_mps2 ({self.max_decel_mps2})",
             )
+        if not isinstance(self.two_stage, bool):
+            raise ParameterError("two_stage", self.two_stage, "true or false")
         if self.min_zone_speed_mps > self.max_zone_speed_mps:
             raise ParameterError(
                 "min_zone_speed_mps",

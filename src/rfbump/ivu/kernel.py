@@ -108,8 +108,14 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_PEAK_RISE,
     P_PEAK_LEVEL,
     P_CHI2,
+    # two-stage braking
+    P_TWO_STAGE,
+    P_APP_SPEED,
+    P_APP_DK,
+    P_APP_HOLD,
+    P_APP_GAP,
     P_SIZE,
-) = range(59)
+) = range(64)
 
 
 def pack_model(out: np.ndarray, model: Any) -> None:
@@ -183,6 +189,11 @@ def pack(p: Any) -> np.ndarray:
     out[P_BEACON_TO] = p.beacon_timeout_s
     out[P_MAX_LIMITED] = p.max_limited_s
     out[P_REF_DIST] = p.reference_distance_m
+    out[P_TWO_STAGE] = 1.0 if p.two_stage else 0.0
+    out[P_APP_SPEED] = p.approach_speed_mps
+    out[P_APP_DK] = max(p.approach_k_sigma - p.k_sigma, 0.0)
+    out[P_APP_HOLD] = p.approach_hold_m
+    out[P_APP_GAP] = p.approach_frame_gap_s
     pack_model(out, p.pathloss)
     pack_fit(out, p.fit)
     return out
@@ -1090,6 +1101,13 @@ def step_rows(
             v,
             P,
         )
+        # The first of two stages: down to the approach speed, planned on a wide bound.
+        two = P[P_TWO_STAGE] != 0.0
+        if two and not trig and md == ARMED and ready and v > P[P_APP_SPEED]:
+            wide = _fmin(rsu_low[i] - P[P_APP_DK] * rsu_sigma[i], passed_m[i])
+            trig = _brake_now(
+                wide - P[P_APP_HOLD], wide - P[P_APP_HOLD], zone_offset[i], P[P_APP_SPEED], s, v, P
+            )
         # Fallback: the payload never decoded, but the RSSI says an RSU is near and ahead.
         if (
             P[P_FALLBACK] != 0.0
@@ -1120,6 +1138,7 @@ def step_rows(
         vz = zone_speed[i]
         zone_mid = rsu_pos[i] + zone_offset[i]
         zone_start = rsu_low[i] + zone_offset[i]
+        wide_start = zone_start - P[P_APP_DK] * rsu_sigma[i]
         zone_end = rsu_high[i] + zone_offset[i] + zone_length[i]
         limited = _holding(md)
         # Once braking, a falling RSSI is not a departure: the episode ends only
@@ -1133,6 +1152,7 @@ def step_rows(
             passed_m[i] = s
         passed = passed_m[i] - P[P_PASS_CREDIT]
         zone_start = _fmin(zone_start, passed + zone_offset[i])
+        wide_start = _fmin(wide_start, passed + zone_offset[i])
         if _finite(passed):
             release_at = _fmax(zone_end, passed + zone_offset[i] + zone_length[i])
         else:
@@ -1170,8 +1190,27 @@ def step_rows(
             plan = _profile(zone_mid - s, vz, P[P_PLAN_DEC])
             hard = _profile(zone_start - s, vz, max_dec)
             target = vz if md == ZONE else _mn(plan, hard)
-            new = _mx(_mx(_mn(lim, target), floor), vz)
-            lim = _mn(new, lim)
+            ceiling = lim
+            if two and not fallback[i]:
+                va = P[P_APP_SPEED]
+                approach = _profile(wide_start - P[P_APP_HOLD] - s, va, P[P_PLAN_DEC])
+                target = _mn(target, approach)
+                # Before the RSU's RSSI peak (frames still coming, the smoothed
+                # RSSI within ``near_drop_db`` of its maximum, no pass) the
+                # zone, starting at least ``approach_hold_m`` past the RSU,
+                # cannot have begun: the approach speed is allowed, the limit
+                # rising back to it if an early estimate had lowered it.
+                if (
+                    math.isnan(passed_m[i])
+                    and math.isnan(near_cap[i])
+                    and since <= P[P_APP_GAP]
+                    and pass_smooth[i] > pass_max[i] - P[P_NEAR_DROP]
+                    and zone_offset[i] >= P[P_APP_HOLD]
+                ):
+                    target = _mx(target, va)
+                    ceiling = _mx(lim, _mn(lim + P[P_REL_ACC] * dt, va))
+            new = _mx(_mx(_mn(ceiling, target), floor), vz)
+            lim = _mn(new, ceiling)
         if md == RELEASING:
             lim = _mn(lim + P[P_REL_ACC] * dt, release)
             if lim >= release:

@@ -1,0 +1,87 @@
+"""Two-stage braking: the approach speed on a wide bound, the zone speed near the RSU."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rfbump.ivu.controller import IvuParams
+
+from .conftest import drive
+
+RSU_M = 500.0
+ZONE = (580.0, 20.0)  # the paper's zone: 80 m past the RSU, 20 m long
+
+
+def _biased(bias_db: float) -> IvuParams:
+    """Two stages, the path-loss intercept off by ``bias_db`` (a miscalibrated IVU)."""
+    p = IvuParams(two_stage=True)
+    return replace(p, pathloss=replace(p.pathloss, rssi_1m_dbm=p.pathloss.rssi_1m_dbm + bias_db))
+
+
+def _speed_kmh(d, lo_m: float, hi_m: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    x = d.x_m[:, 0]
+    return d.v_mps[(x > lo_m) & (x < hi_m), 0] * 3.6
+
+
+@pytest.mark.parametrize("bias_db", [-6.0, 0.0, 6.0])
+def test_every_vehicle_reaches_the_zone_speed_and_is_released(bias_db: float) -> None:
+    d = drive(_biased(bias_db), n=4, sigma_db=3.0, seed=2, duration_s=200.0)
+    assert (d.zone_max_speed_kmh(*ZONE) <= 12.0).all()
+    assert (d.limit_mps[-1] >= IvuParams().release_limit_mps - 1e-9).all()
+
+
+def _early(two: bool) -> IvuParams:
+    """An IVU that brakes on a far too early bound (k_sigma = 4)."""
+    return IvuParams(two_stage=two, k_sigma=4.0)
+
+
+def test_an_early_estimate_holds_the_approach_speed_not_the_zone_speed() -> None:
+    # One stage holds the zone speed from far out (and crawls); two stages hold
+    # the approach speed until the RSSI peak, then the zone speed.
+    one = drive(_early(False), sigma_db=3.0, seed=1, duration_s=200.0)
+    two = drive(_early(True), sigma_db=3.0, seed=1, duration_s=200.0)
+    va_kmh = IvuParams().approach_speed_mps * 3.6
+    assert np.median(_speed_kmh(one, 300.0, 450.0)) < 12.0
+    seg = _speed_kmh(two, 300.0, 450.0)
+    assert seg.min() > va_kmh - 1.0
+    assert seg.max() < va_kmh + 1.0
+    assert two.zone_max_speed_kmh(*ZONE).max() <= 12.0
+    # ... and gets past the zone long before the one-stage IVU.
+    assert two.x_m[-1, 0] > 800.0 > one.x_m[-1, 0]
+
+
+def test_while_braking_the_limit_stays_at_or_below_the_approach_speed() -> None:
+    # From the approach speed on, until the zone's end, the limit never exceeds
+    # it; it may rise (back to it) only before the RSU, never faster than the
+    # release ramp.
+    p = _early(True)
+    for seed in range(4):
+        d = drive(p, sigma_db=6.0, seed=seed, duration_s=200.0)
+        lim = d.limit_mps[:, 0]
+        x = d.x_m[:, 0]
+        first = int(np.argmax(lim <= p.approach_speed_mps + 1e-9))
+        upto = x < ZONE[0] + ZONE[1]
+        assert first > 0
+        assert (lim[first:][upto[first:]] <= p.approach_speed_mps + 1e-9).all()
+        rising = np.flatnonzero(np.diff(lim) > 1e-9) + 1
+        rising = rising[x[rising] < ZONE[0] + ZONE[1]]
+        assert (x[rising] < RSU_M).all()
+        assert np.diff(lim[: first + 1 + np.argmax(~upto[first:])]).max() <= (
+            p.release_accel_mps2 * d.dt_s + 1e-9
+        )
+        assert d.zone_max_speed_kmh(*ZONE).max() <= 12.0
+
+
+def test_no_lift_when_the_zone_starts_too_close_to_the_rsu() -> None:
+    # A zone 20 m past its RSU may begin before the RSSI peak can be told: the
+    # zone speed, once in force, stays until the zone's end.
+    d = drive(_early(True), sigma_db=3.0, seed=1, duration_s=300.0, zone_offset_m=20.0)
+    lim = d.limit_mps[:, 0]
+    x = d.x_m[:, 0]
+    rising = np.flatnonzero(np.diff(lim) > 1e-9) + 1
+    assert rising.size > 0
+    assert (x[rising] >= RSU_M + 20.0).all()
+    assert d.zone_max_speed_kmh(RSU_M + 20.0, 20.0).max() <= 12.0
