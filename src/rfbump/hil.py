@@ -425,6 +425,12 @@ class Rig:
 
         sc, f = self.sc, self.faults
         ports = self.site["ports"]
+        # Compile the IVU's controller kernel into Numba's on-disk cache once,
+        # here, so that the agent (and a restarted one) starts in about a
+        # second instead of compiling against the rig's real-time clock.
+        from rfbump.ivu.controller import warm_up
+
+        warm_up()
         rx = open_radio("udp", port=ports["rig"], listen=True)
         tx = open_radio("udp", port=ports["ivu"], listen=False)
         from rfbump.backends.can_limiter import CMD_ID, LimiterEcu

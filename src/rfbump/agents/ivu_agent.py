@@ -571,6 +571,7 @@ class IvuAgent:
     # -- loop -----------------------------------------------------------------------------
     def run(self, *, duration_s: float | None = None) -> None:
         """Run until stopped (SIGTERM/SIGINT) or for ``duration_s`` seconds."""
+        ctl.warm_up(self.params)  # compile before the clock starts (cached after the first run)
         self.log.log(
             "start",
             pid=os.getpid(),

@@ -641,6 +641,19 @@ def _packed(params: IvuParams) -> FloatArray:
     return out
 
 
+def warm_up(params: IvuParams | None = None) -> None:
+    """Compile the kernel now (or load it from Numba's on-disk cache).
+
+    The first :func:`step` in a process otherwise pays for it: some 15-25 s of
+    compilation on this 2-core machine the first time the code runs anywhere,
+    under a second once cached. Real-time callers (the IVU agent, the HIL rig)
+    call this before their clock starts. Works on a one-vehicle state, the
+    layout the runtime uses; the result is discarded.
+    """
+    p = params or IvuParams()
+    step(init_state(1, p), TickInputs.quiet(1, time_s=0.0, speed_mps=0.0, odometer_m=0.0), p)
+
+
 def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuState, Commands]:
     """Advance every vehicle by one tick of the operation protocol.
 
