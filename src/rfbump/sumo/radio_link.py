@@ -1,25 +1,38 @@
-"""RSSI of each RSU's beacon at SUMO's vehicle positions, as the simulator computes it.
+"""RSSI of every RSU's beacon at SUMO's vehicle positions, with the simulator's own kernels.
 
 Each RSU is a :class:`rfbump.sim.scenario.RsuSpec` (its transmitter and
 payload) in the simulator's road frame: x along the road, y lateral
 (positive to the left of the forward direction). On the generated road
 SUMO's network coordinates *are* that frame (see
 :mod:`rfbump.sumo.network`); on a user's network a frame is set at the RSU
-(origin and heading) and positions are rotated into it. The received power
-follows the simulator's tick (:func:`rfbump.sim.engine.run`, step 2):
+(origin and heading) and positions are rotated into it
+(:func:`rfbump.sumo.kernels.observe` does that). The received power is the
+simulator's tick (:func:`rfbump.sim.engine.run`, step 2), computed by the
+very kernels the simulator runs, :func:`rfbump.sim.kernels.select_pairs`
+(the links within each RSU's radio range,
+:func:`rfbump.radio.channel.radio_range_m`) and
+:func:`rfbump.sim.kernels.channel`:
 
 .. math::
-    P_{rx} = \\bar P_{rx}(x, y) + S - B + F \\quad [\\mathrm{dBm}]
+    P_{rx} = \\bar P_{rx}(x, \\mathrm{lane}) + S - B + F \\quad [\\mathrm{dBm}]
 
-with the median :func:`rfbump.radio.channel.mean_rx_power_dbm`, a
-Gudmundson-correlated shadowing :math:`S` per (vehicle, RSU) advanced by
-the distance moved along the road, the 3GPP highway model's vehicle
-blockage :math:`B` (:func:`rfbump.radio.channel.blockage_db`) and a fresh
-small-scale fading :math:`F` per frame. Only vehicles within the RSU's
-radio range (:func:`rfbump.radio.channel.radio_range_m`) are evaluated; a
-frame is received when :math:`P_{rx}` is above the detection level and
-decoded with probability :math:`1 - \\mathrm{PER}(P_{rx})`. Beacons go out
-at ``beacon_rate_hz`` with a random phase per RSU, at most one per tick.
+with the median from each RSU's :class:`rfbump.radio.channel.LinkTable`
+(:func:`rfbump.radio.channel.link_table`, per lane), a Gudmundson-correlated
+shadowing :math:`S` per (vehicle, RSU) advanced by the distance moved along
+the road, the 3GPP highway model's vehicle blockage :math:`B` and a fresh
+small-scale fading :math:`F` per frame. A frame is received when
+:math:`P_{rx}` is above the detection level and decoded with probability
+:math:`1 - \\mathrm{PER}(P_{rx})`; each vehicle keeps one frame per tick
+(the RSU its IVU tracks, else the strongest, one it ignores last). Beacons go
+out at ``beacon_rate_hz`` with a random phase per RSU, at most one per tick.
+
+Lanes: on the generated road every vehicle is on a lane centre of the
+simulator scenario (SUMO changes lanes in one step), so the table is exact
+there. On a user's network the table has the RSU edge's lane centres plus a
+lateral grid every :data:`USER_GRID_M` metres over :data:`USER_SPAN_M` on
+either side; a vehicle elsewhere (another road) takes the nearest line, at
+most half a grid step off (vehicles farther than the span take the outermost
+line).
 """
 
 from __future__ import annotations
@@ -30,125 +43,234 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rfbump.radio.channel import ChannelParams, blockage_db, mean_rx_power_dbm, radio_range_m
-from rfbump.radio.fading import fading_db
-from rfbump.radio.shadowing import correlation
+from rfbump.radio.channel import ChannelParams, blockage_std_db, link_table, radio_range_m
+from rfbump.radio.fading import rician_k_linear, rician_los_scatter
+from rfbump.sim import kernels as sk
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
+# PER lookup step [dB] and the table's reach beyond the links' range [m]: the
+# simulator's engine uses the same.
+PER_STEP_DB = 0.01
+TABLE_MARGIN_M = 50.0
+USER_GRID_M = 1.0
+USER_SPAN_M = 40.0
 
-class RadioLink:
-    """Per-tick beacon reception for one RSU and a pool of vehicle rows.
+
+class RadioLinks:
+    """Per-tick beacon reception from every RSU for a pool of vehicle rows.
 
     Parameters
     ----------
-    spec
-        The RSU (an :class:`rfbump.sim.scenario.RsuSpec`), in the road frame.
+    specs
+        The RSUs (:class:`rfbump.sim.scenario.RsuSpec`), in the road frame.
     channel
         Channel model (path loss, shadowing, blockage, fading, frame errors).
     capacity
         Number of vehicle rows (grows with :meth:`resize`).
-    frame
-        ``(x0, y0, heading)``: the road frame's origin in network
-        coordinates [m] and its x axis [rad, counter-clockwise from +x];
-        ``(0, 0, 0)`` when the network is the road frame.
-    phase_s
-        Beacon phase [s], in ``[0, 1 / beacon_rate_hz)``.
+    lanes_y_m
+        Lateral positions the link table is computed for [m], sorted, shape (l,).
+    phases_s
+        Beacon phase of each RSU [s], in ``[0, 1 / beacon_rate_hz)``.
     """
 
     def __init__(
         self,
-        spec: Any,
+        specs: list[Any],
         channel: ChannelParams,
         capacity: int,
-        frame: tuple[float, float, float] = (0.0, 0.0, 0.0),
-        phase_s: float = 0.0,
+        lanes_y_m: FloatArray,
+        phases_s: list[float],
     ) -> None:
-        self.spec = spec
-        self.tx = spec.tx
-        self.channel = channel
-        self.range_m = radio_range_m(channel, spec.tx) if spec.enabled else 0.0
-        self.frame = frame
-        self._identity = frame == (0.0, 0.0, 0.0)
-        self.phase_s = phase_s
-        self.shadow_db = np.zeros(capacity)
-        self.shadow_x = np.full(capacity, np.nan)
+        ch = channel
+        self.specs = specs
+        self.channel = ch
+        self.lanes_y_m = np.asarray(lanes_y_m, dtype=np.float64)
+        self.phases_s = list(phases_s)
+        self.enabled = [bool(s.enabled) for s in specs]
+        self.ranges = np.array([radio_range_m(ch, s.tx) if s.enabled else 0.0 for s in specs])
+        self.rsu_x = np.array([s.tx.x_m for s in specs])
+        # Links are computed within radio range only (select_pairs), so the
+        # table need not reach farther.
+        lo = float(np.min(self.rsu_x - self.ranges)) - TABLE_MARGIN_M
+        hi = float(np.max(self.rsu_x + self.ranges)) + TABLE_MARGIN_M
+        tables = [link_table(ch, s.tx, self.lanes_y_m, lo, hi) for s in specs]
+        nr = len(specs)
+        self.tab_npts = np.array([tb.values.shape[1] for tb in tables], dtype=np.int64)
+        self.tab_vals = np.zeros((nr, self.lanes_y_m.size, int(self.tab_npts.max()), 3))
+        for i, tb in enumerate(tables):
+            self.tab_vals[i, :, : tb.values.shape[1]] = tb.values
+        self.tab_u0 = np.array([tb.u0 for tb in tables])
+        self.tab_du = np.array([tb.du for tb in tables])
+        self.tab_scale = np.array([tb.scale_m for tb in tables])
+        self.tab_xtx = np.array([tb.x_tx_m for tb in tables])
+        self.per_lo_dbm = ch.detect_dbm - 1.0
+        grid = self.per_lo_dbm + PER_STEP_DB * np.arange(
+            int(np.ceil((ch.frame.sensitivity_dbm + 31.0 - self.per_lo_dbm) / PER_STEP_DB)) + 1
+        )
+        self.per_tab = np.asarray(ch.frame.per(grid.astype(np.float64)), dtype=np.float64)
+        self.block_std_db = blockage_std_db(ch)
+        self.sigma_db = float(ch.shadowing_db)
+        if ch.fading.model == "none":
+            self.fade_kind = sk.FADE_NONE
+        elif ch.fading.model == "nakagami":
+            self.fade_kind = sk.FADE_GAIN
+        else:
+            self.fade_kind = sk.FADE_RICIAN
+        self.fade_los, self.fade_scatter = rician_los_scatter(rician_k_linear(ch.fading))
+        # Rows of the per-link draws (one Generator call each per tick).
+        rows = 0
+        self.row_shadow = self.row_fade = self.row_block_z = -1
+        if self.sigma_db > 0.0:
+            self.row_shadow, rows = rows, rows + 1
+        if self.fade_kind == sk.FADE_RICIAN:
+            self.row_fade, rows = rows, rows + 2
+        if self.block_std_db > 0.0:
+            self.row_block_z, rows = rows, rows + 1
+        self.n_normal_rows = rows
+        self.row_block_u = 1 if self.block_std_db > 0.0 else -1
+        self.n_uniform_rows = 2 if self.block_std_db > 0.0 else 1
+        self.rsu_ids = np.array([s.rsu_id for s in specs], dtype=np.int64)
+        self.rsu_cw = np.array([int(s.carriageway) for s in specs], dtype=np.int64)
+        self.zone_speed_kmh = np.array([float(s.zone_speed_kmh) for s in specs])
+        self.zone_length_m = np.array([float(s.zone_length_m) for s in specs])
+        self.zone_offset_m = np.array([float(s.payload_offset_m) for s in specs])
+        self._beacon_sets: dict[tuple[int, ...], IntArray] = {}
+        self._empty = np.zeros(0)
+        self.R = np.zeros((sk.R_ROWS, nr, 0))
+        self.capacity = 0
+        self.resize(capacity)
 
     def resize(self, capacity: int) -> None:
-        """Grow to ``capacity`` rows (new rows start unset)."""
-        extra = capacity - self.shadow_db.shape[0]
-        if extra > 0:
-            self.shadow_db = np.concatenate([self.shadow_db, np.zeros(extra)])
-            self.shadow_x = np.concatenate([self.shadow_x, np.full(extra, np.nan)])
+        """Grow to ``capacity`` rows (new rows start with fresh shadowing)."""
+        old = self.capacity
+        if capacity <= old:
+            return
+        nr = len(self.specs)
+        R = np.zeros((sk.R_ROWS, nr, capacity))
+        R[sk.R_SHADOW_X] = np.nan
+        R[:, :, :old] = self.R
+        self.R = R
+        self.score = np.zeros(capacity)
+        self.best_r = np.zeros(capacity, dtype=np.int64)
+        self.pair_v = np.zeros(max(capacity * nr, 1), dtype=np.int64)
+        self.pair_r = np.zeros(max(capacity * nr, 1), dtype=np.int64)
+        self.capacity = capacity
 
-    def reset_rows(self, row: int) -> None:
+    def reset_row(self, row: int) -> None:
         """A newly assigned row starts with fresh shadowing."""
-        self.shadow_db[row] = 0.0
-        self.shadow_x[row] = np.nan
+        self.R[sk.R_SHADOW, :, row] = 0.0
+        self.R[sk.R_SHADOW_X, :, row] = np.nan
 
-    def beacon_due(self, time_s: float, dt_s: float) -> bool:
-        """Whether this RSU sends a beacon in the tick ending at ``time_s``."""
-        if not self.spec.enabled:
-            return False
+    def beacons(self, time_s: float, dt_s: float) -> IntArray:
+        """The RSUs that send a beacon in the tick ending at ``time_s``."""
         rate = self.channel.beacon_rate_hz
-        return bool(
-            math.floor((time_s - self.phase_s) * rate)
-            != math.floor((time_s - dt_s - self.phase_s) * rate)
+        due = tuple(
+            r
+            for r, ph in enumerate(self.phases_s)
+            if self.enabled[r]
+            and math.floor((time_s - ph) * rate) != math.floor((time_s - dt_s - ph) * rate)
         )
-
-    def to_road(self, x_m: FloatArray, y_m: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Network coordinates -> the road frame [m]."""
-        if self._identity:
-            return x_m, y_m
-        x0, y0, h = self.frame
-        c, s = math.cos(h), math.sin(h)
-        dx, dy = x_m - x0, y_m - y0
-        return dx * c + dy * s, -dx * s + dy * c
+        got = self._beacon_sets.get(due)
+        if got is None:
+            got = self._beacon_sets[due] = np.array(due, dtype=np.int64)
+        return got
 
     def receive(
         self,
-        rows: IntArray,
+        beacon: IntArray,
         x_m: FloatArray,
-        y_m: FloatArray,
+        absent: IntArray,
+        lane: IntArray,
+        direction: IntArray,
+        tracked: IntArray,
+        mode: npt.NDArray[Any],
+        tracking_tab: BoolArray,
+        ignoring_tab: BoolArray,
         rng: np.random.Generator,
-    ) -> tuple[IntArray, FloatArray, BoolArray]:
-        """One beacon at the vehicles ``rows`` at network positions ``x_m, y_m``, shapes (k,).
+        out: tuple[Any, ...],
+    ) -> int:
+        """One tick's frames at the present rows; the one each keeps goes to ``out``.
 
-        Returns
-        -------
-        (cand, rssi_dbm, decoded)
-            ``cand``: indices into ``rows`` of the vehicles within radio
-            range, shape (c,); their received power [dBm] (NaN where the
-            frame was not detected) and whether it decoded, shapes (c,).
+        ``x_m`` (road frame [m]), ``absent`` (nonzero: no vehicle there this
+        tick), ``lane`` (index into ``lanes_y_m``) and ``direction`` (+1 the
+        forward carriageway, -1 the other), shapes ``(capacity,)``;
+        ``tracked``/``mode`` the controller's state. ``out`` is
+        ``(got, rssi_dbm, decoded, zone_speed_kmh, zone_length_m,
+        zone_offset_m, rsu_id, served_direction)``, arrays of shape
+        ``(capacity,)`` filled for every row. Returns the number of links
+        computed.
         """
-        rx, ry = self.to_road(x_m, y_m)
-        tx = self.tx
-        cand = np.flatnonzero(np.abs(rx - tx.x_m) < self.range_m)
-        if cand.size == 0:
-            return cand, np.zeros(0), np.zeros(0, dtype=bool)
-        gr = rows[cand]
-        xc, yc = rx[cand], ry[cand]
-        ch = self.channel
-        power = mean_rx_power_dbm(ch, tx, xc, yc)
-        if ch.shadowing_db > 0.0:
-            prev = self.shadow_x[gr]
-            fresh = np.isnan(prev)
-            rho = np.where(
-                fresh, 0.0, correlation(np.where(fresh, 0.0, xc - prev), ch.decorrelation_m)
-            )
-            s_new = rho * self.shadow_db[gr] + ch.shadowing_db * np.sqrt(
-                1.0 - rho * rho
-            ) * rng.standard_normal(cand.size)
-            self.shadow_db[gr] = s_new
-            self.shadow_x[gr] = xc
-            power = power + s_new
-        if ch.fading.model != "none":
-            power = power + fading_db(ch.fading, cand.size, rng)
-        if ch.pathloss.model == "3gpp_highway":
-            dist = np.hypot(np.hypot(xc - tx.x_m, yc - tx.y_m), ch.rx_height_m - tx.height_m)
-            power = power - blockage_db(ch, dist, rng)
-        received = power >= ch.detect_dbm
-        decoded = received & ch.frame.decoded(power, rng)
-        return cand, np.where(received, power, np.nan), decoded
+        cap = self.capacity
+        n_pairs, _ = sk.select_pairs(
+            0, cap, x_m, absent, beacon, self.rsu_x, self.ranges, self.pair_v, self.pair_r
+        )
+        normals = rng.standard_normal((self.n_normal_rows, n_pairs))
+        uniforms = rng.random((self.n_uniform_rows, n_pairs))
+        fade_gain = (
+            rng.gamma(self.channel.fading.nakagami_m, 1.0 / self.channel.fading.nakagami_m, n_pairs)
+            if self.fade_kind == sk.FADE_GAIN
+            else self._empty
+        )
+        sk.channel(
+            0,
+            cap,
+            n_pairs,
+            self.pair_v,
+            self.pair_r,
+            x_m,
+            lane,
+            self.tab_u0,
+            self.tab_du,
+            self.tab_scale,
+            self.tab_xtx,
+            self.tab_vals,
+            self.tab_npts,
+            self.R,
+            self.sigma_db,
+            float(self.channel.decorrelation_m),
+            normals,
+            uniforms,
+            self.row_shadow,
+            self.fade_kind,
+            self.row_fade,
+            self.fade_los,
+            self.fade_scatter,
+            fade_gain,
+            self.block_std_db,
+            self.row_block_z,
+            self.row_block_u,
+            float(self.channel.detect_dbm),
+            self.per_lo_dbm,
+            PER_STEP_DB,
+            self.per_tab,
+            tracked,
+            mode,
+            tracking_tab,
+            ignoring_tab,
+            self.rsu_ids,
+            self.zone_speed_kmh,
+            self.zone_length_m,
+            self.zone_offset_m,
+            self.rsu_cw,
+            direction,
+            self.score,
+            self.best_r,
+            *out,
+        )
+        return int(n_pairs)
+
+
+def user_lanes_y_m(lane_centres_y_m: list[float]) -> FloatArray:
+    """Lateral lines of a user network's link table [m]: the lane centres and a grid.
+
+    The grid runs every :data:`USER_GRID_M` from :data:`USER_SPAN_M` right of
+    the rightmost centre to as far left of the leftmost; grid lines within a
+    quarter step of a centre are dropped (the centre is kept).
+    """
+    c = np.asarray(sorted(lane_centres_y_m), dtype=np.float64)
+    grid = np.arange(c[0] - USER_SPAN_M, c[-1] + USER_SPAN_M + 1e-9, USER_GRID_M)
+    far = np.min(np.abs(grid[:, None] - c[None, :]), axis=1) > 0.25 * USER_GRID_M
+    return np.asarray(np.unique(np.concatenate([c, grid[far]])), dtype=np.float64)

@@ -39,7 +39,9 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import math
+import operator
 import pathlib
 import sys
 import time
@@ -51,6 +53,7 @@ import numpy.typing as npt
 
 from rfbump import paper
 from rfbump.errors import BackendUnavailableError, ParameterError, ScenarioError
+from rfbump.sumo import kernels as kn
 from rfbump.sumo import metrics as sm
 from rfbump.sumo.network import (
     QUEUE_UPSTREAM_M,
@@ -78,6 +81,9 @@ QUEUE_GAP_M = 10.0
 PROFILE_BIN_M = 5.0
 PROFILE_RANGE_M = 600.0
 RELEASE_TOL = 0.999
+# A new limit goes to SUMO (setMaxSpeed) only when it differs from the last
+# one sent by more than this [m/s] (see _RfControl.tick).
+SET_MAX_SPEED_TOL_MPS = 1e-3
 CW_CODE = {"eastbound": 0, "westbound": 1, "served": 0, "other": 1}
 FloatArray = npt.NDArray[np.float64]
 
@@ -386,13 +392,14 @@ def _queue_detectors(prep: Prepared, arm_dir: pathlib.Path) -> None:
 
 
 class _Fleet:
-    """Per-vehicle arrays for every vehicle of the run, indexed by an integer.
+    """Per-vehicle tables for every vehicle of the run, indexed by an integer.
 
     Static facts (carriageway code, equipped, class limits) and the running
     observations (maximum speed on the bump site and in the zone, hard
-    braking, the IVU's bookkeeping) live in arrays, so that each step's
-    observations are a handful of vectorised operations over the vehicles in
-    the network rather than a Python call per vehicle.
+    braking, the IVU's bookkeeping) live in two tables, ``FF`` (float) and
+    ``FI`` (int), one row per quantity (:mod:`rfbump.sumo.kernels`) and one
+    column per vehicle, which the step's kernels update in one pass; the
+    properties below are their rows.
     """
 
     def __init__(self, prep: Prepared) -> None:
@@ -401,58 +408,104 @@ class _Fleet:
         self.ids: list[str] = []
         self._n = 0
         cap = max(len(prep.vehicles), 64)
-        self.cw = np.zeros(cap, dtype=np.int64)
-        self.equipped = np.zeros(cap, dtype=bool)
-        self.decel_mps2 = np.full(cap, 4.5)
-        self.length_m = np.full(cap, 5.0)
-        self.bump_kmh = np.full(cap, -1.0)
-        self.zone_kmh = np.full(cap, -1.0)
-        self.hard_now = np.zeros(cap, dtype=bool)
-        self.hard_any = np.zeros(cap, dtype=bool)
-        self.anchor_m = np.full(cap, np.nan)
-        self.row = np.full(cap, -1, dtype=np.int64)  # IVU pool row (-1: none)
-        # IVU bookkeeping: limited at all, limited now, lowest limit [km/h],
-        # where the limit started to rise and where it was fully lifted
-        # (relative to the bump site [m]).
-        self.limited_any = np.zeros(cap, dtype=bool)
-        self.limited_now = np.zeros(cap, dtype=bool)
-        self.min_limit_kmh = np.full(cap, np.inf)
-        self.release_start_m = np.full(cap, np.nan)
-        self.released_after_m = np.full(cap, np.nan)
-        self.episodes = np.zeros(cap, dtype=np.int64)  # limits lifted (one per zone served)
+        self.FF = np.empty((kn.FF_ROWS, 0))
+        self.FI = np.empty((kn.FI_ROWS, 0), dtype=np.int64)
+        self.decel_mps2 = np.empty(0)
+        self.length_m = np.empty(0)
+        self.anchor_m = np.empty(0)
+        self._grow(cap)
         for vid, dv in prep.vehicles.items():
             self._add(vid, dv)
 
-    _ARRAYS = (
-        "cw",
-        "equipped",
-        "decel_mps2",
-        "length_m",
-        "bump_kmh",
-        "zone_kmh",
-        "hard_now",
-        "hard_any",
-        "anchor_m",
-        "row",
-        "limited_any",
-        "limited_now",
-        "min_limit_kmh",
-        "release_start_m",
-        "released_after_m",
-        "episodes",
-    )
+    def _grow(self, cap: int) -> None:
+        old = self.FF.shape[1]
+        FF = np.empty((kn.FF_ROWS, cap))
+        FF[:] = np.asarray(_FF_FILL)[:, None]
+        FF[:, :old] = self.FF
+        FI = np.empty((kn.FI_ROWS, cap), dtype=np.int64)
+        FI[:] = np.asarray(_FI_FILL, dtype=np.int64)[:, None]
+        FI[:, :old] = self.FI
+        self.FF, self.FI = FF, FI
+
+        def grown(a: FloatArray, fill: float) -> FloatArray:
+            new = np.full(cap, fill)
+            new[:old] = a
+            return new
+
+        self.decel_mps2 = grown(self.decel_mps2, 4.5)
+        self.length_m = grown(self.length_m, 5.0)
+        self.anchor_m = grown(self.anchor_m, np.nan)
+
+    # Rows of the tables (views; the bool ones are copies, for reading).
+    @property
+    def cw(self) -> npt.NDArray[np.int64]:
+        """Carriageway code (:data:`CW_CODE`)."""
+        return self.FI[kn.FI_CW]
+
+    @property
+    def row(self) -> npt.NDArray[np.int64]:
+        """IVU pool row (-1: none)."""
+        return self.FI[kn.FI_ROW]
+
+    @property
+    def episodes(self) -> npt.NDArray[np.int64]:
+        """Times the IVU's limit was lifted (one per zone served)."""
+        return self.FI[kn.FI_EPISODES]
+
+    @property
+    def equipped(self) -> npt.NDArray[np.bool_]:
+        """Carries an IVU."""
+        return self.FI[kn.FI_EQUIPPED] != 0
+
+    @property
+    def hard_any(self) -> npt.NDArray[np.bool_]:
+        """Braked hard at least once."""
+        return self.FI[kn.FI_HARD_ANY] != 0
+
+    @property
+    def limited_any(self) -> npt.NDArray[np.bool_]:
+        """Limited by its IVU at least once."""
+        return self.FI[kn.FI_LIMITED_ANY] != 0
+
+    @property
+    def limited_now(self) -> npt.NDArray[np.bool_]:
+        """Limited by its IVU now."""
+        return self.FI[kn.FI_LIMITED_NOW] != 0
+
+    @property
+    def bump_kmh(self) -> FloatArray:
+        """Highest speed on a bump site [km/h] (-1: never on one)."""
+        return self.FF[kn.FF_BUMP_KMH]
+
+    @property
+    def zone_kmh(self) -> FloatArray:
+        """Highest speed in a zone [km/h] (-1: never in one; RF arms, equipped only)."""
+        return self.FF[kn.FF_ZONE_KMH]
+
+    @property
+    def min_limit_kmh(self) -> FloatArray:
+        """Lowest limit commanded [km/h] (inf: never limited)."""
+        return self.FF[kn.FF_MIN_LIMIT_KMH]
+
+    @property
+    def release_start_m(self) -> FloatArray:
+        """Where the limit started to rise, relative to the bump site [m] (NaN: never)."""
+        return self.FF[kn.FF_RELEASE_START_M]
+
+    @property
+    def released_after_m(self) -> FloatArray:
+        """Where the limit was last lifted, relative to the bump site [m] (NaN: never)."""
+        return self.FF[kn.FF_RELEASED_AFTER_M]
 
     def _add(self, vid: str, dv: DemandVehicle) -> int:
         i = self._n
-        if i >= self.cw.shape[0]:
-            for name in self._ARRAYS:
-                a = getattr(self, name)
-                setattr(self, name, np.concatenate([a, np.full(a.shape[0], _FILL[name], a.dtype)]))
+        if i >= self.FF.shape[1]:
+            self._grow(2 * self.FF.shape[1])
         self.index[vid] = i
         self.ids.append(vid)
         self._n += 1
-        self.cw[i] = CW_CODE.get(dv.carriageway, 1)
-        self.equipped[i] = dv.equipped
+        self.FI[kn.FI_CW, i] = CW_CODE.get(dv.carriageway, 1)
+        self.FI[kn.FI_EQUIPPED, i] = int(dv.equipped)
         for c in self.prep.scenario.demand.classes:
             if c.name == dv.vclass:
                 self.decel_mps2[i] = c.decel_mps2
@@ -476,36 +529,38 @@ class _Fleet:
         return {self.ids[i]: float(values[i]) for i in np.flatnonzero(keep[: self._n])}
 
 
-_FILL = {
-    "cw": 1,
-    "equipped": False,
-    "decel_mps2": 4.5,
-    "length_m": 5.0,
-    "bump_kmh": -1.0,
-    "zone_kmh": -1.0,
-    "hard_now": False,
-    "hard_any": False,
-    "anchor_m": np.nan,
-    "row": -1,
-    "limited_any": False,
-    "limited_now": False,
-    "min_limit_kmh": np.inf,
-    "release_start_m": np.nan,
-    "released_after_m": np.nan,
-    "episodes": 0,
-}
+def _fill(rows: int, pairs: dict[int, float]) -> list[float]:
+    out = [0.0] * rows
+    for r, v in pairs.items():
+        out[r] = v
+    return out
+
+
+_FF_FILL = _fill(
+    kn.FF_ROWS,
+    {
+        kn.FF_BUMP_KMH: -1.0,
+        kn.FF_ZONE_KMH: -1.0,
+        kn.FF_V_PREV: np.nan,
+        kn.FF_ALONG0: np.nan,
+        kn.FF_MIN_LIMIT_KMH: np.inf,
+        kn.FF_RELEASE_START_M: np.nan,
+        kn.FF_RELEASED_AFTER_M: np.nan,
+    },
+)
+_FI_FILL = _fill(kn.FI_ROWS, {kn.FI_CW: 1, kn.FI_ROW: -1})
 
 
 class _Recorder:
-    """Per-step observations, vectorised over the vehicles in the network.
+    """Per-step observations of the vehicles in the network (:func:`rfbump.sumo.kernels.observe`).
 
     Positions are relative to the start of the last bump site each vehicle
     has reached along its path, or of the first one before it reaches any
-    (``rel_m``; negative before it), and, for the speed profile, to its
-    carriageway's first site (``rel_first_m``): the mean speed profile in
-    :data:`PROFILE_BIN_M` bins, each vehicle's highest speed on the bump site
-    and in its carriageway's zone, and hard-braking events (an event starts
-    when a vehicle's acceleration drops below ``-HARD_BRAKE_MPS2``).
+    (negative before it), and, for the speed profile, to its carriageway's
+    first site: the mean speed profile in :data:`PROFILE_BIN_M` bins, each
+    vehicle's highest speed on the bump site and in its carriageway's zone,
+    and hard-braking events (an event starts when a vehicle's acceleration
+    drops below ``-HARD_BRAKE_MPS2``).
     """
 
     def __init__(self, prep: Prepared, fleet: _Fleet) -> None:
@@ -516,42 +571,8 @@ class _Recorder:
         self.speed_sum = np.zeros(2 * self.n_bins)
         self.speed_n = np.zeros(2 * self.n_bins)
         self.hard_events = 0
-        # Zone length of each (carriageway code, site) (NaN: no RSU there).
-        _, self.zone_len = prep.site_table()
-
-    def observe(
-        self,
-        gidx: npt.NDArray[np.int64],
-        cw: npt.NDArray[np.int64],
-        site: npt.NDArray[np.int64],
-        rel_m: FloatArray,
-        rel_first_m: FloatArray,
-        speed_mps: FloatArray,
-        accel_mps2: FloatArray,
-        rf: bool,
-    ) -> None:
-        f = self.fleet
-        b = np.floor((rel_first_m - self.lo) / PROFILE_BIN_M)
-        ok = (b >= 0) & (b < self.n_bins)  # False where rel is NaN
-        if ok.any():
-            flat = (cw[ok] * self.n_bins + b[ok]).astype(np.int64)
-            size = 2 * self.n_bins
-            self.speed_sum += np.bincount(flat, weights=speed_mps[ok], minlength=size)
-            self.speed_n += np.bincount(flat, minlength=size)
-        kmh = speed_mps * 3.6
-        on = (rel_m >= 0.0) & (rel_m < self.prep.bump_length_m)
-        if on.any():
-            np.maximum.at(f.bump_kmh, gidx[on], kmh[on])
-        if rf:
-            inz = f.equipped[gidx] & (rel_m >= 0.0) & (rel_m <= self.zone_len[cw, site])
-            if inz.any():
-                np.maximum.at(f.zone_kmh, gidx[inz], kmh[inz])
-        hard = accel_mps2 < -HARD_BRAKE_MPS2
-        new = hard & ~f.hard_now[gidx]
-        if new.any():
-            self.hard_events += int(new.sum())
-            f.hard_any[gidx[new]] = True
-        f.hard_now[gidx] = hard
+        # Site starts and the zone length of each (carriageway code, site) (NaN: no RSU there).
+        self.starts, self.zone_len = prep.site_table()
 
     def profile(self) -> dict[str, dict[str, list[float]]]:
         out = {}
@@ -588,6 +609,21 @@ def _rsu_frame(prep: Prepared, ls: Any) -> tuple[float, float, float, float]:
     return cx, cy, heading, lateral
 
 
+def _rsu_lanes_y(prep: Prepared, ls: Any) -> list[float]:
+    """On a user network: the RSU edge's lane centres in the RSU's road frame [m].
+
+    Lane 0 (the rightmost) is the frame's origin; each lane to its left is
+    half its own width plus half its right neighbour's farther left.
+    """
+    assert prep.site is not None
+    edge = prep.site.edge
+    widths = [ls.lane.getWidth(f"{edge}_{i}") for i in range(ls.edge.getLaneNumber(edge))]
+    ys = [0.0]
+    for i in range(1, len(widths)):
+        ys.append(ys[-1] + 0.5 * (widths[i - 1] + widths[i]))
+    return ys
+
+
 def _selection_modes() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """The simulator's rule for which RSU's frame an IVU gets, as mode lookup tables.
 
@@ -613,17 +649,25 @@ class _RfControl:
     Built from the site's simulator scenario (:func:`site_scenario`) exactly
     as the simulator builds it: the controller's parameters from
     :func:`rfbump.sim.engine.make_ivu_params`, the RSUs' transmitters and the
-    channel from the scenario, and the simulator's rules for which RSU's frame
-    a vehicle gets in a tick. The controller is stepped only in ticks where
-    some equipped vehicle has a frame or is not idle (LISTENING with no
-    frame is the controller's fixed point: nothing changes).
+    channel from the scenario, the simulator's channel kernels and its rules
+    for which RSU's frame a vehicle gets in a tick
+    (:class:`rfbump.sumo.radio_link.RadioLinks`). The controller is stepped
+    only in ticks where some equipped vehicle has a frame or is not idle
+    (LISTENING with no frame is the controller's fixed point: nothing
+    changes).
+
+    Per controller row, ``PF``/``PI`` (:mod:`rfbump.sumo.kernels`) hold what
+    :func:`rfbump.sumo.kernels.observe` fills from SUMO (road-frame position,
+    lane, speed, odometer, position relative to the bump site, present or
+    not) and the limiter's state (what SUMO was last told, the vehicle type's
+    own maximum speed).
     """
 
     def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet, school_only: bool) -> None:
         from rfbump.ivu.controller import IvuMode, TickInputs, step
         from rfbump.sim.engine import make_ivu_params
         from rfbump.sumo.ivu_pool import IvuPool
-        from rfbump.sumo.radio_link import RadioLink
+        from rfbump.sumo.radio_link import RadioLinks, user_lanes_y_m
 
         self._TickInputs = TickInputs
         self._step = step
@@ -638,13 +682,11 @@ class _RfControl:
         self.rng = np.random.default_rng([prep.scenario.seed, 3])
         self.dt_s = prep.scenario.step_length_s
         channel = sim.channel
-        self.links = []
-        cw_codes = []
         if prep.site is None:
             specs = list(sim.rsus)
-            frame = (0.0, 0.0, 0.0)  # the generated network is the simulator's road frame
-            for spec in specs:
-                cw_codes.append(CW_CODE["eastbound" if spec.carriageway > 0 else "westbound"])
+            # the generated network is the simulator's road frame
+            self.frame = np.array([0.0, 0.0, 1.0, 0.0])
+            lanes = np.unique(np.array(sim.lanes_forward_m + sim.lanes_reverse_m))
         else:
             x0, y0, heading, lateral = _rsu_frame(prep, ls)
             spec0 = sim.rsus[0]
@@ -655,16 +697,11 @@ class _RfControl:
                     carriageway=1,
                 )
             ]
-            frame = (x0, y0, heading)
-            cw_codes.append(CW_CODE["served"])
-        for spec in specs:
-            phase = float(self.rng.uniform(0.0, 1.0 / channel.beacon_rate_hz))
-            self.links.append(RadioLink(spec, channel, self.pool.capacity, frame, phase))
-        self.rsu_cw_code = np.array(cw_codes, dtype=np.int64)
-        self.rsu_ids = np.array([s.rsu_id for s in specs], dtype=np.int64)
-        self.zone_speed_kmh = np.array([s.zone_speed_kmh for s in specs])
-        self.zone_length_m = np.array([s.zone_length_m for s in specs])
-        self.zone_offset_m = np.array([s.payload_offset_m for s in specs])
+            self.frame = np.array([x0, y0, math.cos(heading), math.sin(heading)])
+            lanes = user_lanes_y_m(_rsu_lanes_y(prep, ls))
+        phases = [float(self.rng.uniform(0.0, 1.0 / channel.beacon_rate_hz)) for _ in specs]
+        self.links = RadioLinks(specs, channel, self.pool.capacity, lanes, phases)
+        self.lanes_y = self.links.lanes_y_m
         self._tracking, self._ignoring = _selection_modes()
         self._listening = int(IvuMode.LISTENING)
         self._releasing = int(IvuMode.RELEASING)
@@ -672,10 +709,13 @@ class _RfControl:
         self.step_s = 0.0  # wall time in the controller's step (benchmarks)
         self.skip_idle = True
         self.commands: list[tuple[float, str, float]] = []
+        self._no_frames = True  # the frame buffers hold no frame
+        self._cap = 0
         self._alloc(self.pool.capacity)
 
     def _alloc(self, n: int) -> None:
-        """(Re)allocate the per-row arrays and the controller's input buffers."""
+        """(Re)allocate the per-row tables and the controller's input buffers."""
+        old = self._cap
 
         def grow(a: npt.NDArray[Any] | None, fill: Any, dtype: Any) -> npt.NDArray[Any]:
             new = np.full(n, fill, dtype=dtype)
@@ -683,17 +723,20 @@ class _RfControl:
                 new[: a.shape[0]] = a
             return new
 
+        PF = np.zeros((kn.PF_ROWS, n))
+        PF[kn.PF_COMMANDED] = np.nan
+        PF[kn.PF_TYPE_MAX] = np.nan
+        PI = np.zeros((kn.PI_ROWS, n), dtype=np.int64)
+        PI[kn.PI_GI] = -1
+        PI[kn.PI_ABSENT] = 1
+        if old:
+            PF[:, :old] = self.PF
+            PI[:, :old] = self.PI
+        self.PF, self.PI = PF, PI
         g = getattr
-        self.row_cw = grow(g(self, "row_cw", None), -1, np.int64)
-        self.row_gi = grow(g(self, "row_gi", None), -1, np.int64)
         self.row_exempt = grow(g(self, "row_exempt", None), False, bool)
-        self.row_commanded = grow(g(self, "row_commanded", None), np.nan, np.float64)
-        self.row_type_max = grow(g(self, "row_type_max", None), np.nan, np.float64)
-        self.row_release_seen = grow(g(self, "row_release_seen", None), False, bool)
-        # Input buffers, refilled every tick (no per-tick allocation of them).
+        # Input buffers, refilled in place every tick.
         self.b_time = np.zeros(n)
-        self.b_speed = np.zeros(n)
-        self.b_odo = np.zeros(n)
         self.b_received = np.zeros(n, dtype=bool)
         self.b_rssi = np.full(n, np.nan)
         self.b_zs = np.full(n, np.nan)
@@ -702,122 +745,21 @@ class _RfControl:
         self.b_rid = np.full(n, -1, dtype=np.int64)
         self.b_decoded = np.zeros(n, dtype=bool)
         self.b_served = np.zeros(n, dtype=bool)
-        for link in self.links:
-            link.resize(n)
-        self._cap = n
-
-    def depart(self, vid: str, gi: int) -> None:
-        row = self.pool.add(vid)
-        if self.pool.capacity != self._cap:
-            self._alloc(self.pool.capacity)
-        for link in self.links:
-            link.reset_rows(row)
-        self.row_cw[row] = self.fleet.cw[gi]
-        self.row_gi[row] = gi
-        self.fleet.row[gi] = row
-        self.row_exempt[row] = self.ls.vehicle.getVehicleClass(vid) == "emergency"
-        type_max = self.ls.vehicle.getMaxSpeed(vid)
-        self.row_type_max[row] = type_max
-        self.row_commanded[row] = type_max
-        self.row_release_seen[row] = False
-
-    def arrive(self, vid: str) -> None:
-        row = self.pool.row_of.get(vid)
-        if row is not None:
-            gi = self.row_gi[row]
-            if gi >= 0:
-                self.fleet.row[gi] = -1
-            self.row_gi[row] = -1
-            self.row_cw[row] = -1
-        self.pool.remove(vid)
-
-    def tick(
-        self,
-        time_s: float,
-        ids: list[str],
-        pos: npt.NDArray[np.int64],
-        gidx: npt.NDArray[np.int64],
-        x: FloatArray,
-        y: FloatArray,
-        speed_mps: FloatArray,
-        odometer_m: FloatArray,
-        rel_m: FloatArray,
-    ) -> None:
-        """One controller tick for the equipped vehicles present now.
-
-        ``pos`` are their positions in ``ids`` (this step's vehicles),
-        ``gidx`` their fleet indices; ``x, y, speed_mps, odometer_m, rel_m``
-        their SUMO position [m], speed [m/s], distance driven [m] and
-        position relative to the bump site along their path [m], shapes
-        ``(k,)``.
-        """
-        st = self.pool.state
-        k = pos.shape[0]
-        rows = self.fleet.row[gidx]
-        mode = st.mode[rows]
-        busy = mode != self._listening
-        got = np.zeros(k, dtype=bool)
-        on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
-        if on_air:
-            best = np.full(k, -np.inf)
-            best_r = np.full(k, -1, dtype=np.int64)
-            best_dec = np.zeros(k, dtype=bool)
-            single = len(self.links) == 1
-            if not single:
-                tracked = st.rsu_id[rows]
-                tracking = self._tracking[mode]
-                ignoring = self._ignoring[mode]
-            for r, link in enumerate(self.links):
-                if not link.beacon_due(time_s, self.dt_s):
-                    continue
-                cand, rx, dec = link.receive(rows, x, y, self.rng)
-                if cand.size == 0:
-                    continue
-                received = np.isfinite(rx)
-                if single:
-                    take = received  # one RSU: its frame is the only one
-                else:
-                    score = np.where(received, rx, -np.inf)
-                    mine = (tracked[cand] == link.spec.rsu_id) & received
-                    score = score + np.where(mine & tracking[cand], 1e6, 0.0)
-                    score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
-                    cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
-                    take = received & (score > cur)
-                ti = cand[take]
-                best[ti] = rx[take]  # the RSSI itself, not the tracking bonus
-                best_r[ti] = r
-                best_dec[ti] = dec[take]
-            got = best_r >= 0
-        if self.skip_idle and not (got.any() or busy.any()):
-            self.steps_skipped += 1
-            return
-        # Inputs for the whole pool: rows without a vehicle or a frame get none.
-        self.b_time.fill(time_s)
-        self.b_received.fill(False)
-        self.b_decoded.fill(False)
-        self.b_served.fill(False)
-        self.b_rssi.fill(np.nan)
-        self.b_zs.fill(np.nan)
-        self.b_zl.fill(np.nan)
-        self.b_zo.fill(np.nan)
-        self.b_rid.fill(-1)
-        self.b_speed[rows] = speed_mps
-        self.b_odo[rows] = odometer_m
-        if got.any():
-            gr = rows[got]
-            sel = best_r[got]
-            self.b_received[gr] = True
-            self.b_rssi[gr] = best[got]
-            self.b_decoded[gr] = best_dec[got]
-            self.b_zs[gr] = self.zone_speed_kmh[sel]
-            self.b_zl[gr] = self.zone_length_m[sel]
-            self.b_zo[gr] = self.zone_offset_m[sel]
-            self.b_rid[gr] = self.rsu_ids[sel]
-            self.b_served[gr] = self.rsu_cw_code[sel] == self.row_cw[gr]
-        inputs = self._TickInputs(
+        self._frames = (
+            self.b_received,
+            self.b_rssi,
+            self.b_decoded,
+            self.b_zs,
+            self.b_zl,
+            self.b_zo,
+            self.b_rid,
+            self.b_served,
+        )
+        self._no_frames = True
+        self.inputs = self._TickInputs(
             time_s=self.b_time,
-            speed_mps=self.b_speed,
-            odometer_m=self.b_odo,
+            speed_mps=self.PF[kn.PF_SPEED],
+            odometer_m=self.PF[kn.PF_ODO],
             frame_received=self.b_received,
             rssi_dbm=self.b_rssi,
             zone_speed_kmh=self.b_zs,
@@ -829,37 +771,140 @@ class _RfControl:
             served_direction=self.b_served,
             exempt=self.row_exempt,
         )
+        self.out_row = np.zeros(n, dtype=np.int64)
+        self.out_speed = np.zeros(n)
+        self.links.resize(n)
+        self._cap = n
+
+    def warm_up(self) -> None:
+        """Compile (or load from Numba's cache) the kernels of a tick, outside the timed loop.
+
+        With no vehicle present the radio computes no link and the commands
+        kernel sends nothing; the controller is stepped on a throwaway
+        one-row state. Nothing of the run's state or random stream changes.
+        """
+        from rfbump.ivu.controller import init_state
+
+        beacon = np.arange(len(self.links.specs), dtype=np.int64)
+        st = self.pool.state
+        self.links.receive(
+            beacon,
+            self.PF[kn.PF_X],
+            self.PI[kn.PI_ABSENT],
+            self.PI[kn.PI_LANE],
+            self.PI[kn.PI_DIR],
+            st.rsu_id,
+            st.mode,
+            self._tracking,
+            self._ignoring,
+            np.random.default_rng(0),
+            self._frames,
+        )
+        quiet = self._TickInputs.quiet(1, time_s=0.0, speed_mps=0.0, odometer_m=0.0)
+        _, cmd = self._step(init_state(1, self.params), quiet, self.params)
+        kn.commands(
+            np.asarray(cmd.limit_mps),
+            np.asarray(cmd.state),
+            self._releasing,
+            self.release_mps * RELEASE_TOL,
+            SET_MAX_SPEED_TOL_MPS,
+            self.PF,
+            self.PI,
+            self.fleet.FF,
+            self.fleet.FI,
+            self.out_row,
+            self.out_speed,
+        )
+
+    def depart(self, vid: str, gi: int) -> None:
+        row = self.pool.add(vid)
+        if self.pool.capacity != self._cap:
+            self._alloc(self.pool.capacity)
+        self.links.reset_row(row)
+        self.fleet.row[gi] = row
+        PF, PI = self.PF, self.PI
+        PI[kn.PI_GI, row] = gi
+        PI[kn.PI_DIR, row] = 1 if self.fleet.cw[gi] == 0 else -1
+        PI[kn.PI_RELEASE_SEEN, row] = 0
+        self.row_exempt[row] = self.ls.vehicle.getVehicleClass(vid) == "emergency"
+        type_max = self.ls.vehicle.getMaxSpeed(vid)
+        PF[kn.PF_TYPE_MAX, row] = type_max
+        PF[kn.PF_COMMANDED, row] = type_max
+
+    def arrive(self, vid: str) -> None:
+        row = self.pool.row_of.get(vid)
+        if row is not None:
+            gi = self.PI[kn.PI_GI, row]
+            if gi >= 0:
+                self.fleet.row[gi] = -1
+            self.PI[kn.PI_GI, row] = -1
+        self.pool.remove(vid)
+
+    def tick(self, time_s: float, busy: int) -> None:
+        """One controller tick for the equipped vehicles present now.
+
+        :func:`rfbump.sumo.kernels.observe` has filled their rows this step;
+        ``busy`` of them are not LISTENING.
+        """
+        st = self.pool.state
+        got = False
+        on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
+        beacon = self.links.beacons(time_s, self.dt_s) if on_air else None
+        if beacon is not None and beacon.size:
+            self.links.receive(
+                beacon,
+                self.PF[kn.PF_X],
+                self.PI[kn.PI_ABSENT],
+                self.PI[kn.PI_LANE],
+                self.PI[kn.PI_DIR],
+                st.rsu_id,
+                st.mode,
+                self._tracking,
+                self._ignoring,
+                self.rng,
+                self._frames,
+            )
+            got = bool(self.b_received.any())
+            self._no_frames = not got
+        elif not self._no_frames:
+            self.b_received.fill(False)
+            self.b_decoded.fill(False)
+            self.b_served.fill(False)
+            self.b_rssi.fill(np.nan)
+            self.b_zs.fill(np.nan)
+            self.b_zl.fill(np.nan)
+            self.b_zo.fill(np.nan)
+            self.b_rid.fill(-1)
+            self._no_frames = True
+        if self.skip_idle and not (got or busy):
+            self.steps_skipped += 1
+            return
+        self.b_time.fill(time_s)
         t0 = time.perf_counter()
-        _, cmd = self._step(st, inputs, self.params)
+        _, cmd = self._step(st, self.inputs, self.params)
         self.step_s += time.perf_counter() - t0
-        lim = np.asarray(cmd.limit_mps)[rows]
-        limited = lim < self.release_mps * RELEASE_TOL
-        target = np.where(limited, lim, self.row_type_max[rows])
-        change = np.abs(target - self.row_commanded[rows]) > 1e-3
-        if change.any():
+        f = self.fleet
+        n = kn.commands(
+            np.asarray(cmd.limit_mps),
+            np.asarray(cmd.state),
+            self._releasing,
+            self.release_mps * RELEASE_TOL,
+            SET_MAX_SPEED_TOL_MPS,
+            self.PF,
+            self.PI,
+            f.FF,
+            f.FI,
+            self.out_row,
+            self.out_speed,
+        )
+        if n:
             set_max = self.ls.vehicle.setMaxSpeed
-            for i in np.flatnonzero(change):
-                vid = ids[pos[i]]
-                speed = float(target[i])
+            vehicle_of = self.pool.vehicle_of
+            speeds = self.out_speed[:n].tolist()
+            for row, speed in zip(self.out_row[:n].tolist(), speeds, strict=True):
+                vid = vehicle_of[row]
                 set_max(vid, speed)
                 self.commands.append((time_s, vid, speed))
-            self.row_commanded[rows[change]] = target[change]
-        # Bookkeeping for the metrics, per vehicle.
-        f = self.fleet
-        releasing = (np.asarray(cmd.state)[rows] == self._releasing) & ~self.row_release_seen[rows]
-        if releasing.any():
-            f.release_start_m[gidx[releasing]] = rel_m[releasing]
-            self.row_release_seen[rows[releasing]] = True
-        was = f.limited_now[gidx]
-        if limited.any():
-            gl = gidx[limited]
-            f.limited_any[gl] = True
-            f.min_limit_kmh[gl] = np.minimum(f.min_limit_kmh[gl], lim[limited] * 3.6)
-        lifted = was & ~limited
-        if lifted.any():
-            f.released_after_m[gidx[lifted]] = rel_m[lifted]
-            f.episodes[gidx[lifted]] += 1
-        f.limited_now[gidx] = limited
 
 
 def add_extra_travel_time(results: dict[str, ArmResult]) -> None:
@@ -994,10 +1039,14 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     end_s = sc.demand.duration_s + MAX_DRAIN_S if prep.site is None else 86400.0
     ls.start(_sumo_args(prep, arm_dir, end_s, ssm=ssm))
     var = ls.constants
-    P, S, A, D = var.VAR_POSITION, var.VAR_SPEED, var.VAR_ACCELERATION, var.VAR_DISTANCE
+    P, S, D = var.VAR_POSITION, var.VAR_SPEED, var.VAR_DISTANCE
     R, LP = var.VAR_ROAD_ID, var.VAR_LANEPOSITION
     user = prep.site is not None
-    sub_vars = [P, S, A, D] + ([R, LP] if user else [])
+    # Position and speed only: on the generated (straight) road the distance
+    # along the carriageway is the position, the odometer its change since
+    # the first step, the acceleration the change of speed (see
+    # kernels.observe); every subscribed variable costs SUMO time in each step.
+    sub_vars = [P, S] + ([D, R, LP] if user else [])
     fleet = _Fleet(prep)
     rec = _Recorder(prep, fleet)
     rf = None
@@ -1011,15 +1060,39 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         if user:
             assert prep.site is not None
             site_edge, site_bump = prep.site.edge, prep.site.bump_pos_m
+        road_len = sc.road.length_m
+        starts, zone_len = rec.starts, rec.zone_len
+        dt = sc.step_length_s
+        bump_len = prep.bump_length_m
+        if rf is not None:
+            PF, PI, frame, lanes_y = rf.PF, rf.PI, rf.frame, rf.lanes_y
         else:
-            road_len = sc.road.length_m
-        starts, _ = prep.site_table()
+            PF, PI = np.zeros((kn.PF_ROWS, 0)), np.zeros((kn.PI_ROWS, 0), dtype=np.int64)
+            frame, lanes_y = np.array([0.0, 0.0, 1.0, 0.0]), np.zeros(1)
+        no_mode = np.zeros(0, dtype=np.int8)
+        listening = rf._listening if rf is not None else 0
+        observe = kn.observe
+        get_p, get_s = operator.itemgetter(P), operator.itemgetter(S)
+        get_d = operator.itemgetter(D)
+        chain = itertools.chain.from_iterable
+        nan1 = np.full(1, np.nan)
+        last_ids: list[str] = []
+        gidx = np.zeros(0, dtype=np.int64)
+        mode0 = rf.pool.state.mode if rf is not None else no_mode
+        # Compile or load the kernels before the clock starts (no vehicle: no effect).
+        args = (gidx, np.zeros(0), np.zeros(0), nan1, nan1, not user, road_len, dt)
+        observe(0, *args, fleet.FF, fleet.FI, starts, zone_len, bump_len, rec.lo,
+                PROFILE_BIN_M, rec.speed_sum, rec.speed_n, HARD_BRAKE_MPS2, rf is not None,
+                PF, PI, frame, lanes_y, mode0, listening)  # fmt: skip
+        if rf is not None:
+            rf.warm_up()
         in_sumo_s = 0.0
         steps = 0
         veh_steps = 0
         wall0 = time.perf_counter()
         subscribe = ls.vehicle.subscribe
         index = fleet.index
+        equipped = fleet.FI[kn.FI_EQUIPPED]
         while True:
             t0 = time.perf_counter()
             ls.simulationStep()
@@ -1029,40 +1102,73 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
             for vid in ls.simulation.getDepartedIDList():
                 subscribe(vid, sub_vars)
                 gi = fleet.depart(ls, vid, t)
-                if rf is not None and fleet.equipped[gi]:
+                equipped = fleet.FI[kn.FI_EQUIPPED]  # (the fleet grows on user networks)
+                if rf is not None and equipped[gi]:
                     rf.depart(vid, gi)
             if rf is not None:
                 for vid in ls.simulation.getArrivedIDList():
                     rf.arrive(vid)
+                PF, PI = rf.PF, rf.PI  # (the pool grows as vehicles depart)
             res = ls.vehicle.getAllSubscriptionResults()
             k = len(res)
             veh_steps += k
-            if k:
-                ids = list(res)
-                vals = list(res.values())
+            if not k:
+                if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
+                    break
+                continue
+            ids = list(res)
+            if ids != last_ids:  # results come sorted by id: same vehicles, same order
                 gidx = np.fromiter(map(index.__getitem__, ids), dtype=np.int64, count=k)
-                obs = np.array([(r[P][0], r[P][1], r[S], r[A], r[D]) for r in vals])
-                x, y, v, a, odo = obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3], obs[:, 4]
+                last_ids = ids
+            vals = res.values()
+            xy = np.fromiter(chain(map(get_p, vals)), dtype=np.float64, count=2 * k)
+            v = np.fromiter(map(get_s, vals), dtype=np.float64, count=k)
+            if user:
+                rows = list(vals)
+                odo = np.fromiter(map(get_d, rows), dtype=np.float64, count=k)
+                on = np.fromiter((r[R] == site_edge for r in rows), dtype=bool, count=k)
+                if on.any():
+                    lane_pos = np.array([rows[i][LP] for i in np.flatnonzero(on)])
+                    fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
+                along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
+            else:
+                along = odo = nan1
+            hard, present, busy = observe(
+                k,
+                gidx,
+                xy,
+                v,
+                along,
+                odo,
+                not user,
+                road_len,
+                dt,
+                fleet.FF,
+                fleet.FI,
+                starts,
+                zone_len,
+                bump_len,
+                rec.lo,
+                PROFILE_BIN_M,
+                rec.speed_sum,
+                rec.speed_n,
+                HARD_BRAKE_MPS2,
+                rf is not None,
+                PF,
+                PI,
+                frame,
+                lanes_y,
+                rf.pool.state.mode if rf is not None else no_mode,
+                listening,
+            )
+            rec.hard_events += hard
+            if rf is not None and present:
+                rf.tick(t, busy)
+            if phys is not None:
                 cw = fleet.cw[gidx]
-                if user:
-                    on = np.fromiter((r[R] == site_edge for r in vals), dtype=bool, count=k)
-                    if on.any():
-                        lane_pos = np.array([vals[i][LP] for i in np.flatnonzero(on)])
-                        fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
-                    along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
-                else:
-                    along = np.where(cw == 0, x, road_len - x)
-                # The last site reached (the first before any): rel to its start.
-                st = starts[cw]
-                site = np.maximum((along[:, None] >= st).sum(axis=1) - 1, 0)
-                rel = along - st[np.arange(k), site]
-                rec.observe(gidx, cw, site, rel, along - st[:, 0], v, a, rf is not None)
-                if rf is not None:
-                    eq = np.flatnonzero(fleet.equipped[gidx])
-                    if eq.size:
-                        rf.tick(t, ids, eq, gidx[eq], x[eq], y[eq], v[eq], odo[eq], rel[eq])
-                if phys is not None:
-                    phys.control(ids, gidx, cw, along, v)
+                if not user:
+                    along = np.where(cw == 0, xy[0::2], road_len - xy[0::2])
+                phys.control(ids, gidx, cw, along, v)
             if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                 break
     finally:
