@@ -114,7 +114,8 @@ def observe(
       network into the RSU's road frame), the nearest of ``lanes_y``
       (road-frame lateral, sorted), speed, odometer (``odo``, or on the
       generated road :math:`s - s_0`, the distance driven since its first
-      step) and :math:`r`.
+      step; SUMO's own odometer also counts 0.1 m for each junction's
+      internal lane, which has no extent along the road) and :math:`r`.
 
     Rows not filled are marked absent. Returns (hard braking events started,
     equipped vehicles present, IVU rows not LISTENING among them).
@@ -203,6 +204,7 @@ def commands(
     releasing: int,
     release_below_mps: float,
     tol_mps: float,
+    rise_mps: float,
     PF: Any,
     PI: Any,
     FF: Any,
@@ -214,9 +216,12 @@ def commands(
 
     A row is *limited* when its limit :math:`L` is below ``release_below_mps``;
     SUMO's maximum speed is then :math:`L`, else the vehicle type's own
-    maximum. A command goes out only when that target differs from the one
-    SUMO has by more than ``tol_mps``: rows ``out_row``, speeds ``out_speed``
-    (returns how many). Book-keeping (fleet tables): limited at all, lowest
+    maximum. A command goes out (rows ``out_row``, speeds ``out_speed``;
+    returns how many) when the target is below the one SUMO has by more than
+    ``tol_mps``, when the limit is lifted, and when a rising limit (the
+    release ramp) has risen by at least ``rise_mps`` since the last command:
+    SUMO's maximum speed is then never above the IVU's limit, and at most
+    ``rise_mps`` below it while the limit rises. Book-keeping (fleet tables): limited at all, lowest
     limit [km/h], limited now, where the limit started to rise (the first
     tick in ``releasing``) and where it was lifted (relative to the bump site
     [m]), and the number of times it was lifted.
@@ -229,7 +234,8 @@ def commands(
         lim = limit_mps[row]
         limited = lim < release_below_mps
         target = lim if limited else PF[PF_TYPE_MAX, row]
-        if abs(target - PF[PF_COMMANDED, row]) > tol_mps:
+        d = target - PF[PF_COMMANDED, row]
+        if d < -tol_mps or (d > tol_mps and (not limited or d >= rise_mps)):
             out_row[n] = row
             out_speed[n] = target
             n += 1

@@ -267,10 +267,9 @@ def user_lanes_y_m(lane_centres_y_m: list[float]) -> FloatArray:
     """Lateral lines of a user network's link table [m]: the lane centres and a grid.
 
     The grid runs every :data:`USER_GRID_M` from :data:`USER_SPAN_M` right of
-    the rightmost centre to as far left of the leftmost; grid lines within a
-    quarter step of a centre are dropped (the centre is kept).
+    the rightmost centre to as far left of the leftmost, so that any lateral
+    position within the span is at most half a grid step from a line.
     """
-    c = np.asarray(sorted(lane_centres_y_m), dtype=np.float64)
-    grid = np.arange(c[0] - USER_SPAN_M, c[-1] + USER_SPAN_M + 1e-9, USER_GRID_M)
-    far = np.min(np.abs(grid[:, None] - c[None, :]), axis=1) > 0.25 * USER_GRID_M
-    return np.asarray(np.unique(np.concatenate([c, grid[far]])), dtype=np.float64)
+    c = np.asarray(lane_centres_y_m, dtype=np.float64)
+    grid = np.arange(c.min() - USER_SPAN_M, c.max() + USER_SPAN_M + 1e-9, USER_GRID_M)
+    return np.asarray(np.unique(np.concatenate([c, grid])), dtype=np.float64)

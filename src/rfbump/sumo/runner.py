@@ -46,7 +46,7 @@ import pathlib
 import sys
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -81,11 +81,19 @@ QUEUE_GAP_M = 10.0
 PROFILE_BIN_M = 5.0
 PROFILE_RANGE_M = 600.0
 RELEASE_TOL = 0.999
-# A new limit goes to SUMO (setMaxSpeed) only when it differs from the last
-# one sent by more than this [m/s] (see _RfControl.tick).
+# A new limit goes to SUMO (setMaxSpeed, see kernels.commands) when it is
+# lower than the last one sent by more than SET_MAX_SPEED_TOL_MPS, when the
+# limit is lifted, and, while it rises (the release ramp after the zone), once
+# it has risen by SET_MAX_SPEED_RISE_MPS (1.8 km/h): SUMO's maximum speed is
+# never above the IVU's limit, at most 0.5 m/s below it during the ramp. The
+# ramp rises 0.1-0.3 m/s per 0.1 s tick and was 90 % of all commands; this
+# sends about a third of those.
 SET_MAX_SPEED_TOL_MPS = 1e-3
+SET_MAX_SPEED_RISE_MPS = 0.5
 CW_CODE = {"eastbound": 0, "westbound": 1, "served": 0, "other": 1}
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
 
 
 def _libsumo() -> Any:
@@ -408,8 +416,8 @@ class _Fleet:
         self.ids: list[str] = []
         self._n = 0
         cap = max(len(prep.vehicles), 64)
-        self.FF = np.empty((kn.FF_ROWS, 0))
-        self.FI = np.empty((kn.FI_ROWS, 0), dtype=np.int64)
+        self.FF: FloatArray = np.empty((kn.FF_ROWS, 0))
+        self.FI: IntArray = np.empty((kn.FI_ROWS, 0), dtype=np.int64)
         self.decel_mps2 = np.empty(0)
         self.length_m = np.empty(0)
         self.anchor_m = np.empty(0)
@@ -440,62 +448,62 @@ class _Fleet:
     @property
     def cw(self) -> npt.NDArray[np.int64]:
         """Carriageway code (:data:`CW_CODE`)."""
-        return self.FI[kn.FI_CW]
+        return cast(IntArray, self.FI[kn.FI_CW])
 
     @property
     def row(self) -> npt.NDArray[np.int64]:
         """IVU pool row (-1: none)."""
-        return self.FI[kn.FI_ROW]
+        return cast(IntArray, self.FI[kn.FI_ROW])
 
     @property
     def episodes(self) -> npt.NDArray[np.int64]:
         """Times the IVU's limit was lifted (one per zone served)."""
-        return self.FI[kn.FI_EPISODES]
+        return cast(IntArray, self.FI[kn.FI_EPISODES])
 
     @property
     def equipped(self) -> npt.NDArray[np.bool_]:
         """Carries an IVU."""
-        return self.FI[kn.FI_EQUIPPED] != 0
+        return cast(BoolArray, self.FI[kn.FI_EQUIPPED] != 0)
 
     @property
     def hard_any(self) -> npt.NDArray[np.bool_]:
         """Braked hard at least once."""
-        return self.FI[kn.FI_HARD_ANY] != 0
+        return cast(BoolArray, self.FI[kn.FI_HARD_ANY] != 0)
 
     @property
     def limited_any(self) -> npt.NDArray[np.bool_]:
         """Limited by its IVU at least once."""
-        return self.FI[kn.FI_LIMITED_ANY] != 0
+        return cast(BoolArray, self.FI[kn.FI_LIMITED_ANY] != 0)
 
     @property
     def limited_now(self) -> npt.NDArray[np.bool_]:
         """Limited by its IVU now."""
-        return self.FI[kn.FI_LIMITED_NOW] != 0
+        return cast(BoolArray, self.FI[kn.FI_LIMITED_NOW] != 0)
 
     @property
     def bump_kmh(self) -> FloatArray:
         """Highest speed on a bump site [km/h] (-1: never on one)."""
-        return self.FF[kn.FF_BUMP_KMH]
+        return cast(FloatArray, self.FF[kn.FF_BUMP_KMH])
 
     @property
     def zone_kmh(self) -> FloatArray:
         """Highest speed in a zone [km/h] (-1: never in one; RF arms, equipped only)."""
-        return self.FF[kn.FF_ZONE_KMH]
+        return cast(FloatArray, self.FF[kn.FF_ZONE_KMH])
 
     @property
     def min_limit_kmh(self) -> FloatArray:
         """Lowest limit commanded [km/h] (inf: never limited)."""
-        return self.FF[kn.FF_MIN_LIMIT_KMH]
+        return cast(FloatArray, self.FF[kn.FF_MIN_LIMIT_KMH])
 
     @property
     def release_start_m(self) -> FloatArray:
         """Where the limit started to rise, relative to the bump site [m] (NaN: never)."""
-        return self.FF[kn.FF_RELEASE_START_M]
+        return cast(FloatArray, self.FF[kn.FF_RELEASE_START_M])
 
     @property
     def released_after_m(self) -> FloatArray:
         """Where the limit was last lifted, relative to the bump site [m] (NaN: never)."""
-        return self.FF[kn.FF_RELEASED_AFTER_M]
+        return cast(FloatArray, self.FF[kn.FF_RELEASED_AFTER_M])
 
     def _add(self, vid: str, dv: DemandVehicle) -> int:
         i = self._n
@@ -711,6 +719,8 @@ class _RfControl:
         self.commands: list[tuple[float, str, float]] = []
         self._no_frames = True  # the frame buffers hold no frame
         self._cap = 0
+        self.PF: FloatArray = np.zeros((kn.PF_ROWS, 0))
+        self.PI: IntArray = np.zeros((kn.PI_ROWS, 0), dtype=np.int64)
         self._alloc(self.pool.capacity)
 
     def _alloc(self, n: int) -> None:
@@ -808,6 +818,7 @@ class _RfControl:
             self._releasing,
             self.release_mps * RELEASE_TOL,
             SET_MAX_SPEED_TOL_MPS,
+            SET_MAX_SPEED_RISE_MPS,
             self.PF,
             self.PI,
             self.fleet.FF,
@@ -890,6 +901,7 @@ class _RfControl:
             self._releasing,
             self.release_mps * RELEASE_TOL,
             SET_MAX_SPEED_TOL_MPS,
+            SET_MAX_SPEED_RISE_MPS,
             self.PF,
             self.PI,
             f.FF,
