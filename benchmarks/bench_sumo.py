@@ -13,6 +13,10 @@ excluded):
   drives exactly the same traffic (checked: the trips' durations match) with
   none of rfbump's work. This is the like-with-like baseline: *the IVU's
   added cost* is ``cosim / replay - 1``, the issue's target at most +50 %;
+- ``replay_subscribed``: the replay with, in addition, the co-simulation's
+  subscriptions (position and speed of every vehicle) read every step: the
+  part of the IVU's added cost that is SUMO computing and handing over what
+  the co-simulation observes;
 - ``plain``: plain stepping of the demand with no control at all (vehicles
   never slow down, so SUMO itself, its SSM device above all, works less; the
   figure of the previous session's ``+1099 %``-style comparison).
@@ -20,6 +24,9 @@ excluded):
 SUMO's SSM device (surrogate safety measures) dominates SUMO's own cost when
 the IVU's slow zone packs vehicles together; ``--no-ssm`` runs all three
 without it to show the figure on a lighter SUMO.
+
+The kernels (Numba) are compiled or loaded from their cache before each
+co-simulation's timed loop starts (:meth:`rfbump.sumo.runner._RfControl.warm_up`).
 
 Usage: ``python benchmarks/bench_sumo.py [--vph 2400] [--duration 300]
 [--length 1200] [--repeat 2] [--no-ssm] [--json]``
@@ -42,9 +49,17 @@ from rfbump.sumo.scenario import Demand, Road, SumoScenario
 
 
 def _step_loop(
-    prep: Prepared, out: pathlib.Path, ssm: bool, commands: list[tuple[float, str, float]]
+    prep: Prepared,
+    out: pathlib.Path,
+    ssm: bool,
+    commands: list[tuple[float, str, float]],
+    subscribe: bool = False,
 ) -> tuple[float, int]:
-    """Plain SUMO stepping, replaying ``commands`` (time, vehicle, max speed)."""
+    """Plain SUMO stepping, replaying ``commands`` (time, vehicle, max speed).
+
+    ``subscribe``: also subscribe every vehicle's position and speed, as the
+    co-simulation does on the generated road, and fetch them every step.
+    """
     ls = _libsumo()
     out.mkdir(parents=True, exist_ok=True)
     ls.start(_sumo_args(prep, out, prep.scenario.demand.duration_s + MAX_DRAIN_S, ssm=ssm))
@@ -52,11 +67,16 @@ def _step_loop(
     j = 0
     n = len(commands)
     set_max = ls.vehicle.setMaxSpeed
+    sub_vars = [ls.constants.VAR_POSITION, ls.constants.VAR_SPEED]
     t0 = time.perf_counter()
     try:
         while True:
             ls.simulationStep()
             t = ls.simulation.getTime()
+            if subscribe:
+                for vid in ls.simulation.getDepartedIDList():
+                    ls.vehicle.subscribe(vid, sub_vars)
+                ls.vehicle.getAllSubscriptionResults()
             while j < n and commands[j][0] <= t + 1e-6:
                 set_max(commands[j][1], commands[j][2])
                 j += 1
@@ -92,7 +112,7 @@ def main() -> None:
             westbound_vph=0.4 * args.vph,
         ),
     )
-    best: dict[str, float] = {"cosim": float("inf"), "replay": float("inf"), "plain": float("inf")}
+    best = dict.fromkeys(("cosim", "replay", "replay_subscribed", "plain"), float("inf"))
     split: dict[str, float] = {}
     steps: dict[str, float] = {}
     same = True
@@ -108,6 +128,8 @@ def main() -> None:
             dt, steps["replay"] = _step_loop(prep, root / "replay", ssm, co.commands)
             best["replay"] = min(best["replay"], dt)
             same = same and _durations(root / "replay" / "tripinfo.xml") == co.durations_s
+            dt, _ = _step_loop(prep, root / "replay_sub", ssm, co.commands, subscribe=True)
+            best["replay_subscribed"] = min(best["replay_subscribed"], dt)
             dt, steps["plain"] = _step_loop(prep, root / "plain", ssm, [])
             best["plain"] = min(best["plain"], dt)
         vehicles = len(prep.vehicles)
@@ -120,13 +142,24 @@ def main() -> None:
         "cosim_s": best["cosim"],
         "replay_s": best["replay"],
         "plain_s": best["plain"],
+        "replay_subscribed_s": best["replay_subscribed"],
         "replay_reproduces_cosim": same,
         # the headline: the IVU's added cost against SUMO on the same traffic
         "ivu_overhead_vs_replay_pct": 100.0 * (best["cosim"] / best["replay"] - 1.0),
         "cosim_in_sumo_s": split["in_sumo_s"],
         "cosim_in_rfbump_s": split["in_rfbump_s"],
-        # of which in the IVU controller's step (rfbump.ivu.controller.step)
+        # of which in the IVU controller's step (rfbump.ivu.controller.step);
+        # the rest is the coupling (reading SUMO, radio, commands, metrics)
         "cosim_in_ivu_step_s": split["in_ivu_step_s"],
+        "cosim_coupling_s": split["in_rfbump_s"] - split["in_ivu_step_s"],
+        # rfbump's own time (coupling + controller) against SUMO's on the same
+        # traffic; the target of at most +50 % allows 50 % of the replay
+        "rfbump_vs_replay_pct": 100.0 * split["in_rfbump_s"] / best["replay"],
+        # SUMO's step inside the co-simulation against the replay: what the
+        # subscriptions cost it, and what remains (cache and allocator
+        # interference from rfbump's work between its steps)
+        "sumo_slower_in_cosim_s": split["in_sumo_s"] - best["replay"],
+        "subscriptions_cost_s": best["replay_subscribed"] - best["replay"],
         "rfbump_over_sumo_in_cosim_pct": 100.0 * split["in_rfbump_s"] / split["in_sumo_s"],
         "ivu_ticks_skipped": split["ivu_ticks_skipped"],
         # cost per vehicle-step against plain, uncontrolled SUMO (other traffic)
@@ -152,10 +185,24 @@ def main() -> None:
         f"replay           {best['replay']:7.2f} s  (SUMO alone, same traffic: "
         f"{'trips identical' if same else 'TRIPS DIFFER'})"
     )
+    print(
+        f"replay + subs.   {best['replay_subscribed']:7.2f} s  (the replay, also fetching every "
+        "vehicle's position and speed each step)"
+    )
     print(f"plain SUMO       {best['plain']:7.2f} s  (no control: other, faster traffic)")
     print(
         f"IVU overhead     {result['ivu_overhead_vs_replay_pct']:+.0f} % over SUMO on the same "
         f"traffic (target: at most +50 %)"
+    )
+    print(
+        f"                 rfbump {split['in_rfbump_s']:.2f} s = coupling "
+        f"{result['cosim_coupling_s']:.2f} s + IVU step {split['in_ivu_step_s']:.2f} s: "
+        f"{result['rfbump_vs_replay_pct']:.0f} % of the replay"
+    )
+    print(
+        f"                 SUMO {result['sumo_slower_in_cosim_s']:+.2f} s slower inside the "
+        f"co-simulation than in the replay; subscriptions cost it "
+        f"{result['subscriptions_cost_s']:+.2f} s"
     )
     print(
         f"                 {result['rfbump_over_sumo_in_cosim_pct']:+.0f} % rfbump over SUMO "
