@@ -25,26 +25,12 @@ results, far slower).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
-_F = TypeVar("_F", bound=Callable[..., Any])
+from rfbump.jit import HAVE_NUMBA
+from rfbump.jit import jit as _jit
 
-try:  # the ``sim`` extra
-    import numba
-
-    _numba: Any = numba
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without the extra
-    _numba = None
-    HAVE_NUMBA = False
-
-
-def _jit(fn: _F) -> _F:
-    if _numba is None:  # pragma: no cover
-        return fn
-    compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
-    return compiled  # type: ignore[no-any-return]
+__all__ = ["HAVE_NUMBA"]
 
 
 # Rows of the fleet's float table ``FF`` (one column per vehicle of the run).

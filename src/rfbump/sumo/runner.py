@@ -793,7 +793,7 @@ class _RfControl:
         kernel sends nothing; the controller is stepped on a throwaway
         one-row state. Nothing of the run's state or random stream changes.
         """
-        from rfbump.ivu.controller import init_state
+        from rfbump.ivu.controller import warm_up
 
         beacon = np.arange(len(self.links.specs), dtype=np.int64)
         st = self.pool.state
@@ -810,11 +810,10 @@ class _RfControl:
             np.random.default_rng(0),
             self._frames,
         )
-        quiet = self._TickInputs.quiet(1, time_s=0.0, speed_mps=0.0, odometer_m=0.0)
-        _, cmd = self._step(init_state(1, self.params), quiet, self.params)
+        warm_up(self.params)
         kn.commands(
-            np.asarray(cmd.limit_mps),
-            np.asarray(cmd.state),
+            np.zeros(self._cap),
+            np.zeros(self._cap, dtype=np.int8),
             self._releasing,
             self.release_mps * RELEASE_TOL,
             SET_MAX_SPEED_TOL_MPS,
