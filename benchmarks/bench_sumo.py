@@ -54,11 +54,12 @@ def _step_loop(
     ssm: bool,
     commands: list[tuple[float, str, float]],
     subscribe: bool = False,
-) -> tuple[float, int]:
+) -> tuple[float, float, int]:
     """Plain SUMO stepping, replaying ``commands`` (time, vehicle, max speed).
 
     ``subscribe``: also subscribe every vehicle's position and speed, as the
     co-simulation does on the generated road, and fetch them every step.
+    Returns (wall time [s], this process's CPU time [s], vehicle-steps).
     """
     ls = _libsumo()
     out.mkdir(parents=True, exist_ok=True)
@@ -69,6 +70,7 @@ def _step_loop(
     set_max = ls.vehicle.setMaxSpeed
     sub_vars = [ls.constants.VAR_POSITION, ls.constants.VAR_SPEED]
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         while True:
             ls.simulationStep()
@@ -85,7 +87,7 @@ def _step_loop(
                 break
     finally:
         ls.close()
-    return time.perf_counter() - t0, veh_steps
+    return time.perf_counter() - t0, time.process_time() - c0, veh_steps
 
 
 def _durations(path: pathlib.Path) -> dict[str, float]:
@@ -112,8 +114,11 @@ def main() -> None:
             westbound_vph=0.4 * args.vph,
         ),
     )
-    best = dict.fromkeys(("cosim", "replay", "replay_subscribed", "plain"), float("inf"))
+    runs = ("cosim", "replay", "replay_subscribed", "plain")
+    best = dict.fromkeys(runs, float("inf"))
+    cpu = dict.fromkeys(runs, float("inf"))
     split: dict[str, float] = {}
+    split_cpu: dict[str, float] = {}
     steps: dict[str, float] = {}
     same = True
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,14 +129,20 @@ def main() -> None:
             if co.timing_s["loop_s"] < best["cosim"]:
                 best["cosim"] = co.timing_s["loop_s"]
                 split = co.timing_s
+            if co.timing_s["loop_cpu_s"] < cpu["cosim"]:
+                cpu["cosim"] = co.timing_s["loop_cpu_s"]
+                split_cpu = co.timing_s
             steps["cosim"] = co.timing_s["vehicle_steps"]
-            dt, steps["replay"] = _step_loop(prep, root / "replay", ssm, co.commands)
+            dt, dc, steps["replay"] = _step_loop(prep, root / "replay", ssm, co.commands)
             best["replay"] = min(best["replay"], dt)
+            cpu["replay"] = min(cpu["replay"], dc)
             same = same and _durations(root / "replay" / "tripinfo.xml") == co.durations_s
-            dt, _ = _step_loop(prep, root / "replay_sub", ssm, co.commands, subscribe=True)
+            dt, dc, _ = _step_loop(prep, root / "replay_sub", ssm, co.commands, subscribe=True)
             best["replay_subscribed"] = min(best["replay_subscribed"], dt)
-            dt, steps["plain"] = _step_loop(prep, root / "plain", ssm, [])
+            cpu["replay_subscribed"] = min(cpu["replay_subscribed"], dc)
+            dt, dc, steps["plain"] = _step_loop(prep, root / "plain", ssm, [])
             best["plain"] = min(best["plain"], dt)
+            cpu["plain"] = min(cpu["plain"], dc)
         vehicles = len(prep.vehicles)
     load = os.getloadavg()
     result: dict[str, Any] = {
@@ -146,6 +157,13 @@ def main() -> None:
         "replay_reproduces_cosim": same,
         # the headline: the IVU's added cost against SUMO on the same traffic
         "ivu_overhead_vs_replay_pct": 100.0 * (best["cosim"] / best["replay"] - 1.0),
+        # the same on this process's CPU time (best of the repeats each): on a
+        # shared machine the wall-clock figure also counts other jobs' turns
+        "cpu_s": cpu,
+        "ivu_overhead_vs_replay_cpu_pct": 100.0 * (cpu["cosim"] / cpu["replay"] - 1.0),
+        "cosim_in_sumo_cpu_s": split_cpu["in_sumo_cpu_s"],
+        "cosim_in_rfbump_cpu_s": split_cpu["in_rfbump_cpu_s"],
+        "rfbump_vs_replay_cpu_pct": 100.0 * split_cpu["in_rfbump_cpu_s"] / cpu["replay"],
         "cosim_in_sumo_s": split["in_sumo_s"],
         "cosim_in_rfbump_s": split["in_rfbump_s"],
         # of which in the IVU controller's step (rfbump.ivu.controller.step);
@@ -193,6 +211,13 @@ def main() -> None:
     print(
         f"IVU overhead     {result['ivu_overhead_vs_replay_pct']:+.0f} % over SUMO on the same "
         f"traffic (target: at most +50 %)"
+    )
+    print(
+        f"                 {result['ivu_overhead_vs_replay_cpu_pct']:+.0f} % on CPU time "
+        f"(co-simulation {cpu['cosim']:.2f} s, replay {cpu['replay']:.2f} s, "
+        f"replay + subs. {cpu['replay_subscribed']:.2f} s; in the co-simulation SUMO "
+        f"{split_cpu['in_sumo_cpu_s']:.2f} s, rfbump {split_cpu['in_rfbump_cpu_s']:.2f} s = "
+        f"{result['rfbump_vs_replay_cpu_pct']:.0f} % of the replay)"
     )
     print(
         f"                 rfbump {split['in_rfbump_s']:.2f} s = coupling "

@@ -1098,16 +1098,20 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         if rf is not None:
             rf.warm_up()
         in_sumo_s = 0.0
+        in_sumo_cpu_s = 0.0
+        clock, cpu_clock = time.perf_counter, time.process_time
         steps = 0
         veh_steps = 0
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         subscribe = ls.vehicle.subscribe
         index = fleet.index
         equipped = fleet.FI[kn.FI_EQUIPPED]
         while True:
-            t0 = time.perf_counter()
+            t0, c0 = clock(), cpu_clock()
             ls.simulationStep()
-            in_sumo_s += time.perf_counter() - t0
+            in_sumo_s += clock() - t0
+            in_sumo_cpu_s += cpu_clock() - c0
             steps += 1
             t = ls.simulation.getTime()
             for vid in ls.simulation.getDepartedIDList():
@@ -1185,13 +1189,19 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     finally:
         ls.close()
     loop_s = time.perf_counter() - wall0
+    loop_cpu_s = time.process_time() - cpu0
     result = _collect(prep, arm, arm_dir, rec, fleet, rf, phys, ssm)
     # Wall-clock split of the loop, for benchmarks/bench_sumo.py only (not a
     # metric: it differs between runs).
     result.timing_s = {
         "loop_s": loop_s,
+        # this process's CPU time in the loop: what other jobs on a shared
+        # machine do not inflate (they still share its caches)
+        "loop_cpu_s": loop_cpu_s,
         "in_sumo_s": in_sumo_s,
         "in_rfbump_s": loop_s - in_sumo_s,
+        "in_sumo_cpu_s": in_sumo_cpu_s,
+        "in_rfbump_cpu_s": loop_cpu_s - in_sumo_cpu_s,
         "steps": float(steps),
         "vehicle_steps": float(veh_steps),
         "ivu_ticks_skipped": float(rf.steps_skipped if rf is not None else 0),
