@@ -1048,6 +1048,7 @@ def step_rows(
         updating = _tracking(md) and not frozen[i]
         prev_pos = rsu_pos[i]
         prev_low = rsu_low[i]
+        prev_high = rsu_high[i]
         if fit:
             if updating:
                 rsu_pos[i], rsu_sigma[i], rsu_low[i], rsu_high[i] = bank_position(
@@ -1079,6 +1080,11 @@ def step_rows(
         if pass_smooth[i] <= pass_max[i] - P[P_NEAR_HOLD] and pass_max_ahead[i] <= P[P_NEAR_WINDOW]:
             rsu_pos[i] = _fmin(prev_pos, rsu_pos[i])
             rsu_low[i] = _fmin(prev_low, rsu_low[i])
+        # Once the RSU is known to be passed, the late bound stops receding too
+        # (the filter reads the falling RSSI behind a yagi as an RSU still
+        # ahead, and a crawling vehicle's release would recede with it).
+        if not math.isnan(passed_m[i]):
+            rsu_high[i] = _fmin(prev_high, rsu_high[i])
         cap = near_cap[i]
         rsu_pos[i] = _fmin(rsu_pos[i], cap + 2.0 * P[P_PEAK_SIGMA])
         rsu_low[i] = _fmin(rsu_low[i], cap - k_sig * P[P_PEAK_SIGMA])
