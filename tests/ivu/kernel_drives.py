@@ -16,7 +16,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 from conftest import drive
-
 from rfbump.ivu.controller import IvuParams
 
 #: name -> (controller parameters, drive keyword arguments)
