@@ -874,7 +874,7 @@ class _RfControl:
                 self.rng,
                 self._frames,
             )
-            got = bool(self.b_received.any())
+            got = int(np.count_nonzero(self.b_received)) > 0
             self._no_frames = not got
         elif not self._no_frames:
             self.b_received.fill(False)
@@ -1087,7 +1087,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         get_d = operator.itemgetter(D)
         chain = itertools.chain.from_iterable
         nan1 = np.full(1, np.nan)
-        last_ids: list[str] = []
+        ids: list[str] = []
         gidx = np.zeros(0, dtype=np.int64)
         mode0 = rf.pool.state.mode if rf is not None else no_mode
         # Compile or load the kernels before the clock starts (no vehicle: no effect).
@@ -1114,14 +1114,16 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
             in_sumo_cpu_s += cpu_clock() - c0
             steps += 1
             t = ls.simulation.getTime()
-            for vid in ls.simulation.getDepartedIDList():
+            departed = ls.simulation.getDepartedIDList()
+            for vid in departed:
                 subscribe(vid, sub_vars)
                 gi = fleet.depart(ls, vid, t)
                 equipped = fleet.FI[kn.FI_EQUIPPED]  # (the fleet grows on user networks)
                 if rf is not None and equipped[gi]:
                     rf.depart(vid, gi)
+            arrived = ls.simulation.getArrivedIDList()
             if rf is not None:
-                for vid in ls.simulation.getArrivedIDList():
+                for vid in arrived:
                     rf.arrive(vid)
                 PF, PI = rf.PF, rf.PI  # (the pool grows as vehicles depart)
             res = ls.vehicle.getAllSubscriptionResults()
@@ -1131,10 +1133,11 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                 if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                     break
                 continue
-            ids = list(res)
-            if ids != last_ids:  # results come sorted by id: same vehicles, same order
+            # Results come sorted by id: with no vehicle in or out, the same
+            # vehicles in the same order as the step before.
+            if departed or arrived or k != len(ids):
+                ids = list(res)
                 gidx = np.fromiter(map(index.__getitem__, ids), dtype=np.int64, count=k)
-                last_ids = ids
             vals = res.values()
             xy = np.fromiter(chain(map(get_p, vals)), dtype=np.float64, count=2 * k)
             v = np.fromiter(map(get_s, vals), dtype=np.float64, count=k)
