@@ -760,6 +760,7 @@ class _RfControl:
         on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
         if on_air:
             best = np.full(k, -np.inf)
+            best_score = np.full(k, -np.inf)  # with the tracking bonus (the engine's score)
             best_r = np.full(k, -1, dtype=np.int64)
             best_dec = np.zeros(k, dtype=bool)
             single = len(self.links) == 1
@@ -781,8 +782,11 @@ class _RfControl:
                     mine = (tracked[cand] == link.spec.rsu_id) & received
                     score = score + np.where(mine & tracking[cand], 1e6, 0.0)
                     score = score - np.where(mine & ignoring[cand], 1e6, 0.0)
-                    cur = np.where(best_r[cand] >= 0, best[cand], -np.inf)
-                    take = received & (score > cur)
+                    # Compare with the best *score* so far (bonus included), as
+                    # the engine does: the tracked RSU wins in whichever order
+                    # the links come.
+                    take = received & (score > best_score[cand])
+                    best_score[cand[take]] = score[take]
                 ti = cand[take]
                 best[ti] = rx[take]  # the RSSI itself, not the tracking bonus
                 best_r[ti] = r
