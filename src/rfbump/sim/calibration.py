@@ -121,6 +121,12 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
     from rfbump.ivu.controller import IvuParams
 
     defaults = IvuParams()
+    # The pass detector surveyed is the one the IVU will run: the scenario's
+    # ``[ivu]`` settings of it, else the controller's defaults.
+    detector = {
+        key: float(scenario.ivu.get(key, getattr(defaults, key)))
+        for key in ("pass_drop_db", "pass_smoothing_m", "pass_confirm_m")
+    }
     past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
     along = np.arange(SURVEY_NEAR_M, SURVEY_FAR_M + 1e-9, 2.0)
     fine = np.arange(-PEAK_SEARCH_AFTER_M, PEAK_SEARCH_BEFORE_M + 1e-9, 0.5)
@@ -143,9 +149,9 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
                 pass_fires_past_pole_m(
                     past,
                     mp,
-                    defaults.pass_drop_db,
-                    defaults.pass_smoothing_m,
-                    defaults.pass_confirm_m,
+                    detector["pass_drop_db"],
+                    detector["pass_smoothing_m"],
+                    detector["pass_confirm_m"],
                 )
             )
     out: dict[str, Any] = {}
