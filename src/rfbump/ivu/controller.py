@@ -113,7 +113,6 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
 from __future__ import annotations
 
 import enum
-import functools
 import math
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
@@ -589,12 +588,15 @@ class TickInputs:
 
     def check(self, n: int) -> None:
         """Raise :class:`ParameterError` if a field is not an array of shape ``(n,)``."""
-        for f in fields(self):
-            a = getattr(self, f.name)
+        for name in _TICK_FIELDS:
+            a = getattr(self, name)
             if not isinstance(a, np.ndarray) or a.shape != (n,):
                 raise ParameterError(
-                    f.name, getattr(a, "shape", type(a)), f"an array of shape ({n},)"
+                    name, getattr(a, "shape", type(a)), f"an array of shape ({n},)"
                 )
+
+
+_TICK_FIELDS = tuple(f.name for f in fields(TickInputs))
 
 
 @dataclass
@@ -633,11 +635,24 @@ def transitions(commands: Commands) -> list[Transition]:
     return out
 
 
-@functools.lru_cache(maxsize=64)
+_PACKED: dict[int, tuple[IvuParams, FloatArray]] = {}
+
+
 def _packed(params: IvuParams) -> FloatArray:
-    """The kernel's parameter vector for ``params`` (frozen and hashable: packed once)."""
+    """The kernel's parameter vector for ``params``, packed once per parameter object.
+
+    Keyed by identity (the object is kept, so its id is not reused): hashing a
+    frozen dataclass of some 60 fields on every call would cost more than a
+    tick of a small batch.
+    """
+    hit = _PACKED.get(id(params))
+    if hit is not None and hit[0] is params:
+        return hit[1]
     out = kernel.pack(params)
     out.setflags(write=False)
+    if len(_PACKED) >= 64:
+        _PACKED.clear()
+    _PACKED[id(params)] = (params, out)
     return out
 
 
