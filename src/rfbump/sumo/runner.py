@@ -793,7 +793,7 @@ class _RfControl:
         kernel sends nothing; the controller is stepped on a throwaway
         one-row state. Nothing of the run's state or random stream changes.
         """
-        from rfbump.ivu.controller import init_state
+        from rfbump.ivu.controller import warm_up
 
         beacon = np.arange(len(self.links.specs), dtype=np.int64)
         st = self.pool.state
@@ -810,11 +810,10 @@ class _RfControl:
             np.random.default_rng(0),
             self._frames,
         )
-        quiet = self._TickInputs.quiet(1, time_s=0.0, speed_mps=0.0, odometer_m=0.0)
-        _, cmd = self._step(init_state(1, self.params), quiet, self.params)
+        warm_up(self.params)
         kn.commands(
-            np.asarray(cmd.limit_mps),
-            np.asarray(cmd.state),
+            np.zeros(self._cap),
+            np.zeros(self._cap, dtype=np.int8),
             self._releasing,
             self.release_mps * RELEASE_TOL,
             SET_MAX_SPEED_TOL_MPS,
@@ -875,7 +874,7 @@ class _RfControl:
                 self.rng,
                 self._frames,
             )
-            got = bool(self.b_received.any())
+            got = int(np.count_nonzero(self.b_received)) > 0
             self._no_frames = not got
         elif not self._no_frames:
             self.b_received.fill(False)
@@ -1088,7 +1087,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         get_d = operator.itemgetter(D)
         chain = itertools.chain.from_iterable
         nan1 = np.full(1, np.nan)
-        last_ids: list[str] = []
+        ids: list[str] = []
         gidx = np.zeros(0, dtype=np.int64)
         mode0 = rf.pool.state.mode if rf is not None else no_mode
         # Compile or load the kernels before the clock starts (no vehicle: no effect).
@@ -1099,26 +1098,32 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         if rf is not None:
             rf.warm_up()
         in_sumo_s = 0.0
+        in_sumo_cpu_s = 0.0
+        clock, cpu_clock = time.perf_counter, time.process_time
         steps = 0
         veh_steps = 0
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         subscribe = ls.vehicle.subscribe
         index = fleet.index
         equipped = fleet.FI[kn.FI_EQUIPPED]
         while True:
-            t0 = time.perf_counter()
+            t0, c0 = clock(), cpu_clock()
             ls.simulationStep()
-            in_sumo_s += time.perf_counter() - t0
+            in_sumo_s += clock() - t0
+            in_sumo_cpu_s += cpu_clock() - c0
             steps += 1
             t = ls.simulation.getTime()
-            for vid in ls.simulation.getDepartedIDList():
+            departed = ls.simulation.getDepartedIDList()
+            for vid in departed:
                 subscribe(vid, sub_vars)
                 gi = fleet.depart(ls, vid, t)
                 equipped = fleet.FI[kn.FI_EQUIPPED]  # (the fleet grows on user networks)
                 if rf is not None and equipped[gi]:
                     rf.depart(vid, gi)
+            arrived = ls.simulation.getArrivedIDList()
             if rf is not None:
-                for vid in ls.simulation.getArrivedIDList():
+                for vid in arrived:
                     rf.arrive(vid)
                 PF, PI = rf.PF, rf.PI  # (the pool grows as vehicles depart)
             res = ls.vehicle.getAllSubscriptionResults()
@@ -1128,10 +1133,11 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                 if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                     break
                 continue
-            ids = list(res)
-            if ids != last_ids:  # results come sorted by id: same vehicles, same order
+            # Results come sorted by id: with no vehicle in or out, the same
+            # vehicles in the same order as the step before.
+            if departed or arrived or k != len(ids):
+                ids = list(res)
                 gidx = np.fromiter(map(index.__getitem__, ids), dtype=np.int64, count=k)
-                last_ids = ids
             vals = res.values()
             xy = np.fromiter(chain(map(get_p, vals)), dtype=np.float64, count=2 * k)
             v = np.fromiter(map(get_s, vals), dtype=np.float64, count=k)
@@ -1186,13 +1192,19 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     finally:
         ls.close()
     loop_s = time.perf_counter() - wall0
+    loop_cpu_s = time.process_time() - cpu0
     result = _collect(prep, arm, arm_dir, rec, fleet, rf, phys, ssm)
     # Wall-clock split of the loop, for benchmarks/bench_sumo.py only (not a
     # metric: it differs between runs).
     result.timing_s = {
         "loop_s": loop_s,
+        # this process's CPU time in the loop: what other jobs on a shared
+        # machine do not inflate (they still share its caches)
+        "loop_cpu_s": loop_cpu_s,
         "in_sumo_s": in_sumo_s,
         "in_rfbump_s": loop_s - in_sumo_s,
+        "in_sumo_cpu_s": in_sumo_cpu_s,
+        "in_rfbump_cpu_s": loop_cpu_s - in_sumo_cpu_s,
         "steps": float(steps),
         "vehicle_steps": float(veh_steps),
         "ivu_ticks_skipped": float(rf.steps_skipped if rf is not None else 0),
