@@ -102,8 +102,7 @@ class FirBank:
 
     def reset(self, mask: BoolArray) -> None:
         """Forget the history of the vehicles where ``mask`` is true."""
-        for i in np.flatnonzero(mask):
-            kernel.fir_reset(int(i), self.buffer, self.count, self.head)
+        kernel.fir_reset_rows(np.asarray(mask, dtype=np.bool_), self.buffer, self.count, self.head)
 
     def push(self, x: FloatArray, mask: BoolArray) -> FloatArray:
         """Feed ``x`` to the filters where ``mask`` is true; return all outputs.

@@ -278,6 +278,14 @@ def fir_output(i: int, buf: Any, count: Any) -> float:
 
 
 @jit
+def fir_reset_rows(mask: Any, buf: Any, count: Any, head: Any) -> None:
+    """:func:`fir_reset` on every row where ``mask`` is true."""
+    for i in range(mask.shape[0]):
+        if mask[i]:
+            fir_reset(i, buf, count, head)
+
+
+@jit
 def fir_push_rows(x: Any, mask: Any, buf: Any, count: Any, head: Any) -> None:
     """:func:`fir_push` on every row where ``mask`` is true."""
     for i in range(mask.shape[0]):
@@ -315,6 +323,24 @@ def bank_reset(
     for k in range(ring_s.shape[0]):
         ring_s[k, i] = math.inf
     ring_last[i] = -math.inf
+
+
+@jit
+def bank_reset_rows(
+    mask: Any,
+    samples: Any,
+    llr: Any,
+    peak_rssi: Any,
+    peak_fixed: Any,
+    cand_s: Any,
+    peak_rise: Any,
+    ring_s: Any,
+    ring_last: Any,
+) -> None:
+    """:func:`bank_reset` on every row where ``mask`` is true."""
+    for i in range(mask.shape[0]):
+        if mask[i]:
+            bank_reset(i, samples, llr, peak_rssi, peak_fixed, cand_s, peak_rise, ring_s, ring_last)
 
 
 @jit_inline

@@ -386,11 +386,10 @@ class RangeBank:
 
     def reset(self, mask: BoolArray) -> None:
         """Forget the track of the vehicles where ``mask`` is true."""
-        for i in np.flatnonzero(mask):
-            kernel.bank_reset(
-                int(i), self.samples, self.llr, self.peak_rssi_dbm, self.peak_fixed,
-                self.cand_s_m, self.peak_rise_db, self.ring_s_m, self.ring_last_s_m,
-            )  # fmt: skip
+        kernel.bank_reset_rows(
+            np.asarray(mask, dtype=np.bool_), self.samples, self.llr, self.peak_rssi_dbm,
+            self.peak_fixed, self.cand_s_m, self.peak_rise_db, self.ring_s_m, self.ring_last_s_m,
+        )  # fmt: skip
 
     def update(
         self,
