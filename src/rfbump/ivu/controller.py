@@ -106,8 +106,12 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   hold (RELEASING, the limit held at the zone speed to that point) and the
   tracker is free for the next RSU; an RSU released from is remembered
   (``served_memory_m``) and its frames are dropped;
-- before braking, a served-direction frame ``switch_margin_db`` stronger than
-  the tracked RSU's starts a track on that (nearer) RSU.
+- before braking, another served-direction RSU whose smoothed RSSI is
+  ``switch_margin_db`` above the tracked RSU's, both smoothed over
+  ``switch_smoothing_m`` (issue 5: comparing one frame with the tracked RSU's
+  smoothed level flipped the track between two RSUs 250 m apart every few
+  seconds, each flip restarting the acquisition), starts a track on that
+  (nearer) RSU.
 """
 
 from __future__ import annotations
@@ -261,9 +265,22 @@ class IvuParams:
         that maximum was reached (a shadowing maximum far out is not the RSU's
         peak) [m].
     switch_margin_db
-        Before braking, a served-direction frame of another RSU this much
-        stronger than the tracked RSU's smoothed RSSI starts a new track on it
-        (of two RSUs in a row, the nearer one first) [dB].
+        Before braking, another served-direction RSU whose RSSI, smoothed over
+        ``switch_smoothing_m``, is this much stronger than the tracked RSU's,
+        smoothed the same way, starts a new track on it (of two RSUs in a row,
+        the nearer one first) [dB].
+    switch_smoothing_m
+        The distance over which both RSSIs are smoothed for that comparison
+        (exponential in odometer distance; longer than the pass detector's, so
+        that shadowing of a few tens of metres does not flip the track) [m].
+    switch_min_frames
+        ... and only once that other RSU has been heard this many times since
+        it was last out of earshot for ``lost_s``.
+    switch_hold_m
+        With ``two_stage``, the same switch is made in the first stage of
+        braking (the limit at or above ``approach_speed_mps``, the tracked RSU
+        not passed): the limit is then held where it was over this distance
+        while the new track starts (an odometric hold) [m].
     served_memory_m
         An RSU whose zone this vehicle has been released from is ignored
         (its frames dropped) until it has not been heard for ``lost_s`` or the
@@ -328,7 +345,10 @@ class IvuParams:
     near_window_m: float = 150.0
     near_hold_db: float = 3.0
     served_memory_m: float = 2000.0
-    switch_margin_db: float = 6.0
+    switch_margin_db: float = 3.0
+    switch_smoothing_m: float = 50.0
+    switch_min_frames: int = 10
+    switch_hold_m: float = 400.0
     beacon_timeout_s: float = 60.0
     max_limited_s: float = 300.0
     two_stage: bool = True
@@ -376,6 +396,9 @@ class IvuParams:
             "near_hold_db": (0.0, 100.0),
             "served_memory_m": (0.0, 1e6),
             "switch_margin_db": (0.0, 100.0),
+            "switch_smoothing_m": (0.1, 10000.0),
+            "switch_min_frames": (1, 100000),
+            "switch_hold_m": (0.0, 10000.0),
             "beacon_timeout_s": (0.0, 3600.0),
             "max_limited_s": (1.0, 86400.0),
             "approach_speed_mps": (0.1, 100.0),
@@ -456,6 +479,8 @@ class IvuState:
     served_ids: IntArray  # (SERVED_SLOTS, n): RSUs released from, -1 free
     served_odo_m: FloatArray  # (SERVED_SLOTS, n): odometer at release [m]
     served_heard_s: FloatArray  # (SERVED_SLOTS, n): last frame heard from it [s]
+    alt_rsu_id: IntArray  # another served-direction RSU heard while tracking, -1 none
+    alt: FloatArray  # (ALT_ROWS, n): kernel.A_* rows, the switch comparison's smoothers
     trend: FloatArray  # (5, n): weighted sums w, t, f, tt, tf
     fir: FirBank
     bank: RangeBank
@@ -506,6 +531,8 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         served_ids=np.full((SERVED_SLOTS, n), -1, dtype=np.int64),
         served_odo_m=np.zeros((SERVED_SLOTS, n)),
         served_heard_s=np.zeros((SERVED_SLOTS, n)),
+        alt_rsu_id=np.full(n, -1, dtype=np.int64),
+        alt=kernel.alt_init(n),
         trend=np.zeros((5, n)),
         fir=FirBank.empty(n, p.fir_order),
         bank=RangeBank.empty(n, p.fit),
@@ -705,7 +732,8 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         st.rsu_high_m, st.frozen, st.samples, st.pass_smooth_dbm, st.pass_last_m,
         st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.near_cap_m,
         st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
-        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.trend,
+        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.alt_rsu_id,
+        st.alt, st.trend,
         fir.buffer, fir.count, fir.head,
         bank.x, bank.p, bank.s0_m, bank.last_s_m, bank.llr, bank.samples, bank.peak_rssi_dbm,
         bank.peak_s_m, bank.peak_fixed, bank.smooth_dbm, bank.cand_s_m, bank.peak_rise_db,

@@ -22,7 +22,7 @@ Python runs as it is (slow for big batches, identical results).
 
 Parameters reach the kernel packed into one float64 vector (:func:`pack`),
 index names ``P_*``; the state's arrays are passed one by one, in the order of
-:data:`STATE_FIELDS`.
+the order of :class:`rfbump.ivu.controller.IvuState`.
 """
 
 from __future__ import annotations
@@ -114,8 +114,27 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_APP_DK,
     P_APP_HOLD,
     P_APP_GAP,
+    # choosing between RSUs
+    P_SWITCH_SMOOTH,
+    P_SWITCH_N,
+    P_SWITCH_HOLD,
     P_SIZE,
-) = range(64)
+) = range(67)
+
+# --- rows of the state's ``alt`` array: the switch comparison's two smoothers --------
+# A_SM, A_S, A_T, A_N: the other RSU's smoothed RSSI [dBm], odometer [m] and time [s]
+# of its last frame, frames counted; A_OWN, A_OWN_S: the tracked RSU's smoothed
+# RSSI [dBm] and the odometer of its last frame [m].
+A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
+
+
+def alt_init(n: int) -> np.ndarray:
+    """The ``alt`` state of ``n`` vehicles: nothing heard."""
+    a = np.zeros((ALT_ROWS, n))
+    a[A_SM] = np.nan
+    a[A_OWN] = np.nan
+    a[A_T] = -np.inf
+    return a
 
 
 def pack_model(out: np.ndarray, model: Any) -> None:
@@ -186,6 +205,9 @@ def pack(p: Any) -> np.ndarray:
     out[P_NEAR_HOLD] = p.near_hold_db
     out[P_SERVED_MEM] = p.served_memory_m
     out[P_SWITCH_DB] = p.switch_margin_db
+    out[P_SWITCH_SMOOTH] = p.switch_smoothing_m
+    out[P_SWITCH_N] = p.switch_min_frames
+    out[P_SWITCH_HOLD] = p.switch_hold_m
     out[P_BEACON_TO] = p.beacon_timeout_s
     out[P_MAX_LIMITED] = p.max_limited_s
     out[P_REF_DIST] = p.reference_distance_m
@@ -805,6 +827,8 @@ def step_rows(
     served_ids: Any,
     served_odo: Any,
     served_heard: Any,
+    alt_id: Any,
+    alt: Any,
     trend: Any,
     fir_buf: Any,
     fir_count: Any,
@@ -882,8 +906,48 @@ def step_rows(
         pay = heard and dec
         other = pay and rsu_id[i] >= 0 and rsu_in[i] != rsu_id[i]
         switch = other and _switchable(md)
-        if other and served_in[i] and _pre_brake(md) and r_i > pass_smooth[i] + P[P_SWITCH_DB]:
-            switch = True
+        if other and served_in[i]:
+            # The other RSU's smoother (restarted for a new RSU or after ``lost_s`` unheard).
+            if alt_id[i] != rsu_in[i] or t - alt[A_T, i] > lost:
+                alt_id[i] = rsu_in[i]
+                alt[A_SM, i] = r_i
+                alt[A_N, i] = 0.0
+            else:
+                a_w = -math.expm1(-abs(s - alt[A_S, i]) / P[P_SWITCH_SMOOTH])
+                alt[A_SM, i] += a_w * (r_i - alt[A_SM, i])
+            alt[A_S, i] = s
+            alt[A_T, i] = t
+            alt[A_N, i] += 1.0
+            # Not once the tracked RSU's peak is behind (its near cap set, or
+            # passed): a yagi's RSSI falls before its pole, where the next
+            # RSU's may rise above it.
+            before_peak = math.isnan(passed_m[i]) and math.isnan(near_cap[i])
+            stronger = (
+                before_peak
+                and alt[A_N, i] >= P[P_SWITCH_N]
+                and alt[A_SM, i] > alt[A_OWN, i] + P[P_SWITCH_DB]
+            )
+            if stronger and _pre_brake(md):
+                switch = True
+            # In the first of two stages (braking, or in a zone the pre-peak lift
+            # holds at the approach speed: not yet the zone speed, and the
+            # tracked RSU's peak not behind), a stronger RSU is the
+            # nearer one: track it, and let the odometric hold keep the limit
+            # where it is over ``switch_hold_m`` while its track starts.
+            if (
+                stronger
+                and _holding(md)
+                and P[P_TWO_STAGE] != 0.0
+                and not fallback[i]
+                and limit[i] >= P[P_APP_SPEED] - 1e-9
+            ):
+                switch = True
+                hl = hold_lim[i]
+                hold_lim[i] = _fmin(hl, limit[i])
+                hold_speed[i] = _fmin(hold_speed[i] if _finite(hl) else math.inf, limit[i])
+                hold_end[i] = _fmax(hold_end[i] if _finite(hl) else -math.inf, s + P[P_SWITCH_HOLD])
+                if not _finite(hl):
+                    hold_since[i] = limited_since[i]
         if switch:
             md = LISTENING
             ent |= 1 << LISTENING
@@ -935,6 +999,9 @@ def step_rows(
             near_cap[i] = math.nan
             pass_cand[i] = math.nan
             passed_m[i] = math.nan
+            alt_id[i] = -1
+            alt[A_N, i] = 0.0
+            alt[A_OWN, i] = math.nan
             md = DECODING
             ent |= 1 << DECODING
 
@@ -944,6 +1011,13 @@ def step_rows(
         if proc:
             fir_push(i, r_i, fir_buf, fir_count, fir_head)
             fir = fir_output(i, fir_buf, fir_count)
+            own = alt[A_OWN, i]
+            if math.isnan(own):
+                alt[A_OWN, i] = r_i
+            else:
+                a_w = -math.expm1(-abs(s - alt[A_OWN_S, i]) / P[P_SWITCH_SMOOTH])
+                alt[A_OWN, i] = own + a_w * (r_i - own)
+            alt[A_OWN_S, i] = s
             samples[i] += 1
             lam = P[P_LAMBDA]
             tt = t - track_start[i]

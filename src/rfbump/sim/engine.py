@@ -549,6 +549,8 @@ _TRACE_KEYS = (
     "limit_mps",
     "rssi_dbm",
     "decoded",
+    "frame_rsu_id",
+    "tracked_rsu_id",
     "distance_estimate_m",
     "true_distance_m",
     "direction",
@@ -976,6 +978,9 @@ def _run_chunk(
             tr["limit_mps"].append(F[K.F_LIMIT, tsel].copy())
             tr["rssi_dbm"].append(rssi[tsel].copy())
             tr["decoded"].append(dec[tsel].copy())
+            # The frame handed to the IVU this tick (-1: none) and the RSU it tracks after it.
+            tr["frame_rsu_id"].append(np.where(got[tsel], rid[tsel], -1))
+            tr["tracked_rsu_id"].append(np.asarray(state.rsu_id)[tsel].astype(np.int64))
             tr["distance_estimate_m"].append(cmd_est[j].copy())
             tr["true_distance_m"].append(F[K.F_TDIST, tsel].copy())
             tr["direction"].append(cmd_dir[j].astype(np.int8))

@@ -1,0 +1,152 @@
+"""Two RSUs in a row: the IVU settles on the nearer one and serves both, in order."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from rfbump.ivu.controller import IvuMode, IvuParams, TickInputs, init_state, step
+from rfbump.radio.link_budget import rx_power_dbm
+
+RSU_M = (1000.0, 1250.0)  # ids 1 and 2, both for this carriageway
+OFFSET_M, LENGTH_M = 80.0, 20.0  # each zone: 80 m past its RSU, 20 m long
+LATERAL_M = 5.0
+
+
+@dataclass
+class Run:
+    x_m: np.ndarray
+    v_mps: np.ndarray
+    limit_mps: np.ndarray
+    state: np.ndarray
+    tracked: np.ndarray  # the RSU id the IVU tracks after each tick (-1: none)
+
+    def zone_max_kmh(self, rsu: int) -> float:
+        start = RSU_M[rsu] + OFFSET_M
+        inside = (self.x_m >= start) & (self.x_m <= start + LENGTH_M)
+        return float(self.v_mps[inside].max() * 3.6)
+
+    def new_tracks_before(self, x_m: float) -> int:
+        new = np.isin(self.state, (IvuMode.DECODING, IvuMode.ACQUIRING))
+        restarted = new[1:] & (~new[:-1] | (self.tracked[1:] != self.tracked[:-1]))
+        return int(np.sum(restarted & (self.x_m[1:] < x_m)))
+
+
+def _drive(
+    params: IvuParams,
+    *,
+    seed: int,
+    sigma_db: float = 4.0,
+    first_heard_from_m: float = 0.0,
+    tracked_lost: float = 0.0,
+    v0_mps: float = 100 / 3.6,
+    duration_s: float = 400.0,
+    dt_s: float = 0.1,
+) -> Run:
+    """One vehicle past both RSUs; each tick the IVU gets one frame, as the simulator's rule.
+
+    Every RSU's frame has its own scatter (``sigma_db``, independent per frame);
+    before braking the strongest frame goes to the IVU, while braking or in a
+    zone the tracked RSU's frame wins when received (``tracked_lost``: the share
+    of ticks it is not). RSU 1 is heard only from ``first_heard_from_m`` on.
+    """
+    rng = np.random.default_rng(seed)
+    st = init_state(1, params)
+    x = odo = 0.0
+    v = v0_mps
+    rows: dict[str, list[float]] = {k: [] for k in ("x", "v", "lim", "st", "trk")}
+    for k in range(int(duration_s / dt_s)):
+        t = k * dt_s
+        d = np.hypot(np.array(RSU_M) - x, LATERAL_M)
+        ahead = np.array(RSU_M) - x
+        r = rx_power_dbm(d) + sigma_db * rng.standard_normal(2)
+        heard = (r > -90.0) & (ahead > -100.0)
+        heard[0] &= x >= first_heard_from_m
+        holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
+        pick = -1
+        if heard.any():
+            pick = int(np.argmax(np.where(heard, r, -np.inf)))
+            tracked = int(st.rsu_id[0]) - 1
+            if holding and 0 <= tracked < 2 and heard[tracked] and rng.random() >= tracked_lost:
+                pick = tracked
+        inp = TickInputs.make(
+            1,
+            time_s=t,
+            speed_mps=v,
+            odometer_m=odo,
+            frame_received=pick >= 0,
+            rssi_dbm=r[pick] if pick >= 0 else np.nan,
+            zone_speed_kmh=6.0,
+            zone_length_m=LENGTH_M,
+            zone_offset_m=OFFSET_M,
+            rsu_id=pick + 1 if pick >= 0 else 0,
+        )
+        st, c = step(st, inp, params)
+        rows["x"].append(x)
+        rows["v"].append(v)
+        rows["lim"].append(float(c.limit_mps[0]))
+        rows["st"].append(int(c.state[0]))
+        rows["trk"].append(int(c.rsu_id[0]))
+        a = np.clip((min(c.limit_mps[0], v0_mps) - v) / dt_s, -7.0, 2.0)
+        v = max(v + a * dt_s, 0.0)
+        x += v * dt_s
+        odo += v * dt_s
+    return Run(
+        x_m=np.array(rows["x"]),
+        v_mps=np.array(rows["v"]),
+        limit_mps=np.array(rows["lim"]),
+        state=np.array(rows["st"]),
+        tracked=np.array(rows["trk"]),
+    )
+
+
+def test_two_rsus_heard_together_do_not_flip_the_track() -> None:
+    # Far out the two RSUs' frames are within a few dB of each other and take
+    # turns being the strongest. Comparing smoothed levels, the IVU keeps one
+    # track (or moves once, to the nearer RSU) instead of restarting on every
+    # frame that beats the tracked RSU's level.
+    p = IvuParams()
+    for seed in range(3):
+        run = _drive(p, seed=seed)
+        assert run.new_tracks_before(800.0) <= 3, seed
+        braking = run.state == IvuMode.BRAKING
+        first = int(np.argmax(braking))
+        assert braking.any()
+        assert run.tracked[first] == 1  # the nearer RSU first
+        assert run.zone_max_kmh(0) <= 12.0
+        assert run.zone_max_kmh(1) <= 12.0
+        assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9
+
+
+def test_a_nearer_rsu_takes_over_the_first_stage_and_the_limit_holds() -> None:
+    # RSU 1 is hidden until 700 m: the IVU first tracks RSU 2 and, with an
+    # early bound (k_sigma = 4), starts the first stage for it. RSU 1's
+    # frames, stronger, then reach it on the ticks RSU 2's is lost: it
+    # switches to RSU 1 without letting the limit rise, and serves both zones.
+    p = IvuParams(k_sigma=4.0)
+    for seed in range(3):
+        run = _drive(p, seed=seed, first_heard_from_m=700.0, tracked_lost=0.3, v0_mps=120 / 3.6)
+        early = run.x_m < 700.0
+        assert (run.tracked[early & (run.tracked >= 0)] == 2).any(), seed
+        stage1 = early & (run.state == IvuMode.BRAKING)
+        assert stage1.any(), seed
+        on_first = (run.tracked == 1) & (run.x_m > 700.0) & (run.x_m < RSU_M[0])
+        assert on_first.any(), seed
+        # From the first stage's start to the first zone's end the limit stays
+        # at or below the approach speed, switch or not.
+        k0 = int(np.argmax(run.limit_mps <= p.approach_speed_mps + 1e-9))
+        upto = run.x_m <= RSU_M[0] + OFFSET_M + LENGTH_M
+        assert (run.limit_mps[k0:][upto[k0:]] <= p.approach_speed_mps + 1e-9).all(), seed
+        assert run.zone_max_kmh(0) <= 12.0, seed
+        assert run.zone_max_kmh(1) <= 12.0, seed
+        assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9, seed
+
+
+def test_without_the_stage_one_switch_the_first_zone_is_missed() -> None:
+    # The same drive with the switch margin out of reach: the IVU stays on
+    # RSU 2 and crosses RSU 1's zone at the approach speed (what the
+    # simulator's two_rsus scenario showed before the switch existed).
+    p = replace(IvuParams(k_sigma=4.0), switch_margin_db=100.0)
+    run = _drive(p, seed=0, first_heard_from_m=700.0, tracked_lost=0.3, v0_mps=120 / 3.6)
+    assert run.zone_max_kmh(0) > 12.0
