@@ -148,7 +148,10 @@ def test_zone_never_holds_a_stopped_vehicle_forever() -> None:
         seen.add(int(c.state[0]))
         odo += v * 0.1
     assert IvuMode.ZONE in seen
-    assert c.state[0] in (IvuMode.RELEASING, IvuMode.RELEASED)
+    # Released by the cap; the RSU, its peak behind, is then remembered like a
+    # served one, so its frames are dropped and the tracker returns to listening.
+    assert IvuMode.RELEASING in seen
+    assert c.state[0] in (IvuMode.RELEASING, IvuMode.RELEASED, IvuMode.LISTENING)
     assert c.limit_mps[0] > p.max_zone_speed_mps
 
 

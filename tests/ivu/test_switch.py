@@ -22,8 +22,8 @@ class Run:
     state: np.ndarray
     tracked: np.ndarray  # the RSU id the IVU tracks after each tick (-1: none)
 
-    def zone_max_kmh(self, rsu: int) -> float:
-        start = RSU_M[rsu] + OFFSET_M
+    def zone_max_kmh(self, rsu: int, rsu_m: tuple[float, float] = RSU_M) -> float:
+        start = rsu_m[rsu] + OFFSET_M
         inside = (self.x_m >= start) & (self.x_m <= start + LENGTH_M)
         return float(self.v_mps[inside].max() * 3.6)
 
@@ -43,6 +43,7 @@ def _drive(
     v0_mps: float = 100 / 3.6,
     duration_s: float = 400.0,
     dt_s: float = 0.1,
+    rsu_m: tuple[float, float] = RSU_M,
 ) -> Run:
     """One vehicle past both RSUs; each tick the IVU gets one frame, as the simulator's rule.
 
@@ -58,8 +59,8 @@ def _drive(
     rows: dict[str, list[float]] = {k: [] for k in ("x", "v", "lim", "st", "trk")}
     for k in range(int(duration_s / dt_s)):
         t = k * dt_s
-        d = np.hypot(np.array(RSU_M) - x, LATERAL_M)
-        ahead = np.array(RSU_M) - x
+        d = np.hypot(np.array(rsu_m) - x, LATERAL_M)
+        ahead = np.array(rsu_m) - x
         r = rx_power_dbm(d) + sigma_db * rng.standard_normal(2)
         heard = (r > -90.0) & (ahead > -100.0)
         heard[0] &= x >= first_heard_from_m
@@ -150,3 +151,73 @@ def test_without_the_stage_one_switch_the_first_zone_is_missed() -> None:
     p = replace(IvuParams(k_sigma=4.0), switch_margin_db=100.0)
     run = _drive(p, seed=0, first_heard_from_m=700.0, tracked_lost=0.3, v0_mps=120 / 3.6)
     assert run.zone_max_kmh(0) > 12.0
+
+
+def test_the_next_rsu_ranged_under_the_hold_starts_its_episode_there() -> None:
+    # The second RSU 130 m after the first, and a wide late bound (k_sigma = 4):
+    # the first zone's odometric hold still keeps the zone speed when the
+    # second RSU's track is ranged. Its episode starts under the hold, at the
+    # held limit: the vehicle never speeds up between the zones, and there is
+    # no braking onset after the second. (The simulator's case, where braking
+    # waited for the hold to lift and came past the zone crossed under it, is
+    # the sweep's; measured in the README.)
+    rsus = (1000.0, 1130.0)
+    p = IvuParams(k_sigma=4.0)
+    vz = 6.0 / 3.6
+    for seed in range(3):
+        run = _drive(p, seed=seed, rsu_m=rsus, sigma_db=2.0)
+        on_second = (run.tracked == 2) & (run.state == IvuMode.BRAKING)
+        assert on_second.any(), seed
+        k = int(np.argmax(on_second))
+        assert run.limit_mps[k] <= vz + 1e-9, seed
+        between = (run.x_m > rsus[0] + OFFSET_M + LENGTH_M) & (run.x_m < rsus[1] + OFFSET_M)
+        assert run.limit_mps[between].max() <= vz + 1e-9, seed
+        assert run.zone_max_kmh(0, rsus) <= 12.0, seed
+        assert run.zone_max_kmh(1, rsus) <= 12.0, seed
+        past = np.flatnonzero(run.x_m > rsus[1] + OFFSET_M + LENGTH_M)
+        assert (np.diff(run.limit_mps[past]) >= -1e-9).all(), seed
+        assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9, seed
+
+
+def test_a_vehicle_released_by_the_cap_is_not_braked_past_the_zone() -> None:
+    # An early bound (k_sigma = 4) holds the zone speed far before the zone,
+    # and a short cap (max_limited_s = 20 s) releases the vehicle, before the
+    # RSU's peak. Every 7th tick brings a frame of the other carriageway's RSU
+    # (99), which frees the tracker once released. The RSU may be tracked again
+    # and its zone served, but once its peak is behind a timed-out RSU is
+    # remembered like a served one: no episode starts past the zone (in the
+    # simulator a fresh track started near the pole braked vehicles there).
+    p = IvuParams(k_sigma=4.0, max_limited_s=20.0)
+    zone_end = 600.0
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        st = init_state(1, p)
+        x = odo = 0.0
+        v = 120 / 3.6
+        xs, modes, limits = [], [], []
+        for k in range(1500):
+            other = k % 7 == 0
+            r = rx_power_dbm(np.hypot(500.0 - x, 5.0)) + 3.0 * rng.standard_normal()
+            inp = TickInputs.make(
+                1,
+                time_s=k * 0.1,
+                speed_mps=v,
+                odometer_m=odo,
+                frame_received=r > -90.0 and x < 700.0,
+                rssi_dbm=r,
+                rsu_id=99 if other else 1,
+                served_direction=not other,
+            )
+            st, c = step(st, inp, p)
+            xs.append(x)
+            modes.append(int(c.state[0]))
+            limits.append(float(c.limit_mps[0]))
+            a = np.clip((min(c.limit_mps[0], 120 / 3.6) - v) / 0.1, -7.0, 2.0)
+            v = max(v + a * 0.1, 0.0)
+            x += v * 0.1
+            odo += v * 0.1
+        m, xa = np.array(modes), np.array(xs)
+        entries = np.flatnonzero((m[1:] == IvuMode.BRAKING) & (m[:-1] != IvuMode.BRAKING)) + 1
+        assert entries.size >= 2, seed  # timed out before the peak: tracked again
+        assert (xa[entries] < zone_end).all(), seed
+        assert limits[-1] >= p.release_limit_mps - 1e-9, seed

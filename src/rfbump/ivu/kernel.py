@@ -1207,6 +1207,22 @@ def step_rows(
             v,
             P,
         )
+        # Still held at a zone speed by the odometric hold of the zone just
+        # served, a ranged track of the next RSU starts its episode now, at the
+        # held limit (H16's trace: a crawling vehicle's estimate recedes past
+        # the next pole; braking only once the hold lifted was a braking past
+        # the zone it had crossed under the hold).
+        # Only on a confident approach call: the RSU just served, re-acquired
+        # behind its yagi once its memory lapsed, must not start one.
+        if (
+            not trig
+            and ready
+            and _ranged(md)
+            and direction == 1
+            and _finite(hold_lim[i])
+            and s < hold_end[i]
+        ):
+            trig = True
         # The first of two stages: down to the approach speed, planned on a wide bound.
         two = P[P_TWO_STAGE] != 0.0
         if two and not trig and md == ARMED and ready and v > P[P_APP_SPEED]:
@@ -1249,7 +1265,8 @@ def step_rows(
         limited = _holding(md)
         # Once braking, a falling RSSI is not a departure: the episode ends only
         # past the zone by odometry, or by the timeouts.
-        if limited and (since > P[P_BEACON_TO] or t - limited_since[i] > P[P_MAX_LIMITED]):
+        timed_out = limited and (since > P[P_BEACON_TO] or t - limited_since[i] > P[P_MAX_LIMITED])
+        if timed_out:
             md = RELEASING
             ent |= 1 << RELEASING
         # Frames that stop for ``lost_s`` after the pass detector saw a maximum
@@ -1280,8 +1297,13 @@ def step_rows(
             hold_since[i] = limited_since[i]
             md = RELEASING
             ent |= 1 << RELEASING
-        # Remember the RSU released from, so that its back lobe is not re-acquired.
-        if (rel or handover) and rsu_id[i] >= 0:
+        # Remember the RSU released from, so that its back lobe is not re-acquired;
+        # after a timeout too once its peak is behind (H16's trace: re-acquired
+        # at its pole, its falling RSSI read as an RSU far ahead, it braked the
+        # vehicle past the zone). Timed out before the peak, the RSU may still
+        # be tracked again and its zone served.
+        peak_behind = _finite(passed_m[i]) or _finite(near_cap[i])
+        if (rel or handover or (timed_out and peak_behind)) and rsu_id[i] >= 0:
             for k in range(slots - 1, 0, -1):
                 served_ids[k, i] = served_ids[k - 1, i]
                 served_odo[k, i] = served_odo[k - 1, i]
