@@ -10,9 +10,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from rfbump.errors import ParameterError
+from rfbump.ivu.controller import BoundStep, IvuMode, IvuParams, TickInputs, init_state, step
 from rfbump.radio.channel import ChannelParams, Transmitter, mean_rx_power_dbm
+from rfbump.radio.link_budget import rx_power_dbm
 from rfbump.sim.scenario import RsuSpec
 from rfbump.sumo import kernels as kn
+from rfbump.sumo.ivu_pool import IvuPool
 from rfbump.sumo.radio_link import USER_GRID_M, RadioLinks, user_lanes_y_m
 
 HAVE_LIBSUMO = importlib.util.find_spec("libsumo") is not None
@@ -66,6 +70,108 @@ def test_radio_links_give_the_exact_median_power_at_lane_centres() -> None:
     assert set(rid[got].tolist()) == {3}
     assert served[got].all()  # the RSU serves direction +1, as every row here
     assert np.all(zs[got] == links.specs[0].zone_speed_kmh)
+
+
+def test_bound_radio_is_receive_draw_for_draw() -> None:
+    """bind() + receive_bound() give receive()'s frames from the same random stream."""
+    a, b = _links(), _links()
+    cap = a.capacity
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-200.0, 800.0, cap)
+    lane = rng.integers(0, 2, cap)
+    absent = (rng.random(cap) < 0.2).astype(np.int64)
+    rows = (np.ones(cap, dtype=np.int64), np.full(cap, -1, dtype=np.int64))
+    mode = np.zeros(cap, dtype=np.int8)
+    tabs = np.zeros(32, dtype=bool)
+    out_a, out_b = _frames(cap), _frames(cap)
+    b.bind(x, absent, lane, *rows, mode, tabs, tabs, out_b)
+    beacon = np.array([0], dtype=np.int64)
+    ra, rb = np.random.default_rng(9), np.random.default_rng(9)
+    for _ in range(20):
+        x += 3.0
+        na = a.receive(beacon, x, absent, lane, *rows, mode, tabs, tabs, ra, out_a)
+        assert b.receive_bound(beacon, rb) == na
+        for u, v in zip(out_a, out_b, strict=True):
+            np.testing.assert_array_equal(u, v)
+    assert ra.random() == rb.random()  # the streams advanced alike
+    b.resize(2 * cap)
+    with pytest.raises(ParameterError):
+        b.receive_bound(beacon, rb)  # stale binding
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 4.0, 1.0])
+def test_beacon_mask_is_the_floor_rule(rate_hz: float) -> None:
+    """Exactly the RSUs whose beacon count floor((t - phase) f) changed in the tick."""
+    links = _links()
+    links.phases_s = []  # (the kernel reads its own copies, set at construction)
+    phases = np.array([0.0, 0.037, 0.1, 0.0999999])
+    enabled = np.array([True, True, True, False])
+    dt = 0.1
+    for k in range(1, 400):
+        t = k / 10.0  # SUMO's clock: integer milliseconds / 1000
+        due = [
+            r
+            for r, ph in enumerate(phases)
+            if enabled[r] and math.floor((t - ph) * rate_hz) != math.floor((t - dt - ph) * rate_hz)
+        ]
+        mask = kn.beacon_mask(t, dt, rate_hz, phases, enabled)
+        assert [r for r in range(4) if mask >> r & 1] == due
+
+
+def test_bound_step_is_step() -> None:
+    """BoundStep on refilled input buffers gives step()'s state and outputs, tick by tick."""
+    p = IvuParams()
+    n = 6
+    a, b = init_state(n, p), init_state(n, p)
+    rng = np.random.default_rng(3)
+    inp = TickInputs.quiet(n, time_s=0.0, speed_mps=0.0, odometer_m=0.0)
+    bound = BoundStep(b, inp, p)
+    x0 = rng.uniform(-300.0, 0.0, n)
+    x = x0.copy()
+    v = np.full(n, 100 / 3.6)
+    modes = set()
+    for k in range(900):
+        inp.time_s.fill(k * 0.1)
+        inp.speed_mps[:] = v
+        inp.odometer_m[:] = x - x0
+        d = np.hypot(500.0 - x, 5.0)
+        r = rx_power_dbm(d) + 4.0 * rng.standard_normal(n)
+        inp.frame_received[:] = (r > -90.0) & (x < 600.0)
+        inp.rssi_dbm[:] = np.where(inp.frame_received, r, np.nan)
+        _, c = step(a, inp, p)
+        bound()
+        np.testing.assert_array_equal(b.limit_mps, c.limit_mps)
+        np.testing.assert_array_equal(b.mode, c.state)
+        np.testing.assert_array_equal(bound.prev_state, c.prev_state)
+        np.testing.assert_array_equal(bound.entered, c.entered)
+        np.testing.assert_array_equal(bound.distance_estimate_m, c.distance_estimate_m)
+        np.testing.assert_array_equal(bound.distance_sigma_m, c.distance_sigma_m)
+        np.testing.assert_array_equal(bound.direction, c.direction)
+        modes |= set(c.state.tolist())
+        v = np.maximum(np.minimum(c.limit_mps, v + 0.2), 0.0)
+        x = x + v * 0.1
+    for name in ("rsu_pos_m", "passed_m", "samples", "served_ids", "trend"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.bank.x, b.bank.x)
+    # the drive went through the episode, not only LISTENING
+    assert {int(IvuMode.BRAKING), int(IvuMode.ZONE)} <= modes
+
+
+def test_pool_frees_rows_as_fresh_listening_rows() -> None:
+    """A freed row is reset at once: LISTENING with the release limit, as init_state."""
+    params = IvuParams()
+    pool = IvuPool(params, capacity=2)
+    a = pool.add("a")
+    pool.state.mode[a] = int(IvuMode.BRAKING)
+    pool.state.limit_mps[a] = 1.0
+    pool.state.rsu_pos_m[a] = 480.0
+    pool.state.fir.buffer[a, :] = 7.0
+    pool.remove("a")
+    fresh = init_state(1, params)
+    assert pool.state.mode[a] == int(IvuMode.LISTENING)
+    assert pool.state.limit_mps[a] == fresh.limit_mps[0]
+    np.testing.assert_array_equal(pool.state.rsu_pos_m[a], fresh.rsu_pos_m[0])  # NaN
+    np.testing.assert_array_equal(pool.state.fir.buffer[a], fresh.fir.buffer[0])
 
 
 def test_user_network_lines_keep_the_lane_centres_and_a_grid() -> None:

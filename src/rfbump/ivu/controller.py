@@ -115,7 +115,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field, fields
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -669,6 +669,35 @@ def warm_up(params: IvuParams | None = None) -> None:
     step(init_state(1, p), TickInputs.quiet(1, time_s=0.0, speed_mps=0.0, odometer_m=0.0), p)
 
 
+def _kernel_args(
+    st: IvuState,
+    inputs: TickInputs,
+    params: IvuParams,
+    outputs: tuple[npt.NDArray[np.generic], ...],
+) -> tuple[Any, ...]:
+    """The argument list of :func:`rfbump.ivu.kernel.step_rows` (``outputs``: its last five)."""
+    fir, bank = st.fir, st.bank
+    return (
+        inputs.time_s, inputs.speed_mps, inputs.odometer_m, inputs.frame_received,
+        inputs.rssi_dbm, inputs.zone_speed_kmh, inputs.zone_length_m, inputs.zone_offset_m,
+        inputs.rsu_id, inputs.decoded, inputs.verified, inputs.served_direction, inputs.exempt,
+        st.mode, st.rsu_id, st.last_time_s, st.last_frame_s, st.track_start_s,
+        st.limited_since_s, st.limit_mps, st.fallback, st.have_payload, st.zone_speed_mps,
+        st.zone_length_m, st.zone_offset_m, st.rsu_pos_m, st.rsu_sigma_m, st.rsu_low_m,
+        st.rsu_high_m, st.frozen, st.samples, st.pass_smooth_dbm, st.pass_last_m,
+        st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.near_cap_m,
+        st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
+        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.trend,
+        fir.buffer, fir.count, fir.head,
+        bank.x, bank.p, bank.s0_m, bank.last_s_m, bank.llr, bank.samples, bank.peak_rssi_dbm,
+        bank.peak_s_m, bank.peak_fixed, bank.smooth_dbm, bank.cand_s_m, bank.peak_rise_db,
+        bank.smooth_lag_m, bank.ring_s_m, bank.ring_dbm, bank.ring_head, bank.ring_last_s_m,
+        float(bank.position_floor_m),
+        _packed(params),
+        *outputs,
+    )  # fmt: skip
+
+
 def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuState, Commands]:
     """Advance every vehicle by one tick of the operation protocol.
 
@@ -689,31 +718,12 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     n = state.n
     inputs.check(n)
     st = state
-    fir, bank = st.fir, st.bank
     prev = np.empty(n, dtype=np.int8)
     entered = np.empty(n, dtype=np.int32)
     dist = np.empty(n)
     sigma = np.empty(n)
     direction = np.empty(n, dtype=np.int8)
-    kernel.step_rows(
-        inputs.time_s, inputs.speed_mps, inputs.odometer_m, inputs.frame_received,
-        inputs.rssi_dbm, inputs.zone_speed_kmh, inputs.zone_length_m, inputs.zone_offset_m,
-        inputs.rsu_id, inputs.decoded, inputs.verified, inputs.served_direction, inputs.exempt,
-        st.mode, st.rsu_id, st.last_time_s, st.last_frame_s, st.track_start_s,
-        st.limited_since_s, st.limit_mps, st.fallback, st.have_payload, st.zone_speed_mps,
-        st.zone_length_m, st.zone_offset_m, st.rsu_pos_m, st.rsu_sigma_m, st.rsu_low_m,
-        st.rsu_high_m, st.frozen, st.samples, st.pass_smooth_dbm, st.pass_last_m,
-        st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.near_cap_m,
-        st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
-        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.trend,
-        fir.buffer, fir.count, fir.head,
-        bank.x, bank.p, bank.s0_m, bank.last_s_m, bank.llr, bank.samples, bank.peak_rssi_dbm,
-        bank.peak_s_m, bank.peak_fixed, bank.smooth_dbm, bank.cand_s_m, bank.peak_rise_db,
-        bank.smooth_lag_m, bank.ring_s_m, bank.ring_dbm, bank.ring_head, bank.ring_last_s_m,
-        float(bank.position_floor_m),
-        _packed(params),
-        prev, entered, dist, sigma, direction,
-    )  # fmt: skip
+    kernel.step_rows(*_kernel_args(st, inputs, params, (prev, entered, dist, sigma, direction)))
     return st, Commands(
         limit_mps=st.limit_mps.copy(),
         state=st.mode.copy(),
@@ -726,3 +736,47 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         fallback=st.fallback.copy(),
         rsu_id=st.rsu_id.copy(),
     )
+
+
+class BoundStep:
+    """:func:`step` bound to one state, one set of input buffers and one parameter object.
+
+    For a caller that steps the same rows every tick and refills the same input
+    arrays in place (the SUMO co-simulation): each call runs the compiled
+    kernel on the bound arrays, with none of :func:`step`'s per-call work
+    (shape checks, the kernel's argument list of some 75 arrays, fresh output
+    arrays and :class:`Commands`). The results are :func:`step`'s, exactly: the
+    state is updated in place (``state.limit_mps`` and ``state.mode`` are the
+    commands' ``limit_mps`` and ``state``), and the other outputs of the last
+    tick are in ``prev_state``, ``entered``, ``distance_estimate_m``,
+    ``distance_sigma_m`` and ``direction`` (overwritten by the next call: copy
+    them to keep them).
+
+    Valid while the state's and the inputs' arrays are the objects it was bound
+    to: bind again after replacing any of them (e.g. a pool that grows).
+    """
+
+    def __init__(self, state: IvuState, inputs: TickInputs, params: IvuParams) -> None:
+        n = state.n
+        inputs.check(n)
+        self.state = state
+        self.inputs = inputs
+        self.params = params
+        self.prev_state: Int8Array = np.empty(n, dtype=np.int8)
+        self.entered: npt.NDArray[np.int32] = np.empty(n, dtype=np.int32)
+        self.distance_estimate_m: FloatArray = np.empty(n)
+        self.distance_sigma_m: FloatArray = np.empty(n)
+        self.direction: Int8Array = np.empty(n, dtype=np.int8)
+        outputs = (
+            self.prev_state,
+            self.entered,
+            self.distance_estimate_m,
+            self.distance_sigma_m,
+            self.direction,
+        )
+        self._args = _kernel_args(state, inputs, params, outputs)
+        self._kernel = kernel.step_rows
+
+    def __call__(self) -> None:
+        """Advance every bound row by one tick (the inputs as they are now)."""
+        self._kernel(*self._args)

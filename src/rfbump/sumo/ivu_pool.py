@@ -96,9 +96,17 @@ class IvuPool:
         return row
 
     def remove(self, vehicle_id: str) -> None:
-        """Free the row of ``vehicle_id`` (no-op if it has none)."""
+        """Free the row of ``vehicle_id`` (no-op if it has none).
+
+        The row is reset at once (as it is again when it is next taken): a
+        freed row is LISTENING with no input, the cheapest row for the
+        controller to step, instead of running on its vehicle's last state
+        until its timeouts end the episode. Rows are independent, so this
+        changes nothing for the others.
+        """
         row = self.row_of.pop(vehicle_id, None)
         if row is not None:
+            self._reset(row)
             self.vehicle_of[row] = None
             self._free.append(row)
 

@@ -240,3 +240,21 @@ def commands(
             FI[FI_EPISODES, g] += 1
         FI[FI_LIMITED_NOW, g] = 1 if limited else 0
     return n
+
+
+@_jit
+def beacon_mask(time_s: float, dt_s: float, rate_hz: float, phases_s: Any, enabled: Any) -> int:
+    """Bit ``r`` set for each enabled RSU ``r`` that beacons in the tick ending at ``time_s``.
+
+    RSU :math:`r` sends when :math:`\\lfloor (t - \\phi_r) f \\rfloor \\ne
+    \\lfloor (t - \\Delta t - \\phi_r) f \\rfloor` (phase :math:`\\phi_r` [s],
+    rate :math:`f` [Hz]): at most one beacon per RSU per tick. At most 62 RSUs.
+    """
+    mask = 0
+    for r in range(phases_s.shape[0]):
+        ph = phases_s[r]
+        if enabled[r] and math.floor((time_s - ph) * rate_hz) != math.floor(
+            (time_s - dt_s - ph) * rate_hz
+        ):
+            mask |= 1 << r
+    return mask

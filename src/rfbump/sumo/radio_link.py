@@ -37,15 +37,16 @@ line).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from rfbump.errors import ParameterError
 from rfbump.radio.channel import ChannelParams, blockage_std_db, link_table, radio_range_m
 from rfbump.radio.fading import rician_k_linear, rician_los_scatter
 from rfbump.sim import kernels as sk
+from rfbump.sumo import kernels as kn
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -137,10 +138,16 @@ class RadioLinks:
         self.zone_speed_kmh = np.array([float(s.zone_speed_kmh) for s in specs])
         self.zone_length_m = np.array([float(s.zone_length_m) for s in specs])
         self.zone_offset_m = np.array([float(s.payload_offset_m) for s in specs])
-        self._beacon_sets: dict[tuple[int, ...], IntArray] = {}
+        self._beacon_sets: dict[int, IntArray] = {}
+        if nr > 62:
+            raise ParameterError("RSUs", nr, "at most 62 in one co-simulation")
+        self._rate_hz = float(ch.beacon_rate_hz)
+        self._phases = np.array(self.phases_s, dtype=np.float64)
+        self._enabled = np.array(self.enabled, dtype=np.bool_)
         self._empty = np.zeros(0)
         self.R = np.zeros((sk.R_ROWS, nr, 0))
         self.capacity = 0
+        self._bound_capacity = -1
         self.resize(capacity)
 
     def resize(self, capacity: int) -> None:
@@ -165,17 +172,16 @@ class RadioLinks:
         self.R[sk.R_SHADOW_X, :, row] = np.nan
 
     def beacons(self, time_s: float, dt_s: float) -> IntArray:
-        """The RSUs that send a beacon in the tick ending at ``time_s``."""
-        rate = self.channel.beacon_rate_hz
-        due = tuple(
-            r
-            for r, ph in enumerate(self.phases_s)
-            if self.enabled[r]
-            and math.floor((time_s - ph) * rate) != math.floor((time_s - dt_s - ph) * rate)
-        )
-        got = self._beacon_sets.get(due)
+        """The RSUs that send a beacon in the tick ending at ``time_s``.
+
+        :func:`rfbump.sumo.kernels.beacon_mask` finds them; the array of each
+        set of RSUs is made once and returned again (do not write to it).
+        """
+        mask = kn.beacon_mask(time_s, dt_s, self._rate_hz, self._phases, self._enabled)
+        got = self._beacon_sets.get(mask)
         if got is None:
-            got = self._beacon_sets[due] = np.array(due, dtype=np.int64)
+            due = [r for r in range(len(self.specs)) if mask >> r & 1]
+            got = self._beacon_sets[mask] = np.array(due, dtype=np.int64)
         return got
 
     def receive(
@@ -203,21 +209,32 @@ class RadioLinks:
         ``(capacity,)`` filled for every row. Returns the number of links
         computed.
         """
-        cap = self.capacity
-        n_pairs, _ = sk.select_pairs(
-            0, cap, x_m, absent, beacon, self.rsu_x, self.ranges, self.pair_v, self.pair_r
-        )
-        normals = rng.standard_normal((self.n_normal_rows, n_pairs))
-        uniforms = rng.random((self.n_uniform_rows, n_pairs))
-        fade_gain = (
-            rng.gamma(self.channel.fading.nakagami_m, 1.0 / self.channel.fading.nakagami_m, n_pairs)
-            if self.fade_kind == sk.FADE_GAIN
-            else self._empty
-        )
-        sk.channel(
-            0,
-            cap,
-            n_pairs,
+        self.bind(x_m, absent, lane, direction, tracked, mode, tracking_tab, ignoring_tab, out)
+        return self.receive_bound(beacon, rng)
+
+    def bind(
+        self,
+        x_m: FloatArray,
+        absent: IntArray,
+        lane: IntArray,
+        direction: IntArray,
+        tracked: IntArray,
+        mode: npt.NDArray[Any],
+        tracking_tab: BoolArray,
+        ignoring_tab: BoolArray,
+        out: tuple[Any, ...],
+    ) -> None:
+        """Bind the row arrays of :meth:`receive` for :meth:`receive_bound`.
+
+        The kernels' argument lists are built once here instead of every
+        tick; bind again after any of these arrays (or this object's, on
+        :meth:`resize`) is replaced.
+        """
+        ch = self.channel
+        self._select: tuple[Any, ...] = (0, self.capacity, x_m, absent)
+        self._select_tail: tuple[Any, ...] = (self.rsu_x, self.ranges, self.pair_v, self.pair_r)
+        self._head: tuple[Any, ...] = (0, self.capacity)
+        self._links: tuple[Any, ...] = (
             self.pair_v,
             self.pair_r,
             x_m,
@@ -230,19 +247,20 @@ class RadioLinks:
             self.tab_npts,
             self.R,
             self.sigma_db,
-            float(self.channel.decorrelation_m),
-            normals,
-            uniforms,
+            float(ch.decorrelation_m),
+        )
+        self._fading: tuple[Any, ...] = (
             self.row_shadow,
             self.fade_kind,
             self.row_fade,
             self.fade_los,
             self.fade_scatter,
-            fade_gain,
+        )
+        self._tail: tuple[Any, ...] = (
             self.block_std_db,
             self.row_block_z,
             self.row_block_u,
-            float(self.channel.detect_dbm),
+            float(ch.detect_dbm),
             self.per_lo_dbm,
             PER_STEP_DB,
             self.per_tab,
@@ -260,6 +278,25 @@ class RadioLinks:
             self.best_r,
             *out,
         )
+        self._gamma_m = float(ch.fading.nakagami_m)
+        self._bound_capacity = self.capacity
+
+    def receive_bound(self, beacon: IntArray, rng: np.random.Generator) -> int:
+        """:meth:`receive` on the arrays given to :meth:`bind` (same draws, same results)."""
+        if self._bound_capacity != self.capacity:
+            raise ParameterError("RadioLinks binding", "stale", "bind() again after resize()")
+        select_pairs: Any = sk.select_pairs  # (argument lists bound in bind())
+        channel: Any = sk.channel
+        n_pairs, _ = select_pairs(*self._select, beacon, *self._select_tail)
+        normals = rng.standard_normal((self.n_normal_rows, n_pairs))
+        uniforms = rng.random((self.n_uniform_rows, n_pairs))
+        m = self._gamma_m
+        gain = self.fade_kind == sk.FADE_GAIN
+        fade_gain = rng.gamma(m, 1.0 / m, n_pairs) if gain else self._empty
+        channel(
+            *self._head, n_pairs, *self._links, normals, uniforms, *self._fading, fade_gain,
+            *self._tail,
+        )  # fmt: skip
         return int(n_pairs)
 
 

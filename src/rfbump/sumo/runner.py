@@ -672,13 +672,13 @@ class _RfControl:
     """
 
     def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet, school_only: bool) -> None:
-        from rfbump.ivu.controller import IvuMode, TickInputs, step
+        from rfbump.ivu.controller import BoundStep, IvuMode, TickInputs
         from rfbump.sim.engine import make_ivu_params
         from rfbump.sumo.ivu_pool import IvuPool
         from rfbump.sumo.radio_link import RadioLinks, user_lanes_y_m
 
         self._TickInputs = TickInputs
-        self._step = step
+        self._BoundStep = BoundStep
         self.prep = prep
         self.ls = ls
         self.fleet = fleet
@@ -785,6 +785,45 @@ class _RfControl:
         self.out_speed = np.zeros(n)
         self.links.resize(n)
         self._cap = n
+        self._bind()
+
+    def _bind(self) -> None:
+        """Bind the radio, the controller and the commands kernel to this tick's arrays.
+
+        Their argument lists (some 150 arrays) are built here, once per
+        (re)allocation of the pool or of the fleet's tables, not every tick.
+        """
+        st = self.pool.state
+        self.links.bind(
+            self.PF[kn.PF_X],
+            self.PI[kn.PI_ABSENT],
+            self.PI[kn.PI_LANE],
+            self.PI[kn.PI_DIR],
+            st.rsu_id,
+            st.mode,
+            self._tracking,
+            self._ignoring,
+            self._frames,
+        )
+        self.step_bound = self._BoundStep(st, self.inputs, self.params)
+        f = self.fleet
+        # The controller's limit and mode after its step are what step()'s
+        # Commands would copy (limit_mps, state).
+        self._cmd_args = (
+            st.limit_mps,
+            st.mode,
+            self._releasing,
+            self.release_mps * RELEASE_TOL,
+            SET_MAX_SPEED_TOL_MPS,
+            SET_MAX_SPEED_RISE_MPS,
+            self.PF,
+            self.PI,
+            f.FF,
+            f.FI,
+            self.out_row,
+            self.out_speed,
+        )
+        self._fleet_tables = (f.FF, f.FI)
 
     def warm_up(self) -> None:
         """Compile (or load from Numba's cache) the kernels of a tick, outside the timed loop.
@@ -795,35 +834,14 @@ class _RfControl:
         """
         from rfbump.ivu.controller import warm_up
 
+        self.links.beacons(0.0, self.dt_s)
         beacon = np.arange(len(self.links.specs), dtype=np.int64)
-        st = self.pool.state
-        self.links.receive(
-            beacon,
-            self.PF[kn.PF_X],
-            self.PI[kn.PI_ABSENT],
-            self.PI[kn.PI_LANE],
-            self.PI[kn.PI_DIR],
-            st.rsu_id,
-            st.mode,
-            self._tracking,
-            self._ignoring,
-            np.random.default_rng(0),
-            self._frames,
-        )
+        self.links.receive_bound(beacon, np.random.default_rng(0))
         warm_up(self.params)
         kn.commands(
             np.zeros(self._cap),
             np.zeros(self._cap, dtype=np.int8),
-            self._releasing,
-            self.release_mps * RELEASE_TOL,
-            SET_MAX_SPEED_TOL_MPS,
-            SET_MAX_SPEED_RISE_MPS,
-            self.PF,
-            self.PI,
-            self.fleet.FF,
-            self.fleet.FI,
-            self.out_row,
-            self.out_speed,
+            *self._cmd_args[2:],
         )
 
     def depart(self, vid: str, gi: int) -> None:
@@ -856,25 +874,12 @@ class _RfControl:
         :func:`rfbump.sumo.kernels.observe` has filled their rows this step;
         ``busy`` of them are not LISTENING.
         """
-        st = self.pool.state
         got = False
         on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
         beacon = self.links.beacons(time_s, self.dt_s) if on_air else None
         if beacon is not None and beacon.size:
-            self.links.receive(
-                beacon,
-                self.PF[kn.PF_X],
-                self.PI[kn.PI_ABSENT],
-                self.PI[kn.PI_LANE],
-                self.PI[kn.PI_DIR],
-                st.rsu_id,
-                st.mode,
-                self._tracking,
-                self._ignoring,
-                self.rng,
-                self._frames,
-            )
-            got = int(np.count_nonzero(self.b_received)) > 0
+            n_links = self.links.receive_bound(beacon, self.rng)
+            got = n_links > 0 and int(np.count_nonzero(self.b_received)) > 0
             self._no_frames = not got
         elif not self._no_frames:
             self.b_received.fill(False)
@@ -891,23 +896,12 @@ class _RfControl:
             return
         self.b_time.fill(time_s)
         t0 = time.perf_counter()
-        _, cmd = self._step(st, self.inputs, self.params)
+        self.step_bound()
         self.step_s += time.perf_counter() - t0
         f = self.fleet
-        n = kn.commands(
-            np.asarray(cmd.limit_mps),
-            np.asarray(cmd.state),
-            self._releasing,
-            self.release_mps * RELEASE_TOL,
-            SET_MAX_SPEED_TOL_MPS,
-            SET_MAX_SPEED_RISE_MPS,
-            self.PF,
-            self.PI,
-            f.FF,
-            f.FI,
-            self.out_row,
-            self.out_speed,
-        )
+        if f.FF is not self._fleet_tables[0] or f.FI is not self._fleet_tables[1]:
+            self._bind()  # the fleet's tables grew (user networks)
+        n = kn.commands(*self._cmd_args)
         if n:
             set_max = self.ls.vehicle.setMaxSpeed
             vehicle_of = self.pool.vehicle_of
@@ -1107,6 +1101,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         subscribe = ls.vehicle.subscribe
         index = fleet.index
         equipped = fleet.FI[kn.FI_EQUIPPED]
+        obs_tail: tuple[Any, ...] | None = None
         while True:
             t0, c0 = clock(), cpu_clock()
             ls.simulationStep()
@@ -1151,34 +1146,32 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                 along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
             else:
                 along = odo = nan1
-            hard, present, busy = observe(
-                k,
-                gidx,
-                xy,
-                v,
-                along,
-                odo,
-                not user,
-                road_len,
-                dt,
-                fleet.FF,
-                fleet.FI,
-                starts,
-                zone_len,
-                bump_len,
-                rec.lo,
-                PROFILE_BIN_M,
-                rec.speed_sum,
-                rec.speed_n,
-                HARD_BRAKE_MPS2,
-                rf is not None,
-                PF,
-                PI,
-                frame,
-                lanes_y,
-                rf.pool.state.mode if rf is not None else no_mode,
-                listening,
-            )
+            if departed or obs_tail is None:
+                # The fleet's tables and the pool may have grown: observe's
+                # arguments after the step's own (built once, not every step).
+                obs_tail = (
+                    not user,
+                    road_len,
+                    dt,
+                    fleet.FF,
+                    fleet.FI,
+                    starts,
+                    zone_len,
+                    bump_len,
+                    rec.lo,
+                    PROFILE_BIN_M,
+                    rec.speed_sum,
+                    rec.speed_n,
+                    HARD_BRAKE_MPS2,
+                    rf is not None,
+                    PF,
+                    PI,
+                    frame,
+                    lanes_y,
+                    rf.pool.state.mode if rf is not None else no_mode,
+                    listening,
+                )
+            hard, present, busy = observe(k, gidx, xy, v, along, odo, *obs_tail)
             rec.hard_events += hard
             if rf is not None and present:
                 rf.tick(t, busy)
