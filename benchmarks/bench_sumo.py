@@ -1,29 +1,39 @@
 """Cost of the co-simulation against SUMO's own cost of the same traffic.
 
-Three runs of the same generated network, demand, SUMO options and seed, in
-this process, one after the other (libsumo holds one simulation at a time);
-each time is its stepping loop only (start-up and reading SUMO's output files
+Runs of the same generated network, demand, SUMO options and seed, in this
+process, one after the other (libsumo holds one simulation at a time); each
+time is its stepping loop only (start-up and reading SUMO's output files
 excluded):
 
-- ``cosim``: the ``rf`` arm of :func:`rfbump.sumo.runner.run_arm`
-  (subscriptions, recording, the channel model and the IVU controller step
-  for the equipped vehicles, ``setMaxSpeed`` when a limit changes);
+- ``cosim``: the ``rf`` arm of :func:`rfbump.sumo.runner.run_arm` (reading
+  every vehicle's position and speed, recording, the channel model and the
+  IVU controller step for the equipped vehicles, ``setMaxSpeed`` when a limit
+  changes);
 - ``replay``: plain ``libsumo.simulationStep()`` that replays the
   co-simulation's ``setMaxSpeed`` commands at the same steps: SUMO then
   drives exactly the same traffic (checked: the trips' durations match) with
-  none of rfbump's work. This is the like-with-like baseline: *the IVU's
-  added cost* is ``cosim / replay - 1``, the issue's target at most +50 %;
-- ``replay_subscribed``: the replay with, in addition, the co-simulation's
-  subscriptions (position and speed of every vehicle) read every step: the
-  part of the IVU's added cost that is SUMO computing and handing over what
-  the co-simulation observes;
+  none of rfbump's work, and with the same SUMO outputs (tripinfo,
+  statistics, emission and SSM devices, and the queue detectors every arm
+  runs, :func:`rfbump.sumo.runner._queue_detectors`). This is the
+  like-with-like baseline: *the IVU's added cost* is ``cosim / replay - 1``,
+  the issue's target at most +50 %;
+- ``replay_no_detectors``: the replay without the queue detectors: the
+  baseline of sessions 2 and 3, whose figures left the detectors' cost (a
+  SUMO output every arm has, not the IVU's work) in "the IVU's added cost";
+- ``replay_observed``: the replay that also reads every vehicle's position
+  and speed each step as the co-simulation does (libsumo getters): what
+  handing the traffic over costs, as part of the IVU's added cost;
+- ``replay_subscribed``: the same read through subscriptions, as the
+  co-simulation did until session 4 (for comparison);
 - ``plain``: plain stepping of the demand with no control at all (vehicles
-  never slow down, so SUMO itself, its SSM device above all, works less; the
-  figure of the previous session's ``+1099 %``-style comparison).
+  never slow down, so SUMO itself, its SSM device above all, works less; not
+  like with like).
 
-SUMO's SSM device (surrogate safety measures) dominates SUMO's own cost when
-the IVU's slow zone packs vehicles together; ``--no-ssm`` runs all three
-without it to show the figure on a lighter SUMO.
+Each figure is the best of ``--repeat`` runs; CPU time (this process's) is
+the one to read on a shared machine, where wall time also counts other jobs'
+turns. SUMO's SSM device (surrogate safety measures) dominates SUMO's own
+cost when the IVU's slow zone packs vehicles together; ``--no-ssm`` runs
+everything without it to show the figure on a lighter SUMO.
 
 The kernels (Numba) are compiled or loaded from their cache before each
 co-simulation's timed loop starts (:meth:`rfbump.sumo.runner._RfControl.warm_up`).
@@ -35,6 +45,8 @@ Usage: ``python benchmarks/bench_sumo.py [--vph 2400] [--duration 300]
 from __future__ import annotations
 
 import argparse
+import bisect
+import itertools
 import json
 import os
 import pathlib
@@ -43,9 +55,27 @@ import time
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from rfbump.sumo import metrics as sm
-from rfbump.sumo.runner import MAX_DRAIN_S, Prepared, _libsumo, _sumo_args, prepare, run_arm
+from rfbump.sumo.runner import (
+    MAX_DRAIN_S,
+    Prepared,
+    _libsumo,
+    _queue_detectors,
+    _sumo_args,
+    prepare,
+    run_arm,
+)
 from rfbump.sumo.scenario import Demand, Road, SumoScenario
+
+# name: (how the replay reads the vehicles: "" | "getters" | "subscriptions", queue detectors)
+REPLAYS = {
+    "replay": ("", True),
+    "replay_observed": ("getters", True),
+    "replay_subscribed": ("subscriptions", True),
+    "replay_no_detectors": ("", False),
+}
 
 
 def _step_loop(
@@ -53,45 +83,75 @@ def _step_loop(
     out: pathlib.Path,
     ssm: bool,
     commands: list[tuple[float, str, float]],
-    subscribe: bool = False,
-) -> tuple[float, float, int]:
+    read: str = "",
+    detectors: bool = True,
+) -> tuple[float, float, int, float]:
     """Plain SUMO stepping, replaying ``commands`` (time, vehicle, max speed).
 
-    ``subscribe``: also subscribe every vehicle's position and speed, as the
-    co-simulation does on the generated road, and fetch them every step.
-    Returns (wall time [s], this process's CPU time [s], vehicle-steps).
+    ``read``: also read every vehicle's position and speed each step, into
+    arrays as the co-simulation does, with libsumo's getters (``"getters"``,
+    the co-simulation's way) or through subscriptions (``"subscriptions"``).
+    ``detectors``: with the co-simulation's queue detectors (as every arm).
+    Returns (wall time [s], this process's CPU time [s], vehicle-steps, CPU
+    time in SUMO's step [s]).
     """
     ls = _libsumo()
     out.mkdir(parents=True, exist_ok=True)
+    if detectors:
+        _queue_detectors(prep, out)
     ls.start(_sumo_args(prep, out, prep.scenario.demand.duration_s + MAX_DRAIN_S, ssm=ssm))
     veh_steps = 0
     j = 0
     n = len(commands)
-    set_max = ls.vehicle.setMaxSpeed
+    veh = ls.vehicle
+    set_max = veh.setMaxSpeed
+    get_p, get_s = veh.getPosition, veh.getSpeed
     sub_vars = [ls.constants.VAR_POSITION, ls.constants.VAR_SPEED]
+    item_p, item_s = (lambda r: r[sub_vars[0]]), (lambda r: r[sub_vars[1]])
+    chain = itertools.chain.from_iterable
+    ids: list[str] = []
+    cpu_clock = time.process_time
+    in_step = 0.0
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
         while True:
+            c1 = cpu_clock()
             ls.simulationStep()
+            in_step += cpu_clock() - c1
             t = ls.simulation.getTime()
-            if subscribe:
+            if read == "getters":
                 for vid in ls.simulation.getDepartedIDList():
-                    ls.vehicle.subscribe(vid, sub_vars)
-                ls.vehicle.getAllSubscriptionResults()
+                    bisect.insort(ids, vid)
+                for vid in ls.simulation.getArrivedIDList():
+                    del ids[bisect.bisect_left(ids, vid)]
+                k = len(ids)
+                np.fromiter(chain(map(get_p, ids)), dtype=np.float64, count=2 * k)
+                np.fromiter(map(get_s, ids), dtype=np.float64, count=k)
+            elif read == "subscriptions":
+                for vid in ls.simulation.getDepartedIDList():
+                    veh.subscribe(vid, sub_vars)
+                vals = veh.getAllSubscriptionResults().values()
+                k = len(vals)
+                np.fromiter(chain(map(item_p, vals)), dtype=np.float64, count=2 * k)
+                np.fromiter(map(item_s, vals), dtype=np.float64, count=k)
             while j < n and commands[j][0] <= t + 1e-6:
                 set_max(commands[j][1], commands[j][2])
                 j += 1
-            veh_steps += ls.vehicle.getIDCount()
+            veh_steps += veh.getIDCount()
             if ls.simulation.getMinExpectedNumber() <= 0:
                 break
     finally:
         ls.close()
-    return time.perf_counter() - t0, time.process_time() - c0, veh_steps
+    return time.perf_counter() - t0, time.process_time() - c0, veh_steps, in_step
 
 
 def _durations(path: pathlib.Path) -> dict[str, float]:
     return {t["id"]: t["duration_s"] for t in sm.read_tripinfo(path) if t["arrival_s"] >= 0}
+
+
+def _pct(a: float, b: float) -> float:
+    return 100.0 * (a / b - 1.0)
 
 
 def main() -> None:
@@ -114,9 +174,10 @@ def main() -> None:
             westbound_vph=0.4 * args.vph,
         ),
     )
-    runs = ("cosim", "replay", "replay_subscribed", "plain")
+    runs = ("cosim", *REPLAYS, "plain")
     best = dict.fromkeys(runs, float("inf"))
     cpu = dict.fromkeys(runs, float("inf"))
+    in_step = dict.fromkeys(runs, float("inf"))
     split: dict[str, float] = {}
     split_cpu: dict[str, float] = {}
     steps: dict[str, float] = {}
@@ -132,17 +193,17 @@ def main() -> None:
             if co.timing_s["loop_cpu_s"] < cpu["cosim"]:
                 cpu["cosim"] = co.timing_s["loop_cpu_s"]
                 split_cpu = co.timing_s
+            in_step["cosim"] = min(in_step["cosim"], co.timing_s["in_sumo_cpu_s"])
             steps["cosim"] = co.timing_s["vehicle_steps"]
-            dt, dc, steps["replay"] = _step_loop(prep, root / "replay", ssm, co.commands)
-            best["replay"] = min(best["replay"], dt)
-            cpu["replay"] = min(cpu["replay"], dc)
-            same = same and _durations(root / "replay" / "tripinfo.xml") == co.durations_s
-            dt, dc, _ = _step_loop(prep, root / "replay_sub", ssm, co.commands, subscribe=True)
-            best["replay_subscribed"] = min(best["replay_subscribed"], dt)
-            cpu["replay_subscribed"] = min(cpu["replay_subscribed"], dc)
-            dt, dc, steps["plain"] = _step_loop(prep, root / "plain", ssm, [])
-            best["plain"] = min(best["plain"], dt)
-            cpu["plain"] = min(cpu["plain"], dc)
+            for name, (read, det) in (*REPLAYS.items(), ("plain", ("", True))):
+                cmds = [] if name == "plain" else co.commands
+                dt, dc, nsteps, ds = _step_loop(prep, root / name, ssm, cmds, read, det)
+                best[name] = min(best[name], dt)
+                cpu[name] = min(cpu[name], dc)
+                in_step[name] = min(in_step[name], ds)
+                steps[name] = nsteps
+                if name != "plain":
+                    same = same and _durations(root / name / "tripinfo.xml") == co.durations_s
         vehicles = len(prep.vehicles)
     load = os.getloadavg()
     result: dict[str, Any] = {
@@ -150,39 +211,40 @@ def main() -> None:
         "vehicles": vehicles,
         "steps": split["steps"],
         "vehicle_steps": steps,
-        "cosim_s": best["cosim"],
-        "replay_s": best["replay"],
-        "plain_s": best["plain"],
-        "replay_subscribed_s": best["replay_subscribed"],
         "replay_reproduces_cosim": same,
-        # the headline: the IVU's added cost against SUMO on the same traffic
-        "ivu_overhead_vs_replay_pct": 100.0 * (best["cosim"] / best["replay"] - 1.0),
-        # the same on this process's CPU time (best of the repeats each): on a
-        # shared machine the wall-clock figure also counts other jobs' turns
+        "wall_s": best,
         "cpu_s": cpu,
-        "ivu_overhead_vs_replay_cpu_pct": 100.0 * (cpu["cosim"] / cpu["replay"] - 1.0),
+        # the headline: the IVU's added cost against SUMO on the same traffic
+        # with the same outputs, on CPU time (wall time next to it)
+        "ivu_overhead_vs_replay_cpu_pct": _pct(cpu["cosim"], cpu["replay"]),
+        "ivu_overhead_vs_replay_pct": _pct(best["cosim"], best["replay"]),
+        # the same against the session-2/3 baseline (no queue detectors)
+        "ivu_overhead_vs_replay_no_detectors_cpu_pct": _pct(
+            cpu["cosim"], cpu["replay_no_detectors"]
+        ),
+        "queue_detectors_cpu_s": cpu["replay"] - cpu["replay_no_detectors"],
+        # handing every vehicle's position and speed over, each step
+        "observation_cpu_s": cpu["replay_observed"] - cpu["replay"],
+        "observation_by_subscriptions_cpu_s": cpu["replay_subscribed"] - cpu["replay"],
+        # CPU time inside simulationStep (best of the repeats each): SUMO's
+        # step in the co-simulation against the replay that reads the same is
+        # what rfbump's work between steps costs SUMO (caches)
+        "in_sumo_step_cpu_s": in_step,
+        "sumo_step_slower_in_cosim_cpu_s": in_step["cosim"] - in_step["replay_observed"],
         "cosim_in_sumo_cpu_s": split_cpu["in_sumo_cpu_s"],
         "cosim_in_rfbump_cpu_s": split_cpu["in_rfbump_cpu_s"],
         "rfbump_vs_replay_cpu_pct": 100.0 * split_cpu["in_rfbump_cpu_s"] / cpu["replay"],
         "cosim_in_sumo_s": split["in_sumo_s"],
         "cosim_in_rfbump_s": split["in_rfbump_s"],
-        # of which in the IVU controller's step (rfbump.ivu.controller.step);
-        # the rest is the coupling (reading SUMO, radio, commands, metrics)
+        # of which in the IVU controller's step (wall); the rest is the
+        # coupling (reading SUMO, radio, commands, metrics)
         "cosim_in_ivu_step_s": split["in_ivu_step_s"],
         "cosim_coupling_s": split["in_rfbump_s"] - split["in_ivu_step_s"],
-        # rfbump's own time (coupling + controller) against SUMO's on the same
-        # traffic; the target of at most +50 % allows 50 % of the replay
-        "rfbump_vs_replay_pct": 100.0 * split["in_rfbump_s"] / best["replay"],
-        # SUMO's step inside the co-simulation against the replay: what the
-        # subscriptions cost it, and what remains (cache and allocator
-        # interference from rfbump's work between its steps)
-        "sumo_slower_in_cosim_s": split["in_sumo_s"] - best["replay"],
-        "subscriptions_cost_s": best["replay_subscribed"] - best["replay"],
-        "rfbump_over_sumo_in_cosim_pct": 100.0 * split["in_rfbump_s"] / split["in_sumo_s"],
         "ivu_ticks_skipped": split["ivu_ticks_skipped"],
         # cost per vehicle-step against plain, uncontrolled SUMO (other traffic)
-        "per_vehicle_step_vs_plain_pct": 100.0
-        * ((best["cosim"] / steps["cosim"]) / (best["plain"] / max(steps["plain"], 1.0)) - 1.0),
+        "per_vehicle_step_vs_plain_pct": _pct(
+            best["cosim"] / steps["cosim"], best["plain"] / max(steps["plain"], 1.0)
+        ),
         "target_overhead_pct": 50.0,
         "load_average_1m": load[0],
     }
@@ -191,47 +253,34 @@ def main() -> None:
         return
     print(
         f"vehicles {vehicles}, {split['steps']:.0f} steps, SSM device {'on' if ssm else 'off'}, "
-        f"load average {load[0]:.2f}"
+        f"best of {args.repeat}, load average {load[0]:.2f}; trips of every replay "
+        f"{'identical to the co-simulation' if same else 'DIFFER FROM THE CO-SIMULATION'}"
+    )
+    print(f"{'run':22s} {'CPU [s]':>8s} {'wall [s]':>9s} {'in SUMO step, CPU':>18s}")
+    for name in runs:
+        print(f"{name:22s} {cpu[name]:8.2f} {best[name]:9.2f} {in_step[name]:18.2f}")
+    print(
+        f"IVU overhead     {result['ivu_overhead_vs_replay_cpu_pct']:+.0f} % CPU over SUMO on "
+        f"the same traffic with the same outputs (target: at most +50 %); wall "
+        f"{result['ivu_overhead_vs_replay_pct']:+.0f} %"
     )
     print(
-        f"co-simulation    {best['cosim']:7.2f} s  (SUMO {split['in_sumo_s']:.2f} s, "
-        f"rfbump {split['in_rfbump_s']:.2f} s, of it the IVU's step {split['in_ivu_step_s']:.2f} s;"
-        f" IVU skipped in "
-        f"{split['ivu_ticks_skipped']:.0f} ticks)"
+        f"                 {result['ivu_overhead_vs_replay_no_detectors_cpu_pct']:+.0f} % CPU "
+        f"against the replay without queue detectors (they cost SUMO "
+        f"{result['queue_detectors_cpu_s']:+.2f} s)"
     )
     print(
-        f"replay           {best['replay']:7.2f} s  (SUMO alone, same traffic: "
-        f"{'trips identical' if same else 'TRIPS DIFFER'})"
+        f"                 of it: reading positions and speeds "
+        f"{result['observation_cpu_s']:+.2f} s (through subscriptions "
+        f"{result['observation_by_subscriptions_cpu_s']:+.2f} s); SUMO's step "
+        f"{result['sumo_step_slower_in_cosim_cpu_s']:+.2f} s slower inside the co-simulation; "
+        f"rfbump {split_cpu['in_rfbump_cpu_s']:.2f} s "
+        f"({result['rfbump_vs_replay_cpu_pct']:.0f} % of the replay)"
     )
     print(
-        f"replay + subs.   {best['replay_subscribed']:7.2f} s  (the replay, also fetching every "
-        "vehicle's position and speed each step)"
-    )
-    print(f"plain SUMO       {best['plain']:7.2f} s  (no control: other, faster traffic)")
-    print(
-        f"IVU overhead     {result['ivu_overhead_vs_replay_pct']:+.0f} % over SUMO on the same "
-        f"traffic (target: at most +50 %)"
-    )
-    print(
-        f"                 {result['ivu_overhead_vs_replay_cpu_pct']:+.0f} % on CPU time "
-        f"(co-simulation {cpu['cosim']:.2f} s, replay {cpu['replay']:.2f} s, "
-        f"replay + subs. {cpu['replay_subscribed']:.2f} s; in the co-simulation SUMO "
-        f"{split_cpu['in_sumo_cpu_s']:.2f} s, rfbump {split_cpu['in_rfbump_cpu_s']:.2f} s = "
-        f"{result['rfbump_vs_replay_cpu_pct']:.0f} % of the replay)"
-    )
-    print(
-        f"                 rfbump {split['in_rfbump_s']:.2f} s = coupling "
-        f"{result['cosim_coupling_s']:.2f} s + IVU step {split['in_ivu_step_s']:.2f} s: "
-        f"{result['rfbump_vs_replay_pct']:.0f} % of the replay"
-    )
-    print(
-        f"                 SUMO {result['sumo_slower_in_cosim_s']:+.2f} s slower inside the "
-        f"co-simulation than in the replay; subscriptions cost it "
-        f"{result['subscriptions_cost_s']:+.2f} s"
-    )
-    print(
-        f"                 {result['rfbump_over_sumo_in_cosim_pct']:+.0f} % rfbump over SUMO "
-        f"inside the co-simulation run"
+        f"                 rfbump (wall) {split['in_rfbump_s']:.2f} s = coupling "
+        f"{result['cosim_coupling_s']:.2f} s + IVU step {split['in_ivu_step_s']:.2f} s; "
+        f"IVU skipped in {split['ivu_ticks_skipped']:.0f} ticks"
     )
     print(
         f"                 {result['per_vehicle_step_vs_plain_pct']:+.0f} % per vehicle-step "

@@ -1,6 +1,6 @@
 """Fused per-step loops of the co-simulation: SUMO's observations in, limiter commands out.
 
-Each SUMO step the runner reads the subscribed positions and speeds of every
+Each SUMO step the runner reads the positions and speeds (libsumo getters) of every
 vehicle in the network into arrays and calls :func:`observe` once: one pass
 that does the per-vehicle book-keeping of the metrics (speed profile, speed on
 the bump site and in the zone, hard braking) and fills the IVU pool's input

@@ -37,11 +37,11 @@ have to be reissued every step and it overshoots its duration by a step
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import hashlib
 import itertools
 import math
-import operator
 import pathlib
 import sys
 import time
@@ -1043,15 +1043,16 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     _queue_detectors(prep, arm_dir)
     end_s = sc.demand.duration_s + MAX_DRAIN_S if prep.site is None else 86400.0
     ls.start(_sumo_args(prep, arm_dir, end_s, ssm=ssm))
-    var = ls.constants
-    P, S, D = var.VAR_POSITION, var.VAR_SPEED, var.VAR_DISTANCE
-    R, LP = var.VAR_ROAD_ID, var.VAR_LANEPOSITION
     user = prep.site is not None
     # Position and speed only: on the generated (straight) road the distance
     # along the carriageway is the position, the odometer its change since
     # the first step, the acceleration the change of speed (see
-    # kernels.observe); every subscribed variable costs SUMO time in each step.
-    sub_vars = [P, S] + ([D, R, LP] if user else [])
+    # kernels.observe). They are read with libsumo's getters after each step,
+    # not subscribed: a subscription costs SUMO time inside every step
+    # (it looks each vehicle up and stores its results) and its results
+    # still have to be converted, while a getter reads the same value from
+    # the same state once (bench_sumo.py: 0.15-0.25 s less CPU on its short
+    # road, some 5 % of SUMO's own cost).
     fleet = _Fleet(prep)
     rec = _Recorder(prep, fleet)
     rf = None
@@ -1077,11 +1078,11 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         no_mode = np.zeros(0, dtype=np.int8)
         listening = rf._listening if rf is not None else 0
         observe = kn.observe
-        get_p, get_s = operator.itemgetter(P), operator.itemgetter(S)
-        get_d = operator.itemgetter(D)
+        veh = ls.vehicle
+        get_p, get_s = veh.getPosition, veh.getSpeed
+        get_d, get_road, get_lane_pos = veh.getDistance, veh.getRoadID, veh.getLanePosition
         chain = itertools.chain.from_iterable
         nan1 = np.full(1, np.nan)
-        ids: list[str] = []
         gidx = np.zeros(0, dtype=np.int64)
         mode0 = rf.pool.state.mode if rf is not None else no_mode
         # Compile or load the kernels before the clock starts (no vehicle: no effect).
@@ -1098,7 +1099,10 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         veh_steps = 0
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
-        subscribe = ls.vehicle.subscribe
+        # The vehicles in the network (departed, not arrived), sorted by id:
+        # the order SUMO's subscription results came in, which the float sums
+        # of the speed profile depend on.
+        ids: list[str] = []
         index = fleet.index
         equipped = fleet.FI[kn.FI_EQUIPPED]
         obs_tail: tuple[Any, ...] | None = None
@@ -1111,37 +1115,33 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
             t = ls.simulation.getTime()
             departed = ls.simulation.getDepartedIDList()
             for vid in departed:
-                subscribe(vid, sub_vars)
+                bisect.insort(ids, vid)
                 gi = fleet.depart(ls, vid, t)
                 equipped = fleet.FI[kn.FI_EQUIPPED]  # (the fleet grows on user networks)
                 if rf is not None and equipped[gi]:
                     rf.depart(vid, gi)
             arrived = ls.simulation.getArrivedIDList()
+            for vid in arrived:
+                del ids[bisect.bisect_left(ids, vid)]
             if rf is not None:
                 for vid in arrived:
                     rf.arrive(vid)
                 PF, PI = rf.PF, rf.PI  # (the pool grows as vehicles depart)
-            res = ls.vehicle.getAllSubscriptionResults()
-            k = len(res)
+            k = len(ids)
             veh_steps += k
             if not k:
                 if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                     break
                 continue
-            # Results come sorted by id: with no vehicle in or out, the same
-            # vehicles in the same order as the step before.
-            if departed or arrived or k != len(ids):
-                ids = list(res)
+            if departed or arrived or k != gidx.shape[0]:
                 gidx = np.fromiter(map(index.__getitem__, ids), dtype=np.int64, count=k)
-            vals = res.values()
-            xy = np.fromiter(chain(map(get_p, vals)), dtype=np.float64, count=2 * k)
-            v = np.fromiter(map(get_s, vals), dtype=np.float64, count=k)
+            xy = np.fromiter(chain(map(get_p, ids)), dtype=np.float64, count=2 * k)
+            v = np.fromiter(map(get_s, ids), dtype=np.float64, count=k)
             if user:
-                rows = list(vals)
-                odo = np.fromiter(map(get_d, rows), dtype=np.float64, count=k)
-                on = np.fromiter((r[R] == site_edge for r in rows), dtype=bool, count=k)
+                odo = np.fromiter(map(get_d, ids), dtype=np.float64, count=k)
+                on = np.fromiter((r == site_edge for r in map(get_road, ids)), dtype=bool, count=k)
                 if on.any():
-                    lane_pos = np.array([rows[i][LP] for i in np.flatnonzero(on)])
+                    lane_pos = np.array([get_lane_pos(ids[i]) for i in np.flatnonzero(on)])
                     fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
                 along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
             else:
