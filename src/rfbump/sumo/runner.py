@@ -37,11 +37,11 @@ have to be reissued every step and it overshoots its duration by a step
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import hashlib
 import itertools
 import math
-import operator
 import pathlib
 import sys
 import time
@@ -672,13 +672,13 @@ class _RfControl:
     """
 
     def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet, school_only: bool) -> None:
-        from rfbump.ivu.controller import IvuMode, TickInputs, step
+        from rfbump.ivu.controller import BoundStep, IvuMode, TickInputs
         from rfbump.sim.engine import make_ivu_params
         from rfbump.sumo.ivu_pool import IvuPool
         from rfbump.sumo.radio_link import RadioLinks, user_lanes_y_m
 
         self._TickInputs = TickInputs
-        self._step = step
+        self._BoundStep = BoundStep
         self.prep = prep
         self.ls = ls
         self.fleet = fleet
@@ -785,6 +785,45 @@ class _RfControl:
         self.out_speed = np.zeros(n)
         self.links.resize(n)
         self._cap = n
+        self._bind()
+
+    def _bind(self) -> None:
+        """Bind the radio, the controller and the commands kernel to this tick's arrays.
+
+        Their argument lists (some 150 arrays) are built here, once per
+        (re)allocation of the pool or of the fleet's tables, not every tick.
+        """
+        st = self.pool.state
+        self.links.bind(
+            self.PF[kn.PF_X],
+            self.PI[kn.PI_ABSENT],
+            self.PI[kn.PI_LANE],
+            self.PI[kn.PI_DIR],
+            st.rsu_id,
+            st.mode,
+            self._tracking,
+            self._ignoring,
+            self._frames,
+        )
+        self.step_bound = self._BoundStep(st, self.inputs, self.params)
+        f = self.fleet
+        # The controller's limit and mode after its step are what step()'s
+        # Commands would copy (limit_mps, state).
+        self._cmd_args = (
+            st.limit_mps,
+            st.mode,
+            self._releasing,
+            self.release_mps * RELEASE_TOL,
+            SET_MAX_SPEED_TOL_MPS,
+            SET_MAX_SPEED_RISE_MPS,
+            self.PF,
+            self.PI,
+            f.FF,
+            f.FI,
+            self.out_row,
+            self.out_speed,
+        )
+        self._fleet_tables = (f.FF, f.FI)
 
     def warm_up(self) -> None:
         """Compile (or load from Numba's cache) the kernels of a tick, outside the timed loop.
@@ -795,35 +834,14 @@ class _RfControl:
         """
         from rfbump.ivu.controller import warm_up
 
+        self.links.beacons(0.0, self.dt_s)
         beacon = np.arange(len(self.links.specs), dtype=np.int64)
-        st = self.pool.state
-        self.links.receive(
-            beacon,
-            self.PF[kn.PF_X],
-            self.PI[kn.PI_ABSENT],
-            self.PI[kn.PI_LANE],
-            self.PI[kn.PI_DIR],
-            st.rsu_id,
-            st.mode,
-            self._tracking,
-            self._ignoring,
-            np.random.default_rng(0),
-            self._frames,
-        )
+        self.links.receive_bound(beacon, np.random.default_rng(0))
         warm_up(self.params)
         kn.commands(
             np.zeros(self._cap),
             np.zeros(self._cap, dtype=np.int8),
-            self._releasing,
-            self.release_mps * RELEASE_TOL,
-            SET_MAX_SPEED_TOL_MPS,
-            SET_MAX_SPEED_RISE_MPS,
-            self.PF,
-            self.PI,
-            self.fleet.FF,
-            self.fleet.FI,
-            self.out_row,
-            self.out_speed,
+            *self._cmd_args[2:],
         )
 
     def depart(self, vid: str, gi: int) -> None:
@@ -856,25 +874,12 @@ class _RfControl:
         :func:`rfbump.sumo.kernels.observe` has filled their rows this step;
         ``busy`` of them are not LISTENING.
         """
-        st = self.pool.state
         got = False
         on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
         beacon = self.links.beacons(time_s, self.dt_s) if on_air else None
         if beacon is not None and beacon.size:
-            self.links.receive(
-                beacon,
-                self.PF[kn.PF_X],
-                self.PI[kn.PI_ABSENT],
-                self.PI[kn.PI_LANE],
-                self.PI[kn.PI_DIR],
-                st.rsu_id,
-                st.mode,
-                self._tracking,
-                self._ignoring,
-                self.rng,
-                self._frames,
-            )
-            got = int(np.count_nonzero(self.b_received)) > 0
+            n_links = self.links.receive_bound(beacon, self.rng)
+            got = n_links > 0 and int(np.count_nonzero(self.b_received)) > 0
             self._no_frames = not got
         elif not self._no_frames:
             self.b_received.fill(False)
@@ -891,23 +896,12 @@ class _RfControl:
             return
         self.b_time.fill(time_s)
         t0 = time.perf_counter()
-        _, cmd = self._step(st, self.inputs, self.params)
+        self.step_bound()
         self.step_s += time.perf_counter() - t0
         f = self.fleet
-        n = kn.commands(
-            np.asarray(cmd.limit_mps),
-            np.asarray(cmd.state),
-            self._releasing,
-            self.release_mps * RELEASE_TOL,
-            SET_MAX_SPEED_TOL_MPS,
-            SET_MAX_SPEED_RISE_MPS,
-            self.PF,
-            self.PI,
-            f.FF,
-            f.FI,
-            self.out_row,
-            self.out_speed,
-        )
+        if f.FF is not self._fleet_tables[0] or f.FI is not self._fleet_tables[1]:
+            self._bind()  # the fleet's tables grew (user networks)
+        n = kn.commands(*self._cmd_args)
         if n:
             set_max = self.ls.vehicle.setMaxSpeed
             vehicle_of = self.pool.vehicle_of
@@ -1049,15 +1043,16 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     _queue_detectors(prep, arm_dir)
     end_s = sc.demand.duration_s + MAX_DRAIN_S if prep.site is None else 86400.0
     ls.start(_sumo_args(prep, arm_dir, end_s, ssm=ssm))
-    var = ls.constants
-    P, S, D = var.VAR_POSITION, var.VAR_SPEED, var.VAR_DISTANCE
-    R, LP = var.VAR_ROAD_ID, var.VAR_LANEPOSITION
     user = prep.site is not None
     # Position and speed only: on the generated (straight) road the distance
     # along the carriageway is the position, the odometer its change since
     # the first step, the acceleration the change of speed (see
-    # kernels.observe); every subscribed variable costs SUMO time in each step.
-    sub_vars = [P, S] + ([D, R, LP] if user else [])
+    # kernels.observe). They are read with libsumo's getters after each step,
+    # not subscribed: a subscription costs SUMO time inside every step
+    # (it looks each vehicle up and stores its results) and its results
+    # still have to be converted, while a getter reads the same value from
+    # the same state once (bench_sumo.py: 0.15-0.25 s less CPU on its short
+    # road, some 5 % of SUMO's own cost).
     fleet = _Fleet(prep)
     rec = _Recorder(prep, fleet)
     rf = None
@@ -1083,11 +1078,11 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         no_mode = np.zeros(0, dtype=np.int8)
         listening = rf._listening if rf is not None else 0
         observe = kn.observe
-        get_p, get_s = operator.itemgetter(P), operator.itemgetter(S)
-        get_d = operator.itemgetter(D)
+        veh = ls.vehicle
+        get_p, get_s = veh.getPosition, veh.getSpeed
+        get_d, get_road, get_lane_pos = veh.getDistance, veh.getRoadID, veh.getLanePosition
         chain = itertools.chain.from_iterable
         nan1 = np.full(1, np.nan)
-        ids: list[str] = []
         gidx = np.zeros(0, dtype=np.int64)
         mode0 = rf.pool.state.mode if rf is not None else no_mode
         # Compile or load the kernels before the clock starts (no vehicle: no effect).
@@ -1104,9 +1099,13 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         veh_steps = 0
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
-        subscribe = ls.vehicle.subscribe
+        # The vehicles in the network (departed, not arrived), sorted by id:
+        # the order SUMO's subscription results came in, which the float sums
+        # of the speed profile depend on.
+        ids: list[str] = []
         index = fleet.index
         equipped = fleet.FI[kn.FI_EQUIPPED]
+        obs_tail: tuple[Any, ...] | None = None
         while True:
             t0, c0 = clock(), cpu_clock()
             ls.simulationStep()
@@ -1116,69 +1115,63 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
             t = ls.simulation.getTime()
             departed = ls.simulation.getDepartedIDList()
             for vid in departed:
-                subscribe(vid, sub_vars)
+                bisect.insort(ids, vid)
                 gi = fleet.depart(ls, vid, t)
                 equipped = fleet.FI[kn.FI_EQUIPPED]  # (the fleet grows on user networks)
                 if rf is not None and equipped[gi]:
                     rf.depart(vid, gi)
             arrived = ls.simulation.getArrivedIDList()
+            for vid in arrived:
+                del ids[bisect.bisect_left(ids, vid)]
             if rf is not None:
                 for vid in arrived:
                     rf.arrive(vid)
                 PF, PI = rf.PF, rf.PI  # (the pool grows as vehicles depart)
-            res = ls.vehicle.getAllSubscriptionResults()
-            k = len(res)
+            k = len(ids)
             veh_steps += k
             if not k:
                 if ls.simulation.getMinExpectedNumber() <= 0 or t >= end_s:
                     break
                 continue
-            # Results come sorted by id: with no vehicle in or out, the same
-            # vehicles in the same order as the step before.
-            if departed or arrived or k != len(ids):
-                ids = list(res)
+            if departed or arrived or k != gidx.shape[0]:
                 gidx = np.fromiter(map(index.__getitem__, ids), dtype=np.int64, count=k)
-            vals = res.values()
-            xy = np.fromiter(chain(map(get_p, vals)), dtype=np.float64, count=2 * k)
-            v = np.fromiter(map(get_s, vals), dtype=np.float64, count=k)
+            xy = np.fromiter(chain(map(get_p, ids)), dtype=np.float64, count=2 * k)
+            v = np.fromiter(map(get_s, ids), dtype=np.float64, count=k)
             if user:
-                rows = list(vals)
-                odo = np.fromiter(map(get_d, rows), dtype=np.float64, count=k)
-                on = np.fromiter((r[R] == site_edge for r in rows), dtype=bool, count=k)
+                odo = np.fromiter(map(get_d, ids), dtype=np.float64, count=k)
+                on = np.fromiter((r == site_edge for r in map(get_road, ids)), dtype=bool, count=k)
                 if on.any():
-                    lane_pos = np.array([rows[i][LP] for i in np.flatnonzero(on)])
+                    lane_pos = np.array([get_lane_pos(ids[i]) for i in np.flatnonzero(on)])
                     fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
                 along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
             else:
                 along = odo = nan1
-            hard, present, busy = observe(
-                k,
-                gidx,
-                xy,
-                v,
-                along,
-                odo,
-                not user,
-                road_len,
-                dt,
-                fleet.FF,
-                fleet.FI,
-                starts,
-                zone_len,
-                bump_len,
-                rec.lo,
-                PROFILE_BIN_M,
-                rec.speed_sum,
-                rec.speed_n,
-                HARD_BRAKE_MPS2,
-                rf is not None,
-                PF,
-                PI,
-                frame,
-                lanes_y,
-                rf.pool.state.mode if rf is not None else no_mode,
-                listening,
-            )
+            if departed or obs_tail is None:
+                # The fleet's tables and the pool may have grown: observe's
+                # arguments after the step's own (built once, not every step).
+                obs_tail = (
+                    not user,
+                    road_len,
+                    dt,
+                    fleet.FF,
+                    fleet.FI,
+                    starts,
+                    zone_len,
+                    bump_len,
+                    rec.lo,
+                    PROFILE_BIN_M,
+                    rec.speed_sum,
+                    rec.speed_n,
+                    HARD_BRAKE_MPS2,
+                    rf is not None,
+                    PF,
+                    PI,
+                    frame,
+                    lanes_y,
+                    rf.pool.state.mode if rf is not None else no_mode,
+                    listening,
+                )
+            hard, present, busy = observe(k, gidx, xy, v, along, odo, *obs_tail)
             rec.hard_events += hard
             if rf is not None and present:
                 rf.tick(t, busy)
