@@ -42,6 +42,15 @@ class Drive:
         return np.where(hit.any(axis=0), out, np.nan)
 
 
+def follow_limit(
+    v: Any, limit: Any, cruise: float, dt_s: float, decel: float = 7.0, accel: float = 2.0
+) -> Any:
+    """The scripted vehicle's next speed: toward the limit (or its cruise speed),
+    braking at most ``decel`` and accelerating at most ``accel`` [m/s]."""
+    a = np.clip((np.minimum(limit, cruise) - v) / dt_s, -decel, accel)
+    return np.maximum(v + a * dt_s, 0.0)
+
+
 def drive(
     params: IvuParams | None = None,
     *,
@@ -93,9 +102,7 @@ def drive(
         rows["st"].append(c.state)
         rows["d"].append(c.distance_estimate_m)
         rows["dir"].append(c.direction)
-        target = np.minimum(c.limit_mps, v0_mps)
-        a = np.clip((target - v) / dt_s, -decel_mps2, accel_mps2)
-        v = np.maximum(v + a * dt_s, 0.0)
+        v = follow_limit(v, c.limit_mps, v0_mps, dt_s, decel_mps2, accel_mps2)
         x = x + heading * v * dt_s
         odo = odo + v * dt_s
     return Drive(

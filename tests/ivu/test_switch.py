@@ -9,6 +9,8 @@ import numpy as np
 from rfbump.ivu.controller import IvuMode, IvuParams, TickInputs, init_state, step
 from rfbump.radio.link_budget import rx_power_dbm
 
+from .conftest import follow_limit
+
 RSU_M = (1000.0, 1250.0)  # ids 1 and 2, both for this carriageway
 OFFSET_M, LENGTH_M = 80.0, 20.0  # each zone: 80 m past its RSU, 20 m long
 LATERAL_M = 5.0
@@ -89,8 +91,7 @@ def _drive(
         rows["lim"].append(float(c.limit_mps[0]))
         rows["st"].append(int(c.state[0]))
         rows["trk"].append(int(c.rsu_id[0]))
-        a = np.clip((min(c.limit_mps[0], v0_mps) - v) / dt_s, -7.0, 2.0)
-        v = max(v + a * dt_s, 0.0)
+        v = float(follow_limit(v, c.limit_mps[0], v0_mps, dt_s))
         x += v * dt_s
         odo += v * dt_s
     return Run(
@@ -212,8 +213,7 @@ def test_a_vehicle_released_by_the_cap_is_not_braked_past_the_zone() -> None:
             xs.append(x)
             modes.append(int(c.state[0]))
             limits.append(float(c.limit_mps[0]))
-            a = np.clip((min(c.limit_mps[0], 120 / 3.6) - v) / 0.1, -7.0, 2.0)
-            v = max(v + a * 0.1, 0.0)
+            v = float(follow_limit(v, c.limit_mps[0], 120 / 3.6, 0.1))
             x += v * 0.1
             odo += v * 0.1
         m, xa = np.array(modes), np.array(xs)
