@@ -22,7 +22,7 @@ Python runs as it is (slow for big batches, identical results).
 
 Parameters reach the kernel packed into one float64 vector (:func:`pack`),
 index names ``P_*``; the state's arrays are passed one by one, in the order of
-the order of :class:`rfbump.ivu.controller.IvuState`.
+:class:`rfbump.ivu.controller.IvuState`'s fields.
 """
 
 from __future__ import annotations
@@ -756,6 +756,21 @@ def _ignore(m: int) -> bool:
 
 
 @jit_inline
+def _ema(prev: float, r: float, step_m: float, length_m: float) -> float:
+    """An exponential average over odometer distance: ``prev`` moved toward ``r``
+    by the weight of ``step_m`` travelled against ``length_m``; ``r`` if ``prev`` is NaN."""
+    if math.isnan(prev):
+        return r
+    return prev + -math.expm1(-step_m / length_m) * (r - prev)
+
+
+@jit_inline
+def _peak_behind(i: int, passed_m: Any, near_cap: Any) -> bool:
+    """The tracked RSU's RSSI peak is behind row ``i``: its near cap is set, or it is passed."""
+    return _finite(passed_m[i]) or _finite(near_cap[i])
+
+
+@jit_inline
 def _limited(m: int) -> bool:
     return m in (BRAKING, ZONE, RELEASING)
 
@@ -913,17 +928,15 @@ def step_rows(
                 alt[A_SM, i] = r_i
                 alt[A_N, i] = 0.0
             else:
-                a_w = -math.expm1(-abs(s - alt[A_S, i]) / P[P_SWITCH_SMOOTH])
-                alt[A_SM, i] += a_w * (r_i - alt[A_SM, i])
+                alt[A_SM, i] = _ema(alt[A_SM, i], r_i, abs(s - alt[A_S, i]), P[P_SWITCH_SMOOTH])
             alt[A_S, i] = s
             alt[A_T, i] = t
             alt[A_N, i] += 1.0
             # Not once the tracked RSU's peak is behind (its near cap set, or
             # passed): a yagi's RSSI falls before its pole, where the next
             # RSU's may rise above it.
-            before_peak = math.isnan(passed_m[i]) and math.isnan(near_cap[i])
             stronger = (
-                before_peak
+                not _peak_behind(i, passed_m, near_cap)
                 and alt[A_N, i] >= P[P_SWITCH_N]
                 and alt[A_SM, i] > alt[A_OWN, i] + P[P_SWITCH_DB]
             )
@@ -1011,12 +1024,7 @@ def step_rows(
         if proc:
             fir_push(i, r_i, fir_buf, fir_count, fir_head)
             fir = fir_output(i, fir_buf, fir_count)
-            own = alt[A_OWN, i]
-            if math.isnan(own):
-                alt[A_OWN, i] = r_i
-            else:
-                a_w = -math.expm1(-abs(s - alt[A_OWN_S, i]) / P[P_SWITCH_SMOOTH])
-                alt[A_OWN, i] = own + a_w * (r_i - own)
+            alt[A_OWN, i] = _ema(alt[A_OWN, i], r_i, abs(s - alt[A_OWN_S, i]), P[P_SWITCH_SMOOTH])
             alt[A_OWN_S, i] = s
             samples[i] += 1
             lam = P[P_LAMBDA]
@@ -1302,7 +1310,7 @@ def step_rows(
         # at its pole, its falling RSSI read as an RSU far ahead, it braked the
         # vehicle past the zone). Timed out before the peak, the RSU may still
         # be tracked again and its zone served.
-        peak_behind = _finite(passed_m[i]) or _finite(near_cap[i])
+        peak_behind = _peak_behind(i, passed_m, near_cap)
         if (rel or handover or (timed_out and peak_behind)) and rsu_id[i] >= 0:
             for k in range(slots - 1, 0, -1):
                 served_ids[k, i] = served_ids[k - 1, i]
