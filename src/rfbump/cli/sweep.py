@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import pathlib
 import tomllib
@@ -178,10 +179,15 @@ def write_sweep(
             ok = sum(int(r["at_or_below_12kmh"]) for r in sub)
             labels.append(f"{sc} #{pi}")
             vals.append(100.0 * ok / c if c else np.nan)
-        ax.bar(range(len(vals)), vals)
+        bars = ax.bar(range(len(vals)), vals)
+        # The shares of interest lie within a few percent of 100: print each, and
+        # start the axis just below the lowest so the differences show.
+        ax.bar_label(bars, labels=[f"{v:.2f} %" for v in vals], padding=2)
         ax.set_xticks(range(len(vals)), labels, rotation=30, ha="right")
+        finite = [v for v in vals if np.isfinite(v)]
+        low = max(0.0, math.floor(min(finite) - 1.0)) if finite else 0.0
         ax.set_ylabel("approaches at or below 12 km/h [%]")
-        ax.set_ylim(0, 100)
+        ax.set_ylim(low, 100.5)
         ax.set_title(f"{sweep.name}: share at or below 12 km/h per scenario and point")
         fig.tight_layout()
         png = out / "share_per_point.png"
