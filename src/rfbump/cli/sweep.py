@@ -172,19 +172,20 @@ def write_sweep(
         doc.figure(png, "Share of approaches at or below 12 km/h at the zone.")
     else:
         fig, ax = plt.subplots(figsize=(9, 4.6))
-        labels, vals = [], []
+        labels: list[str] = []
+        shares: list[float] = []
         for sc, pi in sorted({(r["scenario"], r["point"]) for r in rows}):
             sub = [r for r in rows if r["scenario"] == sc and r["point"] == pi]
             c = sum(int(r["zone_crossings"]) for r in sub)
             ok = sum(int(r["at_or_below_12kmh"]) for r in sub)
             labels.append(f"{sc} #{pi}")
-            vals.append(100.0 * ok / c if c else np.nan)
-        bars = ax.bar(range(len(vals)), vals)
+            shares.append(100.0 * ok / c if c else math.nan)
+        bars = ax.bar(range(len(shares)), shares)
         # The shares of interest lie within a few percent of 100: print each, and
         # start the axis just below the lowest so the differences show.
-        ax.bar_label(bars, labels=[f"{v:.2f} %" for v in vals], padding=2)
-        ax.set_xticks(range(len(vals)), labels, rotation=30, ha="right")
-        finite = [v for v in vals if np.isfinite(v)]
+        ax.bar_label(bars, labels=[f"{v:.2f} %" for v in shares], padding=2)
+        ax.set_xticks(range(len(shares)), labels, rotation=30, ha="right")
+        finite = [v for v in shares if math.isfinite(v)]
         low = max(0.0, math.floor(min(finite) - 1.0)) if finite else 0.0
         ax.set_ylabel("approaches at or below 12 km/h [%]")
         ax.set_ylim(low, 100.5)
