@@ -78,10 +78,53 @@ def test_while_braking_the_limit_stays_at_or_below_the_approach_speed() -> None:
 def test_no_lift_when_the_zone_starts_too_close_to_the_rsu() -> None:
     # A zone 20 m past its RSU may begin before the RSSI peak can be told: the
     # zone speed, once in force, stays until the zone's end.
-    d = drive(_early(True), sigma_db=3.0, seed=1, duration_s=300.0, zone_offset_m=20.0)
+    # (k_sigma = 4 puts the zone speed in force 370 m early: a 300 s crawl.)
+    d = drive(_early(True), sigma_db=3.0, seed=1, duration_s=400.0, zone_offset_m=20.0)
     lim = d.limit_mps[:, 0]
     x = d.x_m[:, 0]
     rising = np.flatnonzero(np.diff(lim) > 1e-9) + 1
     assert rising.size > 0
     assert (x[rising] >= RSU_M + 20.0).all()
     assert d.zone_max_speed_kmh(RSU_M + 20.0, 20.0).max() <= 12.0
+
+
+def _first_at_approach_speed_m(d, p: IvuParams) -> float:  # type: ignore[no-untyped-def]
+    lim = d.limit_mps[:, 0]
+    i = int(np.argmax(lim <= p.approach_speed_mps + 1e-9))
+    assert lim[i] <= p.approach_speed_mps + 1e-9
+    return float(d.x_m[i, 0])
+
+
+def test_an_estimate_that_never_arms_still_starts_the_first_stage() -> None:
+    # arm_sigma_m = 0: the estimate never arms. With approach_sigma_m the first
+    # stage starts on a ranged track's confident approach call anyway, never
+    # later than without it and, on a noisy channel, sometimes much earlier.
+    gains = []
+    for seed in range(4):
+        runs = []
+        for app_sigma in (0.0, 1e6):
+            p = IvuParams(arm_sigma_m=0.0, approach_sigma_m=app_sigma)
+            d = drive(p, sigma_db=6.0, seed=seed, duration_s=160.0)
+            assert d.zone_max_speed_kmh(*ZONE).max() <= 12.0
+            assert d.limit_mps[-1, 0] >= p.release_limit_mps - 1e-9
+            runs.append(_first_at_approach_speed_m(d, p))
+        gains.append(runs[0] - runs[1])
+    assert min(gains) >= 0.0
+    assert max(gains) > 30.0
+
+
+def test_the_hard_profile_reaches_the_zone_speed_zone_margin_m_early() -> None:
+    # Planning at the tyre-road limit (the hard profile binds), the zone speed is
+    # reached about zone_margin_m earlier for each metre of margin, and the
+    # limiter's lag moves it earlier still.
+    def reached_m(margin: float, lag: float) -> float:
+        p = IvuParams(zone_margin_m=margin, limiter_lag_s=lag, plan_decel_mps2=7.0, two_stage=False)
+        d = drive(p, sigma_db=0.0, seed=1, duration_s=120.0)
+        assert d.zone_max_speed_kmh(*ZONE).max() <= 6.0 + 1e-6
+        v = d.v_mps[:, 0]
+        return float(d.x_m[int(np.argmax(v <= 6 / 3.6 + 0.05)), 0])
+
+    base = reached_m(0.0, 0.0)
+    assert 7.0 <= base - reached_m(10.0, 0.0) <= 13.0
+    assert 17.0 <= base - reached_m(20.0, 0.0) <= 23.0
+    assert reached_m(10.0, 0.5) < reached_m(10.0, 0.0)

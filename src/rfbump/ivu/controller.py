@@ -214,7 +214,12 @@ class IvuParams:
     plan_decel_mps2
         Deceleration the braking profile plans with [m/s²] (<= max).
     limiter_lag_s
-        Allowance for the limiter's response delay in the braking point [s].
+        Allowance for the limiter's response delay in the braking point [s];
+        the hard braking profile also leads by this much.
+    zone_margin_m
+        The hard braking profile reaches the zone speed this far before the
+        zone's near bound [m] (the pass detector's peak fix errs late in its
+        tail by a few metres; from the approach speed that is 12 km/h into the zone).
     release_limit_mps
         Limit outside zones, restored on release [m/s] (paper: 120 km/h).
     release_accel_mps2
@@ -309,6 +314,12 @@ class IvuParams:
     approach_frame_gap_s
         ... provided a frame of the RSU arrived within this time [s] (without
         frames the RSSI cannot say where the vehicle is).
+    approach_sigma_m
+        The first stage starts on a confident approach call once the position
+        estimate's standard deviation is at most this [m], armed or not: a
+        vehicle whose estimate never narrows to ``arm_sigma_m`` before the
+        pole (deep shadowing) slows to the approach speed on the wide bound
+        instead of reaching the RSU at its free speed.
     """
 
     estimator: str = "fit"
@@ -328,6 +339,7 @@ class IvuParams:
     max_decel_mps2: float = paper.MU * paper.G_MPS2
     plan_decel_mps2: float = 0.5 * paper.MU * paper.G_MPS2
     limiter_lag_s: float = 0.5
+    zone_margin_m: float = 10.0
     release_limit_mps: float = kmh_to_mps(paper.MAX_SPEED_KMH)
     release_accel_mps2: float = 2.0
     max_zone_speed_mps: float = kmh_to_mps(paper.BUMP_SPEED_MAX_KMH)
@@ -356,6 +368,7 @@ class IvuParams:
     approach_k_sigma: float = 3.0
     approach_hold_m: float = 80.0
     approach_frame_gap_s: float = 0.5
+    approach_sigma_m: float = 150.0
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -378,6 +391,7 @@ class IvuParams:
             "max_decel_mps2": (0.1, 15.0),
             "plan_decel_mps2": (0.1, 15.0),
             "limiter_lag_s": (0.0, 10.0),
+            "zone_margin_m": (0.0, 1000.0),
             "release_limit_mps": (1.0, 100.0),
             "release_accel_mps2": (0.1, 20.0),
             "max_zone_speed_mps": (0.1, 100.0),
@@ -405,6 +419,7 @@ class IvuParams:
             "approach_k_sigma": (0.0, 10.0),
             "approach_hold_m": (0.0, 10000.0),
             "approach_frame_gap_s": (0.0, 60.0),
+            "approach_sigma_m": (0.0, 1e6),
         }
         for f in fields(self):
             if f.name in ranges:

@@ -114,12 +114,14 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_APP_DK,
     P_APP_HOLD,
     P_APP_GAP,
+    P_APP_SIGMA,
+    P_ZONE_MARGIN,
     # choosing between RSUs
     P_SWITCH_SMOOTH,
     P_SWITCH_N,
     P_SWITCH_HOLD,
     P_SIZE,
-) = range(67)
+) = range(69)
 
 # --- rows of the state's ``alt`` array: the switch comparison's two smoothers --------
 # A_SM, A_S, A_T, A_N: the other RSU's smoothed RSSI [dBm], odometer [m] and time [s]
@@ -216,6 +218,8 @@ def pack(p: Any) -> np.ndarray:
     out[P_APP_DK] = max(p.approach_k_sigma - p.k_sigma, 0.0)
     out[P_APP_HOLD] = p.approach_hold_m
     out[P_APP_GAP] = p.approach_frame_gap_s
+    out[P_APP_SIGMA] = p.approach_sigma_m
+    out[P_ZONE_MARGIN] = p.zone_margin_m
     pack_model(out, p.pathloss)
     pack_fit(out, p.fit)
     return out
@@ -1233,7 +1237,13 @@ def step_rows(
             trig = True
         # The first of two stages: down to the approach speed, planned on a wide bound.
         two = P[P_TWO_STAGE] != 0.0
-        if two and not trig and md == ARMED and ready and v > P[P_APP_SPEED]:
+        # Armed, or ranged with a confident approach call and an estimate that
+        # has narrowed to ``approach_sigma_m`` (one that never arms before the
+        # pole must not reach it at the free speed).
+        staged = md == ARMED or (
+            md == RANGING and direction == 1 and rsu_sigma[i] <= P[P_APP_SIGMA]
+        )
+        if two and not trig and staged and ready and v > P[P_APP_SPEED]:
             wide = _fmin(rsu_low[i] - P[P_APP_DK] * rsu_sigma[i], passed_m[i])
             trig = _brake_now(
                 wide - P[P_APP_HOLD], wide - P[P_APP_HOLD], zone_offset[i], P[P_APP_SPEED], s, v, P
@@ -1324,7 +1334,11 @@ def step_rows(
         floor = _mn(lim, v) - max_dec * dt
         if md in (BRAKING, ZONE):
             plan = _profile(zone_mid - s, vz, P[P_PLAN_DEC])
-            hard = _profile(zone_start - s, vz, max_dec)
+            # The hard profile leads by the limiter's lag: the vehicle's speed
+            # follows the limit ``limiter_lag_s`` late, so a profile ending at
+            # the zone's near bound would reach it that late (from the approach
+            # speed, 30 km/h, 4 m into the zone).
+            hard = _profile(zone_start - P[P_ZONE_MARGIN] - s - v * P[P_LAG_S], vz, max_dec)
             target = vz if md == ZONE else _mn(plan, hard)
             ceiling = lim
             if two and not fallback[i]:
