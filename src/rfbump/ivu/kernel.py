@@ -926,8 +926,13 @@ def step_rows(
         other = pay and rsu_id[i] >= 0 and rsu_in[i] != rsu_id[i]
         switch = other and _switchable(md)
         if other and served_in[i]:
-            # The other RSU's smoother (restarted for a new RSU or after ``lost_s`` unheard).
-            if alt_id[i] != rsu_in[i] or t - alt[A_T, i] > lost:
+            # The other RSU's smoother (restarted for a new RSU, or after ``lost_s``
+            # unheard and one smoothing length driven: while the vehicle brakes
+            # for the tracked RSU the engine, like a receiver busy with it,
+            # hands over the other's frames only in the ticks the tracked one's
+            # is lost, seconds apart).
+            stale = t - alt[A_T, i] > lost and abs(s - alt[A_S, i]) > P[P_SWITCH_SMOOTH]
+            if alt_id[i] != rsu_in[i] or stale:
                 alt_id[i] = rsu_in[i]
                 alt[A_SM, i] = r_i
                 alt[A_N, i] = 0.0
@@ -939,10 +944,13 @@ def step_rows(
             # Not once the tracked RSU's peak is behind (its near cap set, or
             # passed): a yagi's RSSI falls before its pole, where the next
             # RSU's may rise above it.
-            stronger = (
-                not _peak_behind(i, passed_m, near_cap)
-                and alt[A_N, i] >= P[P_SWITCH_N]
-                and alt[A_SM, i] > alt[A_OWN, i] + P[P_SWITCH_DB]
+            # Three times the margin needs only three frames (while braking
+            # for the tracked RSU the other's frames come seconds apart).
+            gap_db = alt[A_SM, i] - alt[A_OWN, i]
+            n_alt = alt[A_N, i]
+            stronger = not _peak_behind(i, passed_m, near_cap) and (
+                (n_alt >= P[P_SWITCH_N] and gap_db > P[P_SWITCH_DB])
+                or (n_alt >= 3.0 and gap_db > 3.0 * P[P_SWITCH_DB])
             )
             if stronger and _pre_brake(md):
                 switch = True
@@ -1057,12 +1065,24 @@ def step_rows(
             pass_smooth[i] = sm
             pass_lag[i] = lag
             pass_last[i] = s
-            higher = sm > pass_max[i]
-            mx = _mx(pass_max[i], sm)
+            # The smoother starts at the track's first frame: its maximum counts
+            # only once it has averaged over one smoothing length of the track
+            # (H17's trace: the strong first frame of a track begun 100-180 m
+            # before the next RSU stood as the maximum, with no estimate of
+            # where the RSU was, so no near-peak cap was ever set and the
+            # vehicle crossed that zone at the approach speed).
+            # Its first maximum, like a first frame, carries no estimate of where
+            # the RSU was: a departing track's RSSI only falls from there, and
+            # must set no near-peak hold or cap.
+            warm = abs(s - bs0[i]) >= P[P_PASS_SMOOTH]
+            first_max = warm and pass_max[i] == -math.inf
+            higher = warm and sm > pass_max[i]
+            mx = _mx(pass_max[i], sm) if warm else pass_max[i]
             pass_max[i] = mx
             if higher:
                 pass_max_s[i] = s - lag
-                pass_max_ahead[i] = rsu_pos[i] - s if _finite(rsu_pos[i]) else math.inf
+                known = _finite(rsu_pos[i]) and not first_max
+                pass_max_ahead[i] = rsu_pos[i] - s if known else math.inf
                 # A new maximum shows an earlier cap was a shadowing maximum:
                 # drop it (not while limited: the braking target never recedes).
                 if not _holding(md):
