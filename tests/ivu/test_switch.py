@@ -221,3 +221,19 @@ def test_a_vehicle_released_by_the_cap_is_not_braked_past_the_zone() -> None:
         assert entries.size >= 2, seed  # timed out before the peak: tracked again
         assert (xa[entries] < zone_end).all(), seed
         assert limits[-1] >= p.release_limit_mps - 1e-9, seed
+
+
+def test_a_nearer_rsu_heard_only_in_the_rare_lost_ticks_still_takes_over() -> None:
+    # As above, but the tracked RSU's frame is lost in only 5 % of the ticks:
+    # while braking the nearer RSU is heard seconds apart. Its smoother is
+    # kept across those gaps (shorter than one smoothing length) and three
+    # frames 9 dB stronger than the tracked RSU's level are enough: both zones
+    # are served on every seed (session 4's rule missed the first on seed 4).
+    p = IvuParams(k_sigma=4.0)
+    for seed in range(6):
+        run = _drive(p, seed=seed, first_heard_from_m=700.0, tracked_lost=0.05, v0_mps=120 / 3.6)
+        on_first = (run.tracked == 1) & (run.x_m > 700.0) & (run.x_m < RSU_M[0])
+        assert on_first.any(), seed
+        assert run.zone_max_kmh(0) <= 12.0, seed
+        assert run.zone_max_kmh(1) <= 12.0, seed
+        assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9, seed
