@@ -1315,7 +1315,16 @@ def step_rows(
         zone_start = _fmin(zone_start, passed + zone_offset[i])
         wide_start = _fmin(wide_start, passed + zone_offset[i])
         if _finite(passed):
-            release_at = _fmax(zone_end, passed + zone_offset[i] + zone_length[i])
+            # With the RSU passed and its peak fixed, the late bound is no later
+            # than that fix's: the EKF's late bound, frozen at the pass, had
+            # receded with a crawling vehicle (the traced false brakings of the
+            # session-5 sweep: a 6 km/h hold 150-200 m past the first zone, the
+            # vehicle released toward the second zone too late to brake for it).
+            late = zone_end
+            if _finite(near_cap[i]):
+                fix_end = near_cap[i] + k_sig * P[P_PEAK_SIGMA] + zone_offset[i] + zone_length[i]
+                late = _fmin(late, fix_end)
+            release_at = _fmax(late, passed + zone_offset[i] + zone_length[i])
         else:
             release_at = math.inf
         if md == BRAKING and s >= zone_start:
