@@ -1379,9 +1379,15 @@ def step_rows(
                 # zone, starting at least ``approach_hold_m`` past the RSU,
                 # cannot have begun: the approach speed is allowed, the limit
                 # rising back to it if an early estimate had lowered it.
+                # A near-peak cap set while limited stays (the braking target never
+                # recedes), but once the RSSI has passed that maximum, the cap was
+                # a fade's: the approach speed is allowed again (traced on the
+                # highway: a cap 600 m early held 6 km/h until the 300 s cap
+                # released the vehicle 45 m before the zone, at 47 km/h).
+                superseded = pass_max_s[i] - P[P_PEAK_OFFSET] > near_cap[i] + 1.0
                 if (
                     math.isnan(passed_m[i])
-                    and math.isnan(near_cap[i])
+                    and (math.isnan(near_cap[i]) or superseded)
                     and since <= P[P_APP_GAP]
                     and pass_smooth[i] > pass_max[i] - P[P_NEAR_DROP]
                     and zone_offset[i] >= P[P_APP_HOLD]
