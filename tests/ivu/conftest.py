@@ -121,3 +121,54 @@ def drive(
 def run_drive():
     """The :func:`drive` function, as a fixture."""
     return drive
+
+
+@dataclass
+class Profile:
+    """One vehicle's drive on a given RSSI profile: position, limit, near-peak cap per tick."""
+
+    x_m: np.ndarray
+    limit_mps: np.ndarray
+    near_cap_m: np.ndarray
+
+
+def drive_profile(
+    params: IvuParams,
+    rssi_dbm: Any,
+    *,
+    x0_m: float,
+    v0_mps: float,
+    until_x_m: float,
+    decel_mps2: float = 7.0,
+    dt_s: float = 0.1,
+    max_ticks: int = 5000,
+    **inputs: Any,
+) -> Profile:
+    """Drive one vehicle from ``x0_m`` until ``until_x_m``; ``rssi_dbm(x)`` is the RSSI
+    at position ``x`` (NaN: no frame). ``inputs`` override TickInputs fields."""
+    st = init_state(1, params)
+    x = odo = x0_m
+    v = v0_mps
+    xs, lims, caps = [], [], []
+    for k in range(max_ticks):
+        r = float(rssi_dbm(x))
+        got = bool(np.isfinite(r))
+        inp = TickInputs.make(
+            1,
+            time_s=k * dt_s,
+            speed_mps=v,
+            odometer_m=odo,
+            frame_received=got,
+            rssi_dbm=r if got else np.nan,
+            **inputs,
+        )
+        st, c = step(st, inp, params)
+        xs.append(x)
+        lims.append(float(c.limit_mps[0]))
+        caps.append(float(st.near_cap_m[0]))
+        v = float(follow_limit(v, c.limit_mps[0], v0_mps, dt_s, decel_mps2))
+        x += v * dt_s
+        odo += v * dt_s
+        if x > until_x_m:
+            break
+    return Profile(x_m=np.array(xs), limit_mps=np.array(lims), near_cap_m=np.array(caps))

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from rfbump import scenarios
-from rfbump.ivu.controller import TickInputs, init_state, step
 from rfbump.radio.channel import mean_rx_power_dbm
 from rfbump.sim.engine import make_ivu_params
 
-from .conftest import follow_limit
+from .conftest import drive_profile
 
 ZONE_START_M, ZONE_END_M = 1080.0, 1100.0  # two_rsus' first RSU at 1000 m, zone 80 m past it
 
@@ -21,37 +20,26 @@ def _release_starts_m(seed: int) -> tuple[float, float]:
     sc = scenarios.load("two_rsus")
     rsu = sc.rsus[0]
     lane = sc.lanes_forward_m[0]
-    p = make_ivu_params(sc)
     rng = np.random.default_rng(seed)
-    st = init_state(1, p)
-    x = odo = 300.0
-    v = 100 / 3.6
-    xs, lims = [], []
-    for k in range(4000):
+
+    def rssi(x: float) -> float:
         m = mean_rx_power_dbm(sc.channel, rsu.tx, np.array([x]), np.array([lane]))
         r = float(np.asarray(m)[0]) + 3.0 * rng.standard_normal()
-        got = r > -95.0
-        inp = TickInputs.make(
-            1,
-            time_s=k * 0.1,
-            speed_mps=v,
-            odometer_m=odo,
-            frame_received=got,
-            rssi_dbm=r if got else np.nan,
-            zone_speed_kmh=6.0,
-            zone_length_m=20.0,
-            zone_offset_m=80.0,
-            rsu_id=rsu.rsu_id,
-        )
-        st, c = step(st, inp, p)
-        xs.append(x)
-        lims.append(float(c.limit_mps[0]))
-        v = float(follow_limit(v, c.limit_mps[0], 100 / 3.6, 0.1, 5.0))
-        x += v * 0.1
-        odo += v * 0.1
-        if x > 1400.0:
-            break
-    xa, la = np.array(xs), np.array(lims)
+        return r if r > -95.0 else float("nan")
+
+    d = drive_profile(
+        make_ivu_params(sc),
+        rssi,
+        x0_m=300.0,
+        v0_mps=100 / 3.6,
+        until_x_m=1400.0,
+        decel_mps2=5.0,
+        zone_speed_kmh=6.0,
+        zone_length_m=20.0,
+        zone_offset_m=80.0,
+        rsu_id=rsu.rsu_id,
+    )
+    xa, la = d.x_m, d.limit_mps
     rise = np.flatnonzero((np.diff(la) > 1e-9) & (xa[1:] > ZONE_END_M))
     assert rise.size, "never released"
     inside = (xa >= ZONE_START_M) & (xa <= ZONE_END_M)

@@ -138,41 +138,22 @@ def test_a_cap_set_by_a_fade_gives_way_once_the_rssi_passes_its_maximum() -> Non
     # approach speed is allowed again up to the real peak, and the zone is still
     # crossed at the zone speed (session 4 crawled at 6 km/h from the fade on;
     # on the highway such a crawl ran into the 300 s cap just before the zone).
-    from rfbump.ivu.controller import TickInputs, init_state, step
     from rfbump.radio.link_budget import rx_power_dbm
 
-    from .conftest import follow_limit
+    from .conftest import drive_profile
 
     p = _early(True)
     va_kmh = p.approach_speed_mps * 3.6
     for fade_at in (380.0, 400.0, 420.0):
-        st = init_state(1, p)
-        x = odo = 0.0
-        v = 120 / 3.6
-        xs, lims, caps = [], [], []
-        for k in range(3000):
+
+        def rssi(x: float, fade_at: float = fade_at) -> float:
             r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
             if fade_at <= x < fade_at + 25.0:
                 r -= 15.0
-            got = r > -90.0 and x < 600.0
-            inp = TickInputs.make(
-                1,
-                time_s=k * 0.1,
-                speed_mps=v,
-                odometer_m=odo,
-                frame_received=got,
-                rssi_dbm=r if got else np.nan,
-            )
-            st, c = step(st, inp, p)
-            xs.append(x)
-            lims.append(float(c.limit_mps[0]) * 3.6)
-            caps.append(float(st.near_cap_m[0]))
-            v = float(follow_limit(v, c.limit_mps[0], 120 / 3.6, 0.1))
-            x += v * 0.1
-            odo += v * 0.1
-            if x > 700.0:
-                break
-        xa, la, ca = np.array(xs), np.array(lims), np.array(caps)
+            return r if r > -90.0 and x < 600.0 else float("nan")
+
+        d = drive_profile(p, rssi, x0_m=0.0, v0_mps=120 / 3.6, until_x_m=700.0)
+        xa, la, ca = d.x_m, d.limit_mps * 3.6, d.near_cap_m
         first_cap = np.flatnonzero(np.isfinite(ca))
         assert first_cap.size, fade_at
         assert ca[first_cap[0]] < RSU_M - 90.0, fade_at  # the fade's cap
