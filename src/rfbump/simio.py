@@ -8,6 +8,7 @@ produce arrays and dicts; this turns them into what an engineer opens.
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 from typing import Any
 
@@ -209,11 +210,21 @@ def _fmt1(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.1f}"
 
 
+def fmt_share(x: float | None) -> str:
+    """A share as a percentage that never rounds a failure up to 100 % (floored, 2 decimals)."""
+    if x is None:
+        return "n/a"
+    if x >= 1.0:
+        return "100 %"
+    return f"{math.floor(x * 10000.0) / 100.0:.2f} %"
+
+
 def summary_rows(summary: dict[str, Any]) -> list[tuple[str, Any]]:
-    """(label, value) rows for a table of the headline figures."""
+    """(label, value) rows for a table of the headline figures (shares as percentages)."""
     rows: list[tuple[str, Any]] = []
     for key, label in SUMMARY_ROWS:
-        rows.append((label, summary.get(key)))
+        value = summary.get(key)
+        rows.append((label, fmt_share(value) if key.startswith("share_") else value))
     for key, label in (
         ("speed_at_zone_kmh", "speed at the zone [km/h]"),
         ("trigger_error_m", "braking margin [m]"),

@@ -149,3 +149,15 @@ def test_bad_input_is_one_line_and_exit_2(
     assert str(bad) in r.stderr
     assert "channel.fading" in r.stderr
     assert "rician" in r.stderr
+
+
+def test_shares_print_as_percentages_that_never_round_a_failure_up() -> None:
+    from rfbump.simio import fmt_share, summary_rows
+
+    assert fmt_share(1.0) == "100 %"
+    assert fmt_share(0.99995) == "99.99 %"  # one failure in 20,000 is not 100 %
+    assert fmt_share(0.996) == "99.60 %"
+    assert fmt_share(None) == "n/a"
+    rows = dict(summary_rows({"share_at_or_below_12kmh": 0.99995, "false_brakings": 0}))
+    assert rows["share at or below 12 km/h at the zone"] == "99.99 %"
+    assert rows["false brakings"] == 0

@@ -30,7 +30,11 @@ COMPARE = (
 
 
 def _cell(summary: dict[str, Any], key: str) -> Any:
+    from rfbump.simio import fmt_share
+
     v = summary.get(key)
+    if key.startswith("share_"):
+        return fmt_share(v)
     return "n/a" if v is None else v
 
 
