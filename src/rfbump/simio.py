@@ -170,10 +170,7 @@ def plot_distributions(
     a1.axvline(paper.BUMP_SPEED_KMH, color="green", ls="--", lw=1, label="6 km/h")
     a1.axvline(paper.BUMP_SPEED_MAX_KMH, color="red", ls="--", lw=1, label="12 km/h")
     share = summary.get("share_at_or_below_12kmh")
-    a1.set_title(
-        f"speed at the zone ({v.size} approaches; "
-        f"{'n/a' if share is None else f'{100 * share:.1f} %'} at or below 12 km/h)"
-    )
+    a1.set_title(f"speed at the zone ({v.size} approaches; {fmt_share(share)} at or below 12 km/h)")
     a1.set_xlabel("speed at the start of the zone [km/h]")
     a1.set_ylabel("approaches")
     a1.legend()

@@ -128,6 +128,11 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
 # of its last frame, frames counted; A_OWN, A_OWN_S: the tracked RSU's smoothed
 # RSSI [dBm] and the odometer of its last frame [m].
 A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
+#: The switch's fast path: this many frames of the other RSU suffice when it is
+#: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (while braking for the
+#: tracked RSU the other's frames come seconds apart).
+SWITCH_FAST_FRAMES = 3.0
+SWITCH_FAST_FACTOR = 3.0
 
 
 def alt_init(n: int) -> np.ndarray:
@@ -944,13 +949,11 @@ def step_rows(
             # Not once the tracked RSU's peak is behind (its near cap set, or
             # passed): a yagi's RSSI falls before its pole, where the next
             # RSU's may rise above it.
-            # Three times the margin needs only three frames (while braking
-            # for the tracked RSU the other's frames come seconds apart).
             gap_db = alt[A_SM, i] - alt[A_OWN, i]
             n_alt = alt[A_N, i]
             stronger = not _peak_behind(i, passed_m, near_cap) and (
                 (n_alt >= P[P_SWITCH_N] and gap_db > P[P_SWITCH_DB])
-                or (n_alt >= 3.0 and gap_db > 3.0 * P[P_SWITCH_DB])
+                or (n_alt >= SWITCH_FAST_FRAMES and gap_db > SWITCH_FAST_FACTOR * P[P_SWITCH_DB])
             )
             if stronger and _pre_brake(md):
                 switch = True
@@ -1363,10 +1366,10 @@ def step_rows(
         floor = _mn(lim, v) - max_dec * dt
         if md in (BRAKING, ZONE):
             plan = _profile(zone_mid - s, vz, P[P_PLAN_DEC])
-            # The hard profile leads by the limiter's lag: the vehicle's speed
-            # follows the limit ``limiter_lag_s`` late, so a profile ending at
-            # the zone's near bound would reach it that late (from the approach
-            # speed, 30 km/h, 4 m into the zone).
+            # The hard profile leads by the limiter's lag (the vehicle's speed
+            # follows the limit ``limiter_lag_s`` late: a profile ending at the
+            # zone's near bound reached it 4 m into the zone from 30 km/h) and
+            # ends ``zone_margin_m`` before that bound.
             hard = _profile(zone_start - P[P_ZONE_MARGIN] - s - v * P[P_LAG_S], vz, max_dec)
             target = vz if md == ZONE else _mn(plan, hard)
             ceiling = lim
