@@ -167,3 +167,44 @@ def test_config_errors_name_the_key(tmp_path: pathlib.Path) -> None:
     bad.write_text("[ivu]\ntrust_roots = []\n")
     with pytest.raises(ConfigError, match="trust root"):
         IvuConfig.from_file(bad)
+
+
+def test_a_second_rsu_heard_in_the_same_tick_reaches_the_controller(setup) -> None:  # type: ignore[no-untyped-def]
+    # Two RSUs of the same root, both heard every tick: the tracked RSU's
+    # beacon is the tick's frame and the other's its second frame, which the
+    # controller keeps comparing (a receiver hears every RSU in range).
+    agent, _, clock, signer, tmp_path = setup
+    root = p.load_private_key_pem((tmp_path / "keys" / "root.key.pem").read_bytes())
+    key4 = p.generate_private_key()
+    cert4 = p.issue_certificate(
+        root,
+        rsu_id=4,
+        rsu_public_key=key4,
+        not_before_s=int(clock.t) - 60,
+        not_after_s=int(clock.t) + 3600,
+        permissions=p.Permissions(5.0, 80.0),
+    )
+    signer4 = p.Signer(key4, cert4)
+    agent.handle(RadioMessage(signer.certificate_frame(), -60.0, clock.t))
+    agent.handle(RadioMessage(signer4.certificate_frame(), -60.0, clock.t))
+    for k in range(1, 31):
+        clock.t += 0.1
+        b4 = p.Beacon(
+            rsu_id=4,
+            seq=k,
+            time_ms=int(clock.t * 1000),
+            zone_speed_kmh=6.0,
+            zone_length_m=20.0,
+            zone_offset_m=80.0,
+            valid_until_ms=int(clock.t * 1000) + 60_000,
+        )
+        agent.handle(RadioMessage(_beacon(signer, k, clock.t), -70.0, clock.t))
+        agent.handle(RadioMessage(signer4.sign_beacon(b4), -71.0, clock.t))
+        commands = agent.tick(clock.t)
+        assert commands is not None
+    # RSU 3 keeps the track (its frames all counted); RSU 4's frames, which
+    # the tracked RSU's would hide were only one frame a tick handed over,
+    # feed the comparison.
+    assert int(agent.state.rsu_id[0]) == 3
+    assert int(agent.state.alt_rsu_id[0]) == 4
+    assert int(agent.state.samples[0]) == 30

@@ -46,13 +46,16 @@ def _drive(
     duration_s: float = 400.0,
     dt_s: float = 0.1,
     rsu_m: tuple[float, float] = RSU_M,
+    second: bool = True,
 ) -> Run:
-    """One vehicle past both RSUs; each tick the IVU gets one frame, as the simulator's rule.
+    """One vehicle past both RSUs, the frames handed over by the simulator's rule.
 
     Every RSU's frame has its own scatter (``sigma_db``, independent per frame);
-    before braking the strongest frame goes to the IVU, while braking or in a
-    zone the tracked RSU's frame wins when received (``tracked_lost``: the share
-    of ticks it is not). RSU 1 is heard only from ``first_heard_from_m`` on.
+    before braking the strongest frame goes first, while braking or in a zone
+    the tracked RSU's frame comes first when received (``tracked_lost``: the
+    share of ticks it is not); the other RSU's frame, when also received, is the
+    tick's second frame (``second=False``: no second frame, the simulator
+    before session 6). RSU 1 is heard only from ``first_heard_from_m`` on.
     """
     rng = np.random.default_rng(seed)
     st = init_state(1, params)
@@ -73,6 +76,7 @@ def _drive(
             tracked = int(st.rsu_id[0]) - 1
             if holding and 0 <= tracked < 2 and heard[tracked] and rng.random() >= tracked_lost:
                 pick = tracked
+        sec = 1 - pick if pick >= 0 and second and heard[1 - pick] else -1
         inp = TickInputs.make(
             1,
             time_s=t,
@@ -84,6 +88,11 @@ def _drive(
             zone_length_m=LENGTH_M,
             zone_offset_m=OFFSET_M,
             rsu_id=pick + 1 if pick >= 0 else 0,
+            rssi2_dbm=r[sec] if sec >= 0 else np.nan,
+            rsu2_id=sec + 1 if sec >= 0 else -1,
+            zone_speed2_kmh=6.0,
+            zone_length2_m=LENGTH_M,
+            zone_offset2_m=OFFSET_M,
         )
         st, c = step(st, inp, params)
         rows["x"].append(x)
@@ -124,7 +133,8 @@ def test_two_rsus_heard_together_do_not_flip_the_track() -> None:
 def test_a_nearer_rsu_takes_over_the_first_stage_and_the_limit_holds() -> None:
     # RSU 1 is hidden until 700 m: the IVU first tracks RSU 2 and, with an
     # early bound (k_sigma = 4), starts the first stage for it. RSU 1's
-    # frames, stronger, then reach it on the ticks RSU 2's is lost: it
+    # frames, stronger, then reach it (second, or first on the ticks RSU 2's
+    # is lost): it
     # switches to RSU 1 without letting the limit rise, and serves both zones.
     p = IvuParams(k_sigma=4.0)
     for seed in range(3):
@@ -237,3 +247,53 @@ def test_a_nearer_rsu_heard_only_in_the_rare_lost_ticks_still_takes_over() -> No
         assert run.zone_max_kmh(0) <= 12.0, seed
         assert run.zone_max_kmh(1) <= 12.0, seed
         assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9, seed
+
+
+def test_a_nearer_rsu_heard_as_the_second_frame_takes_over_while_braking() -> None:
+    # The tracked RSU's frame is never lost while braking, so the nearer RSU
+    # reaches the IVU only as the tick's second frame (a receiver hears both):
+    # that is enough to switch to it in the first stage and serve both zones.
+    p = IvuParams(k_sigma=4.0)
+    for seed in range(4):
+        run = _drive(p, seed=seed, first_heard_from_m=700.0, v0_mps=120 / 3.6)
+        on_first = (run.tracked == 1) & (run.x_m > 700.0) & (run.x_m < RSU_M[0])
+        assert on_first.any(), seed
+        assert run.zone_max_kmh(0) <= 12.0, seed
+        assert run.zone_max_kmh(1) <= 12.0, seed
+        assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9, seed
+    # Without the second frame the IVU stays on the farther RSU and crosses
+    # the first zone at the approach speed.
+    run = _drive(p, seed=0, first_heard_from_m=700.0, v0_mps=120 / 3.6, second=False)
+    assert run.zone_max_kmh(0) > 12.0
+
+
+def test_the_tracked_rsus_frame_counts_when_it_comes_second() -> None:
+    # Before braking the strongest frame comes first. Here another RSU's is
+    # 1 dB stronger every tick (under the 3 dB switch margin) and the tracked
+    # RSU's comes second: the IVU keeps its track and takes every one of its
+    # frames (were only the first frame read, the tracked RSU would go unheard
+    # and its track be dropped after lost_s).
+    p = IvuParams()
+    st = init_state(1, p)
+    n = 150
+    for k in range(n):
+        x = 10.0 * k * 0.1 * 3.0  # 30 m/s
+        inp = TickInputs.make(
+            1,
+            time_s=k * 0.1,
+            speed_mps=30.0,
+            odometer_m=x,
+            frame_received=True,
+            rssi_dbm=-69.0 if k else -70.0,
+            rsu_id=2 if k else 1,
+            rssi2_dbm=-70.0 if k else np.nan,
+            rsu2_id=1 if k else -1,
+            zone_speed2_kmh=6.0,
+            zone_length2_m=LENGTH_M,
+            zone_offset2_m=OFFSET_M,
+        )
+        st, c = step(st, inp, p)
+        assert int(c.rsu_id[0]) == 1, k
+        assert int(c.state[0]) != IvuMode.LISTENING, k
+    assert int(st.samples[0]) == n
+    assert int(st.alt_rsu_id[0]) == 2

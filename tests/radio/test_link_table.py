@@ -49,6 +49,13 @@ def test_table_carries_the_3gpp_blockage_terms() -> None:
     assert blockage_std_db(ch) == std == 4.0
 
 
+def _second_frame(n: int) -> tuple[np.ndarray, ...]:
+    """The channel kernel's second-frame buffers (two strongest per row, then the frame)."""
+    f = np.zeros(n)
+    i = np.zeros(n, dtype=np.int64)
+    return (np.zeros((n, 2), dtype=np.int64), np.zeros((n, 2)), f.copy(), i, f.copy(), f.copy(), f)
+
+
 def test_kernel_channel_is_the_channel_model() -> None:
     # Same draws in, the kernel's received power is the radio modules' formula:
     # median + Gudmundson shadowing + fading - NLOSv blockage.
@@ -88,7 +95,7 @@ def test_kernel_channel_is_the_channel_model() -> None:
         np.full(n, -1), np.zeros(n, dtype=np.int8), modes, modes,
         np.array([11]), np.array([6.0]), np.array([20.0]), np.array([80.0]), np.array([1]),
         np.ones(n), out["score"], best, flags["got"], out["rssi"], flags["dec"],
-        out["zs"], out["zl"], out["zo"], rid, flags["served"],
+        out["zs"], out["zl"], out["zo"], rid, flags["served"], *_second_frame(n),
     )  # fmt: skip
     y = lanes[lane]
     first = np.arange(n) % 5 == 0
@@ -130,7 +137,7 @@ def test_kernel_rician_fading_is_the_fading_model() -> None:
         np.array([11]), np.array([6.0]), np.array([20.0]), np.array([80.0]), np.array([1]),
         np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), got, rssi,
         np.zeros(n, dtype=np.bool_), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_),
+        np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_), *_second_frame(n),
     )  # fmt: skip
     gain = (los + scatter * z[0]) ** 2 + (scatter * z[1]) ** 2
     expected = mean_rx_power_dbm(ch, rsu.tx, x, np.full(n, -1.75)) + 10.0 * np.log10(gain)

@@ -127,8 +127,9 @@ def test_links_out_of_range_are_counted_as_skipped() -> None:
     assert two.skipped_vehicle_rsu_steps == one.vehicle_rsu_steps
 
 
-def _keep(rx_a: float, rx_b: float, mode: int, order: tuple[int, int]) -> int:
-    """RSU (0 = A, 1 = B) whose frame a vehicle tracking A keeps, A and B heard."""
+def _keep(rx_a: float, rx_b: float, mode: int, order: tuple[int, int]) -> tuple[int, int, float]:
+    """RSU (0 = A, 1 = B) whose frame a vehicle tracking A keeps, A and B heard,
+    and the id and power of the second frame it gets."""
     sc = scenarios.load("two_rsus")
     ch = sc.channel
     lanes = np.array([-1.75])
@@ -147,6 +148,8 @@ def _keep(rx_a: float, rx_b: float, mode: int, order: tuple[int, int]) -> int:
     out = {k: np.zeros(1) for k in ("rssi", "zs", "zl", "zo", "score")}
     flags = {k: np.zeros(1, dtype=np.bool_) for k in ("got", "dec", "served")}
     rid = np.zeros(1, dtype=np.int64)
+    second = {k: np.zeros(1) for k in ("rssi", "zs", "zl", "zo")}
+    rid2 = np.zeros(1, dtype=np.int64)
     tracking = np.zeros(12, dtype=np.bool_)
     tracking[[1, 2, 4, 5, 6, 7]] = True
     ignoring = np.zeros(12, dtype=np.bool_)
@@ -164,16 +167,29 @@ def _keep(rx_a: float, rx_b: float, mode: int, order: tuple[int, int]) -> int:
         ids, np.array([6.0, 6.0]), np.array([20.0, 20.0]), np.array([80.0, 80.0]),
         np.array([1, 1]), np.ones(1), out["score"], best, flags["got"], out["rssi"],
         flags["dec"], out["zs"], out["zl"], out["zo"], rid, flags["served"],
+        np.zeros((1, 2), dtype=np.int64), np.zeros((1, 2)), second["rssi"], rid2,
+        second["zs"], second["zl"], second["zo"],
     )  # fmt: skip
     assert flags["got"][0]
-    return int(best[0])
+    assert second["zs"][0] == 6.0
+    assert second["zl"][0] == 20.0
+    assert second["zo"][0] == 80.0
+    return int(best[0]), int(rid2[0]), float(second["rssi"][0])
 
 
 @pytest.mark.parametrize("order", [(0, 1), (1, 0)])
 def test_the_tracked_rsu_wins_over_a_stronger_one_in_any_order(order: tuple[int, int]) -> None:
     acquiring, ignoring = 2, 10
-    assert _keep(-80.0, -60.0, acquiring, order) == 0
+    ids = [r.rsu_id for r in scenarios.load("two_rsus").rsus]
+    # The frame not kept is the second frame, with its own power.
+    best, second, rx = _keep(-80.0, -60.0, acquiring, order)
+    assert (best, second) == (0, ids[1])
+    assert rx == pytest.approx(-60.0)
     # An RSU the IVU ignores comes last, even when it is the strongest.
-    assert _keep(-60.0, -80.0, ignoring, order) == 1
+    best, second, rx = _keep(-60.0, -80.0, ignoring, order)
+    assert (best, second) == (1, ids[0])
+    assert rx == pytest.approx(-60.0)
     # Not tracking anything: the strongest.
-    assert _keep(-60.0, -80.0, 0, order) == 0
+    best, second, rx = _keep(-60.0, -80.0, 0, order)
+    assert (best, second) == (0, ids[1])
+    assert rx == pytest.approx(-80.0)

@@ -32,7 +32,9 @@ def _links(capacity: int = 8, lanes: tuple[float, ...] = (-5.25, -1.75)) -> Radi
 
 def _frames(n: int) -> tuple[np.ndarray, ...]:
     f, b = np.zeros(n), np.zeros(n, dtype=bool)
-    return (b.copy(), f.copy(), b.copy(), f.copy(), f.copy(), f.copy(), np.zeros(n, np.int64), b)
+    i = np.zeros(n, np.int64)
+    first = (b.copy(), f.copy(), b.copy(), f.copy(), f.copy(), f.copy(), i.copy(), b)
+    return (*first, f.copy(), i.copy(), f.copy(), f.copy(), f.copy())
 
 
 def test_radio_links_give_the_exact_median_power_at_lane_centres() -> None:
@@ -58,7 +60,7 @@ def test_radio_links_give_the_exact_median_power_at_lane_centres() -> None:
         np.random.default_rng(1),
         out,
     )
-    got, rssi, _, zs, _, _, rid, served = out
+    got, rssi, _, zs, _, _, rid, served, rssi2, rid2 = out[:10]
     tx = links.specs[0].tx
     exact = mean_rx_power_dbm(links.channel, tx, x, links.lanes_y_m[lane])
     heard = exact >= links.channel.detect_dbm
@@ -70,6 +72,8 @@ def test_radio_links_give_the_exact_median_power_at_lane_centres() -> None:
     assert set(rid[got].tolist()) == {3}
     assert served[got].all()  # the RSU serves direction +1, as every row here
     assert np.all(zs[got] == links.specs[0].zone_speed_kmh)
+    assert (rid2 == -1).all()
+    assert np.isnan(rssi2).all()
 
 
 def test_bound_radio_is_receive_draw_for_draw() -> None:

@@ -417,13 +417,35 @@ class IvuAgent:
             return last
         return None
 
+    def _served(self, h: _Heard, reading: VehicleReading) -> bool:
+        if h.beacon.bearing_deg is None or reading.heading_deg is None:
+            return True
+        return (
+            _angle_diff_deg(h.beacon.bearing_deg, reading.heading_deg)
+            <= self.config.heading_tolerance_deg
+        )
+
+    def _second(self, first: _Heard | None, reading: VehicleReading) -> _Heard | None:
+        """The strongest frame of another RSU serving this direction (the tick's second frame)."""
+        if first is None:
+            return None
+        others = [
+            h
+            for h in self._heard.values()
+            if h.beacon.rsu_id != first.beacon.rsu_id
+            and math.isfinite(h.rssi_dbm)
+            and self._served(h, reading)
+        ]
+        return max(others, key=lambda h: h.rssi_dbm) if others else None
+
     def tick(self, now_s: float) -> ctl.Commands | None:
         """Run the controller once on what was heard since the last tick."""
         heard = self._pick()
         undecoded = self._undecoded_rssi
+        reading = self._vehicle(now_s)
+        second = self._second(heard, reading) if reading is not None else None
         self._heard.clear()
         self._undecoded_rssi = None
-        reading = self._vehicle(now_s)
         dt = 0.0 if self._last_tick_s is None else max(0.0, now_s - self._last_tick_s)
         self._last_tick_s = now_s
         if reading is None:
@@ -432,18 +454,10 @@ class IvuAgent:
             target = self.params.release_limit_mps
             self._command(target, now_s, dt, int(self.state.mode[0]), False)
             return None
-        served = True
-        if (
-            heard is not None
-            and heard.beacon.bearing_deg is not None
-            and reading.heading_deg is not None
-        ):
-            served = (
-                _angle_diff_deg(heard.beacon.bearing_deg, reading.heading_deg)
-                <= self.config.heading_tolerance_deg
-            )
+        served = heard is None or self._served(heard, reading)
         if heard is not None:
             b = heard.beacon
+            b2 = second.beacon if second is not None else None
             inputs = ctl.TickInputs.make(
                 1,
                 time_s=now_s,
@@ -459,6 +473,11 @@ class IvuAgent:
                 verified=True,
                 served_direction=served,
                 exempt=self.config.exempt,
+                rssi2_dbm=second.rssi_dbm if second is not None else math.nan,
+                rsu2_id=b2.rsu_id if b2 is not None else -1,
+                zone_speed2_kmh=b2.zone_speed_kmh if b2 is not None else math.nan,
+                zone_length2_m=b2.zone_length_m if b2 is not None else math.nan,
+                zone_offset2_m=b2.zone_offset_m if b2 is not None else math.nan,
             )
         elif undecoded is not None:
             inputs = ctl.TickInputs.make(

@@ -583,6 +583,24 @@ class TickInputs:
     verified: BoolArray
     served_direction: BoolArray
     exempt: BoolArray
+    # A second decoded, verified frame of the same tick from another RSU of the
+    # served direction (a receiver hears every RSU in range): its RSSI (NaN:
+    # none), RSU and payload. Optional; None means none in any row.
+    rssi2_dbm: FloatArray | None = None
+    rsu2_id: IntArray | None = None
+    zone_speed2_kmh: FloatArray | None = None
+    zone_length2_m: FloatArray | None = None
+    zone_offset2_m: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.time_s)[0] if np.ndim(self.time_s) == 1 else 1
+        if self.rssi2_dbm is None:
+            self.rssi2_dbm = np.full(n, np.nan)
+        if self.rsu2_id is None:
+            self.rsu2_id = np.full(n, -1, dtype=np.int64)
+        for name in ("zone_speed2_kmh", "zone_length2_m", "zone_offset2_m"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(n, np.nan))
 
     @classmethod
     def make(
@@ -602,6 +620,11 @@ class TickInputs:
         verified: npt.ArrayLike = True,
         served_direction: npt.ArrayLike = True,
         exempt: npt.ArrayLike = False,
+        rssi2_dbm: npt.ArrayLike = np.nan,
+        rsu2_id: npt.ArrayLike = -1,
+        zone_speed2_kmh: npt.ArrayLike = np.nan,
+        zone_length2_m: npt.ArrayLike = np.nan,
+        zone_offset2_m: npt.ArrayLike = np.nan,
     ) -> TickInputs:
         """Build inputs for ``n`` vehicles, broadcasting scalars, checking shapes."""
         f, b, i = np.float64, np.bool_, np.int64
@@ -619,6 +642,11 @@ class TickInputs:
             verified=_arr(verified, n, b, "verified"),  # type: ignore[arg-type]
             served_direction=_arr(served_direction, n, b, "served_direction"),  # type: ignore[arg-type]
             exempt=_arr(exempt, n, b, "exempt"),  # type: ignore[arg-type]
+            rssi2_dbm=_arr(rssi2_dbm, n, f, "rssi2_dbm"),  # type: ignore[arg-type]
+            rsu2_id=_arr(rsu2_id, n, i, "rsu2_id"),  # type: ignore[arg-type]
+            zone_speed2_kmh=_arr(zone_speed2_kmh, n, f, "zone_speed2_kmh"),  # type: ignore[arg-type]
+            zone_length2_m=_arr(zone_length2_m, n, f, "zone_length2_m"),  # type: ignore[arg-type]
+            zone_offset2_m=_arr(zone_offset2_m, n, f, "zone_offset2_m"),  # type: ignore[arg-type]
         )
 
     @classmethod
@@ -723,6 +751,8 @@ def _kernel_args(
         inputs.time_s, inputs.speed_mps, inputs.odometer_m, inputs.frame_received,
         inputs.rssi_dbm, inputs.zone_speed_kmh, inputs.zone_length_m, inputs.zone_offset_m,
         inputs.rsu_id, inputs.decoded, inputs.verified, inputs.served_direction, inputs.exempt,
+        inputs.rssi2_dbm, inputs.rsu2_id, inputs.zone_speed2_kmh, inputs.zone_length2_m,
+        inputs.zone_offset2_m,
         st.mode, st.rsu_id, st.last_time_s, st.last_frame_s, st.track_start_s,
         st.limited_since_s, st.limit_mps, st.fallback, st.have_payload, st.zone_speed_mps,
         st.zone_length_m, st.zone_offset_m, st.rsu_pos_m, st.rsu_sigma_m, st.rsu_low_m,

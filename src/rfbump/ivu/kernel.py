@@ -816,6 +816,11 @@ def step_rows(
     verified_in: Any,
     served_in: Any,
     exempt_in: Any,
+    rssi2_in: Any,
+    rsu2_in: Any,
+    zs2_in: Any,
+    zl2_in: Any,
+    zo2_in: Any,
     # state
     mode: Any,
     rsu_id: Any,
@@ -910,6 +915,11 @@ def step_rows(
         last_time[i] = t
         r_i = rssi_in[i]
         dec = bool(decoded_in[i])
+        rid_i = rsu_in[i]
+        srv_i = bool(served_in[i])
+        zs_i = zs_kmh_in[i]
+        zl_i = zl_in[i]
+        zo_i = zo_in[i]
 
         # --- which frames count ---------------------------------------------
         heard = bool(frame_in[i]) and _finite(r_i)
@@ -923,26 +933,66 @@ def step_rows(
                 t - served_heard[k, i] > lost or s - served_odo[k, i] > P[P_SERVED_MEM]
             ):
                 served_ids[k, i] = -1
-            if served_ids[k, i] >= 0 and served_ids[k, i] == rsu_in[i] and heard and dec:
+            if served_ids[k, i] >= 0 and served_ids[k, i] == rid_i and heard and dec:
                 served_heard[k, i] = t
                 mine = True
         heard = heard and not mine
         pay = heard and dec
-        other = pay and rsu_id[i] >= 0 and rsu_in[i] != rsu_id[i]
-        switch = other and _switchable(md)
-        if other and served_in[i]:
+        other = pay and rsu_id[i] >= 0 and rid_i != rsu_id[i]
+        # A second decoded frame of this tick, from another RSU of the served
+        # direction (``rsu2_in`` -1: none). The tracked RSU's frame is this
+        # tick's frame wherever it came (before braking the engine, like a
+        # receiver, puts the strongest first); the other RSU's feeds that RSU's
+        # smoother, and becomes this tick's frame if it wins the comparison below.
+        r2 = rssi2_in[i]
+        id2 = rsu2_in[i]
+        zs2 = zs2_in[i]
+        zl2 = zl2_in[i]
+        zo2 = zo2_in[i]
+        if (
+            rsu_id[i] >= 0
+            and id2 == rsu_id[i]
+            and _finite(r2)
+            and not _switchable(md)
+            and (other or not pay)
+        ):
+            keep = other and srv_i
+            r2, r_i = (r_i if keep else math.nan), r2
+            id2, rid_i = (rid_i if keep else -1), id2
+            zs2, zs_i = zs_i, zs2
+            zl2, zl_i = zl_i, zl2
+            zo2, zo_i = zo_i, zo2
+            srv_i = True
+            dec = True
+            heard = True
+            pay = True
+            other = False
+        second = (
+            not other
+            and rsu_id[i] >= 0
+            and id2 >= 0
+            and id2 != rsu_id[i]
+            and _finite(r2)
+            and not (pay and id2 == rid_i)
+        )
+        if second:
+            for k in range(slots):
+                if served_ids[k, i] == id2:
+                    served_heard[k, i] = t
+                    second = False
+        stronger = False
+        if second or (other and srv_i):
+            rr = r2 if second else r_i
+            ra = id2 if second else rid_i
             # The other RSU's smoother (restarted for a new RSU, or after ``lost_s``
-            # unheard and one smoothing length driven: while the vehicle brakes
-            # for the tracked RSU the engine, like a receiver busy with it,
-            # hands over the other's frames only in the ticks the tracked one's
-            # is lost, seconds apart).
+            # unheard and one smoothing length driven).
             stale = t - alt[A_T, i] > lost and abs(s - alt[A_S, i]) > P[P_SWITCH_SMOOTH]
-            if alt_id[i] != rsu_in[i] or stale:
-                alt_id[i] = rsu_in[i]
-                alt[A_SM, i] = r_i
+            if alt_id[i] != ra or stale:
+                alt_id[i] = ra
+                alt[A_SM, i] = rr
                 alt[A_N, i] = 0.0
             else:
-                alt[A_SM, i] = _ema(alt[A_SM, i], r_i, abs(s - alt[A_S, i]), P[P_SWITCH_SMOOTH])
+                alt[A_SM, i] = _ema(alt[A_SM, i], rr, abs(s - alt[A_S, i]), P[P_SWITCH_SMOOTH])
             alt[A_S, i] = s
             alt[A_T, i] = t
             alt[A_N, i] += 1.0
@@ -955,6 +1005,28 @@ def step_rows(
                 (n_alt >= P[P_SWITCH_N] and gap_db > P[P_SWITCH_DB])
                 or (n_alt >= SWITCH_FAST_FRAMES and gap_db > SWITCH_FAST_FACTOR * P[P_SWITCH_DB])
             )
+        holding_switch = (
+            stronger
+            and _holding(md)
+            and P[P_TWO_STAGE] != 0.0
+            and not fallback[i]
+            and limit[i] >= P[P_APP_SPEED] - 1e-9
+        )
+        if second and ((stronger and (_pre_brake(md) or holding_switch)) or md == RELEASING):
+            # The second frame wins (in RELEASING, as a first frame from another
+            # RSU would): it is this tick's frame, from the other RSU.
+            r_i = r2
+            rid_i = id2
+            zs_i = zs2
+            zl_i = zl2
+            zo_i = zo2
+            srv_i = True
+            dec = True
+            heard = True
+            pay = True
+            other = True
+        switch = other and _switchable(md)
+        if other and srv_i:
             if stronger and _pre_brake(md):
                 switch = True
             # In the first of two stages (braking, or in a zone the pre-peak lift
@@ -962,13 +1034,7 @@ def step_rows(
             # tracked RSU's peak not behind), a stronger RSU is the
             # nearer one: track it, and let the odometric hold keep the limit
             # where it is over ``switch_hold_m`` while its track starts.
-            if (
-                stronger
-                and _holding(md)
-                and P[P_TWO_STAGE] != 0.0
-                and not fallback[i]
-                and limit[i] >= P[P_APP_SPEED] - 1e-9
-            ):
+            if holding_switch:
                 switch = True
                 hl = hold_lim[i]
                 hold_lim[i] = _fmin(hl, limit[i])
@@ -1010,7 +1076,7 @@ def step_rows(
             for k in range(trend.shape[0]):
                 trend[k, i] = 0.0
             track_start[i] = t
-            rsu_id[i] = rsu_in[i] if pay else -1
+            rsu_id[i] = rid_i if pay else -1
             have_payload[i] = False
             fallback[i] = False
             frozen[i] = False
@@ -1108,21 +1174,21 @@ def step_rows(
         # --- payload ------------------------------------------------------------
         pay_ok = (
             pay
-            and _finite(zs_kmh_in[i])
-            and _finite(zl_in[i])
-            and _finite(zo_in[i])
-            and zl_in[i] >= 0.0
-            and zo_in[i] >= 0.0
+            and _finite(zs_i)
+            and _finite(zl_i)
+            and _finite(zo_i)
+            and zl_i >= 0.0
+            and zo_i >= 0.0
             and _tracking(md)
         )
         if pay_ok:
-            zone_speed[i] = _clip(zs_kmh_in[i] / 3.6, P[P_MIN_VZ], P[P_MAX_VZ])
-            zone_length[i] = zl_in[i]
-            zone_offset[i] = zo_in[i]
-            rsu_id[i] = rsu_in[i]
+            zone_speed[i] = _clip(zs_i / 3.6, P[P_MIN_VZ], P[P_MAX_VZ])
+            zone_length[i] = zl_i
+            zone_offset[i] = zo_i
+            rsu_id[i] = rid_i
             have_payload[i] = True
             fallback[i] = False
-            if not served_in[i]:
+            if not srv_i:
                 if _pre_brake(md):
                     md = IGNORING
                     ent |= 1 << IGNORING

@@ -699,6 +699,13 @@ def _run_chunk(
     served_dir = np.zeros(m, dtype=np.bool_)
     score = np.zeros(m)
     best_r = np.zeros(m, dtype=np.int64)
+    top_r = np.zeros((m, 2), dtype=np.int64)
+    top_rx = np.zeros((m, 2))
+    rssi2 = np.full(m, np.nan)
+    rid2 = np.full(m, -1, dtype=np.int64)
+    zs2 = np.full(m, np.nan)
+    zl2 = np.full(m, np.nan)
+    zo2 = np.full(m, np.nan)
     pair_v = np.zeros(max(m * nr, 1), dtype=np.int64)
     pair_r = np.zeros(max(m * nr, 1), dtype=np.int64)
     empty = np.zeros(0)
@@ -831,6 +838,13 @@ def _run_chunk(
             zo,
             rid,
             served_dir,
+            top_r,
+            top_rx,
+            rssi2,
+            rid2,
+            zs2,
+            zl2,
+            zo2,
         )
         # 3-4. the IVU controller (the one the daemon and SUMO call)
         tin_t[sl] = t
@@ -851,6 +865,11 @@ def _run_chunk(
             verified=ver[sl],
             served_direction=served_dir[sl],
             exempt=exempt[sl],
+            rssi2_dbm=rssi2[sl],
+            rsu2_id=rid2[sl],
+            zone_speed2_kmh=zs2[sl],
+            zone_length2_m=zl2[sl],
+            zone_offset2_m=zo2[sl],
         )
         if lo == 0 and hi == m:
             state, cmd = ivu.step(state, inputs, params)

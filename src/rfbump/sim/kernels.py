@@ -162,8 +162,15 @@ def channel(
     out_zo: Any,
     out_rid: Any,
     out_served: Any,
+    top_r: Any,
+    top_rx: Any,
+    out_rssi2: Any,
+    out_rid2: Any,
+    out_zs2: Any,
+    out_zl2: Any,
+    out_zo2: Any,
 ) -> None:
-    """Received power of every link, frame detection and decoding, and the frame kept.
+    """Received power of every link, frame detection and decoding, and the frames kept.
 
     For link :math:`p` (vehicle :math:`i`, RSU :math:`r`), see
     :mod:`rfbump.radio.channel`:
@@ -184,11 +191,18 @@ def channel(
     ``row_block_z``) and ``uniforms`` (row 0: decoding, ``row_block_u``: LOS),
     one column per link.
     Each vehicle keeps one frame: from the RSU its IVU tracks, else the
-    strongest; an RSU it ignores comes last. Outputs are per slot.
+    strongest; an RSU it ignores comes last. It also keeps a second frame
+    (``out_*2``): the strongest other decoded frame from an RSU of its own
+    carriageway (``top_r``/``top_rx``: the two strongest such, per vehicle).
+    Outputs are per slot.
     """
     for i in range(lo, hi):
         best_r[i] = -1
         score[i] = -np.inf
+        top_r[i, 0] = -1
+        top_r[i, 1] = -1
+        top_rx[i, 0] = -np.inf
+        top_rx[i, 1] = -np.inf
     n_per = per_tab.shape[0]
     for p in range(n_pairs):
         i = pair_v[p]
@@ -240,6 +254,15 @@ def channel(
             fq = q - kq
             per = per_tab[kq] * (1.0 - fq) + per_tab[kq + 1] * fq
         decoded = uniforms[0, p] >= per
+        if decoded and rsu_cw[r] == direction[i]:
+            if rx > top_rx[i, 0]:
+                top_r[i, 1] = top_r[i, 0]
+                top_rx[i, 1] = top_rx[i, 0]
+                top_r[i, 0] = r
+                top_rx[i, 0] = rx
+            elif rx > top_rx[i, 1]:
+                top_r[i, 1] = r
+                top_rx[i, 1] = rx
         sc = rx
         if tracked[i] == rsu_ids[r]:
             if tracking_tab[mode[i]]:
@@ -269,6 +292,19 @@ def channel(
             out_zo[i] = rsu_zone_offset_m[r]
             out_rid[i] = rsu_ids[r]
             out_served[i] = rsu_cw[r] == direction[i]
+        r2 = top_r[i, 0] if top_r[i, 0] != r else top_r[i, 1]
+        if r2 < 0:
+            out_rssi2[i] = np.nan
+            out_rid2[i] = -1
+            out_zs2[i] = np.nan
+            out_zl2[i] = np.nan
+            out_zo2[i] = np.nan
+        else:
+            out_rssi2[i] = top_rx[i, 0] if top_r[i, 0] == r2 else top_rx[i, 1]
+            out_rid2[i] = rsu_ids[r2]
+            out_zs2[i] = rsu_zone_speed_kmh[r2]
+            out_zl2[i] = rsu_zone_length_m[r2]
+            out_zo2[i] = rsu_zone_offset_m[r2]
 
 
 @_jit

@@ -162,6 +162,8 @@ class RadioLinks:
         self.R = R
         self.score = np.zeros(capacity)
         self.best_r = np.zeros(capacity, dtype=np.int64)
+        self.top_r = np.zeros((capacity, 2), dtype=np.int64)
+        self.top_rx = np.zeros((capacity, 2))
         self.pair_v = np.zeros(max(capacity * nr, 1), dtype=np.int64)
         self.pair_r = np.zeros(max(capacity * nr, 1), dtype=np.int64)
         self.capacity = capacity
@@ -205,9 +207,11 @@ class RadioLinks:
         forward carriageway, -1 the other), shapes ``(capacity,)``;
         ``tracked``/``mode`` the controller's state. ``out`` is
         ``(got, rssi_dbm, decoded, zone_speed_kmh, zone_length_m,
-        zone_offset_m, rsu_id, served_direction)``, arrays of shape
-        ``(capacity,)`` filled for every row. Returns the number of links
-        computed.
+        zone_offset_m, rsu_id, served_direction, rssi2_dbm, rsu2_id,
+        zone_speed2_kmh, zone_length2_m, zone_offset2_m)``, arrays of shape
+        ``(capacity,)`` filled for every row (the last five: the tick's second
+        frame, :attr:`rfbump.ivu.controller.TickInputs.rssi2_dbm`). Returns the
+        number of links computed.
         """
         self.bind(x_m, absent, lane, direction, tracked, mode, tracking_tab, ignoring_tab, out)
         return self.receive_bound(beacon, rng)
@@ -276,7 +280,10 @@ class RadioLinks:
             direction,
             self.score,
             self.best_r,
-            *out,
+            *out[:8],
+            self.top_r,
+            self.top_rx,
+            *out[8:],
         )
         self._gamma_m = float(ch.fading.nakagami_m)
         self._bound_capacity = self.capacity

@@ -755,6 +755,11 @@ class _RfControl:
         self.b_rid = np.full(n, -1, dtype=np.int64)
         self.b_decoded = np.zeros(n, dtype=bool)
         self.b_served = np.zeros(n, dtype=bool)
+        self.b_rssi2 = np.full(n, np.nan)
+        self.b_rid2 = np.full(n, -1, dtype=np.int64)
+        self.b_zs2 = np.full(n, np.nan)
+        self.b_zl2 = np.full(n, np.nan)
+        self.b_zo2 = np.full(n, np.nan)
         self._frames = (
             self.b_received,
             self.b_rssi,
@@ -764,6 +769,11 @@ class _RfControl:
             self.b_zo,
             self.b_rid,
             self.b_served,
+            self.b_rssi2,
+            self.b_rid2,
+            self.b_zs2,
+            self.b_zl2,
+            self.b_zo2,
         )
         self._no_frames = True
         self.inputs = self._TickInputs(
@@ -780,6 +790,11 @@ class _RfControl:
             verified=self.b_decoded,
             served_direction=self.b_served,
             exempt=self.row_exempt,
+            rssi2_dbm=self.b_rssi2,
+            rsu2_id=self.b_rid2,
+            zone_speed2_kmh=self.b_zs2,
+            zone_length2_m=self.b_zl2,
+            zone_offset2_m=self.b_zo2,
         )
         self.out_row = np.zeros(n, dtype=np.int64)
         self.out_speed = np.zeros(n)
@@ -890,6 +905,8 @@ class _RfControl:
             self.b_zl.fill(np.nan)
             self.b_zo.fill(np.nan)
             self.b_rid.fill(-1)
+            self.b_rssi2.fill(np.nan)
+            self.b_rid2.fill(-1)
             self._no_frames = True
         if self.skip_idle and not (got or busy):
             self.steps_skipped += 1
