@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import pytest
 
 from rfbump.ivu.controller import IvuMode, IvuParams, TickInputs, init_state, step
 from rfbump.radio.link_budget import rx_power_dbm
@@ -47,6 +48,8 @@ def _drive(
     dt_s: float = 0.1,
     rsu_m: tuple[float, float] = RSU_M,
     second: bool = True,
+    shadow_db: float = 0.0,
+    decorrelation_m: float = 20.0,
 ) -> Run:
     """One vehicle past both RSUs, the frames handed over by the simulator's rule.
 
@@ -56,17 +59,24 @@ def _drive(
     share of ticks it is not); the other RSU's frame, when also received, is the
     tick's second frame (``second=False``: no second frame, the simulator
     before session 6). RSU 1 is heard only from ``first_heard_from_m`` on.
+    ``shadow_db``: log-normal shadowing per RSU, correlated over distance
+    (Gudmundson, ``decorrelation_m``), on top of the per-frame scatter.
     """
     rng = np.random.default_rng(seed)
     st = init_state(1, params)
     x = odo = 0.0
     v = v0_mps
+    shadow = np.zeros(2)
+    x_prev = -np.inf
     rows: dict[str, list[float]] = {k: [] for k in ("x", "v", "lim", "st", "trk")}
     for k in range(int(duration_s / dt_s)):
         t = k * dt_s
         d = np.hypot(np.array(rsu_m) - x, LATERAL_M)
         ahead = np.array(rsu_m) - x
-        r = rx_power_dbm(d) + sigma_db * rng.standard_normal(2)
+        rho = np.exp(-abs(x - x_prev) / decorrelation_m)
+        shadow = rho * shadow + shadow_db * np.sqrt(1.0 - rho * rho) * rng.standard_normal(2)
+        x_prev = x
+        r = rx_power_dbm(d) + shadow + sigma_db * rng.standard_normal(2)
         heard = (r > -90.0) & (ahead > -100.0)
         heard[0] &= x >= first_heard_from_m
         holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
@@ -297,3 +307,22 @@ def test_the_tracked_rsus_frame_counts_when_it_comes_second() -> None:
         assert int(c.state[0]) != IvuMode.LISTENING, k
     assert int(st.samples[0]) == n
     assert int(st.alt_rsu_id[0]) == 2
+
+
+@pytest.mark.parametrize("seed", [8, 25, 53, 54])
+def test_the_next_rsu_under_the_hold_starts_its_episode_before_the_direction_is_decided(
+    seed: int,
+) -> None:
+    # Correlated shadowing (6 dB, 20 m) on top of the per-frame scatter: released
+    # from RSU 1's zone at walking speed, the vehicle tracks RSU 2 some 150 m
+    # before its pole, where the direction test stays undecided for tens of
+    # metres. An undecided call whose estimate has narrowed to approach_sigma_m
+    # starts RSU 2's episode under the hold; with session 5's rules (waiting for
+    # a confident call) the hold lifted and on these four seeds the vehicle met
+    # RSU 2's zone at 17-100 km/h. (Over 120 such drives, seeds 0-59 at 4
+    # and 6 dB, 4 drives still cross a zone above 12 km/h, against 6 before.)
+    p = IvuParams()
+    run = _drive(p, seed=seed, sigma_db=4.0, shadow_db=6.0, v0_mps=100 / 3.6, duration_s=900.0)
+    assert run.zone_max_kmh(0) <= 12.0
+    assert run.zone_max_kmh(1) <= 12.0
+    assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9

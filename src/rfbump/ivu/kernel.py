@@ -1156,6 +1156,13 @@ def step_rows(
                 # drop it (not while limited: the braking target never recedes).
                 if not _holding(md):
                     near_cap[i] = math.nan
+            elif pass_max_ahead[i] == math.inf and _holding(md) and _finite(rsu_pos[i]):
+                # A first maximum still standing once an episode runs for this
+                # RSU: where the estimate puts the RSU now, from that maximum
+                # (session 6's traces: a track begun 140 m before the second of
+                # two RSUs peaked in its first metres; with no window on it no
+                # cap was ever set, and the estimate receded past the pole).
+                pass_max_ahead[i] = rsu_pos[i] - pass_max_s[i]
             enough = bsamples[i] >= min_samples
             if sm <= mx - P[P_NEAR_DROP] and enough and pass_max_ahead[i] <= P[P_NEAR_WINDOW]:
                 # The cap is the peak's position (corrected by the site's peak
@@ -1313,13 +1320,18 @@ def step_rows(
         # held limit (H16's trace: a crawling vehicle's estimate recedes past
         # the next pole; braking only once the hold lifted was a braking past
         # the zone it had crossed under the hold).
-        # Only on a confident approach call: the RSU just served, re-acquired
-        # behind its yagi once its memory lapsed, must not start one.
+        # Only on a confident approach call, or an undecided one whose
+        # estimate has narrowed to ``approach_sigma_m`` (session 6: at walking
+        # speed 150 m before the next pole the direction test stays near zero;
+        # waiting for it, the hold lifted and the vehicle met that zone at
+        # 80 km/h): the RSU just served, re-acquired behind its yagi once its
+        # memory lapsed, must not start one (its estimate, some 1 km ahead
+        # with a sigma of 500 m, does not narrow).
         if (
             not trig
             and ready
             and _ranged(md)
-            and direction == 1
+            and (direction == 1 or (direction == 0 and rsu_sigma[i] <= P[P_APP_SIGMA]))
             and _finite(hold_lim[i])
             and s < hold_end[i]
         ):
