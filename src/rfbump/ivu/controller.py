@@ -24,8 +24,12 @@ the caller picks), ``rssi_dbm`` (NaN when none), the payload fields
 to the start of the near-zero zone), ``rsu_id``, and the flags ``decoded``
 (payload decoded), ``verified`` (signature checked, see the beacon protocol),
 ``served_direction`` (the beacon's carriageway matches the vehicle's heading)
-and ``exempt`` (emergency class). :meth:`TickInputs.quiet` builds a tick with
-no frame.
+and ``exempt`` (emergency class). Optional, a second decoded and verified
+frame of the tick from another RSU of the served direction (a receiver hears
+every RSU in range): ``rssi2_dbm`` (NaN: none), ``rsu2_id`` and its payload
+``zone_speed2_kmh``, ``zone_length2_m``, ``zone_offset2_m``; the tracked RSU's
+frame counts whichever of the two it is, the other feeds the switch between
+RSUs. :meth:`TickInputs.quiet` builds a tick with no frame.
 
 :class:`Commands`: ``limit_mps`` (the speed limit to command), ``state`` and
 ``prev_state`` (:class:`IvuMode` codes after and before the tick),
