@@ -160,3 +160,33 @@ def test_a_cap_set_by_a_fade_gives_way_once_the_rssi_passes_its_maximum() -> Non
         after = (xa > fade_at + 60.0) & (xa < RSU_M - 5.0)
         assert la[after].min() >= va_kmh - 1e-6, fade_at
         assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6, fade_at
+
+
+@pytest.mark.parametrize("burst_db", [12.0, 20.0])
+@pytest.mark.parametrize("at_m", [280.0, 320.0])
+def test_a_pass_counted_from_a_shadowing_maximum_is_undone_when_the_rssi_comes_back(
+    burst_db: float, at_m: float
+) -> None:
+    # A shadowing maximum 150-220 m before the RSU, 12-20 dB above the link,
+    # and the rest of the approach 15 dB under it: the estimate takes the burst
+    # for the pole, the pass detector fires just past it and the vehicle is
+    # released 80-140 m before the zone. When the RSU it was released from
+    # comes back within near_drop_db of that maximum, the episode is reopened:
+    # the zone is crossed at the zone speed and the vehicle released past it
+    # (without the rule, 84-99 km/h in the zone on all four).
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    p = IvuParams(two_stage=True)
+
+    def rssi(x: float) -> float:
+        r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
+        r += burst_db if at_m <= x < at_m + 30.0 else (-15.0 if x >= at_m + 30.0 else 0.0)
+        return r if r > -95.0 and x < 600.0 else float("nan")
+
+    d = drive_profile(p, rssi, x0_m=0.0, v0_mps=120 / 3.6, until_x_m=700.0)
+    xa, la = d.x_m, d.limit_mps * 3.6
+    assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+    assert la[-1] > 6.0  # released past the zone
+    assert np.all(np.diff(la[xa > ZONE[0] + ZONE[1]]) >= -1e-9)  # and not braked again

@@ -928,6 +928,7 @@ def step_rows(
         # RSUs this vehicle was released from: forget them once unheard for
         # ``lost_s`` or far behind, else drop their frames (no re-acquiring).
         mine = False
+        mine_odo = math.nan
         for k in range(slots):
             if served_ids[k, i] >= 0 and (
                 t - served_heard[k, i] > lost or s - served_odo[k, i] > P[P_SERVED_MEM]
@@ -936,6 +937,43 @@ def step_rows(
             if served_ids[k, i] >= 0 and served_ids[k, i] == rid_i and heard and dec:
                 served_heard[k, i] = t
                 mine = True
+                mine_odo = served_odo[k, i]
+        # A pass that was a shadowing maximum's: after an episode (in its hold,
+        # released, or listening, within ``switch_hold_m`` of the release), the
+        # RSU released from is heard again within ``near_drop_db`` of the
+        # maximum its pass was counted from. Behind a yagi its RSSI stays some
+        # 20 dB down: the RSU is still ahead, and the episode is reopened in the
+        # zone state (session 6's traces on the wet road: a maximum 10 dB above
+        # the pole's placed the RSU 140 m early, the pass detector fired there,
+        # and the vehicle was released 90 m before the zone).
+        if (
+            mine
+            and md in (RELEASING, RELEASED, LISTENING)
+            and rid_i == rsu_id[i]
+            and _finite(passed_m[i])
+            and s - mine_odo <= P[P_SWITCH_HOLD]
+            and _finite(pass_smooth[i])
+        ):
+            step_m = abs(s - pass_last[i])
+            alpha = -math.expm1(-step_m / P[P_PASS_SMOOTH])
+            sm_new = pass_smooth[i] + alpha * (r_i - pass_smooth[i])
+            if sm_new > pass_max[i] - P[P_NEAR_DROP]:
+                if md != RELEASING:
+                    limited_since[i] = t
+                md = ZONE
+                ent |= 1 << ZONE
+                passed_m[i] = math.nan
+                pass_cand[i] = math.nan
+                near_cap[i] = math.nan
+                pass_max[i] = -math.inf
+                for k in range(slots):
+                    if served_ids[k, i] == rid_i:
+                        served_ids[k, i] = -1
+                mine = False
+            else:
+                pass_lag[i] = (1.0 - alpha) * (pass_lag[i] + step_m)
+                pass_smooth[i] = sm_new
+                pass_last[i] = s
         heard = heard and not mine
         pay = heard and dec
         other = pay and rsu_id[i] >= 0 and rid_i != rsu_id[i]
