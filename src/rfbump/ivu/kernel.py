@@ -131,6 +131,15 @@ A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
 #: The switch's fast path: this many frames of the other RSU suffice when it is
 #: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (while braking for the
 #: tracked RSU the other's frames come seconds apart).
+#: In the first stage of braking (the limit at the approach speed), a smoothed
+#: RSSI this much deeper than ``near_drop_db`` below its maximum sets the
+#: near-peak cap wherever that maximum was (session 6's trace on the wet road:
+#: a shadowing maximum 170 m before the pole, above the pole's own peak, stood
+#: outside ``near_window_m``; no cap was set, the estimate receded, and the
+#: vehicle crossed the zone at the approach speed). A cap from such a maximum
+#: may be far too early; a pass counted from it is undone when the RSU's RSSI
+#: comes back (see the reopening rule) [dB].
+NEAR_DEEP_DB = 4.0
 SWITCH_FAST_FRAMES = 3.0
 SWITCH_FAST_FACTOR = 3.0
 
@@ -1202,7 +1211,14 @@ def step_rows(
                 # cap was ever set, and the estimate receded past the pole).
                 pass_max_ahead[i] = rsu_pos[i] - pass_max_s[i]
             enough = bsamples[i] >= min_samples
-            if sm <= mx - P[P_NEAR_DROP] and enough and pass_max_ahead[i] <= P[P_NEAR_WINDOW]:
+            deep = (
+                _holding(md)
+                and P[P_TWO_STAGE] != 0.0
+                and limit[i] <= P[P_APP_SPEED] + 1e-9
+                and sm <= mx - P[P_NEAR_DROP] - NEAR_DEEP_DB
+            )
+            near = pass_max_ahead[i] <= P[P_NEAR_WINDOW] or deep
+            if sm <= mx - P[P_NEAR_DROP] and enough and near:
                 # The cap is the peak's position (corrected by the site's peak
                 # offset); the median and the near bound are capped at it and
                 # 2 sigma before it.
