@@ -128,9 +128,6 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
 # of its last frame, frames counted; A_OWN, A_OWN_S: the tracked RSU's smoothed
 # RSSI [dBm] and the odometer of its last frame [m].
 A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
-#: The switch's fast path: this many frames of the other RSU suffice when it is
-#: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (while braking for the
-#: tracked RSU the other's frames come seconds apart).
 #: In the first stage of braking (the limit at the approach speed), a smoothed
 #: RSSI this much deeper than ``near_drop_db`` below its maximum sets the
 #: near-peak cap wherever that maximum was (session 6's trace on the wet road:
@@ -140,6 +137,10 @@ A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
 #: may be far too early; a pass counted from it is undone when the RSU's RSSI
 #: comes back (see the reopening rule) [dB].
 NEAR_DEEP_DB = 4.0
+#: The switch's fast path: this many frames of the other RSU suffice when it is
+#: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (made when, while
+#: braking for the tracked RSU, the other's frames came seconds apart; with the
+#: tick's second frame they come every tick).
 SWITCH_FAST_FRAMES = 3.0
 SWITCH_FAST_FACTOR = 3.0
 
