@@ -190,3 +190,41 @@ def test_a_pass_counted_from_a_shadowing_maximum_is_undone_when_the_rssi_comes_b
     assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
     assert la[-1] > 6.0  # released past the zone
     assert np.all(np.diff(la[xa > ZONE[0] + ZONE[1]]) >= -1e-9)  # and not braked again
+
+
+@pytest.mark.parametrize(("burst_at_m", "burst_db"), [(-100.0, 15.0), (-120.0, 16.0)])
+def test_a_cap_from_a_far_shadowing_maximum_is_undone_when_the_rssi_comes_back(
+    burst_at_m: float, burst_db: float
+) -> None:
+    # A 15-16 dB shadowing maximum 600 m before the RSU, where the vehicle
+    # starts braking, then 300 m of the link 3 dB under its mean: the smoothed
+    # RSSI falls 12 dB below that maximum and the near-peak cap puts the RSU
+    # there, 600 m early. Once the RSSI comes back within near_drop_db of that
+    # maximum, past the zone the cap implies, the cap was a fade's: the
+    # approach speed is allowed again, and the zone is still crossed at the
+    # zone speed (without the rule the vehicle crawls at 6 km/h until the RSSI
+    # passes that maximum 100 m before the pole; from 600 m before the pole,
+    # the 300 s limit released it short of the zone, which it met at 38 km/h).
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    p = IvuParams(two_stage=True)
+    va_kmh = p.approach_speed_mps * 3.6
+
+    def rssi(x: float) -> float:
+        r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
+        if burst_at_m <= x < burst_at_m + 30.0:
+            r += burst_db
+        elif burst_at_m + 30.0 <= x < 200.0:
+            r -= 3.0
+        return r if r > -95.0 and x < 600.0 else float("nan")
+
+    d = drive_profile(p, rssi, x0_m=-400.0, v0_mps=100 / 3.6, until_x_m=700.0, max_ticks=6000)
+    xa, la, ca = d.x_m, d.limit_mps * 3.6, d.near_cap_m
+    first_cap = np.flatnonzero(np.isfinite(ca))
+    assert first_cap.size and ca[first_cap[0]] < 0.0  # the fade's cap, 500 m early
+    assert la[(xa > 0.0) & (xa < 100.0)].max() <= 6.0 + 1e-6  # held at the zone speed
+    assert la[(xa > 300.0) & (xa < 400.0)].min() >= va_kmh - 1e-6  # then the approach speed
+    assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+    assert la[-1] > 6.0  # released past the zone

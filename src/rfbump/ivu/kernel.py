@@ -856,6 +856,7 @@ def step_rows(
     pass_lag: Any,
     pass_max_s: Any,
     pass_max_ahead: Any,
+    pass_low: Any,
     near_cap: Any,
     pass_cand: Any,
     passed_m: Any,
@@ -1138,6 +1139,7 @@ def step_rows(
             pass_lag[i] = 0.0
             pass_max_s[i] = math.nan
             pass_max_ahead[i] = math.inf
+            pass_low[i] = math.inf
             near_cap[i] = math.nan
             pass_cand[i] = math.nan
             passed_m[i] = math.nan
@@ -1212,6 +1214,30 @@ def step_rows(
                 # cap was ever set, and the estimate receded past the pole).
                 pass_max_ahead[i] = rsu_pos[i] - pass_max_s[i]
             enough = bsamples[i] >= min_samples
+            pass_low[i] = sm if higher else _mn(pass_low[i], sm)
+            # A cap whose maximum the smoothed RSSI comes back to, after falling
+            # ``NEAR_DEEP_DB`` deeper than ``near_drop_db`` below it, was a fade's:
+            # past the pole, behind the yagi, the RSSI stays down. Only past the
+            # zone that cap implies: nearer, the nulls of a ground reflection
+            # around the pole come and go as deep (traced on the wet road),
+            # and the zone may be a few metres ahead. The cap is undone (the
+            # approach speed is allowed again, below); another undo waits for
+            # another dip as deep. The maximum stays: counted from a lower one,
+            # the reopening rule above braked vehicles past the zone on the
+            # wet road (session 7's traces of two_rsus: a shadowing maximum
+            # 700 m before the pole capped the RSU there; the vehicle crawled at
+            # 6 km/h for the 300 s limit, was released 150 m before the zone
+            # and met it at 64-73 km/h).
+            if (
+                _finite(near_cap[i])
+                and math.isnan(passed_m[i])
+                and md in (BRAKING, ZONE)
+                and pass_low[i] <= mx - P[P_NEAR_DROP] - NEAR_DEEP_DB
+                and sm > mx - P[P_NEAR_DROP]
+                and s >= near_cap[i] + zone_offset[i] + zone_length[i]
+            ):
+                near_cap[i] = math.nan
+                pass_low[i] = sm
             deep = (
                 _holding(md)
                 and P[P_TWO_STAGE] != 0.0
