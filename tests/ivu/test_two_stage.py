@@ -228,3 +228,31 @@ def test_a_cap_from_a_far_shadowing_maximum_is_undone_when_the_rssi_comes_back(
     assert la[(xa > 300.0) & (xa < 400.0)].min() >= va_kmh - 1e-6  # then the approach speed
     assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
     assert la[-1] > 6.0  # released past the zone
+
+
+@pytest.mark.parametrize("drop_db", [6.0, 7.5])
+def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(drop_db: float) -> None:
+    # A yagi 20 m off the lane: past the pole the RSSI stays 6-7.5 dB under its
+    # peak, never the near_drop_db (8 dB) that sets the near-peak cap, so the
+    # approach speed held on to the zone (session 7's highway traces: the
+    # 8 dB drop came 80 m past the pole and the zone was met at 28-30 km/h).
+    # Once the smoothed RSSI is near_hold_db under a maximum near the estimate,
+    # the first stage goes no further than the hard profile allows for the zone
+    # that maximum would start: the zone is crossed at the zone speed.
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    p = IvuParams(two_stage=True)
+    lateral_m = 20.0
+    peak = float(rx_power_dbm(lateral_m))
+
+    def rssi(x: float) -> float:
+        r = float(rx_power_dbm(np.hypot(RSU_M - x, lateral_m))) if x < RSU_M else peak - drop_db
+        return r if r > -95.0 and x < 700.0 else float("nan")
+
+    d = drive_profile(p, rssi, x0_m=0.0, v0_mps=100 / 3.6, until_x_m=700.0)
+    xa, la = d.x_m, d.limit_mps * 3.6
+    assert not np.isfinite(d.near_cap_m).any()  # no cap: the drop never came
+    assert la[(xa > 400.0) & (xa < 480.0)].min() >= p.approach_speed_mps * 3.6 - 1e-6
+    assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6

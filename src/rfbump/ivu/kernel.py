@@ -1556,6 +1556,21 @@ def step_rows(
                 ):
                     target = _mx(target, va)
                     ceiling = _mx(lim, _mn(lim + P[P_REL_ACC] * dt, va))
+                # The first stage goes no further past a maximum near the
+                # estimate than the hard profile allows for the zone that
+                # maximum would start, were it the peak: where the yagi stands
+                # well off the lane the RSSI hardly falls past the pole, and
+                # the 8 dB drop came 80 m on, at the zone (traced on the
+                # highway, 9 m off the lane: the zone met at 28-30 km/h). A new
+                # maximum moves that zone on and lifts the limit again.
+                if (
+                    math.isnan(passed_m[i])
+                    and pass_max_ahead[i] <= P[P_NEAR_WINDOW]
+                    and pass_smooth[i] <= pass_max[i] - P[P_NEAR_HOLD]
+                ):
+                    peak_zone = pass_max_s[i] - P[P_PEAK_OFFSET] + zone_offset[i]
+                    togo = peak_zone - P[P_ZONE_MARGIN] - s - v * P[P_LAG_S]
+                    target = _mn(target, _profile(togo, vz, max_dec))
             new = _mx(_mx(_mn(ceiling, target), floor), vz)
             lim = _mn(new, ceiling)
         if md == RELEASING:
