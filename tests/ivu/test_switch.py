@@ -326,3 +326,65 @@ def test_the_next_rsu_under_the_hold_starts_its_episode_before_the_direction_is_
     assert run.zone_max_kmh(0) <= 12.0
     assert run.zone_max_kmh(1) <= 12.0
     assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9
+
+
+@pytest.mark.parametrize("burst_at_m", [450.0, 500.0])
+def test_a_nearer_rsu_takes_over_at_the_held_limit_not_once_it_is_lifted(burst_at_m: float) -> None:
+    # The IVU tracks RSU 2 (RSU 1 is not heard before 870 m): a 16 dB
+    # shadowing maximum of RSU 2's 500 m out capped it there, and the vehicle
+    # crawls at the zone speed. Once RSU 2's RSSI comes back the cap is undone
+    # and the limit starts back up to the approach speed, just as RSU 1,
+    # 130 m ahead, is heard 10 dB louder. The switch to it keeps the limit
+    # where it is: it no longer waits for the approach speed (before session 7
+    # the limit climbed to 30 km/h first, 100 m before RSU 1's zone; traced on
+    # two_rsus, such a vehicle met that zone at 30 km/h).
+    p = IvuParams(two_stage=True)
+    heard_from = 870.0
+    st = init_state(1, p)
+    x, v = 0.0, 100 / 3.6
+    xs, lims, trk = [], [], []
+    for k in range(8000):
+        r2 = float(rx_power_dbm(np.hypot(RSU_M[1] - x, LATERAL_M)))
+        if burst_at_m <= x < burst_at_m + 30.0:
+            r2 += 16.0
+        elif burst_at_m + 30.0 <= x < 850.0:
+            r2 -= 4.0
+        r1 = float(rx_power_dbm(np.hypot(RSU_M[0] - x, LATERAL_M))) + 6.0
+        frames = [(r1, 1)] if heard_from <= x < RSU_M[0] + 100.0 else []
+        if r2 > -95.0 and x < RSU_M[1] + 100.0:
+            frames.append((r2, 2))
+        tracked = int(st.rsu_id[0])
+        frames.sort(key=lambda f: (f[1] != tracked, -f[0]))  # the tracked RSU's first
+        two = len(frames) > 1
+        inp = TickInputs.make(
+            1,
+            time_s=k * 0.1,
+            speed_mps=v,
+            odometer_m=x,
+            frame_received=bool(frames),
+            rssi_dbm=frames[0][0] if frames else np.nan,
+            rsu_id=frames[0][1] if frames else 0,
+            zone_speed_kmh=6.0,
+            zone_length_m=LENGTH_M,
+            zone_offset_m=OFFSET_M,
+            rssi2_dbm=frames[1][0] if two else np.nan,
+            rsu2_id=frames[1][1] if two else -1,
+            zone_speed2_kmh=6.0,
+            zone_length2_m=LENGTH_M,
+            zone_offset2_m=OFFSET_M,
+        )
+        st, c = step(st, inp, p)
+        xs.append(x)
+        lims.append(float(c.limit_mps[0]) * 3.6)
+        trk.append(int(c.rsu_id[0]))
+        v = float(follow_limit(v, c.limit_mps[0], 100 / 3.6, 0.1))
+        x += v * 0.1
+        if x > 1500.0:
+            break
+    xa, la, ta = np.array(xs), np.array(lims), np.array(trk)
+    assert (ta[xa < heard_from] == 2).any()  # RSU 2 tracked first
+    assert ((ta == 1) & (xa < RSU_M[0])).any()  # RSU 1 taken over before its pole
+    assert la[(xa >= heard_from) & (xa < RSU_M[0] + OFFSET_M)].max() <= 12.0
+    for rsu_m in RSU_M:
+        zone = (xa >= rsu_m + OFFSET_M) & (xa <= rsu_m + OFFSET_M + LENGTH_M)
+        assert la[zone].max() <= 6.0 + 1e-6

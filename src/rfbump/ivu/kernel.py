@@ -1059,7 +1059,6 @@ def step_rows(
             and _holding(md)
             and P[P_TWO_STAGE] != 0.0
             and not fallback[i]
-            and limit[i] >= P[P_APP_SPEED] - 1e-9
         )
         if second and ((stronger and (_pre_brake(md) or holding_switch)) or md == RELEASING):
             # The second frame wins (in RELEASING, as a first frame from another
@@ -1078,11 +1077,13 @@ def step_rows(
         if other and srv_i:
             if stronger and _pre_brake(md):
                 switch = True
-            # In the first of two stages (braking, or in a zone the pre-peak lift
-            # holds at the approach speed: not yet the zone speed, and the
-            # tracked RSU's peak not behind), a stronger RSU is the
-            # nearer one: track it, and let the odometric hold keep the limit
-            # where it is over ``switch_hold_m`` while its track starts.
+            # In the first of two stages (braking, or in a zone before the
+            # tracked RSU's peak: its near cap not set, or undone), a stronger
+            # RSU is the nearer one: track it, and let the odometric hold keep
+            # the limit where it is over ``switch_hold_m`` while its track
+            # starts. At whatever the limit is (session 7: waiting for the
+            # approach speed, a vehicle whose fade cap had just been undone
+            # switched past the nearer RSU's pole and met its zone at 30 km/h).
             if holding_switch:
                 switch = True
                 hl = hold_lim[i]
