@@ -223,7 +223,8 @@ def test_a_cap_from_a_far_shadowing_maximum_is_undone_when_the_rssi_comes_back(
     d = drive_profile(p, rssi, x0_m=-400.0, v0_mps=100 / 3.6, until_x_m=700.0, max_ticks=6000)
     xa, la, ca = d.x_m, d.limit_mps * 3.6, d.near_cap_m
     first_cap = np.flatnonzero(np.isfinite(ca))
-    assert first_cap.size and ca[first_cap[0]] < 0.0  # the fade's cap, 500 m early
+    assert first_cap.size
+    assert ca[first_cap[0]] < 0.0  # the fade's cap, 500 m early
     assert la[(xa > 0.0) & (xa < 100.0)].max() <= 6.0 + 1e-6  # held at the zone speed
     assert la[(xa > 300.0) & (xa < 400.0)].min() >= va_kmh - 1e-6  # then the approach speed
     assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6

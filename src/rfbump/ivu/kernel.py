@@ -1054,12 +1054,7 @@ def step_rows(
                 (n_alt >= P[P_SWITCH_N] and gap_db > P[P_SWITCH_DB])
                 or (n_alt >= SWITCH_FAST_FRAMES and gap_db > SWITCH_FAST_FACTOR * P[P_SWITCH_DB])
             )
-        holding_switch = (
-            stronger
-            and _holding(md)
-            and P[P_TWO_STAGE] != 0.0
-            and not fallback[i]
-        )
+        holding_switch = stronger and _holding(md) and P[P_TWO_STAGE] != 0.0 and not fallback[i]
         if second and ((stronger and (_pre_brake(md) or holding_switch)) or md == RELEASING):
             # The second frame wins (in RELEASING, as a first frame from another
             # RSU would): it is this tick's frame, from the other RSU.
