@@ -101,6 +101,11 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   the maximum corrected by the site's peak offset (``fit.peak_offset_m``) and
   the estimate is capped there; at or past the maximum (``near_hold_db``
   below it) the estimate may only move closer, never recede with the vehicle;
+  a cap whose maximum the smoothed RSSI comes back to (within ``near_drop_db``,
+  after a dip 4 dB deeper), past the zone that cap implies, was a fade's and is
+  undone; with two stages, once the smoothed RSSI is ``near_hold_db`` under a
+  maximum near the estimate, the limit goes no higher than the hard profile to
+  the zone that maximum would start, were it the peak;
 - once braking or ARMED with a served-direction payload, a falling RSSI is no
   departure; the episode ends only by odometry past the zone's end counted
   from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
@@ -115,7 +120,8 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   ``switch_smoothing_m`` (issue 5: comparing one frame with the tracked RSU's
   smoothed level flipped the track between two RSUs 250 m apart every few
   seconds, each flip restarting the acquisition), starts a track on that
-  (nearer) RSU.
+  (nearer) RSU; so does it with two stages while braking or in a zone before
+  the tracked RSU's peak, the odometric hold keeping the limit where it is.
 """
 
 from __future__ import annotations
