@@ -145,16 +145,27 @@ def resolve(base: pathlib.Path, value: str) -> pathlib.Path:
 
 
 class StopFlag:
-    """Set by SIGTERM/SIGINT (in the main thread) or by :meth:`set`; agents poll it."""
+    """Set by SIGTERM/SIGINT (in the main thread) or by :meth:`set`; agents poll it.
+
+    The signal handler only sets an attribute: it takes no lock. Setting the
+    :class:`threading.Event` from the handler could deadlock, since the handler
+    runs in the main thread, and that thread may hold the event's lock inside
+    :meth:`wait`. The Python documentation warns against locks in signal
+    handlers. In the HIL rig, an RSU agent hung there on SIGTERM, logged no
+    ``stop`` and was killed after the 10 s grace. :meth:`wait` therefore sleeps
+    in slices of at most ``SIGNAL_POLL_S``."""
+
+    SIGNAL_POLL_S = 0.1
 
     def __init__(self, *, install_signals: bool = True) -> None:
         self._event = threading.Event()
+        self._signalled = False
         if install_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, self._handler)
 
     def _handler(self, signum: int, frame: object) -> None:
-        self._event.set()
+        self._signalled = True
 
     def set(self) -> None:
         """Ask the agent to stop."""
@@ -162,8 +173,14 @@ class StopFlag:
 
     def is_set(self) -> bool:
         """Whether a stop was asked for."""
-        return self._event.is_set()
+        return self._signalled or self._event.is_set()
 
     def wait(self, timeout_s: float) -> bool:
         """Sleep up to ``timeout_s`` or until stopped; return whether stopped."""
-        return self._event.wait(max(0.0, timeout_s))
+        end = time.monotonic() + max(0.0, timeout_s)
+        while not self.is_set():
+            left = end - time.monotonic()
+            if left <= 0.0:
+                break
+            self._event.wait(min(left, self.SIGNAL_POLL_S))
+        return self.is_set()
