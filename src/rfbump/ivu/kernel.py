@@ -137,6 +137,15 @@ A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
 #: may be far too early; a pass counted from it is undone when the RSU's RSSI
 #: comes back (see the reopening rule) [dB].
 NEAR_DEEP_DB = 4.0
+#: A departure called on an RSU whose smoothed RSSI maximum reached the site
+#: model's level at this distance is a pass of its pole: its zone may lie ahead [m].
+PASSED_LEVEL_M = 100.0
+#: ... when that maximum came at least this far into the track (the RSSI rose
+#: into it and fell: a pass) [m];
+PASSED_RISE_M = 40.0
+#: ... else (the RSSI only fell from the track's first metres, as it does past a
+#: shadowing maximum far out) the model's level at this distance [m].
+PASSED_START_LEVEL_M = 50.0
 #: The switch's fast path: this many frames of the other RSU suffice when it is
 #: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (made when, while
 #: braking for the tracked RSU, the other's frames came seconds apart; with the
@@ -1324,6 +1333,34 @@ def step_rows(
         if _ranged(md) and depart and not zone_ahead:
             md = DEPARTING
             ent |= 1 << DEPARTING
+        # A departure called on a served-direction RSU heard strong (its smoothed
+        # maximum at the site model's level ``PASSED_LEVEL_M`` from the pole, or
+        # above) is a pass of its pole, not a vehicle leaving it: the zone lies
+        # ``zone_offset_m`` past the pole. Traced on two_rsus (session 8): an
+        # acquisition restarted 120-150 m before a pole by a switch between the
+        # two RSUs ended past it and called a departure; the tracker moved on and
+        # the zone, 50-60 m ahead, was met at 83-92 km/h. The pole is placed at
+        # the maximum (corrected by the site's peak offset) and the episode goes
+        # on as one whose RSU was passed there.
+        if (
+            md == DEPARTING
+            and (ent & (1 << DEPARTING)) != 0
+            and have_payload[i]
+            and _finite(pass_max[i])
+            and pass_max[i]
+            >= P[P_A]
+            - 10.0
+            * P[P_N]
+            * math.log10(
+                PASSED_LEVEL_M if pass_max_s[i] - bs0[i] >= PASSED_RISE_M else PASSED_START_LEVEL_M
+            )
+        ):
+            pole = pass_max_s[i] - P[P_PEAK_OFFSET]
+            if s < pole + zone_offset[i] + zone_length[i]:
+                md = RANGING
+                ent = (ent & ~(1 << DEPARTING)) | (1 << RANGING)
+                passed_m[i] = _fmin(passed_m[i], pole + P[P_PASS_CREDIT])
+                near_cap[i] = _fmin(near_cap[i], pole)
         # A departure call is revoked if the evidence swings to a confident approach.
         if fit and md == DEPARTING and confident and have_payload[i]:
             md = RANGING
