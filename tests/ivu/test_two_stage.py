@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -257,3 +258,57 @@ def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(drop_db: floa
     assert not np.isfinite(d.near_cap_m).any()  # no cap: the drop never came
     assert la[(xa > 400.0) & (xa < 480.0)].min() >= p.approach_speed_mps * 3.6 - 1e-6
     assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+
+
+def _yagi_track(first_heard_m: float, rise_db_per_m: float, start_over_db: float) -> Any:
+    """A track begun ``first_heard_m`` before the pole, the RSSI nearly flat (rising
+    ``rise_db_per_m``) into a peak 20 m before it, ``start_over_db`` above the site
+    model's level 100 m from the pole, then falling 0.5 dB/m (a yagi's beam)."""
+    from rfbump.ivu.ranging import FitParams
+
+    p = IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0))
+    level = p.pathloss.rssi_1m_dbm - 10.0 * p.pathloss.exponent * np.log10(100.0)
+    top, peak_m = level + start_over_db, RSU_M - 20.0
+
+    def rssi(x: float) -> float:
+        r = top - rise_db_per_m * (peak_m - x) if x <= peak_m else top - 0.5 * (x - peak_m)
+        return r if RSU_M - first_heard_m <= x < 800.0 and r > -95.0 else float("nan")
+
+    return p, rssi
+
+
+@pytest.mark.parametrize("first_heard_m", [120.0, 150.0])
+@pytest.mark.parametrize("kmh", [80.0, 100.0])
+def test_a_departure_called_past_a_strong_maximum_brakes_for_the_zone_ahead(
+    first_heard_m: float, kmh: float
+) -> None:
+    # Traced on two_rsus (session 8): a switch between the two RSUs restarted
+    # the acquisition 120-150 m before a pole; the RSSI rose 2-3 dB into the
+    # yagi's peak, the estimate receded ahead of the vehicle, nothing braked,
+    # and past the pole the direction test called a departure. The zone lies
+    # 80 m past the pole: without the rule it was met at the free speed
+    # (120 km/h on all four here; 83-92 km/h in the sweep). The maximum, as
+    # strong as the model's RSSI 100 m from the pole and 100+ m into the track,
+    # places the pole: the zone is crossed at the zone speed, the vehicle
+    # released past it and not braked again.
+    from .conftest import drive_profile
+
+    p, rssi = _yagi_track(first_heard_m, 0.02, 2.0)
+    d = drive_profile(p, rssi, x0_m=RSU_M - first_heard_m - 50.0, v0_mps=kmh / 3.6, until_x_m=800.0)
+    xa, la = d.x_m, d.limit_mps * 3.6
+    assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+    past = xa > ZONE[0] + ZONE[1]
+    assert np.all(np.diff(la[past]) >= -1e-9)  # not braked again past the zone
+    assert la[-1] > kmh  # released
+
+
+@pytest.mark.parametrize("first_heard_m", [0.0, -20.0])
+def test_a_departure_from_a_tracks_first_maximum_places_no_pole(first_heard_m: float) -> None:
+    # A track begun at or past the pole, its RSSI falling from its first frame:
+    # a departure, whatever its strength (a first maximum is no evidence of
+    # where the pole was). The vehicle is never limited.
+    from .conftest import drive_profile
+
+    p, rssi = _yagi_track(first_heard_m, 0.0, 12.0)
+    d = drive_profile(p, rssi, x0_m=RSU_M - first_heard_m - 50.0, v0_mps=80 / 3.6, until_x_m=800.0)
+    assert d.limit_mps.min() * 3.6 >= 120.0 - 1e-6

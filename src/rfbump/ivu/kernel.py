@@ -140,12 +140,12 @@ NEAR_DEEP_DB = 4.0
 #: A departure called on an RSU whose smoothed RSSI maximum reached the site
 #: model's level at this distance is a pass of its pole: its zone may lie ahead [m].
 PASSED_LEVEL_M = 100.0
-#: ... when that maximum came at least this far into the track (the RSSI rose
-#: into it and fell: a pass) [m];
+#: ... and came at least this far into the track: the RSSI rose into it and
+#: fell, a pass. A track's first maximum is no such evidence: the RSSI falls
+#: from there past a shadowing maximum far out, and a track begun just past an
+#: omnidirectional pole falls the same way whether the pole is 20 m behind or
+#: 20 m ahead (placing it braked such a vehicle past the zone) [m].
 PASSED_RISE_M = 40.0
-#: ... else (the RSSI only fell from the track's first metres, as it does past a
-#: shadowing maximum far out) the model's level at this distance [m].
-PASSED_START_LEVEL_M = 50.0
 #: The switch's fast path: this many frames of the other RSU suffice when it is
 #: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (made when, while
 #: braking for the tracked RSU, the other's frames came seconds apart; with the
@@ -1347,13 +1347,8 @@ def step_rows(
             and (ent & (1 << DEPARTING)) != 0
             and have_payload[i]
             and _finite(pass_max[i])
-            and pass_max[i]
-            >= P[P_A]
-            - 10.0
-            * P[P_N]
-            * math.log10(
-                PASSED_LEVEL_M if pass_max_s[i] - bs0[i] >= PASSED_RISE_M else PASSED_START_LEVEL_M
-            )
+            and pass_max[i] >= P[P_A] - 10.0 * P[P_N] * math.log10(PASSED_LEVEL_M)
+            and pass_max_s[i] - bs0[i] >= PASSED_RISE_M
         ):
             pole = pass_max_s[i] - P[P_PEAK_OFFSET]
             if s < pole + zone_offset[i] + zone_length[i]:
