@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from rfbump import paper
 from rfbump.errors import ParameterError
+from rfbump.ivu import kernel
 from rfbump.ivu.controller import (
     IvuMode,
     IvuParams,
@@ -137,7 +140,8 @@ def test_zone_never_holds_a_stopped_vehicle_forever() -> None:
     st = init_state(1, p)
     odo = 0.0
     seen: set[int] = set()
-    for k in range(1500):
+    braking_s = lifted_s = math.nan
+    for k in range(2500):
         t = k * 0.1
         v = 5.0 if odo < 385.0 else 0.0  # RSU at 300 m, zone from 380 m
         d = float(np.hypot(300.0 - odo, 5.0))
@@ -146,6 +150,10 @@ def test_zone_never_holds_a_stopped_vehicle_forever() -> None:
         )
         st, c = step(st, inp, p)
         seen.add(int(c.state[0]))
+        if c.state[0] == IvuMode.BRAKING and math.isnan(braking_s):
+            braking_s = t
+        if IvuMode.ZONE in seen and c.limit_mps[0] > p.min_zone_speed_mps + 0.5:
+            lifted_s = t if math.isnan(lifted_s) else lifted_s
         odo += v * 0.1
     assert IvuMode.ZONE in seen
     # Released by the cap; the RSU, its peak behind, is then remembered like a
@@ -153,6 +161,10 @@ def test_zone_never_holds_a_stopped_vehicle_forever() -> None:
     assert IvuMode.RELEASING in seen
     assert c.state[0] in (IvuMode.RELEASING, IvuMode.RELEASED, IvuMode.LISTENING)
     assert c.limit_mps[0] > p.max_zone_speed_mps
+    # The odometric hold over the rest of the zone outlasts the 60 s by no more
+    # than crossing it at the zone speed takes, plus HOLD_SLACK_S (the zone's
+    # late end is 25 m on from where the vehicle stopped).
+    assert lifted_s <= braking_s + 60.0 + 25.0 / (6 / 3.6) + kernel.HOLD_SLACK_S + 1.0
 
 
 def test_transitions_are_logged_with_intermediate_modes() -> None:

@@ -328,29 +328,25 @@ def test_the_next_rsu_under_the_hold_starts_its_episode_before_the_direction_is_
     assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9
 
 
-@pytest.mark.parametrize("burst_at_m", [450.0, 500.0])
-def test_a_nearer_rsu_takes_over_at_the_held_limit_not_once_it_is_lifted(burst_at_m: float) -> None:
-    # The IVU tracks RSU 2 (RSU 1 is not heard before 870 m): a 16 dB
-    # shadowing maximum of RSU 2's 500 m out capped it there, and the vehicle
-    # crawls at the zone speed. Once RSU 2's RSSI comes back the cap is undone
-    # and the limit starts back up to the approach speed, just as RSU 1,
-    # 130 m ahead, is heard 10 dB louder. The switch to it keeps the limit
-    # where it is: it no longer waits for the approach speed (before session 7
-    # the limit climbed to 30 km/h first, 100 m before RSU 1's zone; traced on
-    # two_rsus, such a vehicle met that zone at 30 km/h).
+def _burst_drive(
+    burst_at_m: float, heard_from_m: float, burst_db: float = 16.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RSU 1 heard only from ``heard_from_m`` (6 dB louder than the link); RSU 2's
+    RSSI ``burst_db`` up over 30 m from ``burst_at_m``, then 4 dB under the link to
+    850 m. The tracked RSU's frame comes first, the other's second. Returns
+    position, limit [km/h] and tracked RSU after each tick."""
     p = IvuParams(two_stage=True)
-    heard_from = 870.0
     st = init_state(1, p)
     x, v = 0.0, 100 / 3.6
     xs, lims, trk = [], [], []
     for k in range(8000):
         r2 = float(rx_power_dbm(np.hypot(RSU_M[1] - x, LATERAL_M)))
         if burst_at_m <= x < burst_at_m + 30.0:
-            r2 += 16.0
+            r2 += burst_db
         elif burst_at_m + 30.0 <= x < 850.0:
             r2 -= 4.0
         r1 = float(rx_power_dbm(np.hypot(RSU_M[0] - x, LATERAL_M))) + 6.0
-        frames = [(r1, 1)] if heard_from <= x < RSU_M[0] + 100.0 else []
+        frames = [(r1, 1)] if heard_from_m <= x < RSU_M[0] + 100.0 else []
         if r2 > -95.0 and x < RSU_M[1] + 100.0:
             frames.append((r2, 2))
         tracked = int(st.rsu_id[0])
@@ -381,10 +377,48 @@ def test_a_nearer_rsu_takes_over_at_the_held_limit_not_once_it_is_lifted(burst_a
         x += v * 0.1
         if x > 1500.0:
             break
-    xa, la, ta = np.array(xs), np.array(lims), np.array(trk)
+    return np.array(xs), np.array(lims), np.array(trk)
+
+
+def _zones_at_the_zone_speed(xa: np.ndarray, la: np.ndarray) -> bool:
+    return all(
+        la[(xa >= r + OFFSET_M) & (xa <= r + OFFSET_M + LENGTH_M)].max() <= 6.0 + 1e-6
+        for r in RSU_M
+    )
+
+
+@pytest.mark.parametrize("burst_at_m", [450.0, 500.0])
+def test_a_nearer_rsu_takes_over_at_the_held_limit_not_once_it_is_lifted(burst_at_m: float) -> None:
+    # The IVU tracks RSU 2 (RSU 1 is not heard before 870 m): a 16 dB
+    # shadowing maximum of RSU 2's 500 m out capped it there, and the vehicle
+    # crawls at the zone speed. Once RSU 2's RSSI comes back the cap is undone
+    # and the limit starts back up to the approach speed, just as RSU 1,
+    # 130 m ahead, is heard 10 dB louder. The switch to it keeps the limit
+    # where it is: it no longer waits for the approach speed (before session 7
+    # the limit climbed to 30 km/h first, 100 m before RSU 1's zone; traced on
+    # two_rsus, such a vehicle met that zone at 30 km/h).
+    heard_from = 870.0
+    xa, la, ta = _burst_drive(burst_at_m, heard_from)
     assert (ta[xa < heard_from] == 2).any()  # RSU 2 tracked first
     assert ((ta == 1) & (xa < RSU_M[0])).any()  # RSU 1 taken over before its pole
     assert la[(xa >= heard_from) & (xa < RSU_M[0] + OFFSET_M)].max() <= 12.0
-    for rsu_m in RSU_M:
-        zone = (xa >= rsu_m + OFFSET_M) & (xa <= rsu_m + OFFSET_M + LENGTH_M)
-        assert la[zone].max() <= 6.0 + 1e-6
+    assert _zones_at_the_zone_speed(xa, la)
+
+
+@pytest.mark.parametrize(("heard_from_m", "burst_db"), [(900.0, 16.0), (870.0, 14.0)])
+def test_the_switch_hold_does_not_keep_the_tracker_on_the_rsu_passed(
+    heard_from_m: float, burst_db: float
+) -> None:
+    # The same drive: the switch to RSU 1 leaves its odometric hold running
+    # (400 m) when RSU 1 is passed. The zone's own hold extends it, and the
+    # tracker is free at the pass: RSU 2 is tracked again within 20 m of RSU 1's
+    # zone's end. Before session 7 the handover waited for the switch's hold to
+    # end, the tracker stayed on RSU 1 to 80 m past its zone (traced on
+    # two_rsus: the next RSU taken 120 m before its pole, its zone met at
+    # 92 km/h).
+    xa, la, ta = _burst_drive(500.0, heard_from_m, burst_db)
+    assert ((ta == 1) & (xa < RSU_M[0])).any()
+    back = xa[(ta == 2) & (xa > RSU_M[0])]
+    assert back.size
+    assert back[0] <= RSU_M[0] + OFFSET_M + LENGTH_M + 20.0
+    assert _zones_at_the_zone_speed(xa, la)

@@ -495,6 +495,7 @@ class IvuState:
     pass_max_s_m: FloatArray
     pass_max_ahead_m: FloatArray
     pass_low_dbm: FloatArray  # lowest smoothed RSSI since its maximum [dBm]
+    cap_undone_m: FloatArray  # where the maximum of an undone cap was (NaN: none) [m]
     near_cap_m: FloatArray
     pass_cand_m: FloatArray
     passed_m: FloatArray
@@ -548,6 +549,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         pass_max_s_m=np.full(n, np.nan),
         pass_max_ahead_m=np.full(n, np.inf),
         pass_low_dbm=np.full(n, np.inf),
+        cap_undone_m=np.full(n, np.nan),
         near_cap_m=np.full(n, np.nan),
         pass_cand_m=np.full(n, np.nan),
         passed_m=np.full(n, np.nan),
@@ -770,7 +772,7 @@ def _kernel_args(
         st.zone_length_m, st.zone_offset_m, st.rsu_pos_m, st.rsu_sigma_m, st.rsu_low_m,
         st.rsu_high_m, st.frozen, st.samples, st.pass_smooth_dbm, st.pass_last_m,
         st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.pass_low_dbm,
-        st.near_cap_m,
+        st.cap_undone_m, st.near_cap_m,
         st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
         st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.alt_rsu_id,
         st.alt, st.trend,

@@ -146,6 +146,9 @@ PASSED_LEVEL_M = 100.0
 #: omnidirectional pole falls the same way whether the pole is 20 m behind or
 #: 20 m ahead (placing it braked such a vehicle past the zone) [m].
 PASSED_RISE_M = 40.0
+#: An odometric hold covering a zone outlasts its episode's ``max_limited_s`` by
+#: the time to cross the rest of the zone at the zone speed plus this [s].
+HOLD_SLACK_S = 30.0
 #: The switch's fast path: this many frames of the other RSU suffice when it is
 #: SWITCH_FAST_FACTOR times ``switch_margin_db`` stronger (made when, while
 #: braking for the tracked RSU, the other's frames came seconds apart; with the
@@ -793,6 +796,22 @@ def _ema(prev: float, r: float, step_m: float, length_m: float) -> float:
 
 
 @jit_inline
+def _hold_since(t: float, limited_since: float, togo_m: float, vz: float, max_s: float) -> float:
+    """When an odometric hold that covers ``togo_m`` more of a zone counts from.
+
+    The hold lapses ``max_s`` after that (see ``max_limited_s``): at the
+    episode's own limit, or later by as long as crossing the rest of the zone
+    at the zone speed takes, plus ``HOLD_SLACK_S``; never more than ``max_s``
+    from now (session 8's traces on two_rsus: after a fade's crawl of 298 s the
+    pass, or the fix of the real peak, came 35-40 m before the zone; the hold,
+    counted from the episode's start, lapsed seconds later, and the vehicles
+    met the zone at 41-43 km/h).
+    """
+    lapse = _mx(limited_since + max_s, t + _mx(togo_m, 0.0) / _mx(vz, 0.1) + HOLD_SLACK_S)
+    return _mn(lapse, t + max_s) - max_s
+
+
+@jit_inline
 def _peak_behind(i: int, passed_m: Any, near_cap: Any) -> bool:
     """The tracked RSU's RSSI peak is behind row ``i``: its near cap is set, or it is passed."""
     return _finite(passed_m[i]) or _finite(near_cap[i])
@@ -866,6 +885,7 @@ def step_rows(
     pass_max_s: Any,
     pass_max_ahead: Any,
     pass_low: Any,
+    cap_undone: Any,
     near_cap: Any,
     pass_cand: Any,
     passed_m: Any,
@@ -1145,6 +1165,7 @@ def step_rows(
             pass_max_s[i] = math.nan
             pass_max_ahead[i] = math.inf
             pass_low[i] = math.inf
+            cap_undone[i] = math.nan
             near_cap[i] = math.nan
             pass_cand[i] = math.nan
             passed_m[i] = math.nan
@@ -1243,6 +1264,7 @@ def step_rows(
             ):
                 near_cap[i] = math.nan
                 pass_low[i] = sm
+                cap_undone[i] = pass_max_s[i]
             deep = (
                 _holding(md)
                 and P[P_TWO_STAGE] != 0.0
@@ -1250,6 +1272,15 @@ def step_rows(
                 and sm <= mx - P[P_NEAR_DROP] - NEAR_DEEP_DB
             )
             near = pass_max_ahead[i] <= P[P_NEAR_WINDOW] or deep
+            # The maximum of an undone cap sets it again only after a dip as
+            # deep as the one that undid it (session 8's trace on two_rsus: the
+            # smoothed RSSI hovering at near_drop_db under that maximum undid
+            # and set the cap tick by tick; the vehicle crawled at 6 km/h 600 m
+            # before the pole until the 300 s limit released it, and met the
+            # zone at 88 km/h).
+            again = pass_max_s[i] == cap_undone[i]
+            if again and sm > mx - P[P_NEAR_DROP] - NEAR_DEEP_DB:
+                near = False
             if sm <= mx - P[P_NEAR_DROP] and enough and near:
                 # The cap is the peak's position (corrected by the site's peak
                 # offset); the median and the near bound are capped at it and
@@ -1497,6 +1528,14 @@ def step_rows(
         if timed_out:
             md = RELEASING
             ent |= 1 << RELEASING
+            # Timed out with the near-peak fix's zone still ahead, the zone is
+            # held by odometry to that zone's late end (see ``_hold_since``).
+            cap_end = near_cap[i] + k_sig * P[P_PEAK_SIGMA] + zone_offset[i] + zone_length[i]
+            if _finite(near_cap[i]) and math.isnan(hold_lim[i]) and s < cap_end:
+                hold_end[i] = cap_end
+                hold_speed[i] = vz
+                hold_lim[i] = limit[i]
+                hold_since[i] = _hold_since(t, limited_since[i], cap_end - s, vz, P[P_MAX_LIMITED])
         # Frames that stop for ``lost_s`` after the pass detector saw a maximum
         # (behind the yagi, out of its beam) also mark the RSU as passed.
         if limited and math.isnan(passed_m[i]) and since > lost and _finite(pass_max[i]):
@@ -1526,12 +1565,24 @@ def step_rows(
             ent |= 1 << RELEASING
         # In the zone with the RSU passed, the rest of the episode is odometry
         # alone: hand it to the odometric hold and free the tracker.
-        handover = md == ZONE and _finite(release_at) and math.isnan(hold_lim[i])
+        # A hold still running (a switch's, item 8) is extended, not waited for
+        # (session 7's trace on two_rsus: the tracker, kept on the RSU passed
+        # until the switch's hold ended, took the next RSU 120 m before its
+        # pole, too late to range it before the pole, and that zone was met at
+        # 92 km/h; session 8's: held 130 m past the zone, the next track began
+        # at that RSU's peak and called a departure, its zone met at 49 km/h).
+        handover = md == ZONE and _finite(release_at)
         if handover:
-            hold_end[i] = release_at
-            hold_speed[i] = vz
-            hold_lim[i] = limit[i]
-            hold_since[i] = limited_since[i]
+            hl = hold_lim[i]
+            if _finite(hl):
+                hold_end[i] = _fmax(hold_end[i], release_at)
+                hold_speed[i] = _fmin(hold_speed[i], vz)
+                hold_lim[i] = _fmin(hl, limit[i])
+            else:
+                hold_end[i] = release_at
+                hold_speed[i] = vz
+                hold_lim[i] = limit[i]
+            hold_since[i] = _hold_since(t, limited_since[i], hold_end[i] - s, vz, P[P_MAX_LIMITED])
             md = RELEASING
             ent |= 1 << RELEASING
         # Remember the RSU released from, so that its back lobe is not re-acquired;
