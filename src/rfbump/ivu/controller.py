@@ -65,7 +65,8 @@ Safety rules (each has a test in ``tests/ivu/test_controller.py``):
    approach speed before the RSU's RSSI peak (two stages, below);
 3. a zone is left after its length by odometry, and any limited episode ends
    after ``beacon_timeout_s`` without a beacon and after ``max_limited_s`` in
-   any case;
+   any case (the odometric hold over a zone it leaves ahead ends by odometry,
+   and by time as said below);
 4. departing vehicles and vehicles on the other carriageway never brake;
 5. in the secured profile a frame that fails verification is never acted on
    (and the unauthenticated fallback is off);
@@ -103,17 +104,24 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   below it) the estimate may only move closer, never recede with the vehicle;
   a cap whose maximum the smoothed RSSI comes back to (within ``near_drop_db``,
   after a dip 4 dB deeper), past the zone that cap implies, was a fade's and is
-  undone; with two stages, once the smoothed RSSI is ``near_hold_db`` under a
-  maximum near the estimate, the limit goes no higher than the hard profile to
-  the zone that maximum would start, were it the peak;
+  undone (that maximum sets it again only after another dip as deep); with
+  two stages, once the smoothed RSSI is ``near_hold_db`` under a maximum near
+  the estimate, the limit goes no higher than the hard profile to the zone that
+  maximum would start, were it the peak;
+- a departure called on a served-direction RSU whose smoothed maximum, 40 m or
+  more into the track, reached the site model's RSSI 100 m from a pole is a pass
+  of the pole there (the zone lies past it), not a vehicle leaving it;
 - once braking or ARMED with a served-direction payload, a falling RSSI is no
   departure; the episode ends only by odometry past the zone's end counted
   from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
   below its maximum for ``pass_confirm_m``, less ``pass_credit_m``) and from
   the estimate's late bound, or by the timeouts of rule 3;
 - in the zone with the RSU passed, the rest of the episode is an odometric
-  hold (RELEASING, the limit held at the zone speed to that point) and the
-  tracker is free for the next RSU; an RSU released from is remembered
+  hold (RELEASING, the limit held at the zone speed to that point; a switch's
+  hold still running is extended) and the tracker is free for the next RSU; a
+  timeout with the near-peak fix's zone ahead hands that zone to the hold too,
+  which outlasts ``max_limited_s`` by the time to cross the rest of the zone at
+  the zone speed plus 30 s at most; an RSU released from is remembered
   (``served_memory_m``) and its frames are dropped;
 - before braking, another served-direction RSU whose smoothed RSSI is
   ``switch_margin_db`` above the tracked RSU's, both smoothed over
@@ -303,7 +311,9 @@ class IvuParams:
     beacon_timeout_s
         A limited episode is released after this long without a beacon [s].
     max_limited_s
-        No limited episode lasts longer than this [s].
+        No limited episode lasts longer than this [s]; the odometric hold
+        over a zone left ahead of it lasts at most the time to cross the rest
+        of that zone at the zone speed plus ``kernel.HOLD_SLACK_S`` longer.
     two_stage
         Brake in two stages (see the module docstring): first to
         ``approach_speed_mps`` on a wide bound of the zone's start, then to the
