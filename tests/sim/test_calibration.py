@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from rfbump import scenarios
-from rfbump.sim.calibration import PASS_CREDIT_MARGIN_M, pass_fires_past_pole_m, site_survey
+from rfbump.sim.calibration import (
+    PASS_CREDIT_MARGIN_M,
+    early_pass_draws,
+    pass_fires_past_pole_m,
+    site_survey,
+)
 
 
 def test_pass_detector_on_a_closed_form_profile() -> None:
@@ -27,7 +32,11 @@ def test_pass_credit_is_surveyed_with_the_ivus_own_pass_detector() -> None:
     """``[ivu] pass_drop_db`` changes where the detector fires, so the credit follows it."""
     hw = scenarios.load("highway")
     default = site_survey(hw)["pass_credit_m"]
-    shallow = site_survey(replace(hw, ivu={"pass_drop_db": 12.0}))["pass_credit_m"]
+    # (the confirmation pinned: a 12 dB drop fires in the highway's shadowing
+    # before the pole, and the survey would lengthen it)
+    shallow = site_survey(replace(hw, ivu={"pass_drop_db": 12.0, "pass_confirm_m": 15.0}))[
+        "pass_credit_m"
+    ]
     # A 12 dB drop is reached sooner past the pole than a 20 dB one.
     assert shallow < default - 10.0
     explicit = site_survey(replace(hw, ivu={"pass_drop_db": 20.0}))["pass_credit_m"]
@@ -56,3 +65,35 @@ def test_pass_credit_keeps_its_margin_to_the_earliest_lane() -> None:
                 )
             )
     assert credit == pytest.approx(max(min(fires) - PASS_CREDIT_MARGIN_M, 0.0))
+
+
+def test_early_pass_draws_counts_a_null_before_the_pole() -> None:
+    # Flat at -50 dBm, a 25 dB null 40 m wide 100 m before the pole, then the
+    # pole's fall: without noise a 15 m confirmation fires in the null in every
+    # draw, a 60 m one in none; a null 10 m wide fires none at 15 m.
+    along = np.arange(-300.0, 100.0 + 1e-9, 2.0)
+    wide = np.where((along > -120.0) & (along < -80.0), -75.0, -50.0)
+    assert early_pass_draws(along, wide, 20.0, 1e-3, 15.0, 0.0, 20.0, 0.0, 50) == 50
+    assert early_pass_draws(along, wide, 20.0, 1e-3, 60.0, 0.0, 20.0, 0.0, 50) == 0
+    narrow = np.where((along > -105.0) & (along < -95.0), -75.0, -50.0)
+    assert early_pass_draws(along, narrow, 20.0, 1e-3, 15.0, 0.0, 20.0, 0.0, 50) == 0
+    # Shadowing makes a shallower null fire in some draws, not all.
+    shallow = np.where((along > -120.0) & (along < -80.0), -68.0, -50.0)
+    some = early_pass_draws(along, shallow, 20.0, 1e-3, 15.0, 4.0, 20.0, 0.0, 400)
+    assert 0 < some < 400
+
+
+def test_the_confirmation_is_surveyed_long_enough_for_the_sites_nulls() -> None:
+    # The wet road's ground reflection: a null 60-70 m before the pole, 17 dB
+    # under the plateau before it; with its 4 dB of shadowing and its fading a
+    # 15 m confirmation fires there in some of the survey's draws. The survey
+    # lengthens it (and the credit follows); the highway keeps the default.
+    from rfbump.ivu.controller import IvuParams
+
+    wet = site_survey(scenarios.load("wet_trucks"))
+    assert wet["pass_confirm_m"] > IvuParams().pass_confirm_m
+    assert "pass_confirm_m" not in site_survey(scenarios.load("highway"))
+    # An explicit [ivu] pass_confirm_m is the IVU's: not surveyed over.
+    given = site_survey(replace(scenarios.load("wet_trucks"), ivu={"pass_confirm_m": 15.0}))
+    assert "pass_confirm_m" not in given
+    assert given["pass_credit_m"] < wet["pass_credit_m"]

@@ -57,6 +57,15 @@ PLAN_SHARE = 0.5
 PASS_CREDIT_MARGIN_M = 30.0
 #: Calibration modes of the ``[ivu] calibration`` key.
 CALIBRATIONS = ("site", "none")
+#: The pass detector's confirmation lengths the survey chooses from [m]: the
+#: shortest that never fires before the pole in ``CONFIRM_DRAWS`` shadowing and
+#: fading draws on the served lanes' mean profile (the controller's default
+#: first; a two-ray site's nulls before the pole need more).
+CONFIRM_CHOICES_M = (15.0, 20.0, 30.0, 40.0, 50.0, 60.0)
+CONFIRM_DRAWS = 20_000
+#: The draws run from this far before the pole (where tracks begin) to 300 m past it [m].
+CONFIRM_FROM_M = 500.0
+CONFIRM_STEP_M = 2.0
 
 
 def _lanes(scenario: Scenario, carriageway: int) -> tuple[float, ...]:
@@ -99,6 +108,47 @@ def pass_fires_past_pole_m(
     return math.nan
 
 
+def early_pass_draws(
+    along_m: np.ndarray,
+    rssi_dbm: np.ndarray,
+    drop_db: float,
+    smoothing_m: float,
+    confirm_m: float,
+    shadow_db: float,
+    decorrelation_m: float,
+    fade_db: float,
+    draws: int,
+    seed: int = 0,
+) -> int:
+    """How many of ``draws`` drives fire the pass detector before the pole.
+
+    Each drive adds to the mean profile ``rssi_dbm`` (``along_m``: metres past
+    the pole, negative before, in even steps) Gudmundson shadowing of
+    ``shadow_db`` correlated over ``decorrelation_m`` and independent fading of
+    ``fade_db`` per sample; the detector is :func:`pass_fires_past_pole_m`'s,
+    run on all drives at once.
+    """
+    rng = np.random.default_rng(seed)
+    step = float(along_m[1] - along_m[0])
+    rho = math.exp(-step / max(decorrelation_m, 1e-9))
+    alpha = -math.expm1(-step / smoothing_m)
+    shadow = shadow_db * rng.standard_normal(draws)
+    sm = rssi_dbm[0] + shadow
+    mx = sm.copy()
+    cand = np.full(draws, np.nan)
+    early = np.zeros(draws, dtype=bool)
+    for a, r in zip(along_m, rssi_dbm, strict=True):
+        if a >= 0.0:
+            break
+        shadow = rho * shadow + shadow_db * math.sqrt(1.0 - rho * rho) * rng.standard_normal(draws)
+        sm = sm + alpha * (r + shadow + fade_db * rng.standard_normal(draws) - sm)
+        np.maximum(mx, sm, out=mx)
+        low = sm <= mx - drop_db
+        cand = np.where(low, np.where(np.isnan(cand), a, cand), np.nan)
+        early |= low & (a - cand >= confirm_m)
+    return int(early.sum())
+
+
 def site_survey(scenario: Scenario) -> dict[str, Any]:
     """Survey every enabled RSU's served lanes; the IVU's calibrated parameters.
 
@@ -128,6 +178,9 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         for key in ("pass_drop_db", "pass_smoothing_m", "pass_confirm_m")
     }
     past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
+    drive = np.arange(-CONFIRM_FROM_M, 300.0 + 1e-9, CONFIRM_STEP_M)
+    lane_profiles: list[np.ndarray] = []
+    drive_profiles: list[np.ndarray] = []
     along = np.arange(SURVEY_NEAR_M, SURVEY_FAR_M + 1e-9, 2.0)
     fine = np.arange(-PEAK_SEARCH_AFTER_M, PEAK_SEARCH_BEFORE_M + 1e-9, 0.5)
     for r in scenario.rsus:
@@ -144,17 +197,48 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
             mf = np.asarray(mean_rx_power_dbm(ch, r.tx, xf, np.full(xf.size, y)))
             peaks.append(float(fine[int(np.argmax(mf))]))
             xp = r.tx.x_m + r.carriageway * past
-            mp = np.asarray(mean_rx_power_dbm(ch, r.tx, xp, np.full(xp.size, y)))
-            fires.append(
-                pass_fires_past_pole_m(
-                    past,
-                    mp,
+            lane_profiles.append(np.asarray(mean_rx_power_dbm(ch, r.tx, xp, np.full(xp.size, y))))
+            xd = r.tx.x_m + r.carriageway * drive
+            drive_profiles.append(np.asarray(mean_rx_power_dbm(ch, r.tx, xd, np.full(xd.size, y))))
+    out: dict[str, Any] = {}
+    if drive_profiles and "pass_confirm_m" not in scenario.ivu:
+        # The pass detector's confirmation, long enough that no drive's RSSI
+        # fires it before the pole (session 8's traces on the wet road: a null
+        # of the ground reflection 60-70 m before the pole, 17 dB under the
+        # plateau before it, fired it with a shadowing dip; the hold counted
+        # from that "pass" ended 40 m short of the zone).
+        fade_db = _fading_sigma_db(scenario)
+        for confirm in CONFIRM_CHOICES_M:
+            early = sum(
+                early_pass_draws(
+                    drive,
+                    prof,
                     detector["pass_drop_db"],
                     detector["pass_smoothing_m"],
-                    detector["pass_confirm_m"],
+                    confirm,
+                    ch.shadowing_db,
+                    ch.decorrelation_m,
+                    fade_db,
+                    CONFIRM_DRAWS,
+                    seed=k,
                 )
+                for k, prof in enumerate(drive_profiles)
             )
-    out: dict[str, Any] = {}
+            if early == 0:
+                break
+        detector["pass_confirm_m"] = confirm
+        if confirm != defaults.pass_confirm_m:
+            out["pass_confirm_m"] = confirm
+    for mp in lane_profiles:
+        fires.append(
+            pass_fires_past_pole_m(
+                past,
+                mp,
+                detector["pass_drop_db"],
+                detector["pass_smoothing_m"],
+                detector["pass_confirm_m"],
+            )
+        )
     if dists:
         from rfbump.ivu.ranging import calibrate
 
