@@ -18,6 +18,12 @@ channel, no shadowing or fading):
   the road peaks 19-35 m *before* its pole): the peak detector's
   ``peak_offset_m``, and the lane-to-lane spread of that peak as part of its
   ``peak_sigma_m``;
+- how long the pass detector must see the RSSI down before it counts the pole
+  passed (``pass_confirm_m``): the shortest of ``CONFIRM_CHOICES_M`` that no
+  drive of ``CONFIRM_DRAWS`` fires before the pole, the lanes' mean profile
+  with the channel's shadowing and fading added (a two-ray site's nulls before
+  the pole need more than the default's 15 m), and from it where the detector
+  fires on the mean profile (``pass_credit_m``);
 - the worst braking the site's traffic can do: the tyre-road friction of the
   surface against the weakest brakes of the fleet's classes, and the slowest
   brake actuator plus the limiter's response as ``limiter_lag_s``.
