@@ -40,6 +40,7 @@ ed., eq. 4.68); the survey procedure is this project's.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -155,6 +156,44 @@ def early_pass_draws(
     return int(early.sum())
 
 
+@functools.lru_cache(maxsize=64)
+def _surveyed_confirm(
+    profiles: tuple[bytes, ...],
+    drop_db: float,
+    smoothing_m: float,
+    shadow_db: float,
+    decorrelation_m: float,
+    fade_db: float,
+) -> float:
+    """The shortest of ``CONFIRM_CHOICES_M`` no drive fires before the pole.
+
+    ``profiles``: each served lane's mean RSSI on the survey's drive grid, as
+    the bytes of a float64 array (hashable: the same site is surveyed once per
+    process; about 0.2 s a lane).
+    """
+    drive = np.arange(-CONFIRM_FROM_M, 300.0 + 1e-9, CONFIRM_STEP_M)
+    arrays = [np.frombuffer(b, dtype=np.float64) for b in profiles]
+    for confirm in CONFIRM_CHOICES_M:
+        early = sum(
+            early_pass_draws(
+                drive,
+                prof,
+                drop_db,
+                smoothing_m,
+                confirm,
+                shadow_db,
+                decorrelation_m,
+                fade_db,
+                CONFIRM_DRAWS,
+                seed=k,
+            )
+            for k, prof in enumerate(arrays)
+        )
+        if early == 0:
+            return confirm
+    return CONFIRM_CHOICES_M[-1]
+
+
 def site_survey(scenario: Scenario) -> dict[str, Any]:
     """Survey every enabled RSU's served lanes; the IVU's calibrated parameters.
 
@@ -213,25 +252,14 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         # of the ground reflection 60-70 m before the pole, 17 dB under the
         # plateau before it, fired it with a shadowing dip; the hold counted
         # from that "pass" ended 40 m short of the zone).
-        fade_db = _fading_sigma_db(scenario)
-        for confirm in CONFIRM_CHOICES_M:
-            early = sum(
-                early_pass_draws(
-                    drive,
-                    prof,
-                    detector["pass_drop_db"],
-                    detector["pass_smoothing_m"],
-                    confirm,
-                    ch.shadowing_db,
-                    ch.decorrelation_m,
-                    fade_db,
-                    CONFIRM_DRAWS,
-                    seed=k,
-                )
-                for k, prof in enumerate(drive_profiles)
-            )
-            if early == 0:
-                break
+        confirm = _surveyed_confirm(
+            tuple(prof.astype(np.float64).tobytes() for prof in drive_profiles),
+            detector["pass_drop_db"],
+            detector["pass_smoothing_m"],
+            ch.shadowing_db,
+            ch.decorrelation_m,
+            _fading_sigma_db(scenario),
+        )
         detector["pass_confirm_m"] = confirm
         if confirm != defaults.pass_confirm_m:
             out["pass_confirm_m"] = confirm
