@@ -312,3 +312,28 @@ def test_a_departure_from_a_tracks_first_maximum_places_no_pole(first_heard_m: f
     p, rssi = _yagi_track(first_heard_m, 0.0, 12.0)
     d = drive_profile(p, rssi, x0_m=RSU_M - first_heard_m - 50.0, v0_mps=80 / 3.6, until_x_m=800.0)
     assert d.limit_mps.min() * 3.6 >= 120.0 - 1e-6
+
+
+@pytest.mark.parametrize("max_limited_s", [30.0, 40.0, 50.0])
+def test_the_zone_is_held_when_the_episode_times_out_before_it(max_limited_s: float) -> None:
+    # The episode's time limit runs out after the peak's fix but before the
+    # zone (traced on two_rsus, session 8: a fade's crawl of 298 s, the real
+    # peak fixed 35-40 m before the zone). The zone is handed to the odometric
+    # hold, which outlasts the limit by the time to cross the rest of the zone:
+    # it is crossed at the zone speed (before: released, and met at 48, 38 and
+    # 25 km/h here).
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    p = IvuParams(two_stage=True, max_limited_s=max_limited_s)
+
+    def rssi(x: float) -> float:
+        r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
+        return r if r > -95.0 and x < 800.0 else float("nan")
+
+    d = drive_profile(p, rssi, x0_m=0.0, v0_mps=100 / 3.6, until_x_m=800.0, max_ticks=20000)
+    xa, la = d.x_m, d.limit_mps * 3.6
+    assert np.isfinite(d.near_cap_m).any()  # the peak was fixed before the timeout
+    assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+    assert la[-1] > 6.0  # released past the zone
