@@ -88,31 +88,62 @@ def _fading_sigma_db(scenario: Scenario) -> float:
     return float(np.std(fading_db(fd, 20_000, rng)))
 
 
+def _drive_grid() -> np.ndarray:
+    """The survey's simulated drives, metres past the pole (negative before)."""
+    return np.arange(-CONFIRM_FROM_M, 300.0 + 1e-9, CONFIRM_STEP_M)
+
+
+def pass_fires_m(
+    along_m: np.ndarray,
+    rssi_dbm: np.ndarray,
+    drop_db: float,
+    smoothing_m: float,
+    confirm_m: float,
+    *,
+    shadow_db: float = 0.0,
+    decorrelation_m: float = 1.0,
+    fade_db: float = 0.0,
+    draws: int = 1,
+    seed: int = 0,
+    until_m: float = math.inf,
+) -> np.ndarray:
+    """Where the IVU's pass detector first fires on each of ``draws`` drives [m past the pole].
+
+    ``along_m`` runs from before the pole (negative) to past it (positive), in
+    even steps, up to ``until_m``; the detector is the controller's (exponential
+    smoother over distance, ``drop_db`` below the running maximum for
+    ``confirm_m``). Each drive adds to the mean profile ``rssi_dbm`` Gudmundson
+    shadowing of ``shadow_db`` correlated over ``decorrelation_m`` and
+    independent fading of ``fade_db`` per sample (none by default). NaN where
+    it never fires.
+    """
+    rng = np.random.default_rng(seed)
+    step = float(along_m[1] - along_m[0])
+    rho = math.exp(-step / max(decorrelation_m, 1e-9))
+    alpha = -math.expm1(-step / smoothing_m)
+    shadow = shadow_db * rng.standard_normal(draws)
+    sm = rssi_dbm[0] + shadow
+    mx = sm.copy()
+    cand = np.full(draws, np.nan)
+    fired = np.full(draws, np.nan)
+    for a, r in zip(along_m, rssi_dbm, strict=True):
+        if a >= until_m:
+            break
+        shadow = rho * shadow + shadow_db * math.sqrt(1.0 - rho * rho) * rng.standard_normal(draws)
+        sm = sm + alpha * (r + shadow + fade_db * rng.standard_normal(draws) - sm)
+        np.maximum(mx, sm, out=mx)
+        low = sm <= mx - drop_db
+        cand = np.where(low, np.where(np.isnan(cand), a, cand), np.nan)
+        fired = np.where(np.isnan(fired) & low & (a - cand >= confirm_m), a, fired)
+    return fired
+
+
 def pass_fires_past_pole_m(
     along_m: np.ndarray, rssi_dbm: np.ndarray, drop_db: float, smoothing_m: float, confirm_m: float
 ) -> float:
-    """Where the IVU's pass detector fires on a median RSSI profile [m past the pole].
-
-    ``along_m`` runs from before the pole (negative) to past it (positive), in
-    even steps; the detector is the controller's (exponential smoother over
-    distance, ``drop_db`` below the running maximum for ``confirm_m``). NaN if
-    it never fires.
-    """
-    step = float(along_m[1] - along_m[0])
-    alpha = -math.expm1(-step / smoothing_m)
-    sm = float(rssi_dbm[0])
-    mx = sm
-    cand = math.nan
-    for a, r in zip(along_m, rssi_dbm, strict=True):
-        sm += alpha * (float(r) - sm)
-        mx = max(mx, sm)
-        if sm <= mx - drop_db:
-            cand = float(a) if math.isnan(cand) else cand
-            if float(a) - cand >= confirm_m:
-                return float(a)
-        else:
-            cand = math.nan
-    return math.nan
+    """Where the pass detector fires on a median RSSI profile [m past the pole]
+    (:func:`pass_fires_m` with no noise); NaN if it never fires."""
+    return float(pass_fires_m(along_m, rssi_dbm, drop_db, smoothing_m, confirm_m)[0])
 
 
 def early_pass_draws(
@@ -127,33 +158,22 @@ def early_pass_draws(
     draws: int,
     seed: int = 0,
 ) -> int:
-    """How many of ``draws`` drives fire the pass detector before the pole.
-
-    Each drive adds to the mean profile ``rssi_dbm`` (``along_m``: metres past
-    the pole, negative before, in even steps) Gudmundson shadowing of
-    ``shadow_db`` correlated over ``decorrelation_m`` and independent fading of
-    ``fade_db`` per sample; the detector is :func:`pass_fires_past_pole_m`'s,
-    run on all drives at once.
-    """
-    rng = np.random.default_rng(seed)
-    step = float(along_m[1] - along_m[0])
-    rho = math.exp(-step / max(decorrelation_m, 1e-9))
-    alpha = -math.expm1(-step / smoothing_m)
-    shadow = shadow_db * rng.standard_normal(draws)
-    sm = rssi_dbm[0] + shadow
-    mx = sm.copy()
-    cand = np.full(draws, np.nan)
-    early = np.zeros(draws, dtype=bool)
-    for a, r in zip(along_m, rssi_dbm, strict=True):
-        if a >= 0.0:
-            break
-        shadow = rho * shadow + shadow_db * math.sqrt(1.0 - rho * rho) * rng.standard_normal(draws)
-        sm = sm + alpha * (r + shadow + fade_db * rng.standard_normal(draws) - sm)
-        np.maximum(mx, sm, out=mx)
-        low = sm <= mx - drop_db
-        cand = np.where(low, np.where(np.isnan(cand), a, cand), np.nan)
-        early |= low & (a - cand >= confirm_m)
-    return int(early.sum())
+    """How many of ``draws`` noisy drives (see :func:`pass_fires_m`) fire the
+    pass detector before the pole."""
+    fired = pass_fires_m(
+        along_m,
+        rssi_dbm,
+        drop_db,
+        smoothing_m,
+        confirm_m,
+        shadow_db=shadow_db,
+        decorrelation_m=decorrelation_m,
+        fade_db=fade_db,
+        draws=draws,
+        seed=seed,
+        until_m=0.0,
+    )
+    return int(np.isfinite(fired).sum())
 
 
 @functools.lru_cache(maxsize=64)
@@ -171,7 +191,7 @@ def _surveyed_confirm(
     the bytes of a float64 array (hashable: the same site is surveyed once per
     process; about 0.2 s a lane).
     """
-    drive = np.arange(-CONFIRM_FROM_M, 300.0 + 1e-9, CONFIRM_STEP_M)
+    drive = _drive_grid()
     arrays = [np.frombuffer(b, dtype=np.float64) for b in profiles]
     for confirm in CONFIRM_CHOICES_M:
         early = sum(
@@ -223,7 +243,7 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         for key in ("pass_drop_db", "pass_smoothing_m", "pass_confirm_m")
     }
     past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
-    drive = np.arange(-CONFIRM_FROM_M, 300.0 + 1e-9, CONFIRM_STEP_M)
+    drive = _drive_grid()
     lane_profiles: list[np.ndarray] = []
     drive_profiles: list[np.ndarray] = []
     along = np.arange(SURVEY_NEAR_M, SURVEY_FAR_M + 1e-9, 2.0)
