@@ -117,7 +117,7 @@ def write_sweep(
     import numpy as np
 
     from rfbump.reporting import Document, matplotlib_agg, write_text_atomic
-    from rfbump.simio import write_parquet
+    from rfbump.simio import fmt_share, write_parquet
 
     out.mkdir(parents=True, exist_ok=True)
     keys: list[str] = []
@@ -174,16 +174,19 @@ def write_sweep(
         fig, ax = plt.subplots(figsize=(9, 4.6))
         labels: list[str] = []
         shares: list[float] = []
+        texts: list[str] = []
         for sc, pi in sorted({(r["scenario"], r["point"]) for r in rows}):
             sub = [r for r in rows if r["scenario"] == sc and r["point"] == pi]
             c = sum(int(r["zone_crossings"]) for r in sub)
             ok = sum(int(r["at_or_below_12kmh"]) for r in sub)
             labels.append(f"{sc} #{pi}")
             shares.append(100.0 * ok / c if c else math.nan)
+            texts.append(f"{fmt_share(ok / c)}\n{c - ok} over" if c else "n/a")
         bars = ax.bar(range(len(shares)), shares)
-        # The shares of interest lie within a few percent of 100: print each, and
-        # start the axis just below the lowest so the differences show.
-        ax.bar_label(bars, labels=[f"{v:.2f} %" for v in shares], padding=2)
+        # The shares of interest lie within a few percent of 100: print each
+        # (floored, so that a failure never reads 100 %, with the count over
+        # 12 km/h), and start the axis just below the lowest so the differences show.
+        ax.bar_label(bars, labels=texts, padding=2)
         ax.set_xticks(range(len(shares)), labels, rotation=30, ha="right")
         finite = [v for v in shares if math.isfinite(v)]
         low = max(0.0, math.floor(min(finite) - 1.0)) if finite else 0.0
