@@ -16,8 +16,11 @@ channel, no shadowing or fading):
 - the lateral distance of the RSU from the served lanes (and its height);
 - where the RSSI peaks on the lanes relative to the pole (a yagi aimed down
   the road peaks 19-35 m *before* its pole): the peak detector's
-  ``peak_offset_m``, and the lane-to-lane spread of that peak as part of its
-  ``peak_sigma_m``;
+  ``peak_offset_m``; and how far off that peak's fix can be, as its
+  ``peak_sigma_m``: the lane-to-lane spread of the peak, widened until
+  ``k_sigma`` of it covers the latest near-peak cap of the same drives as the
+  pass detector's below (a shadowing maximum on a yagi's flat peak puts the
+  cap 30-40 m past the pole in a few drives in ten thousand);
 - how long the pass detector must see the RSSI down before it counts the pole
   passed (``pass_confirm_m``): the shortest of ``CONFIRM_CHOICES_M`` that no
   drive of ``CONFIRM_DRAWS`` fires before the pole, the lanes' mean profile
@@ -42,6 +45,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -93,6 +97,41 @@ def _drive_grid() -> np.ndarray:
     return np.arange(-CONFIRM_FROM_M, 300.0 + 1e-9, CONFIRM_STEP_M)
 
 
+def _noisy_drives(
+    along_m: np.ndarray,
+    rssi_dbm: np.ndarray,
+    smoothing_m: float,
+    shadow_db: float,
+    decorrelation_m: float,
+    fade_db: float,
+    draws: int,
+    seed: int,
+) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+    """The survey's simulated drives, step by step: ``(a, smoothed, lag)`` per sample.
+
+    Each of ``draws`` drives adds to the mean profile ``rssi_dbm`` Gudmundson
+    shadowing of ``shadow_db`` correlated over ``decorrelation_m`` and
+    independent fading of ``fade_db`` per sample, and smooths it as the
+    controller does (exponentially over ``smoothing_m`` of distance); ``lag``
+    is that smoother's mean delay [m], which the controller takes off the
+    position of a maximum. The first triple, at ``a = -inf``, is the drives'
+    starting level, before the first sample.
+    """
+    rng = np.random.default_rng(seed)
+    step = float(along_m[1] - along_m[0])
+    rho = math.exp(-step / max(decorrelation_m, 1e-9))
+    alpha = -math.expm1(-step / smoothing_m)
+    shadow = shadow_db * rng.standard_normal(draws)
+    sm = rssi_dbm[0] + shadow
+    lag = np.zeros(draws)
+    yield -math.inf, sm, lag
+    for a, r in zip(along_m, rssi_dbm, strict=True):
+        shadow = rho * shadow + shadow_db * math.sqrt(1.0 - rho * rho) * rng.standard_normal(draws)
+        sm = sm + alpha * (r + shadow + fade_db * rng.standard_normal(draws) - sm)
+        lag = (1.0 - alpha) * (lag + step)
+        yield float(a), sm, lag
+
+
 def pass_fires_m(
     along_m: np.ndarray,
     rssi_dbm: np.ndarray,
@@ -112,30 +151,65 @@ def pass_fires_m(
     ``along_m`` runs from before the pole (negative) to past it (positive), in
     even steps, up to ``until_m``; the detector is the controller's (exponential
     smoother over distance, ``drop_db`` below the running maximum for
-    ``confirm_m``). Each drive adds to the mean profile ``rssi_dbm`` Gudmundson
-    shadowing of ``shadow_db`` correlated over ``decorrelation_m`` and
-    independent fading of ``fade_db`` per sample (none by default). NaN where
-    it never fires.
+    ``confirm_m``), on the drives of :func:`_noisy_drives` (no noise by
+    default). NaN where it never fires.
     """
-    rng = np.random.default_rng(seed)
-    step = float(along_m[1] - along_m[0])
-    rho = math.exp(-step / max(decorrelation_m, 1e-9))
-    alpha = -math.expm1(-step / smoothing_m)
-    shadow = shadow_db * rng.standard_normal(draws)
-    sm = rssi_dbm[0] + shadow
-    mx = sm.copy()
+    mx = np.full(draws, -np.inf)
     cand = np.full(draws, np.nan)
     fired = np.full(draws, np.nan)
-    for a, r in zip(along_m, rssi_dbm, strict=True):
+    drives = _noisy_drives(
+        along_m, rssi_dbm, smoothing_m, shadow_db, decorrelation_m, fade_db, draws, seed
+    )
+    for a, sm, _ in drives:
         if a >= until_m:
             break
-        shadow = rho * shadow + shadow_db * math.sqrt(1.0 - rho * rho) * rng.standard_normal(draws)
-        sm = sm + alpha * (r + shadow + fade_db * rng.standard_normal(draws) - sm)
         np.maximum(mx, sm, out=mx)
+        if a == -math.inf:
+            continue
         low = sm <= mx - drop_db
         cand = np.where(low, np.where(np.isnan(cand), a, cand), np.nan)
         fired = np.where(np.isnan(fired) & low & (a - cand >= confirm_m), a, fired)
     return fired
+
+
+def peak_caps_m(
+    along_m: np.ndarray,
+    rssi_dbm: np.ndarray,
+    drop_db: float,
+    smoothing_m: float,
+    peak_offset_m: float,
+    window_m: float,
+    *,
+    shadow_db: float = 0.0,
+    decorrelation_m: float = 1.0,
+    fade_db: float = 0.0,
+    draws: int = 1,
+    seed: int = 0,
+) -> np.ndarray:
+    """Where the IVU's near-peak cap puts the pole on each of ``draws`` drives [m past it].
+
+    The controller's rule on the drives of :func:`_noisy_drives`: the first
+    time the smoothed RSSI falls ``drop_db`` below its running maximum (taken
+    from ``window_m`` before the pole on: the near window), the pole is put
+    at that maximum's position, less the smoother's lag and ``peak_offset_m``.
+    Positive values are caps past the real pole. NaN where the RSSI never falls
+    that far.
+    """
+    mx = np.full(draws, -np.inf)
+    at = np.full(draws, np.nan)
+    cap = np.full(draws, np.nan)
+    drives = _noisy_drives(
+        along_m, rssi_dbm, smoothing_m, shadow_db, decorrelation_m, fade_db, draws, seed
+    )
+    for a, sm, lag in drives:
+        if a < -window_m:
+            continue
+        live = np.isnan(cap)
+        up = live & (sm > mx)
+        mx = np.where(up, sm, mx)
+        at = np.where(up, a - lag, at)
+        cap = np.where(live & (sm <= mx - drop_db), at - peak_offset_m, cap)
+    return cap
 
 
 def pass_fires_past_pole_m(
@@ -214,6 +288,43 @@ def _surveyed_confirm(
     return CONFIRM_CHOICES_M[-1]
 
 
+@functools.lru_cache(maxsize=64)
+def _surveyed_late_cap(
+    profiles: tuple[bytes, ...],
+    drop_db: float,
+    smoothing_m: float,
+    peak_offset_m: float,
+    window_m: float,
+    shadow_db: float,
+    decorrelation_m: float,
+    fade_db: float,
+) -> float:
+    """The latest near-peak cap of ``CONFIRM_DRAWS`` drives per lane [m past the pole].
+
+    The drives are those of :func:`_surveyed_confirm` (the same seeds);
+    ``profiles`` as there. ``-inf`` if no drive's RSSI falls far enough.
+    """
+    drive = _drive_grid()
+    latest = -math.inf
+    for k, b in enumerate(profiles):
+        caps = peak_caps_m(
+            drive,
+            np.frombuffer(b, dtype=np.float64),
+            drop_db,
+            smoothing_m,
+            peak_offset_m,
+            window_m,
+            shadow_db=shadow_db,
+            decorrelation_m=decorrelation_m,
+            fade_db=fade_db,
+            draws=CONFIRM_DRAWS,
+            seed=k,
+        )
+        if np.isfinite(caps).any():
+            latest = max(latest, float(np.nanmax(caps)))
+    return latest
+
+
 def site_survey(scenario: Scenario) -> dict[str, Any]:
     """Survey every enabled RSU's served lanes; the IVU's calibrated parameters.
 
@@ -240,7 +351,14 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
     # ``[ivu]`` settings of it, else the controller's defaults.
     detector = {
         key: float(scenario.ivu.get(key, getattr(defaults, key)))
-        for key in ("pass_drop_db", "pass_smoothing_m", "pass_confirm_m")
+        for key in (
+            "pass_drop_db",
+            "pass_smoothing_m",
+            "pass_confirm_m",
+            "near_drop_db",
+            "near_window_m",
+            "k_sigma",
+        )
     }
     past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
     drive = _drive_grid()
@@ -316,10 +434,25 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         spread = float(np.max(peaks) - np.min(peaks)) / 2.0
         if fires and all(math.isfinite(f) for f in fires):
             out["pass_credit_m"] = max(min(fires) - PASS_CREDIT_MARGIN_M, 0.0)
-        out["fit"] = {
-            "peak_offset_m": -peak_before,
-            "peak_sigma_m": math.hypot(8.0, spread),
-        }
+        # The peak's sigma: the lanes' spread, and wide enough that the near
+        # bound (``k_sigma`` of it before the cap) covers the latest cap of the
+        # survey's drives (session 9's traces of the million sweep: 14 of its
+        # 24 crossings over 12 km/h, on the highway and two_rsus, had their
+        # cap 30-45 m past the pole, from a shadowing maximum on the yagi's
+        # flat peak; a sigma of 8-11 m put the near bound 16-23 m before it).
+        sigma = math.hypot(8.0, spread)
+        late = _surveyed_late_cap(
+            tuple(prof.astype(np.float64).tobytes() for prof in drive_profiles),
+            detector["near_drop_db"],
+            detector["pass_smoothing_m"],
+            -peak_before,
+            detector["near_window_m"],
+            ch.shadowing_db,
+            ch.decorrelation_m,
+            _fading_sigma_db(scenario),
+        )
+        sigma = max(sigma, late / detector["k_sigma"])
+        out["fit"] = {"peak_offset_m": -peak_before, "peak_sigma_m": sigma}
     # Braking: the weakest brakes of the classes the IVU limits, on this surface.
     limited = set()
     for flow in (scenario.forward, scenario.reverse):
