@@ -125,11 +125,13 @@ def run_drive():
 
 @dataclass
 class Profile:
-    """One vehicle's drive on a given RSSI profile: position, limit, near-peak cap per tick."""
+    """One vehicle's drive on a given RSSI profile: position, limit, near-peak cap and
+    the estimate's near bound of the RSU per tick."""
 
     x_m: np.ndarray
     limit_mps: np.ndarray
     near_cap_m: np.ndarray
+    rsu_low_m: np.ndarray
 
 
 def drive_profile(
@@ -149,7 +151,7 @@ def drive_profile(
     st = init_state(1, params)
     x = odo = x0_m
     v = v0_mps
-    xs, lims, caps = [], [], []
+    xs, lims, caps, lows = [], [], [], []
     for k in range(max_ticks):
         r = float(rssi_dbm(x))
         got = bool(np.isfinite(r))
@@ -166,9 +168,15 @@ def drive_profile(
         xs.append(x)
         lims.append(float(c.limit_mps[0]))
         caps.append(float(st.near_cap_m[0]))
+        lows.append(float(st.rsu_low_m[0]))
         v = float(follow_limit(v, c.limit_mps[0], v0_mps, dt_s, decel_mps2))
         x += v * dt_s
         odo += v * dt_s
         if x > until_x_m:
             break
-    return Profile(x_m=np.array(xs), limit_mps=np.array(lims), near_cap_m=np.array(caps))
+    return Profile(
+        x_m=np.array(xs),
+        limit_mps=np.array(lims),
+        near_cap_m=np.array(caps),
+        rsu_low_m=np.array(lows),
+    )

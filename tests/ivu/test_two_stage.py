@@ -337,3 +337,46 @@ def test_the_zone_is_held_when_the_episode_times_out_before_it(max_limited_s: fl
     assert np.isfinite(d.near_cap_m).any()  # the peak was fixed before the timeout
     assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
     assert la[-1] > 6.0  # released past the zone
+
+
+@pytest.mark.parametrize("peak_late_m", [45.0, 60.0])
+def test_the_near_bound_stands_peak_late_m_before_the_cap(peak_late_m: float) -> None:
+    # The RSSI's maximum 25 m past the pole where the site's peak lies 20 m
+    # before it: the cap comes 45 m late (session 9's traces of the million
+    # sweep: caps 29-45 m late, the zone met at 13-30 km/h). The IVU's
+    # intercept is 10 dB high, so the filter puts the RSU farther on and its own
+    # near bound stands only 38 m before the cap, as in those traces (there: the
+    # k_sigma peak sigmas, 16 m). The survey's ``peak_late_m`` puts the near
+    # bound that far before the cap, and the zone speed is reached earlier.
+    from rfbump.ivu.ranging import FitParams
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    peak_m = RSU_M + 25.0
+    top = float(rx_power_dbm(5.0))
+
+    def rssi(x: float) -> float:
+        if x <= peak_m:
+            r = float(rx_power_dbm(np.hypot(peak_m - x, 5.0)))
+        else:
+            r = top - 2.0 * (x - peak_m)
+        return r if r > -95.0 and x < 800.0 else float("nan")
+
+    def run(late_m: float) -> tuple[float, float]:
+        """The least distance from the cap to the near bound once the cap is set, and
+        where the limit first reaches the zone speed [m]."""
+        p = IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0, peak_late_m=late_m))
+        p = replace(p, pathloss=replace(p.pathloss, rssi_1m_dbm=p.pathloss.rssi_1m_dbm + 10.0))
+        d = drive_profile(p, rssi, x0_m=0.0, v0_mps=100 / 3.6, until_x_m=800.0)
+        capped = np.isfinite(d.near_cap_m)
+        assert capped.any()
+        lead = float(np.min(d.near_cap_m[capped] - d.rsu_low_m[capped]))
+        slow = float(d.x_m[np.flatnonzero(d.limit_mps <= 6.0 / 3.6 + 1e-9)[0]])
+        return lead, slow
+
+    lead0, slow0 = run(0.0)
+    lead, slow = run(peak_late_m)
+    assert lead0 < 40.0  # the filter's own bound: the rule is not vacuous here
+    assert lead == pytest.approx(peak_late_m, abs=1e-6)
+    assert slow < slow0 - 5.0

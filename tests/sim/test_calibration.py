@@ -12,6 +12,7 @@ from rfbump.sim.calibration import (
     PASS_CREDIT_MARGIN_M,
     early_pass_draws,
     pass_fires_past_pole_m,
+    peak_caps_m,
     site_survey,
 )
 
@@ -97,3 +98,64 @@ def test_the_confirmation_is_surveyed_long_enough_for_the_sites_nulls() -> None:
     given = site_survey(replace(scenarios.load("wet_trucks"), ivu={"pass_confirm_m": 15.0}))
     assert "pass_confirm_m" not in given
     assert given["pass_credit_m"] < wet["pass_credit_m"]
+
+
+def test_peak_cap_on_a_closed_form_profile() -> None:
+    # A peak 20 m before the pole, falling 0.5 dB/m either side; a stronger
+    # maximum 300 m out lies outside a 150 m window. With (almost) no smoothing
+    # and the site's offset of -20 m the cap is at the pole.
+    along = np.arange(-400.0, 200.0 + 1e-9, 1.0)
+    rssi = -50.0 - 0.5 * np.abs(along + 20.0)
+    rssi = np.where(np.abs(along + 300.0) < 5.0, -40.0, rssi)
+    (cap,) = peak_caps_m(along, rssi, 8.0, 1e-3, -20.0, 150.0)
+    assert cap == pytest.approx(0.0, abs=1.0)
+    # Without the window the far maximum is the cap's (and the RSSI has
+    # fallen 8 dB under it long before the peak).
+    (far,) = peak_caps_m(along, rssi, 8.0, 1e-3, -20.0, 1000.0)
+    assert far == pytest.approx(-280.0, abs=6.0)
+    # Shadowing spreads the caps both ways, some of them well past the pole.
+    caps = peak_caps_m(
+        along, rssi, 8.0, 15.0, -20.0, 150.0, shadow_db=4.0, decorrelation_m=20.0, draws=2000
+    )
+    assert np.isfinite(caps).all()
+    assert caps.min() < -10.0
+    assert caps.max() > 10.0
+
+
+def test_the_survey_measures_how_late_the_cap_can_fall() -> None:
+    # The survey's peak_late_m is the latest cap of its drives, where the near
+    # bound must reach (session 9: caps 29-45 m past the pole crossed the zone
+    # at 13-30 km/h with the near bound k_sigma sigmas of the lane spread,
+    # 16 m, before them). Recomputed here on the two_rsus' lanes with the
+    # survey's drives: the same 20,000 per lane, the same seeds.
+    from rfbump.ivu.controller import IvuParams
+    from rfbump.radio.channel import mean_rx_power_dbm
+    from rfbump.sim.calibration import CONFIRM_DRAWS, _drive_grid, _fading_sigma_db, _lanes
+
+    sc = scenarios.load("two_rsus")
+    fit = site_survey(sc)["fit"]
+    k = IvuParams().k_sigma
+    drive = _drive_grid()
+    latest = -np.inf
+    lanes = [(r, y) for r in sc.rsus for y in _lanes(sc, r.carriageway)]
+    for seed, (r, y) in enumerate(lanes):
+        x = r.tx.x_m + r.carriageway * drive
+        profile = np.asarray(mean_rx_power_dbm(sc.channel, r.tx, x, np.full(x.size, y)))
+        caps = peak_caps_m(
+            drive,
+            profile,
+            IvuParams().near_drop_db,
+            IvuParams().pass_smoothing_m,
+            fit["peak_offset_m"],
+            IvuParams().near_window_m,
+            shadow_db=sc.channel.shadowing_db,
+            decorrelation_m=sc.channel.decorrelation_m,
+            fade_db=_fading_sigma_db(sc),
+            draws=CONFIRM_DRAWS,
+            seed=seed,
+        )
+        latest = max(latest, float(np.nanmax(caps)))
+    assert latest > k * fit["peak_sigma_m"]  # the lane spread's sigmas would not cover it
+    assert fit["peak_late_m"] == pytest.approx(latest)
+    # Without shadowing or fading no cap falls past the pole (the paper's site).
+    assert "peak_late_m" not in site_survey(scenarios.load("paper"))["fit"]

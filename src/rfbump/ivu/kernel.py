@@ -108,6 +108,7 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_PEAK_RISE,
     P_PEAK_LEVEL,
     P_CHI2,
+    P_PEAK_LATE,
     # two-stage braking
     P_TWO_STAGE,
     P_APP_SPEED,
@@ -121,7 +122,7 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_SWITCH_N,
     P_SWITCH_HOLD,
     P_SIZE,
-) = range(69)
+) = range(70)
 
 # --- rows of the state's ``alt`` array: the switch comparison's two smoothers --------
 # A_SM, A_S, A_T, A_N: the other RSU's smoothed RSSI [dBm], odometer [m] and time [s]
@@ -195,6 +196,7 @@ def pack_fit(out: np.ndarray, fit: Any) -> None:
     out[P_PEAK_RISE] = fit.peak_rise_db
     out[P_PEAK_LEVEL] = fit.peak_level_m
     out[P_CHI2] = 1.0 if fit.peak_chi2_gate else 0.0
+    out[P_PEAK_LATE] = fit.peak_late_m
 
 
 def pack(p: Any) -> np.ndarray:
@@ -1433,9 +1435,14 @@ def step_rows(
         # ahead, and a crawling vehicle's release would recede with it).
         if not math.isnan(passed_m[i]):
             rsu_high[i] = _fmin(prev_high, rsu_high[i])
+        # The near bound also covers how late the site's survey found a cap
+        # can fall (``peak_late_m``; session 9's traces: caps 29-45 m past the
+        # pole, the near bound 16-23 m before them, and the zone met at
+        # 13-30 km/h). The release keeps counting from ``k_sigma`` sigmas
+        # past the cap: a late cap releases late, which is safe.
         cap = near_cap[i]
         rsu_pos[i] = _fmin(rsu_pos[i], cap + 2.0 * P[P_PEAK_SIGMA])
-        rsu_low[i] = _fmin(rsu_low[i], cap - k_sig * P[P_PEAK_SIGMA])
+        rsu_low[i] = _fmin(rsu_low[i], cap - _mx(k_sig * P[P_PEAK_SIGMA], P[P_PEAK_LATE]))
         if md == RANGING and rsu_sigma[i] <= P[P_ARM_SIGMA]:
             md = ARMED
             ent |= 1 << ARMED

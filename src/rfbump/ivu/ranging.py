@@ -241,6 +241,11 @@ class FitParams:
         Also require the peak to agree with the filter within ``gate_sigma``
         standard deviations (off by default: the filter is least reliable
         exactly where the peak is).
+    peak_late_m
+        How far past the pole the controller's near-peak cap can fall: the
+        zone's near bound is put at least this far before the cap (else
+        ``k_sigma`` peak sigmas before it) [m]; the site survey measures it
+        (:func:`rfbump.sim.calibration.peak_caps_m`). 0: the sigmas alone.
     """
 
     gate_sigma: float = 2.5
@@ -259,6 +264,7 @@ class FitParams:
     peak_rise_db: float = 6.0
     peak_level_m: float = 30.0
     peak_chi2_gate: bool = False
+    peak_late_m: float = 0.0
 
     def __post_init__(self) -> None:
         _finite_in("gate_sigma", self.gate_sigma, 0.5, 100.0)
@@ -276,6 +282,7 @@ class FitParams:
         _finite_in("peak_confirm_m", self.peak_confirm_m, 0.0, 1000.0)
         _finite_in("peak_rise_db", self.peak_rise_db, 0.0, 60.0)
         _finite_in("peak_level_m", self.peak_level_m, 1.0, 10000.0)
+        _finite_in("peak_late_m", self.peak_late_m, 0.0, 1000.0)
 
 
 @dataclass

@@ -16,11 +16,11 @@ channel, no shadowing or fading):
 - the lateral distance of the RSU from the served lanes (and its height);
 - where the RSSI peaks on the lanes relative to the pole (a yagi aimed down
   the road peaks 19-35 m *before* its pole): the peak detector's
-  ``peak_offset_m``; and how far off that peak's fix can be, as its
-  ``peak_sigma_m``: the lane-to-lane spread of the peak, widened until
-  ``k_sigma`` of it covers the latest near-peak cap of the same drives as the
-  pass detector's below (a shadowing maximum on a yagi's flat peak puts the
-  cap 30-40 m past the pole in a few drives in ten thousand);
+  ``peak_offset_m``, and the lane-to-lane spread of that peak as part of its
+  ``peak_sigma_m``; and how late the near-peak cap can fall past the pole,
+  ``peak_late_m``: the latest cap of the same drives as the pass detector's
+  below (a shadowing maximum on a yagi's flat peak puts the cap 30-40 m past
+  the pole in a few drives in ten thousand);
 - how long the pass detector must see the RSSI down before it counts the pole
   passed (``pass_confirm_m``): the shortest of ``CONFIRM_CHOICES_M`` that no
   drive of ``CONFIRM_DRAWS`` fires before the pole, the lanes' mean profile
@@ -357,7 +357,6 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
             "pass_confirm_m",
             "near_drop_db",
             "near_window_m",
-            "k_sigma",
         )
     }
     past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
@@ -434,13 +433,16 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         spread = float(np.max(peaks) - np.min(peaks)) / 2.0
         if fires and all(math.isfinite(f) for f in fires):
             out["pass_credit_m"] = max(min(fires) - PASS_CREDIT_MARGIN_M, 0.0)
-        # The peak's sigma: the lanes' spread, and wide enough that the near
-        # bound (``k_sigma`` of it before the cap) covers the latest cap of the
-        # survey's drives (session 9's traces of the million sweep: 14 of its
-        # 24 crossings over 12 km/h, on the highway and two_rsus, had their
-        # cap 30-45 m past the pole, from a shadowing maximum on the yagi's
-        # flat peak; a sigma of 8-11 m put the near bound 16-23 m before it).
-        sigma = math.hypot(8.0, spread)
+        out["fit"] = {
+            "peak_offset_m": -peak_before,
+            "peak_sigma_m": math.hypot(8.0, spread),
+        }
+        # How late the near-peak cap can fall: the latest cap of the survey's
+        # drives, where the zone's near bound must still reach (session 9's
+        # traces of the million sweep: 19 of its 24 crossings over 12 km/h,
+        # on the highway and two_rsus, had their cap 29-45 m past the pole,
+        # from a shadowing maximum on the yagi's flat peak; the near bound,
+        # two sigmas of the lanes' spread, stood 16-23 m before it).
         late = _surveyed_late_cap(
             tuple(prof.astype(np.float64).tobytes() for prof in drive_profiles),
             detector["near_drop_db"],
@@ -451,8 +453,8 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
             ch.decorrelation_m,
             _fading_sigma_db(scenario),
         )
-        sigma = max(sigma, late / detector["k_sigma"])
-        out["fit"] = {"peak_offset_m": -peak_before, "peak_sigma_m": sigma}
+        if late > 0.0:
+            out["fit"]["peak_late_m"] = min(late, 1000.0)
     # Braking: the weakest brakes of the classes the IVU limits, on this surface.
     limited = set()
     for flow in (scenario.forward, scenario.reverse):
