@@ -380,3 +380,31 @@ def test_the_near_bound_stands_peak_late_m_before_the_cap(peak_late_m: float) ->
     assert lead0 < 40.0  # the filter's own bound: the rule is not vacuous here
     assert lead == pytest.approx(peak_late_m, abs=1e-6)
     assert slow < slow0 - 5.0
+
+
+def test_no_braking_starts_past_the_zone_the_pass_implies() -> None:
+    # A vehicle queued through the zone at 6 km/h, never limited before it (the
+    # IVU's intercept 30 dB high, so the estimate stays ahead, and the RSSI
+    # falling only 0.3 dB/m past the pole, so no near-peak cap): once the pass
+    # is counted, the zone counted from the pass point itself lay just ahead,
+    # and the vehicle was braked 90 m past the zone (session 9's trace in the
+    # highway's traffic: 80 m past it). No braking starts past the zone that
+    # the pass implies as the release counts it, the pass point less its credit.
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    p = IvuParams(two_stage=True)
+    p = replace(p, pathloss=replace(p.pathloss, rssi_1m_dbm=p.pathloss.rssi_1m_dbm + 30.0))
+    top = float(rx_power_dbm(5.0))
+
+    def rssi(x: float) -> float:
+        fall = top - 0.3 * (x - RSU_M)
+        r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0))) if x <= RSU_M else fall
+        return r if r > -95.0 and x < 900.0 else float("nan")
+
+    d = drive_profile(
+        p, rssi, x0_m=RSU_M - 400.0, v0_mps=6 / 3.6, until_x_m=800.0, max_ticks=100_000
+    )
+    assert d.x_m.max() > 790.0
+    assert (d.limit_mps >= p.release_limit_mps - 1e-9).all()  # never limited

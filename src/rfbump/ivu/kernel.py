@@ -1452,15 +1452,27 @@ def step_rows(
         # deceleration's distance, or the k-sigma near bound just the maximum's.
         ready = (_ranged(md) or (acq and not depart)) and have_payload[i]
         ready = ready and samples[i] >= min_samples
-        # Once the RSU is known to be passed, it is no farther than that point.
-        trig = ready and _brake_now(
-            _fmin(rsu_pos[i], passed_m[i]),
-            _fmin(rsu_low[i], passed_m[i]),
-            zone_offset[i],
-            zone_speed[i],
-            s,
-            v,
-            P,
+        # Once the RSU is known to be passed, it is no farther than that point;
+        # and past the zone that the pass implies (as the release counts it, the
+        # pass point less its credit) no braking starts: the zone is behind
+        # (session 9's trace in the highway's traffic: a vehicle queued through
+        # the zone at 6 km/h, never limited, its pass 104 m past the pole; when
+        # the queue moved on 175 m past the pole, the zone counted from the pass
+        # point itself lay just ahead, and it was braked 80 m past the zone; held
+        # from that, the first stage's trigger braked it 230 m past the pole).
+        behind = s >= passed_m[i] - P[P_PASS_CREDIT] + zone_offset[i] + zone_length[i]
+        trig = (
+            ready
+            and not behind
+            and _brake_now(
+                _fmin(rsu_pos[i], passed_m[i]),
+                _fmin(rsu_low[i], passed_m[i]),
+                zone_offset[i],
+                zone_speed[i],
+                s,
+                v,
+                P,
+            )
         )
         # Still held at a zone speed by the odometric hold of the zone just
         # served, a ranged track of the next RSU starts its episode now, at the
@@ -1491,7 +1503,7 @@ def step_rows(
         staged = md == ARMED or (
             md == RANGING and direction == 1 and rsu_sigma[i] <= P[P_APP_SIGMA]
         )
-        if two and not trig and staged and ready and v > P[P_APP_SPEED]:
+        if two and not trig and staged and ready and not behind and v > P[P_APP_SPEED]:
             wide = _fmin(rsu_low[i] - P[P_APP_DK] * rsu_sigma[i], passed_m[i])
             trig = _brake_now(
                 wide - P[P_APP_HOLD], wide - P[P_APP_HOLD], zone_offset[i], P[P_APP_SPEED], s, v, P
