@@ -115,7 +115,8 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   departure; the episode ends only by odometry past the zone's end counted
   from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
   below its maximum for ``pass_confirm_m``, less ``pass_credit_m``) and from
-  the estimate's late bound, or by the timeouts of rule 3;
+  the estimate's late bound, or by the timeouts of rule 3; past the zone so
+  counted from the pass, no braking starts;
 - in the zone with the RSU passed, the rest of the episode is an odometric
   hold (RELEASING, the limit held at the zone speed to that point; a switch's
   hold still running is extended) and the tracker is free for the next RSU; a
@@ -276,7 +277,8 @@ class IvuParams:
         maximum is taken for the RSU's peak: the RSU lies at the maximum's
         position corrected by the site's peak offset (``fit.peak_offset_m``)
         give or take ``fit.peak_sigma_m``, and the median and the near bound
-        of the estimate are capped at 2 and ``-k_sigma`` sigmas of that [dB].
+        of the estimate are capped at 2 and ``-k_sigma`` sigmas of that (the
+        near bound at least ``fit.peak_late_m`` before it) [dB].
         (The EKF alone reads the falling RSSI past a yagi's peak as an RSU
         still far ahead and drifts away with the vehicle.)
     near_hold_db

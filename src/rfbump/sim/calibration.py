@@ -383,6 +383,10 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
             xd = r.tx.x_m + r.carriageway * drive
             drive_profiles.append(np.asarray(mean_rx_power_dbm(ch, r.tx, xd, np.full(xd.size, y))))
     out: dict[str, Any] = {}
+    fade_db = _fading_sigma_db(scenario)
+    # The served lanes' mean profiles on the drive grid, hashable for the
+    # surveys' caches.
+    surveyed = tuple(prof.astype(np.float64).tobytes() for prof in drive_profiles)
     if drive_profiles and "pass_confirm_m" not in scenario.ivu:
         # The pass detector's confirmation, long enough that no drive's RSSI
         # fires it before the pole (session 8's traces on the wet road: a null
@@ -390,12 +394,12 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         # plateau before it, fired it with a shadowing dip; the hold counted
         # from that "pass" ended 40 m short of the zone).
         confirm = _surveyed_confirm(
-            tuple(prof.astype(np.float64).tobytes() for prof in drive_profiles),
+            surveyed,
             detector["pass_drop_db"],
             detector["pass_smoothing_m"],
             ch.shadowing_db,
             ch.decorrelation_m,
-            _fading_sigma_db(scenario),
+            fade_db,
         )
         detector["pass_confirm_m"] = confirm
         if confirm != defaults.pass_confirm_m:
@@ -417,7 +421,6 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         fitted = calibrate(np.concatenate(dists), np.concatenate(rssis), lateral_offset_m=lateral)
         resid_db = fitted.sigma_db
         shadow_db = ch.shadowing_db
-        fade_db = _fading_sigma_db(scenario)
         total = math.sqrt(resid_db**2 + shadow_db**2 + fade_db**2)
         sigma = min(max(total, 1.0), 30.0)
         shadow_fraction = (shadow_db**2 + resid_db**2) / max(total**2, 1e-9)
@@ -444,14 +447,14 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         # from a shadowing maximum on the yagi's flat peak; the near bound,
         # two sigmas of the lanes' spread, stood 16-23 m before it).
         late = _surveyed_late_cap(
-            tuple(prof.astype(np.float64).tobytes() for prof in drive_profiles),
+            surveyed,
             detector["near_drop_db"],
             detector["pass_smoothing_m"],
             -peak_before,
             detector["near_window_m"],
-            ch.shadowing_db,
+            shadow_db,
             ch.decorrelation_m,
-            _fading_sigma_db(scenario),
+            fade_db,
         )
         if late > 0.0:
             out["fit"]["peak_late_m"] = min(late, 1000.0)
