@@ -23,3 +23,12 @@ def test_unknown_option_is_exit_2_without_traceback() -> None:
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     assert "--no-such-option" in result.stderr
+
+
+def test_help_keeps_the_units_in_brackets() -> None:
+    # Rich markup read "[km/h]" and "[dB]" as style tags and dropped them.
+    result = run("simulate", "--help")
+    assert result.returncode == 0
+    assert "speed [km/h]" in result.stdout
+    assert "sigma [dB]" in result.stdout
+    assert "[dBm]" in run("link-budget", "--help").stdout

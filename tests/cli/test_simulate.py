@@ -161,3 +161,35 @@ def test_shares_print_as_percentages_that_never_round_a_failure_up() -> None:
     rows = dict(summary_rows({"share_at_or_below_12kmh": 0.99995, "false_brakings": 0}))
     assert rows["share at or below 12 km/h at the zone"] == "99.99 %"
     assert rows["false brakings"] == 0
+
+
+def test_trace_vehicle_traces_just_that_one_and_the_same_ticks(
+    run: Callable[..., Result], tmp_path: pathlib.Path
+) -> None:
+    base = ("simulate", "--json", "--vehicles", "8", "--independent", "--seed", "3")
+    one, first = tmp_path / "one", tmp_path / "first"
+    r = run(*base, "--trace", "0", "--trace-vehicle", "6", "--out", str(one))
+    assert r.returncode == 0, r.stderr
+    r = run(*base, "--trace", "7", "--out", str(first))
+    assert r.returncode == 0, r.stderr
+    alone = pq.read_table(one / "traces.parquet").to_pydict()
+    assert set(alone["vehicle"]) == {6}
+    among = pq.read_table(first / "traces.parquet").to_pydict()
+    rows = [k for k, vid in enumerate(among["vehicle"]) if vid == 6]
+    assert len(alone["time_s"]) == len(rows) > 100
+    for col in ("x_m", "limit_mps", "rssi_dbm", "ivu_rsu_m", "ivu_max_dbm", "ivu_passed_m"):
+        assert pytest.approx([among[col][k] for k in rows], nan_ok=True) == alone[col], col
+    # The IVU's pass detector found the pass, at or after its maximum.
+    passed = [p for p in alone["ivu_passed_m"] if p == p]
+    peak_at = [m for m in alone["ivu_max_at_m"] if m == m]
+    assert passed
+    assert peak_at
+    assert passed[-1] >= peak_at[-1]
+
+
+def test_trace_vehicle_out_of_range_is_one_line(run: Callable[..., Result]) -> None:
+    r = run("simulate", "--vehicles", "3", "--independent", "--trace-vehicle", "3")
+    assert r.returncode == 2
+    assert "trace_ids" in r.stderr
+    assert "0..2" in r.stderr
+    assert "Traceback" not in r.stderr

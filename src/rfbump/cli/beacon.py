@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 # zone) live in rfbump.paper; they are read there when the commands run.
 
 beacon_app = typer.Typer(
+    rich_markup_mode=None,
     help="Beacon frames: keys, certificates, encode and decode.",
     no_args_is_help=True,
 )

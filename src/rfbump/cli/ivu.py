@@ -9,7 +9,9 @@ from typing import Annotated
 
 import typer
 
-ivu_app = typer.Typer(help="The in-vehicle unit (IVU) agent.", no_args_is_help=True)
+ivu_app = typer.Typer(
+    rich_markup_mode=None, help="The in-vehicle unit (IVU) agent.", no_args_is_help=True
+)
 
 ConfigOpt = Annotated[
     pathlib.Path, typer.Option("--config", "-c", help="The IVU's config file (ivu.toml).")

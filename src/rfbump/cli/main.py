@@ -45,6 +45,7 @@ _DEBUG_ENV = "RFBUMP_DEBUG"
 def build_app() -> typer.Typer:
     """Create the Typer application with every available subcommand registered."""
     app = typer.Typer(
+        rich_markup_mode=None,
         name="rfbump",
         help="Radio-frequency speed bumps: model, simulator and system software.",
         no_args_is_help=True,

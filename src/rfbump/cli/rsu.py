@@ -8,7 +8,9 @@ from typing import Annotated
 
 import typer
 
-rsu_app = typer.Typer(help="The roadside unit (RSU) agent.", no_args_is_help=True)
+rsu_app = typer.Typer(
+    rich_markup_mode=None, help="The roadside unit (RSU) agent.", no_args_is_help=True
+)
 
 ConfigOpt = Annotated[
     pathlib.Path, typer.Option("--config", "-c", help="The RSU's config file (rsu.toml).")

@@ -15,6 +15,7 @@ def run_scenario(
     replicas: int = 1,
     independent: bool = False,
     trace: int = 0,
+    trace_ids: tuple[int, ...] = (),
     show_progress: bool = True,
 ) -> tuple[Any, dict[str, Any]]:
     """Run a scenario with a rich progress bar (on stderr); return (result, summary)."""
@@ -24,7 +25,9 @@ def run_scenario(
     from rfbump.sim import engine
     from rfbump.sim.metrics import summarize
 
-    opts = engine.RunOptions(replicas=replicas, trace_vehicles=trace, independent=independent)
+    opts = engine.RunOptions(
+        replicas=replicas, trace_vehicles=trace, trace_ids=trace_ids, independent=independent
+    )
     if not show_progress:
         res = engine.run(scenario, opts)
         return res, summarize(res)
@@ -99,6 +102,13 @@ def register(app: typer.Typer) -> None:
             int | None,
             typer.Option("--trace", help="Vehicles to trace tick by tick (default 40 with --out)."),
         ] = None,
+        trace_vehicle: Annotated[
+            list[int] | None,
+            typer.Option(
+                "--trace-vehicle",
+                help="Also trace this vehicle (its number in events.parquet); repeatable.",
+            ),
+        ] = None,
         out: Annotated[
             pathlib.Path | None,
             typer.Option("--out", help="Write Parquet tables, PNG plots and report.html here."),
@@ -129,7 +139,12 @@ def register(app: typer.Typer) -> None:
                 sc = override(sc, key, value)
         n_trace = trace if trace is not None else (40 if out is not None else 0)
         res, summary = run_scenario(
-            sc, replicas=replicas, independent=independent, trace=n_trace, show_progress=True
+            sc,
+            replicas=replicas,
+            independent=independent,
+            trace=n_trace,
+            trace_ids=tuple(trace_vehicle or ()),
+            show_progress=True,
         )
         if out is not None:
             from rfbump.simio import write_run

@@ -377,6 +377,10 @@ class RunOptions:
     trace_vehicles
         Number of vehicles (the first ones) whose every tick on the road is
         traced; -1: all.
+    trace_ids
+        Further vehicles to trace, by number (the ``vehicle`` column of the
+        events and of a sweep's failing approaches): the way to look inside one
+        approach of a large run without tracing all before it.
     independent
         Every vehicle alone on its own copy of the road, all starting at t = 0
         (no car following): the fastest way to many approaches.
@@ -396,6 +400,7 @@ class RunOptions:
 
     replicas: int = 1
     trace_vehicles: int = 0
+    trace_ids: tuple[int, ...] = ()
     independent: bool = False
     chunk_vehicles: int = 8192
     workers: int = 1
@@ -419,7 +424,7 @@ class _Shared:
 
     scenario: Scenario
     params: Any
-    n_trace: int
+    trace_mask: BoolArray  # (n,): vehicle traced
     max_steps: int
     beacons: BoolArray  # (max_steps + 1, r): RSU r sends a beacon in tick k
     rsu_x: FloatArray
@@ -459,7 +464,7 @@ def _shared(
     params: Any,
     fleet: _Fleet,
     rng: np.random.Generator,
-    n_trace: int,
+    trace_mask: BoolArray,
     chunk_count: int,
     jit: bool,
 ) -> _Shared:
@@ -491,7 +496,7 @@ def _shared(
     return _Shared(
         scenario=scenario,
         params=params,
-        n_trace=n_trace,
+        trace_mask=trace_mask,
         max_steps=max_steps,
         beacons=beacons,
         rsu_x=np.array([r.tx.x_m for r in rsus]),
@@ -555,6 +560,19 @@ _TRACE_KEYS = (
     "true_distance_m",
     "direction",
     "state",
+    # The IVU's own state after the tick, to explain a decision: the odometer it
+    # counts in, the RSU's position and bounds on that odometer, the pass
+    # detector's smoothed RSSI, its maximum and where that was, the near-peak
+    # cap and the pass point (NaN: none).
+    "odometer_m",
+    "ivu_rsu_m",
+    "ivu_rsu_low_m",
+    "ivu_rsu_high_m",
+    "ivu_smooth_dbm",
+    "ivu_max_dbm",
+    "ivu_max_at_m",
+    "ivu_near_cap_m",
+    "ivu_passed_m",
 )
 
 
@@ -735,7 +753,7 @@ def _run_chunk(
     idm = sc.idm
     hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
     ev = _Events()
-    traced = sh.n_trace > 0 and int(ci["gid"].min(initial=sh.n_trace)) < sh.n_trace
+    traced = bool(sh.trace_mask[ci["gid"]].any())
     tr: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _TRACE_KEYS}
     active_ticks = np.zeros(sh.max_steps, dtype=np.bool_)
     zone_phase = 8
@@ -883,7 +901,7 @@ def _run_chunk(
         cmd_state = np.asarray(cmd.state)
         tsel = None
         if traced:
-            tsel = lo + np.flatnonzero((I[K.I_GID, sl] < sh.n_trace) & (I[K.I_DONE, sl] == 0))
+            tsel = lo + np.flatnonzero(sh.trace_mask[I[K.I_GID, sl]] & (I[K.I_DONE, sl] == 0))
         # 5-6. dynamics and book-keeping
         k_post(
             lo,
@@ -1004,6 +1022,18 @@ def _run_chunk(
             tr["true_distance_m"].append(F[K.F_TDIST, tsel].copy())
             tr["direction"].append(cmd_dir[j].astype(np.int8))
             tr["state"].append(cmd_state[j].astype(np.int16))
+            tr["odometer_m"].append(F[K.F_ODO, tsel].copy())
+            for key, arr in (
+                ("ivu_rsu_m", state.rsu_pos_m),
+                ("ivu_rsu_low_m", state.rsu_low_m),
+                ("ivu_rsu_high_m", state.rsu_high_m),
+                ("ivu_smooth_dbm", state.pass_smooth_dbm),
+                ("ivu_max_dbm", state.pass_max_dbm),
+                ("ivu_max_at_m", state.pass_max_s_m),
+                ("ivu_near_cap_m", state.near_cap_m),
+                ("ivu_passed_m", state.passed_m),
+            ):
+                tr[key].append(np.asarray(arr, dtype=np.float64)[tsel].copy())
         if progress is not None and t / sc.max_time_s - last_report >= 0.01:
             last_report = t / sc.max_time_s
             progress(min(1.0, last_report))
@@ -1177,9 +1207,15 @@ def run(
     )
     release_mps = kmh_to_mps(scenario.release_speed_kmh)
     design_decel = paper.MU * paper.G_MPS2
-    n_trace = n if opts.trace_vehicles < 0 else min(opts.trace_vehicles, n)
+    trace_mask = np.zeros(n, dtype=np.bool_)
+    trace_mask[: n if opts.trace_vehicles < 0 else min(opts.trace_vehicles, n)] = True
+    for vid in opts.trace_ids:
+        if not 0 <= int(vid) < n:
+            raise ParameterError("trace_ids", vid, f"vehicle numbers 0..{n - 1}")
+        trace_mask[int(vid)] = True
+    n_trace = int(trace_mask.sum())
     chunk_idx = _chunks(leader, opts.chunk_vehicles)
-    sh = _shared(scenario, params, fleet, rng, n_trace, len(chunk_idx), opts.jit)
+    sh = _shared(scenario, params, fleet, rng, trace_mask, len(chunk_idx), opts.jit)
     lanes = np.unique(fleet.lane_y)
     inputs = (
         (_chunk_input(idx, fleet, spawn, leader, per_vehicle, served, lanes), c)
