@@ -232,8 +232,10 @@ def test_a_cap_from_a_far_shadowing_maximum_is_undone_when_the_rssi_comes_back(
     assert la[-1] > 6.0  # released past the zone
 
 
-@pytest.mark.parametrize("drop_db", [6.0, 7.5])
-def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(drop_db: float) -> None:
+@pytest.mark.parametrize(("drop_db", "bound_window_m"), [(6.0, 200.0), (7.5, 200.0), (6.0, 0.0)])
+def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(
+    drop_db: float, bound_window_m: float
+) -> None:
     # A yagi 20 m off the lane: past the pole the RSSI stays 6-7.5 dB under its
     # peak, never the near_drop_db (8 dB) that sets the near-peak cap, so the
     # approach speed held on to the zone (session 7's highway traces: the
@@ -245,7 +247,7 @@ def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(drop_db: floa
 
     from .conftest import drive_profile
 
-    p = IvuParams(two_stage=True)
+    p = IvuParams(two_stage=True, bound_window_m=bound_window_m)
     lateral_m = 20.0
     peak = float(rx_power_dbm(lateral_m))
 
@@ -257,7 +259,11 @@ def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(drop_db: floa
     xa, la = d.x_m, d.limit_mps * 3.6
     assert not np.isfinite(d.near_cap_m).any()  # no cap: the drop never came
     assert la[(xa > 400.0) & (xa < 480.0)].min() >= p.approach_speed_mps * 3.6 - 1e-6
-    assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+    in_zone = la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])]
+    if bound_window_m > 0.0:
+        assert in_zone.max() <= 6.0 + 1e-6
+    else:  # no window, no bound: the approach speed on into the zone
+        assert in_zone.max() >= p.approach_speed_mps * 3.6 - 1e-6
 
 
 def _yagi_track(first_heard_m: float, rise_db_per_m: float, start_over_db: float) -> Any:

@@ -106,8 +106,8 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   after a dip 4 dB deeper), past the zone that cap implies, was a fade's and is
   undone (that maximum sets it again only after another dip as deep); with
   two stages, once the smoothed RSSI is ``near_hold_db`` under a maximum near
-  the estimate, the limit goes no higher than the hard profile to the zone that
-  maximum would start, were it the peak;
+  the estimate (within ``bound_window_m``), the limit goes no higher than the
+  hard profile to the zone that maximum would start, were it the peak;
 - a departure called on a served-direction RSU whose smoothed maximum, 40 m or
   more into the track, reached the site model's RSSI 100 m from a pole is a pass
   of the pole there (the zone lies past it), not a vehicle leaving it;
@@ -289,6 +289,16 @@ class IvuParams:
         ... provided the estimate put the RSU within this distance ahead when
         that maximum was reached (a shadowing maximum far out is not the RSU's
         peak) [m].
+    bound_window_m
+        With two stages, the window of the first stage's bound by a maximum's
+        zone (the limit no higher than the hard profile to the zone that
+        maximum would start): it applies to a maximum that the estimate put
+        within this distance ahead [m]. Wider than ``near_window_m``, which
+        moves the estimate itself: the bound only slows the vehicle (session
+        10's traces of the million sweep: the highway's two 30 km/h crossings
+        had their last maximum 158-159 m before the estimate, and a crossing at
+        24 km/h on two_rsus 174 m before it; the RSU was 80-125 m past that
+        maximum).
     switch_margin_db
         Before braking, another served-direction RSU whose RSSI, smoothed over
         ``switch_smoothing_m``, is this much stronger than the tracked RSU's,
@@ -377,6 +387,7 @@ class IvuParams:
     pass_credit_m: float = 30.0
     near_drop_db: float = 8.0
     near_window_m: float = 150.0
+    bound_window_m: float = 200.0
     near_hold_db: float = 3.0
     served_memory_m: float = 2000.0
     switch_margin_db: float = 3.0
@@ -429,6 +440,7 @@ class IvuParams:
             "pass_credit_m": (0.0, 1000.0),
             "near_drop_db": (0.5, 100.0),
             "near_window_m": (1.0, 10000.0),
+            "bound_window_m": (0.0, 10000.0),
             "near_hold_db": (0.0, 100.0),
             "served_memory_m": (0.0, 1e6),
             "switch_margin_db": (0.0, 100.0),

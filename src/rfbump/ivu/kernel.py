@@ -121,8 +121,9 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_SWITCH_SMOOTH,
     P_SWITCH_N,
     P_SWITCH_HOLD,
+    P_BOUND_WINDOW,
     P_SIZE,
-) = range(70)
+) = range(71)
 
 # --- rows of the state's ``alt`` array: the switch comparison's two smoothers --------
 # A_SM, A_S, A_T, A_N: the other RSU's smoothed RSSI [dBm], odometer [m] and time [s]
@@ -233,6 +234,7 @@ def pack(p: Any) -> np.ndarray:
     out[P_PASS_CREDIT] = p.pass_credit_m
     out[P_NEAR_DROP] = p.near_drop_db
     out[P_NEAR_WINDOW] = p.near_window_m
+    out[P_BOUND_WINDOW] = p.bound_window_m
     out[P_NEAR_HOLD] = p.near_hold_db
     out[P_SERVED_MEM] = p.served_memory_m
     out[P_SWITCH_DB] = p.switch_margin_db
@@ -1660,10 +1662,16 @@ def step_rows(
                 # well off the lane the RSSI hardly falls past the pole, and
                 # the 8 dB drop came 80 m on, at the zone (traced on the
                 # highway, 9 m off the lane: the zone met at 28-30 km/h). A new
-                # maximum moves that zone on and lifts the limit again.
+                # maximum moves that zone on and lifts the limit again. The
+                # window is ``bound_window_m``, wider than the cap's: a
+                # shadowed pole makes the filter read the RSSI as far, and the
+                # last maximum 80-125 m before the pole stood 158-174 m before
+                # the estimate (session 10's traces; zone met at 24-30 km/h).
+                # Not a maximum whose cap was undone: that one was a fade's.
                 if (
                     math.isnan(passed_m[i])
-                    and pass_max_ahead[i] <= P[P_NEAR_WINDOW]
+                    and pass_max_ahead[i] <= P[P_BOUND_WINDOW]
+                    and pass_max_s[i] != cap_undone[i]
                     and pass_smooth[i] <= pass_max[i] - P[P_NEAR_HOLD]
                 ):
                     peak_zone = pass_max_s[i] - P[P_PEAK_OFFSET] + zone_offset[i]

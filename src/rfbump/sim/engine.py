@@ -1022,7 +1022,7 @@ def _run_chunk(
             tr["true_distance_m"].append(F[K.F_TDIST, tsel].copy())
             tr["direction"].append(cmd_dir[j].astype(np.int8))
             tr["state"].append(cmd_state[j].astype(np.int16))
-            tr["odometer_m"].append(F[K.F_ODO, tsel].copy())
+            tr["odometer_m"].append(tin_s[tsel].copy())
             for key, arr in (
                 ("ivu_rsu_m", state.rsu_pos_m),
                 ("ivu_rsu_low_m", state.rsu_low_m),
