@@ -422,3 +422,82 @@ def test_the_switch_hold_does_not_keep_the_tracker_on_the_rsu_passed(
     assert back.size
     assert back[0] <= RSU_M[0] + OFFSET_M + LENGTH_M + 20.0
     assert _zones_at_the_zone_speed(xa, la)
+
+
+def _switch_back_drive(dip_to_m: float, v0_kmh: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two yagis' RSSI (flat into a peak 20 m before each pole, then falling 0.5 dB/m);
+    RSU 1's 12 dB under it from 700 m to ``dip_to_m`` (a shadowing dip). Before
+    braking the strongest frame comes first, the other second. Returns position,
+    speed [km/h] and tracked RSU per tick."""
+    from rfbump.ivu.ranging import FitParams
+
+    p = IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0))
+    top = p.pathloss.rssi_1m_dbm - 10.0 * p.pathloss.exponent * np.log10(100.0) + 8.0
+
+    def yagi(x: float, pole: float) -> float:
+        peak = pole - 20.0
+        if x <= peak:
+            return float(top - 10.0 * p.pathloss.exponent * np.log10(1.0 + (peak - x) / 20.0))
+        return top - 0.5 * (x - peak)
+
+    st = init_state(1, p)
+    x, v = 0.0, v0_kmh / 3.6
+    xs, vs, trk = [], [], []
+    for k in range(6000):
+        frames = []
+        r1 = yagi(x, RSU_M[0]) - (12.0 if 700.0 <= x < dip_to_m else 0.0)
+        if r1 > -95.0 and x < RSU_M[0] + 150.0:
+            frames.append((r1, 1))
+        r2 = yagi(x, RSU_M[1])
+        if r2 > -95.0 and x < RSU_M[1] + 150.0:
+            frames.append((r2, 2))
+        holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
+        tracked = int(st.rsu_id[0])
+        frames.sort(key=lambda f: (holding and f[1] != tracked, -f[0]))
+        two = len(frames) > 1
+        inp = TickInputs.make(
+            1,
+            time_s=k * 0.1,
+            speed_mps=v,
+            odometer_m=x,
+            frame_received=bool(frames),
+            rssi_dbm=frames[0][0] if frames else np.nan,
+            rsu_id=frames[0][1] if frames else 0,
+            zone_speed_kmh=6.0,
+            zone_length_m=LENGTH_M,
+            zone_offset_m=OFFSET_M,
+            rssi2_dbm=frames[1][0] if two else np.nan,
+            rsu2_id=frames[1][1] if two else -1,
+            zone_speed2_kmh=6.0,
+            zone_length2_m=LENGTH_M,
+            zone_offset2_m=OFFSET_M,
+        )
+        st, c = step(st, inp, p)
+        xs.append(x)
+        vs.append(v * 3.6)
+        trk.append(int(c.rsu_id[0]))
+        v = float(follow_limit(v, c.limit_mps[0], v0_kmh / 3.6, 0.1))
+        x += v * 0.1
+        if x > 1500.0:
+            break
+    return np.array(xs), np.array(vs), np.array(trk)
+
+
+@pytest.mark.parametrize(("dip_to_m", "v0_kmh"), [(960.0, 80.0), (960.0, 100.0), (940.0, 80.0)])
+def test_a_track_switched_back_to_an_rsu_approached_brakes_for_its_zone(
+    dip_to_m: float, v0_kmh: float
+) -> None:
+    # RSU 1's dip hands the tracker to RSU 2 at about 760 m; RSU 1's frames,
+    # strong again, take it back 10-25 m before their peak. That new track's
+    # maximum comes too soon into it for item 20's rule (a track begun past a
+    # pole also starts at its maximum), its acquisition ends past the pole with
+    # a departure call, and the vehicle was never braked for RSU 1's zone
+    # (80 km/h on 904d5e3 with dip_to_m = 960; session 10's trace of two_rsus,
+    # seed 101: 78 km/h). The first track of RSU 1 had called an approach: the
+    # departure is a pass of the pole, and both zones are crossed at 6 km/h.
+    xa, va, ta = _switch_back_drive(dip_to_m, v0_kmh)
+    assert ((ta == 2) & (xa < 900.0)).any()  # the dip handed the track to RSU 2
+    assert ((ta == 1) & (xa > 900.0) & (xa < RSU_M[0])).any()  # and RSU 1 took it back
+    for pole in RSU_M:
+        inside = (xa >= pole + OFFSET_M) & (xa <= pole + OFFSET_M + LENGTH_M)
+        assert va[inside].max() <= 6.0 + 1e-6, pole

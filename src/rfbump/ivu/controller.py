@@ -110,7 +110,9 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   hard profile to the zone that maximum would start, were it the peak;
 - a departure called on a served-direction RSU whose smoothed maximum, 40 m or
   more into the track, reached the site model's RSSI 100 m from a pole is a pass
-  of the pole there (the zone lies past it), not a vehicle leaving it;
+  of the pole there (the zone lies past it), not a vehicle leaving it; so is one
+  whose maximum came sooner, if a switch to another RSU had ended a track of
+  this one with an approach call at most 300 m before this track began;
 - once braking or ARMED with a served-direction payload, a falling RSSI is no
   departure; the episode ends only by odometry past the zone's end counted
   from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
@@ -520,6 +522,8 @@ class IvuState:
     pass_max_ahead_m: FloatArray
     pass_low_dbm: FloatArray  # lowest smoothed RSSI since its maximum [dBm]
     cap_undone_m: FloatArray  # where the maximum of an undone cap was (NaN: none) [m]
+    approached_id: IntArray  # RSU whose approach call a switch ended (-1: none)
+    approached_m: FloatArray  # odometer at that switch [m]
     near_cap_m: FloatArray
     pass_cand_m: FloatArray
     passed_m: FloatArray
@@ -574,6 +578,8 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         pass_max_ahead_m=np.full(n, np.inf),
         pass_low_dbm=np.full(n, np.inf),
         cap_undone_m=np.full(n, np.nan),
+        approached_id=np.full(n, -1, dtype=np.int64),
+        approached_m=np.full(n, np.nan),
         near_cap_m=np.full(n, np.nan),
         pass_cand_m=np.full(n, np.nan),
         passed_m=np.full(n, np.nan),
@@ -796,7 +802,7 @@ def _kernel_args(
         st.zone_length_m, st.zone_offset_m, st.rsu_pos_m, st.rsu_sigma_m, st.rsu_low_m,
         st.rsu_high_m, st.frozen, st.samples, st.pass_smooth_dbm, st.pass_last_m,
         st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.pass_low_dbm,
-        st.cap_undone_m, st.near_cap_m,
+        st.cap_undone_m, st.approached_id, st.approached_m, st.near_cap_m,
         st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
         st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.alt_rsu_id,
         st.alt, st.trend,

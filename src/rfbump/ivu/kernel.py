@@ -148,6 +148,9 @@ PASSED_LEVEL_M = 100.0
 #: omnidirectional pole falls the same way whether the pole is 20 m behind or
 #: 20 m ahead (placing it braked such a vehicle past the zone) [m].
 PASSED_RISE_M = 40.0
+#: ... unless a switch had ended a track of this RSU with an approach call at
+#: most this far before the new track began (item 27) [m].
+APPROACHED_M = 300.0
 #: An odometric hold covering a zone outlasts its episode's ``max_limited_s`` by
 #: the time to cross the rest of the zone at the zone speed plus this [s].
 HOLD_SLACK_S = 30.0
@@ -890,6 +893,8 @@ def step_rows(
     pass_max_ahead: Any,
     pass_low: Any,
     cap_undone: Any,
+    approached: Any,
+    approached_s: Any,
     near_cap: Any,
     pass_cand: Any,
     passed_m: Any,
@@ -1121,6 +1126,12 @@ def step_rows(
                 if not _finite(hl):
                     hold_since[i] = limited_since[i]
         if switch:
+            # A switch away from a track with an approach call: should the
+            # tracker come back to that RSU, the vehicle is known to have
+            # been approaching it (item 27, below).
+            if _ranged(md):
+                approached[i] = rsu_id[i]
+                approached_s[i] = s
             md = LISTENING
             ent |= 1 << LISTENING
         if other and not switch:
@@ -1376,14 +1387,26 @@ def step_rows(
         # two RSUs ended past it and called a departure; the tracker moved on and
         # the zone, 50-60 m ahead, was met at 83-92 km/h. The pole is placed at
         # the maximum (corrected by the site's peak offset) and the episode goes
-        # on as one whose RSU was passed there.
+        # on as one whose RSU was passed there. The maximum must have come
+        # ``PASSED_RISE_M`` into the track (a track begun past a pole starts at
+        # its maximum), unless the vehicle is known to have been approaching
+        # this RSU: a switch had ended a track of it with an approach call,
+        # ``APPROACHED_M`` or less before this track began (item 27; session
+        # 10's trace of two_rsus seed 101: a 3 dB shadowing dip 170 m before
+        # the first pole switched the tracker to the second RSU, a strong
+        # frame 86 m before the pole switched it back, the new track peaked
+        # 12 m in and called a departure 12 m past the pole; the zone was met
+        # at 78 km/h, never braked for).
         if (
             md == DEPARTING
             and (ent & (1 << DEPARTING)) != 0
             and have_payload[i]
             and _finite(pass_max[i])
             and pass_max[i] >= P[P_A] - 10.0 * P[P_N] * math.log10(PASSED_LEVEL_M)
-            and pass_max_s[i] - bs0[i] >= PASSED_RISE_M
+            and (
+                pass_max_s[i] - bs0[i] >= PASSED_RISE_M
+                or (rsu_id[i] == approached[i] and bs0[i] - approached_s[i] <= APPROACHED_M)
+            )
         ):
             pole = pass_max_s[i] - P[P_PEAK_OFFSET]
             if s < pole + zone_offset[i] + zone_length[i]:
