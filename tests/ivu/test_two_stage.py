@@ -414,3 +414,51 @@ def test_no_braking_starts_past_the_zone_the_pass_implies() -> None:
     )
     assert d.x_m.max() > 790.0
     assert (d.limit_mps >= p.release_limit_mps - 1e-9).all()  # never limited
+
+
+@pytest.mark.parametrize("max_limited_s", [30.0, 40.0, 50.0])
+def test_a_timeout_holds_the_zone_of_the_maximum_that_superseded_a_fades_cap(
+    max_limited_s: float,
+) -> None:
+    # A fade's near-peak cap 450 m before the RSU stands (set here by hand once
+    # braking: its dip never went deep enough to undo it). The RSSI then rises
+    # past its maximum, which supersedes the cap, and peaks at the pole; the
+    # episode's time limit runs out after that peak but before the zone. The
+    # zone held on the timeout is the superseding maximum's, not the fade's,
+    # which lies behind: the zone is crossed at the zone speed (on 904d5e3 the
+    # vehicle was released and met it at 48, 38 and 24 km/h; session 10's
+    # trace of the highway's run 0 of the million sweep: 17 km/h).
+    from rfbump.ivu.controller import IvuMode, TickInputs, init_state, step
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import follow_limit
+
+    p = IvuParams(two_stage=True, max_limited_s=max_limited_s)
+    st = init_state(1, p)
+    x, v, forced = 0.0, 100 / 3.6, False
+    xs, vs = [], []
+    for k in range(20000):
+        r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
+        got = r > -95.0 and x < 800.0
+        inp = TickInputs.make(
+            1,
+            time_s=k * 0.1,
+            speed_mps=v,
+            odometer_m=x,
+            frame_received=got,
+            rssi_dbm=r if got else np.nan,
+        )
+        st, c = step(st, inp, p)
+        if not forced and x > 150.0 and int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE):
+            st.near_cap_m[0] = 50.0
+            forced = True
+        xs.append(x)
+        vs.append(v * 3.6)
+        v = float(follow_limit(v, c.limit_mps[0], 100 / 3.6, 0.1))
+        x += v * 0.1
+        if x > 700.0:
+            break
+    xa, va = np.array(xs), np.array(vs)
+    assert forced
+    assert va[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
+    assert va[-1] > 6.0  # released past the zone

@@ -1574,8 +1574,17 @@ def step_rows(
             ent |= 1 << RELEASING
             # Timed out with the near-peak fix's zone still ahead, the zone is
             # held by odometry to that zone's late end (see ``_hold_since``).
-            cap_end = near_cap[i] + k_sig * P[P_PEAK_SIGMA] + zone_offset[i] + zone_length[i]
-            if _finite(near_cap[i]) and math.isnan(hold_lim[i]) and s < cap_end:
+            # A maximum past the cap that superseded it (the cap was a fade's,
+            # item 12) counts instead: its zone is the later one (item 28;
+            # session 10's trace of the highway, run 0 of the million sweep: a
+            # fade's cap 600 m early held 6 km/h; the pole's own maximum came
+            # 25 s before the 300 s limit, which released the vehicle 6 m
+            # before the zone, met at 17 km/h).
+            cap = near_cap[i]
+            if _finite(pass_max_s[i]) and pass_max_s[i] - P[P_PEAK_OFFSET] > cap + 1.0:
+                cap = pass_max_s[i] - P[P_PEAK_OFFSET]
+            cap_end = cap + k_sig * P[P_PEAK_SIGMA] + zone_offset[i] + zone_length[i]
+            if _finite(cap) and math.isnan(hold_lim[i]) and s < cap_end:
                 hold_end[i] = cap_end
                 hold_speed[i] = vz
                 hold_lim[i] = limit[i]
