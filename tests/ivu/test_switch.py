@@ -328,6 +328,29 @@ def test_the_next_rsu_under_the_hold_starts_its_episode_before_the_direction_is_
     assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9
 
 
+def _frames_tick(t: float, v: float, x: float, frames: list[tuple[float, int]]) -> TickInputs:
+    """One tick's inputs from ``frames`` ((RSSI, RSU id), in the order handed over):
+    the first is the tick's frame, the second (if any) its second frame."""
+    two = len(frames) > 1
+    return TickInputs.make(
+        1,
+        time_s=t,
+        speed_mps=v,
+        odometer_m=x,
+        frame_received=bool(frames),
+        rssi_dbm=frames[0][0] if frames else np.nan,
+        rsu_id=frames[0][1] if frames else 0,
+        zone_speed_kmh=6.0,
+        zone_length_m=LENGTH_M,
+        zone_offset_m=OFFSET_M,
+        rssi2_dbm=frames[1][0] if two else np.nan,
+        rsu2_id=frames[1][1] if two else -1,
+        zone_speed2_kmh=6.0,
+        zone_length2_m=LENGTH_M,
+        zone_offset2_m=OFFSET_M,
+    )
+
+
 def _burst_drive(
     burst_at_m: float, heard_from_m: float, burst_db: float = 16.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -351,25 +374,7 @@ def _burst_drive(
             frames.append((r2, 2))
         tracked = int(st.rsu_id[0])
         frames.sort(key=lambda f: (f[1] != tracked, -f[0]))  # the tracked RSU's first
-        two = len(frames) > 1
-        inp = TickInputs.make(
-            1,
-            time_s=k * 0.1,
-            speed_mps=v,
-            odometer_m=x,
-            frame_received=bool(frames),
-            rssi_dbm=frames[0][0] if frames else np.nan,
-            rsu_id=frames[0][1] if frames else 0,
-            zone_speed_kmh=6.0,
-            zone_length_m=LENGTH_M,
-            zone_offset_m=OFFSET_M,
-            rssi2_dbm=frames[1][0] if two else np.nan,
-            rsu2_id=frames[1][1] if two else -1,
-            zone_speed2_kmh=6.0,
-            zone_length2_m=LENGTH_M,
-            zone_offset2_m=OFFSET_M,
-        )
-        st, c = step(st, inp, p)
+        st, c = step(st, _frames_tick(k * 0.1, v, x, frames), p)
         xs.append(x)
         lims.append(float(c.limit_mps[0]) * 3.6)
         trk.append(int(c.rsu_id[0]))
@@ -444,7 +449,7 @@ def _switch_back_drive(dip_to_m: float, v0_kmh: float) -> tuple[np.ndarray, np.n
     x, v = 0.0, v0_kmh / 3.6
     xs, vs, trk = [], [], []
     for k in range(6000):
-        frames = []
+        frames: list[tuple[float, int]] = []
         r1 = yagi(x, RSU_M[0]) - (12.0 if 700.0 <= x < dip_to_m else 0.0)
         if r1 > -95.0 and x < RSU_M[0] + 150.0:
             frames.append((r1, 1))
@@ -454,25 +459,7 @@ def _switch_back_drive(dip_to_m: float, v0_kmh: float) -> tuple[np.ndarray, np.n
         holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
         tracked = int(st.rsu_id[0])
         frames.sort(key=lambda f: (holding and f[1] != tracked, -f[0]))
-        two = len(frames) > 1
-        inp = TickInputs.make(
-            1,
-            time_s=k * 0.1,
-            speed_mps=v,
-            odometer_m=x,
-            frame_received=bool(frames),
-            rssi_dbm=frames[0][0] if frames else np.nan,
-            rsu_id=frames[0][1] if frames else 0,
-            zone_speed_kmh=6.0,
-            zone_length_m=LENGTH_M,
-            zone_offset_m=OFFSET_M,
-            rssi2_dbm=frames[1][0] if two else np.nan,
-            rsu2_id=frames[1][1] if two else -1,
-            zone_speed2_kmh=6.0,
-            zone_length2_m=LENGTH_M,
-            zone_offset2_m=OFFSET_M,
-        )
-        st, c = step(st, inp, p)
+        st, c = step(st, _frames_tick(k * 0.1, v, x, frames), p)
         xs.append(x)
         vs.append(v * 3.6)
         trk.append(int(c.rsu_id[0]))

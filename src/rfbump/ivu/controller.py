@@ -123,8 +123,9 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   hold (RELEASING, the limit held at the zone speed to that point; a switch's
   hold still running is extended) and the tracker is free for the next RSU; a
   timeout with the near-peak fix's zone ahead (or the zone of a later maximum
-  that superseded the fix) hands that zone to the hold too, which outlasts ``max_limited_s`` by the time to cross the rest of the zone at
-  the zone speed plus 30 s at most; an RSU released from is remembered
+  that superseded the fix) hands that zone to the hold too, which outlasts
+  ``max_limited_s`` by the time to cross the rest of the zone at the zone
+  speed plus 30 s at most; an RSU released from is remembered
   (``served_memory_m``) and its frames are dropped;
 - before braking, another served-direction RSU whose smoothed RSSI is
   ``switch_margin_db`` above the tracked RSU's, both smoothed over

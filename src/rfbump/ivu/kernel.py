@@ -1699,11 +1699,15 @@ def step_rows(
                 # shadowed pole makes the filter read the RSSI as far, and the
                 # last maximum 80-125 m before the pole stood 158-174 m before
                 # the estimate (session 10's traces; zone met at 24-30 km/h).
-                # Not a maximum whose cap was undone: that one was a fade's.
+                # Beyond the cap's window, not a maximum whose cap was undone:
+                # that one was a fade's (all maxima within it, as before: a
+                # scripted drive past two RSUs met the second zone at 22 km/h
+                # when the limit was let up under an undone cap's maximum).
+                wide = pass_max_ahead[i] > P[P_NEAR_WINDOW]
                 if (
                     math.isnan(passed_m[i])
                     and pass_max_ahead[i] <= P[P_BOUND_WINDOW]
-                    and pass_max_s[i] != cap_undone[i]
+                    and not (wide and pass_max_s[i] == cap_undone[i])
                     and pass_smooth[i] <= pass_max[i] - P[P_NEAR_HOLD]
                 ):
                     peak_zone = pass_max_s[i] - P[P_PEAK_OFFSET] + zone_offset[i]
