@@ -819,6 +819,12 @@ def _hold_since(t: float, limited_since: float, togo_m: float, vz: float, max_s:
 
 
 @jit_inline
+def _superseded(i: int, pass_max_s: Any, near_cap: Any, P: Any) -> bool:
+    """A maximum past row ``i``'s near-peak cap supersedes it (the cap was a fade's)."""
+    return bool(pass_max_s[i] - P[P_PEAK_OFFSET] > near_cap[i] + 1.0)
+
+
+@jit_inline
 def _peak_behind(i: int, passed_m: Any, near_cap: Any) -> bool:
     """The tracked RSU's RSSI peak is behind row ``i``: its near cap is set, or it is passed."""
     return _finite(passed_m[i]) or _finite(near_cap[i])
@@ -1581,7 +1587,7 @@ def step_rows(
             # 25 s before the 300 s limit, which released the vehicle 6 m
             # before the zone, met at 17 km/h).
             cap = near_cap[i]
-            if _finite(pass_max_s[i]) and pass_max_s[i] - P[P_PEAK_OFFSET] > cap + 1.0:
+            if _superseded(i, pass_max_s, near_cap, P):
                 cap = pass_max_s[i] - P[P_PEAK_OFFSET]
             cap_end = cap + k_sig * P[P_PEAK_SIGMA] + zone_offset[i] + zone_length[i]
             if _finite(cap) and math.isnan(hold_lim[i]) and s < cap_end:
@@ -1678,7 +1684,7 @@ def step_rows(
                 # a fade's: the approach speed is allowed again (traced on the
                 # highway: a cap 600 m early held 6 km/h until the 300 s cap
                 # released the vehicle 45 m before the zone, at 47 km/h).
-                superseded = pass_max_s[i] - P[P_PEAK_OFFSET] > near_cap[i] + 1.0
+                superseded = _superseded(i, pass_max_s, near_cap, P)
                 if (
                     math.isnan(passed_m[i])
                     and (math.isnan(near_cap[i]) or superseded)
