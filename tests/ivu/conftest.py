@@ -125,10 +125,11 @@ def run_drive():
 
 @dataclass
 class Profile:
-    """One vehicle's drive on a given RSSI profile: position, limit, near-peak cap and
-    the estimate's near bound of the RSU per tick."""
+    """One vehicle's drive on a given RSSI profile: position, speed, limit, near-peak
+    cap and the estimate's near bound of the RSU per tick."""
 
     x_m: np.ndarray
+    v_mps: np.ndarray
     limit_mps: np.ndarray
     near_cap_m: np.ndarray
     rsu_low_m: np.ndarray
@@ -151,7 +152,7 @@ def drive_profile(
     st = init_state(1, params)
     x = odo = x0_m
     v = v0_mps
-    xs, lims, caps, lows = [], [], [], []
+    xs, vs, lims, caps, lows = [], [], [], [], []
     for k in range(max_ticks):
         r = float(rssi_dbm(x))
         got = bool(np.isfinite(r))
@@ -166,6 +167,7 @@ def drive_profile(
         )
         st, c = step(st, inp, params)
         xs.append(x)
+        vs.append(v)
         lims.append(float(c.limit_mps[0]))
         caps.append(float(st.near_cap_m[0]))
         lows.append(float(st.rsu_low_m[0]))
@@ -176,6 +178,7 @@ def drive_profile(
             break
     return Profile(
         x_m=np.array(xs),
+        v_mps=np.array(vs),
         limit_mps=np.array(lims),
         near_cap_m=np.array(caps),
         rsu_low_m=np.array(lows),

@@ -143,24 +143,30 @@ def test_a_cap_set_by_a_fade_gives_way_once_the_rssi_passes_its_maximum() -> Non
 
     from .conftest import drive_profile
 
-    p = _early(True)
-    va_kmh = p.approach_speed_mps * 3.6
-    for fade_at in (380.0, 400.0, 420.0):
+    # Once the estimate puts the pole behind, the lift is to zone_lift_mps
+    # (item 29); allowed the approach speed there, the vehicle keeps it.
+    base = _early(True)
+    va_kmh = base.approach_speed_mps * 3.6
+    for p, lifted_kmh in (
+        (base, base.zone_lift_mps * 3.6),
+        (replace(base, zone_lift_mps=base.approach_speed_mps), va_kmh),
+    ):
+        for fade_at in (380.0, 400.0, 420.0):
 
-        def rssi(x: float, fade_at: float = fade_at) -> float:
-            r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
-            if fade_at <= x < fade_at + 25.0:
-                r -= 15.0
-            return r if r > -90.0 and x < 600.0 else float("nan")
+            def rssi(x: float, fade_at: float = fade_at) -> float:
+                r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
+                if fade_at <= x < fade_at + 25.0:
+                    r -= 15.0
+                return r if r > -90.0 and x < 600.0 else float("nan")
 
-        d = drive_profile(p, rssi, x0_m=0.0, v0_mps=120 / 3.6, until_x_m=700.0)
-        xa, la, ca = d.x_m, d.limit_mps * 3.6, d.near_cap_m
-        first_cap = np.flatnonzero(np.isfinite(ca))
-        assert first_cap.size, fade_at
-        assert ca[first_cap[0]] < RSU_M - 90.0, fade_at  # the fade's cap
-        after = (xa > fade_at + 60.0) & (xa < RSU_M - 5.0)
-        assert la[after].min() >= va_kmh - 1e-6, fade_at
-        assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6, fade_at
+            d = drive_profile(p, rssi, x0_m=0.0, v0_mps=120 / 3.6, until_x_m=700.0)
+            xa, la, ca = d.x_m, d.limit_mps * 3.6, d.near_cap_m
+            first_cap = np.flatnonzero(np.isfinite(ca))
+            assert first_cap.size, fade_at
+            assert ca[first_cap[0]] < RSU_M - 90.0, fade_at  # the fade's cap
+            after = (xa > fade_at + 60.0) & (xa < RSU_M - 5.0)
+            assert la[after].min() >= lifted_kmh - 1e-6, fade_at
+            assert la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6, fade_at
 
 
 @pytest.mark.parametrize("burst_db", [12.0, 20.0])
@@ -262,8 +268,8 @@ def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(
     in_zone = la[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])]
     if bound_window_m > 0.0:
         assert in_zone.max() <= 6.0 + 1e-6
-    else:  # no window, no bound: the approach speed on into the zone
-        assert in_zone.max() >= p.approach_speed_mps * 3.6 - 1e-6
+    else:  # no window, no bound: into the zone at zone_lift_mps (item 29), not the zone speed
+        assert in_zone.max() >= p.zone_lift_mps * 3.6 - 1e-6
 
 
 def _yagi_track(first_heard_m: float, rise_db_per_m: float, start_over_db: float) -> Any:
@@ -433,7 +439,12 @@ def test_a_timeout_holds_the_zone_of_the_maximum_that_superseded_a_fades_cap(
 
     from .conftest import follow_limit
 
+    # The approach speed allowed back past the estimated pole, as before item
+    # 29: held to zone_lift_mps (12 km/h) instead, the vehicle crawls and the
+    # 30 s limit runs out before the RSSI peak, which this test is not about
+    # (at the default 300 s limit, that takes a crawl of 1 km).
     p = IvuParams(two_stage=True, max_limited_s=max_limited_s)
+    p = replace(p, zone_lift_mps=p.approach_speed_mps)
     st = init_state(1, p)
     x, v, forced = 0.0, 100 / 3.6, False
     xs, vs = [], []
@@ -462,3 +473,49 @@ def test_a_timeout_holds_the_zone_of_the_maximum_that_superseded_a_fades_cap(
     assert forced
     assert va[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max() <= 6.0 + 1e-6
     assert va[-1] > 6.0  # released past the zone
+
+
+@pytest.mark.parametrize(("drop_at_m", "drop_db"), [(565.0, 4.0), (570.0, 4.0), (570.0, 10.0)])
+@pytest.mark.parametrize("zone_lift_kmh", [12.0, 100.0])
+def test_past_the_estimated_pole_a_rising_rssi_lifts_the_limit_no_higher_than_zone_lift(
+    drop_at_m: float, drop_db: float, zone_lift_kmh: float
+) -> None:
+    # A fade 100 m before the RSU sets a near-peak cap whose zone puts the
+    # vehicle inside the estimate's zone long before the pole. The RSSI then
+    # rises past the fade's maximum (the cap was a fade's) and keeps rising
+    # until 45 m past the pole, as on the two-ray wet road (session 10's trace
+    # of the million sweep's run 6: new maxima up to 46 m past the pole, a
+    # 3 dB fall 12 m before the zone), then drops 10-15 m before the zone. A
+    # truck braking at 4 m/s^2. Once the estimate puts the pole behind (the
+    # direction test calls the RSU passed), the rising RSSI lifts the limit no
+    # higher than zone_lift_mps (12 km/h), and the zone is met at the zone
+    # speed; with the approach speed allowed there (zone_lift_mps above it, as
+    # before item 29) the zone is met at 17-27 km/h.
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import drive_profile
+
+    p = IvuParams(two_stage=True, k_sigma=4.0, zone_lift_mps=zone_lift_kmh / 3.6)
+
+    def rssi(x: float) -> float:
+        r = float(rx_power_dbm(np.hypot(RSU_M + 45.0 - x, 5.0)))
+        if 400.0 <= x < 425.0:
+            r -= 15.0  # the fade
+        if x >= drop_at_m:
+            r -= drop_db
+        return r if r > -90.0 and x < 650.0 else float("nan")
+
+    d = drive_profile(p, rssi, x0_m=0.0, v0_mps=100 / 3.6, until_x_m=900.0, decel_mps2=4.0)
+    xa, la, va = d.x_m, d.limit_mps * 3.6, d.v_mps * 3.6
+    assert np.nanmin(d.near_cap_m) < RSU_M - 90.0  # the fade's cap
+    va_kmh = p.approach_speed_mps * 3.6
+    assert la[(xa > 466.0) & (xa < 476.0)].min() >= va_kmh - 1e-6  # lifted: pole ahead
+    lifted = la[(xa > drop_at_m - 25.0) & (xa < drop_at_m)].max()  # past it, RSSI rising
+    zone = va[(xa >= ZONE[0]) & (xa <= ZONE[0] + ZONE[1])].max()
+    if zone_lift_kmh < va_kmh:
+        assert lifted <= zone_lift_kmh + 1e-6
+        assert zone <= 6.0 + 1e-6
+    else:
+        assert lifted >= va_kmh - 1e-6
+        assert zone > 12.0
+    assert la[-1] > 6.0  # released past the zone

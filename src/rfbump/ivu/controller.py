@@ -346,6 +346,15 @@ class IvuParams:
         RSSI peak: until then (frames still arriving, the smoothed RSSI within
         ``near_drop_db`` of its maximum) the limit may be the approach speed,
         rising back to it if an early estimate had put the zone speed in force.
+    zone_lift_mps
+        ... but no higher than this once the direction test calls a
+        departure [m/s]: a rising RSSI is then no proof that the pole is
+        still ahead (session 10's traces of the million sweep: on the two-ray
+        wet road the smoothed RSSI reached new maxima up to 46 m past the pole
+        and a truck allowed the approach speed met the zone at 19 km/h when it
+        fell 12 m before it; on the highway a motorcycle met it at 14 km/h).
+        At or below the zone's 12 km/h bound, such a lift cannot carry a
+        vehicle over it.
     approach_frame_gap_s
         ... provided a frame of the RSU arrived within this time [s] (without
         frames the RSSI cannot say where the vehicle is).
@@ -403,6 +412,7 @@ class IvuParams:
     approach_speed_mps: float = kmh_to_mps(30.0)
     approach_k_sigma: float = 3.0
     approach_hold_m: float = 80.0
+    zone_lift_mps: float = kmh_to_mps(12.0)
     approach_frame_gap_s: float = 0.5
     approach_sigma_m: float = 150.0
 
@@ -455,6 +465,7 @@ class IvuParams:
             "approach_speed_mps": (0.1, 100.0),
             "approach_k_sigma": (0.0, 10.0),
             "approach_hold_m": (0.0, 10000.0),
+            "zone_lift_mps": (0.0, 100.0),
             "approach_frame_gap_s": (0.0, 60.0),
             "approach_sigma_m": (0.0, 1e6),
         }

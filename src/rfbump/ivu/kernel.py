@@ -122,8 +122,9 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
     P_SWITCH_N,
     P_SWITCH_HOLD,
     P_BOUND_WINDOW,
+    P_ZONE_LIFT,
     P_SIZE,
-) = range(71)
+) = range(72)
 
 # --- rows of the state's ``alt`` array: the switch comparison's two smoothers --------
 # A_SM, A_S, A_T, A_N: the other RSU's smoothed RSSI [dBm], odometer [m] and time [s]
@@ -238,6 +239,7 @@ def pack(p: Any) -> np.ndarray:
     out[P_NEAR_DROP] = p.near_drop_db
     out[P_NEAR_WINDOW] = p.near_window_m
     out[P_BOUND_WINDOW] = p.bound_window_m
+    out[P_ZONE_LIFT] = p.zone_lift_mps
     out[P_NEAR_HOLD] = p.near_hold_db
     out[P_SERVED_MEM] = p.served_memory_m
     out[P_SWITCH_DB] = p.switch_margin_db
@@ -1684,6 +1686,12 @@ def step_rows(
                 # a fade's: the approach speed is allowed again (traced on the
                 # highway: a cap 600 m early held 6 km/h until the 300 s cap
                 # released the vehicle 45 m before the zone, at 47 km/h).
+                # Once the direction test calls a departure, a rising RSSI no
+                # longer proves the pole ahead: no higher than ``zone_lift_mps``
+                # (item 29: on the two-ray wet road the RSSI rose to new maxima
+                # up to 46 m past the pole, a truck allowed the approach speed
+                # met the zone at 19 km/h; on the highway a maximum 9 m before
+                # the pole left the first stage's bound 6 m late, 14 km/h).
                 superseded = _superseded(i, pass_max_s, near_cap, P)
                 if (
                     math.isnan(passed_m[i])
@@ -1692,8 +1700,9 @@ def step_rows(
                     and pass_smooth[i] > pass_max[i] - P[P_NEAR_DROP]
                     and zone_offset[i] >= P[P_APP_HOLD]
                 ):
-                    target = _mx(target, va)
-                    ceiling = _mx(lim, _mn(lim + P[P_REL_ACC] * dt, va))
+                    lift = va if (md == BRAKING or direction >= 0) else _mn(va, P[P_ZONE_LIFT])
+                    target = _mx(target, lift)
+                    ceiling = _mx(lim, _mn(lim + P[P_REL_ACC] * dt, lift))
                 # The first stage goes no further past a maximum near the
                 # estimate than the hard profile allows for the zone that
                 # maximum would start, were it the peak: where the yagi stands
