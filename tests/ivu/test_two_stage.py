@@ -422,6 +422,58 @@ def test_no_braking_starts_past_the_zone_the_pass_implies() -> None:
     assert (d.limit_mps >= p.release_limit_mps - 1e-9).all()  # never limited
 
 
+@pytest.mark.parametrize(
+    ("fall_db_per_m", "free_at_m"), [(0.3, 150.0), (0.2, 180.0), (0.15, 220.0)]
+)
+def test_no_braking_starts_past_the_zone_the_maximum_implies(
+    fall_db_per_m: float, free_at_m: float
+) -> None:
+    # As above, but the queue moves on 150-220 m past the pole and the vehicle
+    # speeds up. The slower the RSSI falls, the later the pass (112-186 m past
+    # the pole), and the zone counted from the pass point less its credit lies
+    # ahead again: the vehicle was braked 74-247 m past the pole, 0-147 m past
+    # the zone (before item 30; session 11's trace in the highway's traffic:
+    # the pass 124 m past the pole and 172 m past the RSSI's maximum, braked
+    # 74 m past the zone). Past the late end of the zone that the maximum
+    # implies, once the pass is counted, no braking starts.
+    from rfbump.ivu.controller import TickInputs, init_state, step
+    from rfbump.radio.link_budget import rx_power_dbm
+
+    from .conftest import follow_limit
+
+    p = IvuParams(two_stage=True)
+    p = replace(p, pathloss=replace(p.pathloss, rssi_1m_dbm=p.pathloss.rssi_1m_dbm + 30.0))
+    top = float(rx_power_dbm(5.0))
+    st = init_state(1, p)
+    x, v = RSU_M - 400.0, 6 / 3.6
+    limits, passed = [], False
+    for k in range(50_000):
+        if x <= RSU_M:
+            r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
+        else:
+            r = top - fall_db_per_m * (x - RSU_M)
+        got = r > -95.0 and x < 1000.0
+        inp = TickInputs.make(
+            1,
+            time_s=k * 0.1,
+            speed_mps=v,
+            odometer_m=x,
+            frame_received=got,
+            rssi_dbm=r if got else np.nan,
+        )
+        st, c = step(st, inp, p)
+        passed = passed or bool(np.isfinite(st.passed_m[0]))
+        limits.append(float(c.limit_mps[0]))
+        cruise = 6 / 3.6 if x < RSU_M + free_at_m else 80 / 3.6
+        v = float(follow_limit(v, c.limit_mps[0], cruise, 0.1))
+        x += v * 0.1
+        if x > 1000.0:
+            break
+    assert x > 1000.0
+    assert passed
+    assert min(limits) >= p.release_limit_mps - 1e-9  # never limited
+
+
 @pytest.mark.parametrize("max_limited_s", [30.0, 40.0, 50.0])
 def test_a_timeout_holds_the_zone_of_the_maximum_that_superseded_a_fades_cap(
     max_limited_s: float,

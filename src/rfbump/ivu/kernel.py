@@ -1494,6 +1494,13 @@ def step_rows(
         # point itself lay just ahead, and it was braked 80 m past the zone; held
         # from that, the first stage's trigger braked it 230 m past the pole).
         behind = s >= passed_m[i] - P[P_PASS_CREDIT] + zone_offset[i] + zone_length[i]
+        # ... nor past the late end of the zone that the RSSI's maximum implies,
+        # once the pass is counted (item 30; session 11's trace in the highway's
+        # traffic: queued through the zone, never limited, the pass 124 m past
+        # the pole and 172 m past the maximum; braked 74 m past the zone).
+        if _finite(passed_m[i]) and _finite(pass_max_s[i]):
+            late_end = pass_max_s[i] - P[P_PEAK_OFFSET] + k_sig * P[P_PEAK_SIGMA]
+            behind = behind or s >= late_end + zone_offset[i] + zone_length[i]
         trig = (
             ready
             and not behind
