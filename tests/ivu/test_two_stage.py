@@ -272,6 +272,17 @@ def test_the_first_stage_ends_where_a_maximum_would_start_the_zone(
         assert in_zone.max() >= p.zone_lift_mps * 3.6 - 1e-6
 
 
+def _tick(st: Any, p: IvuParams, k: int, x_m: float, v_mps: float, rssi_dbm: float) -> Any:
+    """One 0.1 s tick of one vehicle at odometer ``x_m``: a frame of ``rssi_dbm`` (NaN: none)."""
+    from rfbump.ivu.controller import TickInputs, step
+
+    got = bool(np.isfinite(rssi_dbm))
+    inp = TickInputs.make(
+        1, time_s=k * 0.1, speed_mps=v_mps, odometer_m=x_m, frame_received=got, rssi_dbm=rssi_dbm
+    )
+    return step(st, inp, p)
+
+
 def _yagi_track(first_heard_m: float, rise_db_per_m: float, start_over_db: float) -> Any:
     """A track begun ``first_heard_m`` before the pole, the RSSI nearly flat (rising
     ``rise_db_per_m``) into a peak 20 m before it, ``start_over_db`` above the site
@@ -436,7 +447,7 @@ def test_no_braking_starts_past_the_zone_the_maximum_implies(
     # the pass 124 m past the pole and 172 m past the RSSI's maximum, braked
     # 74 m past the zone). Past the late end of the zone that the maximum
     # implies, once the pass is counted, no braking starts.
-    from rfbump.ivu.controller import TickInputs, init_state, step
+    from rfbump.ivu.controller import init_state
     from rfbump.radio.link_budget import rx_power_dbm
 
     from .conftest import follow_limit
@@ -452,16 +463,7 @@ def test_no_braking_starts_past_the_zone_the_maximum_implies(
             r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
         else:
             r = top - fall_db_per_m * (x - RSU_M)
-        got = r > -95.0 and x < 1000.0
-        inp = TickInputs.make(
-            1,
-            time_s=k * 0.1,
-            speed_mps=v,
-            odometer_m=x,
-            frame_received=got,
-            rssi_dbm=r if got else np.nan,
-        )
-        st, c = step(st, inp, p)
+        st, c = _tick(st, p, k, x, v, r if r > -95.0 and x < 1000.0 else np.nan)
         passed = passed or bool(np.isfinite(st.passed_m[0]))
         limits.append(float(c.limit_mps[0]))
         cruise = 6 / 3.6 if x < RSU_M + free_at_m else 80 / 3.6
@@ -486,7 +488,7 @@ def test_a_timeout_holds_the_zone_of_the_maximum_that_superseded_a_fades_cap(
     # which lies behind: the zone is crossed at the zone speed (on 904d5e3 the
     # vehicle was released and met it at 48, 38 and 24 km/h; session 10's
     # trace of the highway's run 0 of the million sweep: 17 km/h).
-    from rfbump.ivu.controller import IvuMode, TickInputs, init_state, step
+    from rfbump.ivu.controller import IvuMode, init_state
     from rfbump.radio.link_budget import rx_power_dbm
 
     from .conftest import follow_limit
@@ -502,16 +504,7 @@ def test_a_timeout_holds_the_zone_of_the_maximum_that_superseded_a_fades_cap(
     xs, vs = [], []
     for k in range(20000):
         r = float(rx_power_dbm(np.hypot(RSU_M - x, 5.0)))
-        got = r > -95.0 and x < 800.0
-        inp = TickInputs.make(
-            1,
-            time_s=k * 0.1,
-            speed_mps=v,
-            odometer_m=x,
-            frame_received=got,
-            rssi_dbm=r if got else np.nan,
-        )
-        st, c = step(st, inp, p)
+        st, c = _tick(st, p, k, x, v, r if r > -95.0 and x < 800.0 else np.nan)
         if not forced and x > 150.0 and int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE):
             st.near_cap_m[0] = 50.0
             forced = True
