@@ -107,7 +107,9 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   undone (that maximum sets it again only after another dip as deep); with
   two stages, once the smoothed RSSI is ``near_hold_db`` under a maximum near
   the estimate (within ``bound_window_m``), the limit goes no higher than the
-  hard profile to the zone that maximum would start, were it the peak;
+  hard profile to the zone that maximum would start, were it the peak; inside
+  the estimate's zone with the direction test saying passed, a rising RSSI
+  lets the limit up to ``zone_lift_mps`` at most, not the approach speed;
 - a departure called on a served-direction RSU whose smoothed maximum, 40 m or
   more into the track, reached the site model's RSSI 100 m from a pole is a pass
   of the pole there (the zone lies past it), not a vehicle leaving it; so is one
@@ -118,7 +120,8 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   from the point where the RSU was passed (the smoothed RSSI ``pass_drop_db``
   below its maximum for ``pass_confirm_m``, less ``pass_credit_m``) and from
   the estimate's late bound, or by the timeouts of rule 3; past the zone so
-  counted from the pass, no braking starts;
+  counted from the pass, or past the late end of the zone the RSSI's maximum
+  implies once the pass is counted, no braking starts;
 - in the zone with the RSU passed, the rest of the episode is an odometric
   hold (RELEASING, the limit held at the zone speed to that point; a switch's
   hold still running is extended) and the tracker is free for the next RSU; a
@@ -347,12 +350,14 @@ class IvuParams:
         ``near_drop_db`` of its maximum) the limit may be the approach speed,
         rising back to it if an early estimate had put the zone speed in force.
     zone_lift_mps
-        ... but no higher than this once the direction test calls a
-        departure [m/s]: a rising RSSI is then no proof that the pole is
-        still ahead (session 10's traces of the million sweep: on the two-ray
-        wet road the smoothed RSSI reached new maxima up to 46 m past the pole
-        and a truck allowed the approach speed met the zone at 19 km/h when it
-        fell 12 m before it; on the highway a motorcycle met it at 14 km/h).
+        ... but no higher than this inside the estimate's zone once the
+        direction test calls the RSU passed (the estimate's pole behind the
+        vehicle, or its peak fixed) or departing [m/s]: a rising RSSI is then
+        no proof that the pole is still ahead (session 10's traces of the
+        million sweep: on the two-ray wet road the smoothed RSSI reached new
+        maxima up to 46 m past the pole and a truck allowed the approach speed
+        met the zone at 19 km/h when it fell 12 m before it; on the highway a
+        motorcycle met it at 14 km/h).
         At or below the zone's 12 km/h bound, such a lift cannot carry a
         vehicle over it.
     approach_frame_gap_s

@@ -1693,8 +1693,9 @@ def step_rows(
                 # a fade's: the approach speed is allowed again (traced on the
                 # highway: a cap 600 m early held 6 km/h until the 300 s cap
                 # released the vehicle 45 m before the zone, at 47 km/h).
-                # Once the direction test calls a departure, a rising RSSI no
-                # longer proves the pole ahead: no higher than ``zone_lift_mps``
+                # Inside the estimate's zone, once the direction test calls the
+                # RSU passed or departing, a rising RSSI no longer proves the
+                # pole ahead: no higher than ``zone_lift_mps``
                 # (item 29: on the two-ray wet road the RSSI rose to new maxima
                 # up to 46 m past the pole, a truck allowed the approach speed
                 # met the zone at 19 km/h; on the highway a maximum 9 m before
