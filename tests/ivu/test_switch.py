@@ -494,3 +494,66 @@ def test_a_track_switched_back_to_an_rsu_approached_brakes_for_its_zone(
     for pole in RSU_M:
         inside = (xa >= pole + OFFSET_M) & (xa <= pole + OFFSET_M + LENGTH_M)
         assert va[inside].max() <= 6.0 + 1e-6, pole
+
+
+def _slow_back_lobe_drive(stop_m: float, back_db: float) -> tuple[np.ndarray, np.ndarray]:
+    """Two yagis' RSSI (flat into a peak 20 m before each pole). Past its peak
+    RSU 1's falls 0.5 dB/m to ``back_db`` under it and stays there, heard until
+    ``stop_m``; RSU 2's falls 0.5 dB/m on. While braking or in a zone the
+    tracked RSU's frame comes first, the other second; before, the strongest.
+    Returns position and speed [km/h] per tick."""
+    from rfbump.ivu.ranging import FitParams
+
+    p = IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0))
+    top = p.pathloss.rssi_1m_dbm - 10.0 * p.pathloss.exponent * np.log10(100.0) + 8.0
+
+    def yagi(x: float, pole: float, floor_db: float) -> float:
+        peak = pole - 20.0
+        if x <= peak:
+            return float(top - 10.0 * p.pathloss.exponent * np.log10(1.0 + (peak - x) / 20.0))
+        return top - min(0.5 * (x - peak), floor_db)
+
+    st = init_state(1, p)
+    x, v = 0.0, 80 / 3.6
+    xs, vs = [], []
+    for k in range(20000):
+        frames: list[tuple[float, int]] = []
+        r1 = yagi(x, RSU_M[0], back_db)
+        if r1 > -95.0 and x < stop_m:
+            frames.append((r1, 1))
+        r2 = yagi(x, RSU_M[1], 60.0)
+        if r2 > -95.0 and x < RSU_M[1] + 200.0:
+            frames.append((r2, 2))
+        holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
+        tracked = int(st.rsu_id[0])
+        frames.sort(key=lambda f: (holding and f[1] != tracked, -f[0]))
+        st, c = step(st, _frames_tick(k * 0.1, v, x, frames), p)
+        xs.append(x)
+        vs.append(v * 3.6)
+        v = float(follow_limit(v, c.limit_mps[0], 80 / 3.6, 0.1))
+        x += v * 0.1
+        if x > 1600.0:
+            break
+    return np.array(xs), np.array(vs)
+
+
+@pytest.mark.parametrize(("stop_m", "back_db"), [(1255.0, 15.0), (1262.0, 15.0), (1262.0, 12.0)])
+def test_a_pole_passed_while_held_for_the_one_before_gets_its_zone_held(
+    stop_m: float, back_db: float
+) -> None:
+    # RSU 1's RSSI past its pole never falls ``pass_drop_db`` under its
+    # maximum: the vehicle crawls in RSU 1's zone state past RSU 2's pole,
+    # whose frames (stronger, but RSU 1's peak is behind) do not take the
+    # tracker. RSU 1's frames stop 5-12 m past RSU 2's pole: RSU 1 counts as
+    # passed there and its zone's hold ends 30 m (the pass credit) short of
+    # 100 m on; the new track of RSU 2, begun behind its yagi, reads its
+    # falling RSSI as an RSU far ahead. Before item 31 the hold ended inside
+    # RSU 2's zone and the vehicle left it at 18-25 km/h (the million sweep's
+    # two_rsus run 8, c57fd0b: 18.2 km/h). RSU 2's frames, heard while held,
+    # rose into a maximum and fell: the hold now covers its zone too.
+    xa, va = _slow_back_lobe_drive(stop_m, back_db)
+    assert xa[-1] > 1590.0  # released: the drive ends at the free speed
+    assert va[-1] >= 79.0
+    for pole in RSU_M:
+        inside = (xa >= pole + OFFSET_M) & (xa <= pole + OFFSET_M + LENGTH_M)
+        assert va[inside].max() <= 6.0 + 1e-6, pole

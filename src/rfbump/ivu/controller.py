@@ -136,7 +136,13 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   smoothed level flipped the track between two RSUs 250 m apart every few
   seconds, each flip restarting the acquisition), starts a track on that
   (nearer) RSU; so does it with two stages while braking or in a zone before
-  the tracked RSU's peak, the odometric hold keeping the limit where it is.
+  the tracked RSU's peak, the odometric hold keeping the limit where it is;
+- a new track of an RSU whose frames, heard while an odometric hold ran for
+  another, rose into a maximum (at the site model's RSSI 100 m from a pole or
+  above, 40 m or more after they were first heard) and have fallen
+  ``near_hold_db`` under it extends that hold over the zone of a pole already
+  passed: to ``zone_offset_m`` plus the zone's length past the vehicle, or past
+  the maximum's pole estimate if that is later.
 """
 
 from __future__ import annotations

@@ -129,8 +129,12 @@ EST_THRESHOLD, EST_INVERSION, EST_FIT = 0, 1, 2
 # --- rows of the state's ``alt`` array: the switch comparison's two smoothers --------
 # A_SM, A_S, A_T, A_N: the other RSU's smoothed RSSI [dBm], odometer [m] and time [s]
 # of its last frame, frames counted; A_OWN, A_OWN_S: the tracked RSU's smoothed
-# RSSI [dBm] and the odometer of its last frame [m].
-A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S, ALT_ROWS = range(7)
+# RSSI [dBm] and the odometer of its last frame [m]; A_PSM, A_PLAG, A_PMAX, A_PMAX_S,
+# A_P0: the other RSU's RSSI smoothed like the pass detector's (``pass_smoothing_m``),
+# that smoother's lag [m], its maximum [dBm], where that was (lag-corrected) and
+# where the smoother started [m] (item 31).
+A_SM, A_S, A_T, A_N, A_OWN, A_OWN_S = range(6)
+A_PSM, A_PLAG, A_PMAX, A_PMAX_S, A_P0, ALT_ROWS = range(6, 12)
 #: In the first stage of braking (the limit at the approach speed), a smoothed
 #: RSSI this much deeper than ``near_drop_db`` below its maximum sets the
 #: near-peak cap wherever that maximum was (session 6's trace on the wet road:
@@ -169,6 +173,9 @@ def alt_init(n: int) -> np.ndarray:
     a[A_SM] = np.nan
     a[A_OWN] = np.nan
     a[A_T] = -np.inf
+    a[A_PSM] = np.nan
+    a[A_PMAX] = -np.inf
+    a[A_PMAX_S] = np.nan
     return a
 
 
@@ -1086,8 +1093,21 @@ def step_rows(
                 alt_id[i] = ra
                 alt[A_SM, i] = rr
                 alt[A_N, i] = 0.0
+                alt[A_PSM, i] = rr
+                alt[A_PLAG, i] = 0.0
+                alt[A_PMAX, i] = -math.inf
+                alt[A_PMAX_S, i] = math.nan
+                alt[A_P0, i] = s
             else:
-                alt[A_SM, i] = _ema(alt[A_SM, i], rr, abs(s - alt[A_S, i]), P[P_SWITCH_SMOOTH])
+                step_a = abs(s - alt[A_S, i])
+                alt[A_SM, i] = _ema(alt[A_SM, i], rr, step_a, P[P_SWITCH_SMOOTH])
+                # The pass detector's smoother, run on the other RSU (item 31).
+                alpha_a = -math.expm1(-step_a / P[P_PASS_SMOOTH])
+                alt[A_PSM, i] += alpha_a * (rr - alt[A_PSM, i])
+                alt[A_PLAG, i] = (1.0 - alpha_a) * (alt[A_PLAG, i] + step_a)
+                if abs(s - alt[A_P0, i]) >= P[P_PASS_SMOOTH] and alt[A_PSM, i] > alt[A_PMAX, i]:
+                    alt[A_PMAX, i] = alt[A_PSM, i]
+                    alt[A_PMAX_S, i] = s - alt[A_PLAG, i]
             alt[A_S, i] = s
             alt[A_T, i] = t
             alt[A_N, i] += 1.0
@@ -1165,6 +1185,38 @@ def step_rows(
 
         # --- a new track --------------------------------------------------------
         if heard and md == LISTENING:
+            # A new track of an RSU whose frames, heard while the vehicle was held
+            # for another, rose strong into a maximum and fell ``near_hold_db``
+            # below it: the vehicle may have passed that pole, and be behind its
+            # yagi now, with the zone still ahead. The running odometric hold
+            # covers that zone too (item 31; session 11's
+            # trace of two_rsus' run 8 in the million sweep: held for the first
+            # RSU until its frames stopped, 31 m past the second pole; the hold
+            # ended 7 m before the second zone, met at 18 km/h, while the new
+            # track read the falling RSSI as an RSU 600 m ahead).
+            if (
+                pay
+                and _finite(hold_lim[i])
+                and s < hold_end[i]
+                and alt_id[i] == rid_i
+                and alt[A_PMAX, i] >= P[P_A] - 10.0 * P[P_N] * math.log10(PASSED_LEVEL_M)
+                and alt[A_PMAX_S, i] - alt[A_P0, i] >= PASSED_RISE_M
+                and alt[A_PSM, i] <= alt[A_PMAX, i] - P[P_NEAR_HOLD]
+            ):
+                # Where the pole is on the maximum's plateau is uncertain (this one
+                # came 70 m before the pole), but a pole behind is behind the
+                # vehicle: the zone ends no later than ``zone_offset_m`` plus the
+                # zone's length from here. A pole still ahead is the new track's.
+                alt_pole = _fmax(alt[A_PMAX_S, i] - P[P_PEAK_OFFSET] + k_sig * P[P_PEAK_SIGMA], s)
+                alt_end = alt_pole + zo_i + zl_i
+                if s < alt_end:
+                    hold_end[i] = _fmax(hold_end[i], alt_end)
+                    vz_alt = _clip(zs_i / 3.6, P[P_MIN_VZ], P[P_MAX_VZ])
+                    hold_speed[i] = _fmin(hold_speed[i], vz_alt)
+                    since_new = _hold_since(
+                        t, limited_since[i], alt_end - s, hold_speed[i], P[P_MAX_LIMITED]
+                    )
+                    hold_since[i] = _fmax(hold_since[i], since_new)
             fir_reset(i, fir_buf, fir_count, fir_head)
             bank_reset(
                 i, bsamples, bllr, bpeak_rssi, bpeak_fixed, bcand, brise, bring_s, bring_last
