@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -435,33 +436,38 @@ def test_the_switch_hold_does_not_keep_the_tracker_on_the_rsu_passed(
     assert _zones_at_the_zone_speed(xa, la)
 
 
-def _switch_back_drive(dip_to_m: float, v0_kmh: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Two yagis' RSSI (flat into a peak 20 m before each pole, then falling 0.5 dB/m);
-    RSU 1's 12 dB under it from 700 m to ``dip_to_m`` (a shadowing dip). Before
-    braking the strongest frame comes first, the other second. Returns position,
-    speed [km/h] and tracked RSU per tick."""
+def _yagi_params() -> IvuParams:
     from rfbump.ivu.ranging import FitParams
 
-    p = IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0))
+    return IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0))
+
+
+def _yagi(p: IvuParams, x: float, pole: float, floor_db: float = np.inf) -> float:
+    """A yagi's RSSI: flat into a peak 20 m before its pole (8 dB over the site
+    model's 100 m level), then falling 0.5 dB/m, to ``floor_db`` under the peak."""
     top = p.pathloss.rssi_1m_dbm - 10.0 * p.pathloss.exponent * np.log10(100.0) + 8.0
+    peak = pole - 20.0
+    if x <= peak:
+        return float(top - 10.0 * p.pathloss.exponent * np.log10(1.0 + (peak - x) / 20.0))
+    return float(top - min(0.5 * (x - peak), floor_db))
 
-    def yagi(x: float, pole: float) -> float:
-        peak = pole - 20.0
-        if x <= peak:
-            return float(top - 10.0 * p.pathloss.exponent * np.log10(1.0 + (peak - x) / 20.0))
-        return top - 0.5 * (x - peak)
 
+def _two_yagis_drive(
+    p: IvuParams,
+    rssi: Callable[[float], tuple[float, float]],
+    heard_to_m: tuple[float, float],
+    v0_kmh: float,
+    ticks: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RSU 1 and 2's RSSI from ``rssi(x)``, each heard above -95 dBm and before
+    ``heard_to_m``. Before braking the strongest frame comes first, the other
+    second; while braking or in a zone the tracked RSU's first. Ends past 1.5 km.
+    Returns position, speed [km/h] and tracked RSU per tick."""
     st = init_state(1, p)
     x, v = 0.0, v0_kmh / 3.6
     xs, vs, trk = [], [], []
-    for k in range(6000):
-        frames: list[tuple[float, int]] = []
-        r1 = yagi(x, RSU_M[0]) - (12.0 if 700.0 <= x < dip_to_m else 0.0)
-        if r1 > -95.0 and x < RSU_M[0] + 150.0:
-            frames.append((r1, 1))
-        r2 = yagi(x, RSU_M[1])
-        if r2 > -95.0 and x < RSU_M[1] + 150.0:
-            frames.append((r2, 2))
+    for k in range(ticks):
+        frames = [(r, j + 1) for j, r in enumerate(rssi(x)) if r > -95.0 and x < heard_to_m[j]]
         holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
         tracked = int(st.rsu_id[0])
         frames.sort(key=lambda f: (holding and f[1] != tracked, -f[0]))
@@ -474,6 +480,18 @@ def _switch_back_drive(dip_to_m: float, v0_kmh: float) -> tuple[np.ndarray, np.n
         if x > 1500.0:
             break
     return np.array(xs), np.array(vs), np.array(trk)
+
+
+def _switch_back_drive(dip_to_m: float, v0_kmh: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two yagis; RSU 1's 12 dB under its RSSI from 700 m to ``dip_to_m`` (a
+    shadowing dip). Each heard to 150 m past its pole."""
+    p = _yagi_params()
+
+    def rssi(x: float) -> tuple[float, float]:
+        dip = 12.0 if 700.0 <= x < dip_to_m else 0.0
+        return _yagi(p, x, RSU_M[0]) - dip, _yagi(p, x, RSU_M[1])
+
+    return _two_yagis_drive(p, rssi, (RSU_M[0] + 150.0, RSU_M[1] + 150.0), v0_kmh, 6000)
 
 
 @pytest.mark.parametrize(("dip_to_m", "v0_kmh"), [(960.0, 80.0), (960.0, 100.0), (940.0, 80.0)])
@@ -497,44 +515,16 @@ def test_a_track_switched_back_to_an_rsu_approached_brakes_for_its_zone(
 
 
 def _slow_back_lobe_drive(stop_m: float, back_db: float) -> tuple[np.ndarray, np.ndarray]:
-    """Two yagis' RSSI (flat into a peak 20 m before each pole). Past its peak
-    RSU 1's falls 0.5 dB/m to ``back_db`` under it and stays there, heard until
-    ``stop_m``; RSU 2's falls 0.5 dB/m on. While braking or in a zone the
-    tracked RSU's frame comes first, the other second; before, the strongest.
-    Returns position and speed [km/h] per tick."""
-    from rfbump.ivu.ranging import FitParams
+    """Two yagis; past its peak RSU 1's RSSI falls to ``back_db`` under it and
+    stays there, heard until ``stop_m``; RSU 2's heard to 200 m past its pole.
+    From 80 km/h; returns position and speed [km/h] per tick."""
+    p = _yagi_params()
 
-    p = IvuParams(two_stage=True, fit=FitParams(peak_offset_m=-20.0))
-    top = p.pathloss.rssi_1m_dbm - 10.0 * p.pathloss.exponent * np.log10(100.0) + 8.0
+    def rssi(x: float) -> tuple[float, float]:
+        return _yagi(p, x, RSU_M[0], back_db), _yagi(p, x, RSU_M[1])
 
-    def yagi(x: float, pole: float, floor_db: float) -> float:
-        peak = pole - 20.0
-        if x <= peak:
-            return float(top - 10.0 * p.pathloss.exponent * np.log10(1.0 + (peak - x) / 20.0))
-        return top - min(0.5 * (x - peak), floor_db)
-
-    st = init_state(1, p)
-    x, v = 0.0, 80 / 3.6
-    xs, vs = [], []
-    for k in range(20000):
-        frames: list[tuple[float, int]] = []
-        r1 = yagi(x, RSU_M[0], back_db)
-        if r1 > -95.0 and x < stop_m:
-            frames.append((r1, 1))
-        r2 = yagi(x, RSU_M[1], 60.0)
-        if r2 > -95.0 and x < RSU_M[1] + 200.0:
-            frames.append((r2, 2))
-        holding = int(st.mode[0]) in (IvuMode.BRAKING, IvuMode.ZONE)
-        tracked = int(st.rsu_id[0])
-        frames.sort(key=lambda f: (holding and f[1] != tracked, -f[0]))
-        st, c = step(st, _frames_tick(k * 0.1, v, x, frames), p)
-        xs.append(x)
-        vs.append(v * 3.6)
-        v = float(follow_limit(v, c.limit_mps[0], 80 / 3.6, 0.1))
-        x += v * 0.1
-        if x > 1600.0:
-            break
-    return np.array(xs), np.array(vs)
+    xa, va, _ = _two_yagis_drive(p, rssi, (stop_m, RSU_M[1] + 200.0), 80.0, 20000)
+    return xa, va
 
 
 @pytest.mark.parametrize(("stop_m", "back_db"), [(1255.0, 15.0), (1262.0, 15.0), (1262.0, 12.0)])
@@ -552,7 +542,7 @@ def test_a_pole_passed_while_held_for_the_one_before_gets_its_zone_held(
     # two_rsus run 8, c57fd0b: 18.2 km/h). RSU 2's frames, heard while held,
     # rose into a maximum and fell: the hold now covers its zone too.
     xa, va = _slow_back_lobe_drive(stop_m, back_db)
-    assert xa[-1] > 1590.0  # released: the drive ends at the free speed
+    assert xa[-1] > 1490.0  # released: the drive ends at the free speed
     assert va[-1] >= 79.0
     for pole in RSU_M:
         inside = (xa >= pole + OFFSET_M) & (xa <= pole + OFFSET_M + LENGTH_M)
