@@ -547,3 +547,22 @@ def test_a_pole_passed_while_held_for_the_one_before_gets_its_zone_held(
     for pole in RSU_M:
         inside = (xa >= pole + OFFSET_M) & (xa <= pole + OFFSET_M + LENGTH_M)
         assert va[inside].max() <= 6.0 + 1e-6, pole
+
+
+def test_a_pass_at_a_shadowing_maximum_is_undone_when_that_rsu_comes_back_stronger() -> None:
+    # Item 32, on the one drive of the 120 shadowed two-RSU drives (seeds 0-59
+    # at 4 and 6 dB) that still failed: a shadowing maximum of RSU 1's 750 m
+    # before its pole, as strong as the model's level 145 m from it, counted a
+    # pass there. Remembered as served, RSU 1's frames were dropped while the
+    # vehicle tracked RSU 2; RSU 1's zone was met at RSU 2's approach speed,
+    # 30 km/h. Its smoothed RSSI rising 6 dB above that maximum now tracks it
+    # again, in the zone state, before its pole.
+    p = IvuParams()
+    run = _drive(p, seed=56, sigma_db=4.0, shadow_db=6.0, v0_mps=100 / 3.6, duration_s=900.0)
+    released = run.state == IvuMode.RELEASING
+    assert (released & (run.x_m < RSU_M[0] - 500.0)).any()  # the false pass, far out
+    back = (run.state == IvuMode.ZONE) & (run.tracked == 1)
+    assert (back & (run.x_m > RSU_M[0] - 500.0) & (run.x_m < RSU_M[0])).any()
+    assert run.zone_max_kmh(0) <= 12.0
+    assert run.zone_max_kmh(1) <= 12.0
+    assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9

@@ -129,7 +129,10 @@ Near the RSU and after it (issue 5: a yagi beside the road peaks 19-35 m
   that superseded the fix) hands that zone to the hold too, which outlasts
   ``max_limited_s`` by the time to cross the rest of the zone at the zone
   speed plus 30 s at most; an RSU released from is remembered
-  (``served_memory_m``) and its frames are dropped;
+  (``served_memory_m``) and its frames are dropped, unless their RSSI,
+  smoothed like the pass detector's, rises 6 dB above the maximum its pass
+  was counted from: that pass was a shadowing maximum's, the pole is still
+  ahead, and the RSU is tracked again from there in the zone state;
 - before braking, another served-direction RSU whose smoothed RSSI is
   ``switch_margin_db`` above the tracked RSU's, both smoothed over
   ``switch_smoothing_m`` (issue 5: comparing one frame with the tracked RSU's
@@ -557,6 +560,7 @@ class IvuState:
     served_ids: IntArray  # (SERVED_SLOTS, n): RSUs released from, -1 free
     served_odo_m: FloatArray  # (SERVED_SLOTS, n): odometer at release [m]
     served_heard_s: FloatArray  # (SERVED_SLOTS, n): last frame heard from it [s]
+    served_pass: FloatArray  # (kernel.SERVED_ROWS, SERVED_SLOTS, n): its maximum, smoother
     alt_rsu_id: IntArray  # another served-direction RSU heard while tracking, -1 none
     alt: FloatArray  # (ALT_ROWS, n): kernel.A_* rows, the switch comparison's smoothers
     trend: FloatArray  # (5, n): weighted sums w, t, f, tt, tf
@@ -613,6 +617,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         served_ids=np.full((SERVED_SLOTS, n), -1, dtype=np.int64),
         served_odo_m=np.zeros((SERVED_SLOTS, n)),
         served_heard_s=np.zeros((SERVED_SLOTS, n)),
+        served_pass=kernel.served_pass_init(SERVED_SLOTS, n),
         alt_rsu_id=np.full(n, -1, dtype=np.int64),
         alt=kernel.alt_init(n),
         trend=np.zeros((5, n)),
@@ -827,7 +832,8 @@ def _kernel_args(
         st.pass_max_dbm, st.pass_lag_m, st.pass_max_s_m, st.pass_max_ahead_m, st.pass_low_dbm,
         st.cap_undone_m, st.approached_id, st.approached_m, st.near_cap_m,
         st.pass_cand_m, st.passed_m, st.hold_end_m, st.hold_speed_mps, st.hold_lim_mps,
-        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.alt_rsu_id,
+        st.hold_since_s, st.served_ids, st.served_odo_m, st.served_heard_s, st.served_pass,
+        st.alt_rsu_id,
         st.alt, st.trend,
         fir.buffer, fir.count, fir.head,
         bank.x, bank.p, bank.s0_m, bank.last_s_m, bank.llr, bank.samples, bank.peak_rssi_dbm,

@@ -165,6 +165,15 @@ HOLD_SLACK_S = 30.0
 #: tick's second frame they come every tick).
 SWITCH_FAST_FRAMES = 3.0
 SWITCH_FAST_FACTOR = 3.0
+# --- rows of the state's ``served_pass`` array, per remembered RSU (item 32) ------------
+# S_MAX: the pass detector's maximum when the vehicle was released from it [dBm];
+# S_SM, S_LAST, S_START: its frames heard since, smoothed like the pass detector's
+# (``pass_smoothing_m``), the odometer of the last and of the first [m].
+S_MAX, S_SM, S_LAST, S_START, SERVED_ROWS = range(5)
+#: A remembered RSU whose smoothed RSSI rises this far above the maximum its
+#: pass was counted from is ahead after all: a pole passed falls behind it and
+#: never comes back to its maximum (a true pass's maximum is the pole's) [dB].
+SERVED_RISE_DB = 6.0
 
 
 def alt_init(n: int) -> np.ndarray:
@@ -176,6 +185,14 @@ def alt_init(n: int) -> np.ndarray:
     a[A_PSM] = np.nan
     a[A_PMAX] = -np.inf
     a[A_PMAX_S] = np.nan
+    return a
+
+
+def served_pass_init(slots: int, n: int) -> np.ndarray:
+    """The ``served_pass`` state of ``n`` vehicles with ``slots`` remembered RSUs: none."""
+    a = np.zeros((SERVED_ROWS, slots, n))
+    a[S_MAX] = -np.inf
+    a[S_SM] = np.nan
     return a
 
 
@@ -812,6 +829,27 @@ def _ema(prev: float, r: float, step_m: float, length_m: float) -> float:
 
 
 @jit_inline
+def _served_back(k: int, i: int, r: float, s: float, served_pass: Any, P: Any) -> bool:
+    """Feed a frame of remembered RSU ``k`` to its smoother (item 32).
+
+    True once, over one smoothing length at least, the smoothed RSSI has risen
+    ``SERVED_RISE_DB`` above the maximum the RSU's pass was counted from.
+    """
+    sm = served_pass[S_SM, k, i]
+    if math.isnan(sm):
+        sm = r
+        served_pass[S_START, k, i] = s
+    else:
+        alpha = -math.expm1(-abs(s - served_pass[S_LAST, k, i]) / P[P_PASS_SMOOTH])
+        sm += alpha * (r - sm)
+    served_pass[S_SM, k, i] = sm
+    served_pass[S_LAST, k, i] = s
+    mx = served_pass[S_MAX, k, i]
+    warm = abs(s - served_pass[S_START, k, i]) >= P[P_PASS_SMOOTH]
+    return warm and _finite(mx) and sm > mx + SERVED_RISE_DB
+
+
+@jit_inline
 def _hold_since(t: float, limited_since: float, togo_m: float, vz: float, max_s: float) -> float:
     """When an odometric hold that covers ``togo_m`` more of a zone counts from.
 
@@ -920,6 +958,7 @@ def step_rows(
     served_ids: Any,
     served_odo: Any,
     served_heard: Any,
+    served_pass: Any,
     alt_id: Any,
     alt: Any,
     trend: Any,
@@ -993,6 +1032,7 @@ def step_rows(
         # ``lost_s`` or far behind, else drop their frames (no re-acquiring).
         mine = False
         mine_odo = math.nan
+        mine_k = -1
         for k in range(slots):
             if served_ids[k, i] >= 0 and (
                 t - served_heard[k, i] > lost or s - served_odo[k, i] > P[P_SERVED_MEM]
@@ -1002,6 +1042,7 @@ def step_rows(
                 served_heard[k, i] = t
                 mine = True
                 mine_odo = served_odo[k, i]
+                mine_k = k
         # A pass that was a shadowing maximum's: after an episode (in its hold,
         # released, or listening, within ``switch_hold_m`` of the release), the
         # RSU released from is heard again within ``near_drop_db`` of the
@@ -1038,6 +1079,20 @@ def step_rows(
                 pass_lag[i] = (1.0 - alpha) * (pass_lag[i] + step_m)
                 pass_smooth[i] = sm_new
                 pass_last[i] = s
+        # A pass that was a shadowing maximum's, found later: a remembered RSU,
+        # tracked or not, whose smoothed RSSI rises ``SERVED_RISE_DB`` above the
+        # maximum its pass was counted from is still ahead. It is tracked again
+        # from here in the zone state, as the rule above does (item 32;
+        # session 12's trace of a scripted drive past two yagis, 6 dB of
+        # shadowing: a maximum 750 m before the first pole, as strong as the
+        # model's level 145 m from it, counted a pass there; remembered as
+        # served, its frames were dropped while the vehicle tracked the second
+        # RSU, and the first zone was met at that RSU's approach speed, 30 km/h).
+        back = False
+        if mine and srv_i and _served_back(mine_k, i, r_i, s, served_pass, P):
+            served_ids[mine_k, i] = -1
+            mine = False
+            back = True
         heard = heard and not mine
         pay = heard and dec
         other = pay and rsu_id[i] >= 0 and rid_i != rsu_id[i]
@@ -1052,7 +1107,8 @@ def step_rows(
         zl2 = zl2_in[i]
         zo2 = zo2_in[i]
         if (
-            rsu_id[i] >= 0
+            not back
+            and rsu_id[i] >= 0
             and id2 == rsu_id[i]
             and _finite(r2)
             and not _switchable(md)
@@ -1070,7 +1126,8 @@ def step_rows(
             pay = True
             other = False
         second = (
-            not other
+            not back
+            and not other
             and rsu_id[i] >= 0
             and id2 >= 0
             and id2 != rsu_id[i]
@@ -1082,6 +1139,20 @@ def step_rows(
                 if served_ids[k, i] == id2:
                     served_heard[k, i] = t
                     second = False
+                    if _served_back(k, i, r2, s, served_pass, P):
+                        # Item 32 for the tick's second frame: it becomes the tick's frame.
+                        served_ids[k, i] = -1
+                        back = True
+                        r_i = r2
+                        rid_i = id2
+                        zs_i = zs2
+                        zl_i = zl2
+                        zo_i = zo2
+                        srv_i = True
+                        dec = True
+                        heard = True
+                        pay = True
+                        other = rid_i != rsu_id[i]
         stronger = False
         if second or (other and srv_i):
             rr = r2 if second else r_i
@@ -1134,7 +1205,7 @@ def step_rows(
             heard = True
             pay = True
             other = True
-        switch = other and _switchable(md)
+        switch = back or (other and _switchable(md))
         if other and srv_i:
             if stronger and _pre_brake(md):
                 switch = True
@@ -1249,6 +1320,10 @@ def step_rows(
             alt[A_OWN, i] = math.nan
             md = DECODING
             ent |= 1 << DECODING
+            if back:
+                limited_since[i] = t
+                md = ZONE
+                ent |= 1 << ZONE
 
         # --- samples of the tracked RSU -------------------------------------------
         proc = heard and _tracking(md)
@@ -1716,9 +1791,15 @@ def step_rows(
                 served_ids[k, i] = served_ids[k - 1, i]
                 served_odo[k, i] = served_odo[k - 1, i]
                 served_heard[k, i] = served_heard[k - 1, i]
+                for row in range(SERVED_ROWS):
+                    served_pass[row, k, i] = served_pass[row, k - 1, i]
             served_ids[0, i] = rsu_id[i]
             served_odo[0, i] = s
             served_heard[0, i] = t
+            served_pass[S_MAX, 0, i] = pass_max[i]
+            served_pass[S_SM, 0, i] = math.nan
+            served_pass[S_LAST, 0, i] = s
+            served_pass[S_START, 0, i] = s
 
         lim = limit[i]
         floor = _mn(lim, v) - max_dec * dt
