@@ -15,6 +15,7 @@ from rfbump.agents.provision import provision_site
 from rfbump.agents.vehicle_bus import FixedSpeedVehicle, decode_vehicle_state, encode_vehicle_state
 from rfbump.backends.radio import RadioBus, RadioMessage
 from rfbump.errors import ConfigError
+from rfbump.ivu import kernel
 from rfbump.ivu.limiter import SimLimiter
 from rfbump.units import kmh_to_mps
 
@@ -145,6 +146,39 @@ def test_saved_state_is_restored_and_a_stale_one_is_not(setup) -> None:  # type:
     stale = again(60.0)
     assert not stale.restored
     assert math.isclose(stale.last_limit_mps, kmh_to_mps(40.0))  # still ramps up from there
+
+
+@pytest.mark.parametrize("change", ["fewer_alt_rows", "missing_field", "one_slot_fewer"])
+def test_a_state_saved_by_another_controller_version_is_discarded(setup, change: str) -> None:  # type: ignore[no-untyped-def]
+    # The compiled kernel does not check bounds: a saved state with another
+    # layout (session 12 added rows to ``alt``, this one ``served_pass``) must
+    # be discarded, not indexed past its end.
+    agent, _, clock, _, tmp = setup
+    agent.tick(clock.t)
+    agent.last_limit_mps = kmh_to_mps(40.0)
+    st = agent.state
+    if change == "fewer_alt_rows":
+        st.alt = st.alt[:7].copy()
+    elif change == "missing_field":
+        del st.__dict__["served_pass"]
+    else:
+        st.served_ids = st.served_ids[:1].copy()
+    agent._save(clock.t)
+    again = IvuAgent(
+        agent.config,
+        radio=FakeRadio(),
+        vehicle=FixedSpeedVehicle(),
+        limiter=SimLimiter(),
+        clock=Clock(clock.t + 1.0),
+        log=JsonLog(str(tmp / "ivu2.log"), component="ivu"),
+        stop=StopFlag(install_signals=False),
+    )
+    assert not again.restored
+    assert again.state.alt.shape == (kernel.ALT_ROWS, 1)
+    assert math.isclose(again.last_limit_mps, kmh_to_mps(40.0))  # still ramps up from there
+    log = (tmp / "ivu2.log").read_text()
+    assert "state_discarded" in log
+    assert again.tick(clock.t + 1.1) is not None
 
 
 def test_vehicle_state_message_round_trip() -> None:

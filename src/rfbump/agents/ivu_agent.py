@@ -316,7 +316,7 @@ class IvuAgent:
             self.log.log("state_unreadable", path=str(self._state_path), error=str(exc))
             return fresh, release, False
         age = self.clock() - saved_s
-        if not isinstance(state, ctl.IvuState) or not same_params:
+        if not ctl.same_layout(state, fresh) or not same_params:
             self.log.log("state_discarded", reason="different controller version or parameters")
             return fresh, min(release, last_limit) if math.isfinite(last_limit) else release, False
         if not 0 <= age <= self.config.state_max_age_s:

@@ -152,7 +152,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -624,6 +624,30 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         fir=FirBank.empty(n, p.fir_order),
         bank=RangeBank.empty(n, p.fit),
     )
+
+
+def same_layout(a: Any, b: Any) -> bool:
+    """Whether two states have the same fields, array shapes and dtypes.
+
+    A state saved by another version of the controller (one with other fields,
+    or more rows in ``alt``) must not reach the compiled kernel, which does not
+    check bounds.
+    """
+    if type(a) is not type(b) or not is_dataclass(a):
+        return False
+    for f in fields(a):
+        if not (hasattr(a, f.name) and hasattr(b, f.name)):
+            return False
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(vb, np.ndarray):
+            if not (isinstance(va, np.ndarray) and va.shape == vb.shape and va.dtype == vb.dtype):
+                return False
+        elif is_dataclass(vb):
+            if not same_layout(va, vb):
+                return False
+        elif type(va) is not type(vb):
+            return False
+    return True
 
 
 def _arr(x: npt.ArrayLike, n: int, dtype: type, name: str) -> npt.NDArray[np.generic]:
