@@ -174,3 +174,24 @@ def test_a_follower_reacts_to_its_braking_leader() -> None:
     # Bumper to bumper (car length 4.5 m) the follower keeps at least a metre.
     assert min(gap) - 4.5 > 1.0
     assert summarize(res)["zone_crossings"] == 2
+
+
+def test_dense_traffic_with_long_trucks_enters_the_road_without_collisions() -> None:
+    # Headways are drawn as times, so at the entry a car may be due 1 s behind a
+    # 16 m truck at 50 km/h, its rear still at the entry. Inserted there at the
+    # leader's speed, such cars hit the truck (104 collisions in this run before
+    # session 13; 1 in the highway's 2,000-vehicle traffic run). Inserted no faster
+    # than the IDM safe speed for their gap, and behind the jam distance, none do.
+    sc = scenarios.load("highway")
+    sc = replace(
+        sc,
+        vehicles=120,
+        max_time_s=200.0,
+        forward=replace(sc.forward, flow_vph=3000.0, mix=(("truck", 0.5), ("car", 0.5))),
+        reverse=replace(sc.reverse, share=0.0),
+    )
+    res = engine.run(sc, engine.RunOptions())
+    m = summarize(res)
+    assert m["vehicles"] == 120
+    assert m["collisions"] == 0
+    assert m["max_decel_mps2"] <= m["decel_limit_mps2"] + 1e-9

@@ -778,8 +778,21 @@ def _run_chunk(
                 li = ld[has]
                 ni = new[has]
                 gap = (F[K.F_X, li] - F[K.F_X, ni]) * F[K.F_DIR, ni] - F[K.F_LENGTH, li]
-                close = gap < idm.jam_distance_m + F[K.F_V, ni] * idm.time_headway_s
-                F[K.F_V, ni[close]] = np.minimum(F[K.F_V, ni[close]], F[K.F_V, li[close]])
+                jam = idm.jam_distance_m
+                close = gap < jam + F[K.F_V, ni] * idm.time_headway_s
+                # Inserted close behind its leader, a vehicle enters no faster
+                # than the leader and than the speed whose IDM safe gap fits,
+                # and, were the leader's rear still within the jam distance of
+                # the entry, that much behind the entry (session 13's trace of
+                # the highway's one collision in traffic: a car spawned 1.1 s
+                # after a 16 m truck at 53 km/h entered 0.4 m behind its rear
+                # at 51 km/h and hit it).
+                ci, cl = ni[close], li[close]
+                room = np.maximum(gap[close] - jam, 0.0)
+                F[K.F_V, ci] = np.minimum(
+                    np.minimum(F[K.F_V, ci], F[K.F_V, cl]), room / idm.time_headway_s
+                )
+                F[K.F_X, ci] -= F[K.F_DIR, ci] * np.maximum(jam - gap[close], 0.0)
             ev.add(I[K.I_GID, new], t, F[K.F_X, new], "entered", 0)
             hi = new_hi
         while lo < hi and I[K.I_DONE, lo] != 0:
