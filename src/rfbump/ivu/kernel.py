@@ -1134,25 +1134,16 @@ def step_rows(
             and _finite(r2)
             and not (pay and id2 == rid_i)
         )
+        back2 = False
         if second:
             for k in range(slots):
                 if served_ids[k, i] == id2:
                     served_heard[k, i] = t
                     second = False
                     if _served_back(k, i, r2, s, served_pass, P):
-                        # Item 32 for the tick's second frame: it becomes the tick's frame.
                         served_ids[k, i] = -1
                         back = True
-                        r_i = r2
-                        rid_i = id2
-                        zs_i = zs2
-                        zl_i = zl2
-                        zo_i = zo2
-                        srv_i = True
-                        dec = True
-                        heard = True
-                        pay = True
-                        other = rid_i != rsu_id[i]
+                        back2 = True
         stronger = False
         if second or (other and srv_i):
             rr = r2 if second else r_i
@@ -1192,9 +1183,11 @@ def step_rows(
                 or (n_alt >= SWITCH_FAST_FRAMES and gap_db > SWITCH_FAST_FACTOR * P[P_SWITCH_DB])
             )
         holding_switch = stronger and _holding(md) and P[P_TWO_STAGE] != 0.0 and not fallback[i]
-        if second and ((stronger and (_pre_brake(md) or holding_switch)) or md == RELEASING):
+        if back2 or (
+            second and ((stronger and (_pre_brake(md) or holding_switch)) or md == RELEASING)
+        ):
             # The second frame wins (in RELEASING, as a first frame from another
-            # RSU would): it is this tick's frame, from the other RSU.
+            # RSU would; or a remembered RSU's, item 32): it is this tick's frame.
             r_i = r2
             rid_i = id2
             zs_i = zs2
@@ -1204,7 +1197,7 @@ def step_rows(
             dec = True
             heard = True
             pay = True
-            other = True
+            other = rid_i != rsu_id[i]
         switch = back or (other and _switchable(md))
         if other and srv_i:
             if stronger and _pre_brake(md):
