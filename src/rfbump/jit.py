@@ -27,6 +27,16 @@ except ImportError:  # pragma: no cover - exercised only without the extra
     _numba = None
     HAVE_NUMBA = False
 
+_HAVE_NRT_OPTION = False
+if _numba is not None:
+    try:
+        from numba.core.cpu import CPUTargetOptions
+
+        # Unknown options fail only at the first compilation; check for this one here.
+        _HAVE_NRT_OPTION = hasattr(CPUTargetOptions, "_nrt")
+    except ImportError:  # pragma: no cover - another layout of Numba's modules
+        pass
+
 
 def jit(fn: _F) -> _F:
     """Compile ``fn`` with Numba if available, else return it as it is."""
@@ -49,4 +59,24 @@ def jit_inline(fn: _F) -> _F:
     if _numba is None:  # pragma: no cover
         return fn
     compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    return compiled  # type: ignore[no-any-return]
+
+
+def jit_nrt_free(fn: _F) -> _F:
+    """:func:`jit` with Numba's reference counting of arrays (NRT) switched off.
+
+    For a loop over arrays its caller owns and that allocates none (Numba
+    refuses to compile an allocation without NRT, so nothing can leak): every
+    array a :func:`jit_inline` helper takes is a new variable at each call, and
+    with NRT each costs an atomic increment and decrement. In the IVU kernel's
+    loop that was more than half its time (session 13, ``perf`` with a map of
+    Numba's code: the two atomic instructions of ``NRT_incref``/``NRT_decref``;
+    switched off, 1.7x faster, results bit-identical). ``_nrt`` is a private
+    option of Numba's (0.68 has it); a Numba without it gets :func:`jit`.
+    """
+    if _numba is None:  # pragma: no cover
+        return fn
+    if not _HAVE_NRT_OPTION:  # pragma: no cover - a Numba without the option
+        return jit(fn)
+    compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(fn)
     return compiled  # type: ignore[no-any-return]

@@ -55,3 +55,14 @@ def test_plain_python_fallback_gives_the_compiled_results(tmp_path: Path) -> Non
     assert not (compiled["unserved.state"] == brake).any()
     assert (compiled["exempt.state"] == int(IvuMode.EXEMPT)).all()
     assert (compiled["secured.state"] == int(IvuMode.LISTENING)).all()
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="needs numba")
+def test_the_kernel_is_compiled_without_reference_counting() -> None:
+    # Half the kernel's time went to NRT's atomic reference counts (session 13);
+    # a decorator change that brings them back should not pass unnoticed. The
+    # plain-Python comparison above checks that the results do not change.
+    from rfbump import jit
+
+    assert jit._HAVE_NRT_OPTION  # the Numba the project installs has the option
+    assert kernel.step_rows.targetoptions.get("_nrt") is False

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from rfbump.jit import jit, jit_inline
+from rfbump.jit import jit, jit_inline, jit_nrt_free
 
 # --- modes (the codes of rfbump.ivu.controller.IvuMode) ---------------------------
 LISTENING, DECODING, ACQUIRING, DEPARTING, RANGING, ARMED = 0, 1, 2, 3, 4, 5
@@ -898,7 +898,7 @@ def _ranged(m: int) -> bool:
     return m in (RANGING, ARMED)
 
 
-@jit
+@jit_nrt_free
 def step_rows(
     # inputs
     t_in: Any,
