@@ -566,3 +566,16 @@ def test_a_pass_at_a_shadowing_maximum_is_undone_when_that_rsu_comes_back_strong
     assert run.zone_max_kmh(0) <= 12.0
     assert run.zone_max_kmh(1) <= 12.0
     assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9
+
+
+@pytest.mark.parametrize("seed", [3, 18, 29])
+def test_item_32_holds_under_harsher_shadowing_than_the_shipped_sites(seed: int) -> None:
+    # 8 dB of shadowing over 20 m, more than any shipped site: on these seeds the
+    # second zone was met at 94 km/h before item 32. Over seeds 0-59, 23 of the
+    # 120 zones were met above 12 km/h before it and 4 now (at 10 dB: 35 and 4);
+    # no drive was braked past the last zone or left limited, before or after.
+    p = IvuParams()
+    run = _drive(p, seed=seed, sigma_db=4.0, shadow_db=8.0, v0_mps=100 / 3.6, duration_s=900.0)
+    assert run.zone_max_kmh(0) <= 12.0
+    assert run.zone_max_kmh(1) <= 12.0
+    assert run.limit_mps[-1] >= p.release_limit_mps - 1e-9
