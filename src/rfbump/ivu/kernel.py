@@ -835,13 +835,10 @@ def _served_back(k: int, i: int, r: float, s: float, served_pass: Any, P: Any) -
     True once, over one smoothing length at least, the smoothed RSSI has risen
     ``SERVED_RISE_DB`` above the maximum the RSU's pass was counted from.
     """
-    sm = served_pass[S_SM, k, i]
-    if math.isnan(sm):
-        sm = r
+    if math.isnan(served_pass[S_SM, k, i]):
         served_pass[S_START, k, i] = s
-    else:
-        alpha = -math.expm1(-abs(s - served_pass[S_LAST, k, i]) / P[P_PASS_SMOOTH])
-        sm += alpha * (r - sm)
+    step_m = abs(s - served_pass[S_LAST, k, i])
+    sm = _ema(served_pass[S_SM, k, i], r, step_m, P[P_PASS_SMOOTH])
     served_pass[S_SM, k, i] = sm
     served_pass[S_LAST, k, i] = s
     mx = served_pass[S_MAX, k, i]
