@@ -179,7 +179,7 @@ def test_a_follower_reacts_to_its_braking_leader() -> None:
 def test_dense_traffic_with_long_trucks_enters_the_road_without_collisions() -> None:
     # Headways are drawn as times, so at the entry a car may be due 1 s behind a
     # 16 m truck at 50 km/h, its rear still at the entry. Inserted there at the
-    # leader's speed, such cars hit the truck (104 collisions in this run before
+    # leader's speed, such cars hit the truck (107 collisions in this run before
     # session 13; 1 in the highway's 2,000-vehicle traffic run). Inserted no faster
     # than the IDM safe speed for their gap, and behind the jam distance, none do.
     sc = scenarios.load("highway")
