@@ -18,6 +18,7 @@ i.e. :math:`P_{rx} \\ge S_{rx} - m_{det}`, and *decoded* with probability
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,9 +54,20 @@ class ChannelParams:
     pathloss
         The path-loss model.
     shadowing_db
-        Log-normal shadowing standard deviation [dB] (0: off).
+        Log-normal shadowing standard deviation [dB] (0: off) of the part each
+        vehicle meets on its own (other vehicles, its antenna's mounting).
     decorrelation_m
-        Gudmundson decorrelation distance [m].
+        Gudmundson decorrelation distance [m] (both parts).
+    site_shadowing_db
+        Deviation [dB] of the site's fixed shadowing (terrain, trees,
+        buildings): the same for every vehicle at the same place in the same
+        lane, so a survey can learn it. 0: off.
+    site_seed
+        Seed of the site's fixed shadowing field.
+    site_changed
+        Share of the fixed field's variance that has changed since the site
+        was surveyed (new vegetation, a building) [0, 1]: the field is
+        :math:`\\sqrt{1-c}\\,F_0 + \\sqrt{c}\\,F_1`, with :math:`F_0` the surveyed field.
     fading
         Small-scale fading model.
     frame
@@ -77,6 +89,9 @@ class ChannelParams:
     pathloss: PathlossParams = field(default_factory=PathlossParams)
     shadowing_db: float = 0.0
     decorrelation_m: float = 20.0
+    site_shadowing_db: float = 0.0
+    site_seed: int = 0
+    site_changed: float = 0.0
     fading: FadingParams = field(default_factory=FadingParams)
     frame: FrameErrorModel = field(
         default_factory=lambda: FrameErrorModel(sensitivity_dbm=paper.RX_SENSITIVITY_DBM)
@@ -92,6 +107,12 @@ class ChannelParams:
     def __post_init__(self) -> None:
         if not (0.0 <= self.shadowing_db <= 20.0):
             raise ParameterError("channel.shadowing_db", self.shadowing_db, "[0, 20] dB")
+        if not (0.0 <= self.site_shadowing_db <= 20.0):
+            raise ParameterError("channel.site_shadowing_db", self.site_shadowing_db, "[0, 20] dB")
+        if not (0 <= self.site_seed < 2**63):
+            raise ParameterError("channel.site_seed", self.site_seed, "[0, 2^63)")
+        if not (0.0 <= self.site_changed <= 1.0):
+            raise ParameterError("channel.site_changed", self.site_changed, "[0, 1]")
         if not (0.1 <= self.decorrelation_m <= 1000.0):
             raise ParameterError("channel.decorrelation_m", self.decorrelation_m, "[0.1, 1000] m")
         if not (0.0 <= self.detect_margin_db <= 20.0):
@@ -291,7 +312,7 @@ def radio_range_m(channel: ChannelParams, tx: Transmitter, y_m: float = 0.0) -> 
         ),
     )
     p = mean_rx_power_dbm(channel, best_tx, d, np.full_like(d, abs(y_m - tx.y_m)))
-    headroom = 4.0 * channel.shadowing_db + (
+    headroom = 4.0 * math.hypot(channel.shadowing_db, channel.site_shadowing_db) + (
         FADING_HEADROOM_DB if channel.fading.model != "none" else 0.0
     )
     ok = np.nonzero(p + headroom >= channel.detect_dbm)[0]

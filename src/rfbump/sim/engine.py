@@ -42,7 +42,7 @@ vehicles interact (IDM) only with the leader in their own lane of their own copy
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -54,7 +54,7 @@ from rfbump.ivu import controller as ivu
 from rfbump.physics.vehicle import sample_speed_kmh
 from rfbump.radio.channel import blockage_std_db, link_table, radio_range_m
 from rfbump.radio.fading import rician_k_linear, rician_los_scatter
-from rfbump.sim import kernels
+from rfbump.sim import draws, kernels
 from rfbump.sim.scenario import FlowSpec, Scenario
 from rfbump.units import kmh_to_mps, mps_to_kmh
 
@@ -137,6 +137,9 @@ class SimResult:
     traces: dict[str, npt.NDArray[Any]] | None
     state_names: dict[int, str] = field(default_factory=dict)
     skipped_vehicle_rsu_steps: int = 0
+    frames: dict[str, npt.NDArray[Any]] | None = None
+    #: The run's vehicle number of each row (``RunOptions.only`` simulates a few).
+    vehicle_ids: IntArray | None = None
 
     @property
     def vehicles(self) -> int:
@@ -396,6 +399,13 @@ class RunOptions:
         Use the Numba-compiled kernels (:mod:`rfbump.sim.kernels`) when Numba
         is installed; ``False`` runs the same kernels as plain Python (same
         results, much slower).
+    record_frames
+        Also record every frame the traced vehicles detect, from every RSU
+        (:data:`FRAME_KEYS`, :attr:`SimResult.frames`): a survey drive's log.
+    only
+        With ``independent``, simulate only these vehicles (by number) of the
+        run's fleet: each gives exactly the drive it has in the full run
+        (every draw is keyed by vehicle, :mod:`rfbump.sim.draws`).
     """
 
     replicas: int = 1
@@ -405,6 +415,8 @@ class RunOptions:
     chunk_vehicles: int = 8192
     workers: int = 1
     jit: bool = True
+    record_frames: bool = False
+    only: tuple[int, ...] = ()
 
 
 # Modes (codes) the engine treats specially when it picks a frame and books
@@ -450,10 +462,68 @@ class _Shared:
     base_seed: int
     chunk_count: int
     jit: bool
+    site_field: FloatArray  # (r, lanes, nodes): the site's fixed shadowing [dB]
+    site_x0_m: float
+    site_step_m: float
+    node_m: float
+    record_frames: bool
 
 
 _PER_STEP_DB = 0.01
 _TABLE_MARGIN_M = 50.0
+# Shadowing nodes are this share of the decorrelation distance apart (and at least 0.25 m).
+_NODES_PER_DECORRELATION = 4.0
+
+
+def scenario_lanes(scenario: Scenario) -> FloatArray:
+    """Lateral positions of every lane of the road, sorted [m] (the engine's lane index)."""
+    return np.unique(np.asarray(scenario.lanes_forward_m + scenario.lanes_reverse_m, dtype=float))
+
+
+def shadow_node_m(decorrelation_m: float) -> float:
+    """Spacing of the keyed shadowing's nodes [m] for a decorrelation distance [m]."""
+    return max(decorrelation_m / _NODES_PER_DECORRELATION, 0.25)
+
+
+def site_field(
+    scenario: Scenario, lanes_y_m: FloatArray, x_lo_m: float, x_hi_m: float
+) -> tuple[FloatArray, float, float]:
+    """The site's fixed shadowing per RSU and lane: ``(field, x0_m, step_m)``.
+
+    A first-order autoregression along the road (nodes ``step_m`` apart from
+    ``x0_m``, correlation :math:`e^{-\\Delta/d_c}` between neighbours, deviation
+    ``site_shadowing_db``), keyed by the channel's ``site_seed``, the RSU's
+    index and the lane's index: every vehicle in a lane meets the same values.
+    With ``site_changed`` = c, the field is :math:`\\sqrt{1-c}F_0 + \\sqrt{c}F_1`
+    (:math:`F_1` from a second seed), so a survey of the site before the
+    change saw :math:`F_0`. Shape ``(rsus, lanes, nodes)``; ``(rsus, lanes, 1)``
+    of zeros when off.
+    """
+    ch = scenario.channel
+    nr = len(scenario.rsus)
+    nl = max(int(np.asarray(lanes_y_m).size), 1)
+    if ch.site_shadowing_db <= 0.0 or nr == 0:
+        return np.zeros((max(nr, 1), nl, 1)), 0.0, 1.0
+    step = shadow_node_m(ch.decorrelation_m)
+    n = int(np.ceil((x_hi_m - x_lo_m) / step)) + 2
+    rho = float(np.exp(-step / ch.decorrelation_m))
+    c = float(ch.site_changed)
+    idx = np.arange(n)
+    out = np.zeros((nr, nl, n))
+    from scipy.signal import lfilter
+
+    for r in range(nr):
+        for k in range(nl):
+            total = np.zeros(n)
+            for seed, weight in ((ch.site_seed, np.sqrt(1.0 - c)), (ch.site_seed ^ 0x5EED5EED, np.sqrt(c))):
+                if weight == 0.0:
+                    continue
+                z = draws.normals(seed, idx, draws.P_SITE + draws.N_PURPOSES * r, k)
+                # AR(1): y[0] stationary, y[j] = rho y[j-1] + sqrt(1 - rho^2) z[j].
+                z[1:] *= np.sqrt(1.0 - rho * rho)
+                total += weight * lfilter([1.0], [1.0, -rho], z)
+            out[r, k] = ch.site_shadowing_db * total
+    return out, float(x_lo_m), float(step)
 # The window of a chunk is compacted once this many (and a quarter) of its
 # vehicles have left the road.
 _COMPACT_MIN = 256
@@ -467,6 +537,7 @@ def _shared(
     trace_mask: BoolArray,
     chunk_count: int,
     jit: bool,
+    record_frames: bool = False,
 ) -> _Shared:
     ch = scenario.channel
     dt = scenario.dt_s
@@ -481,14 +552,16 @@ def _shared(
         (t - dt - phase[None, :]) * ch.beacon_rate_hz
     )
     beacons &= np.array([r.enabled for r in rsus], dtype=bool)[None, :]
-    lanes = np.unique(fleet.lane_y)
-    x_lo = float(min(fleet.entry.min(), fleet.exit.min())) - _TABLE_MARGIN_M
-    x_hi = float(max(fleet.entry.max(), fleet.exit.max())) + _TABLE_MARGIN_M
+    lanes = scenario_lanes(scenario)
+    x_lo = min(float(min(fleet.entry.min(), fleet.exit.min())), 0.0) - _TABLE_MARGIN_M
+    x_hi = max(float(max(fleet.entry.max(), fleet.exit.max())), scenario.road_length_m)
+    x_hi += _TABLE_MARGIN_M
     tables = [link_table(ch, r.tx, lanes, x_lo, x_hi) for r in rsus]
     npts = np.array([tb.values.shape[1] for tb in tables], dtype=np.int64)
     vals = np.zeros((nr, lanes.size, int(npts.max()) if nr else 2, 3))
     for i, tb in enumerate(tables):
         vals[i, :, : tb.values.shape[1]] = tb.values
+    field, field_x0, field_step = site_field(scenario, lanes, x_lo, x_hi)
     per_lo = ch.detect_dbm - 1.0
     per_grid = per_lo + _PER_STEP_DB * np.arange(
         int(np.ceil((ch.frame.sensitivity_dbm + 31.0 - per_lo) / _PER_STEP_DB)) + 1
@@ -522,6 +595,11 @@ def _shared(
         base_seed=int(rng.integers(0, 2**63)),
         chunk_count=chunk_count,
         jit=jit,
+        site_field=field,
+        site_x0_m=field_x0,
+        site_step_m=field_step,
+        node_m=shadow_node_m(ch.decorrelation_m),
+        record_frames=record_frames,
     )
 
 
@@ -543,6 +621,10 @@ def _chunks(leader: IntArray, size: int) -> list[IntArray]:
     bounds = np.flatnonzero(np.diff(chunk[order])) + 1
     return [np.asarray(c, dtype=np.int64) for c in np.split(order, bounds)]
 
+
+#: Columns of :attr:`SimResult.frames`: every frame a traced vehicle detected
+#: (``RunOptions.record_frames``), whichever frame its IVU kept.
+FRAME_KEYS = ("time_s", "vehicle", "x_m", "lane", "direction", "rsu_id", "rssi_dbm", "decoded")
 
 _EVENT_KEYS = ("vehicle", "time_s", "x_m", "event", "rsu_id", "value", "phase")
 _TRACE_KEYS = (
@@ -662,9 +744,9 @@ def _run_chunk(
     params = sh.params
     use_jit = sh.jit and kernels.HAVE_NUMBA
     k_pairs: Any = kernels.select_pairs if use_jit else _py(kernels.select_pairs)
-    k_channel: Any = kernels.channel if use_jit else _py(kernels.channel)
+    k_links: Any = kernels.links if use_jit else _py(kernels.links)
+    k_pick: Any = kernels.pick_frames if use_jit else _py(kernels.pick_frames)
     k_post: Any = kernels.post_tick if use_jit else _py(kernels.post_tick)
-    rng = np.random.default_rng(np.random.SeedSequence(sh.base_seed, spawn_key=(chunk_no,)))
     m = int(ci["gid"].shape[0])
     nr = sh.rsu_x.shape[0]
     K = kernels
@@ -695,7 +777,7 @@ def _run_chunk(
     I[K.I_LEADER] = ci["leader"]
     I[K.I_FINAL_STATE] = -1
     I[K.I_PREV_CODE] = -1
-    R[[K.R_SHADOW_X, K.R_ZONE_V, K.R_ZONE_VMAX, K.R_ZONE_T, K.R_TRIG_X, K.R_TRIG_V]] = np.nan
+    R[[K.R_SH_K, K.R_SHADOW_X, K.R_ZONE_V, K.R_ZONE_VMAX, K.R_ZONE_T, K.R_TRIG_X, K.R_TRIG_V]] = np.nan
     R[K.R_IVU_ERR] = np.nan
     R[K.R_SERVED] = ci["served"].T
     exempt = np.asarray(ci["exempt"], dtype=np.bool_).copy()
@@ -726,7 +808,8 @@ def _run_chunk(
     zo2 = np.full(m, np.nan)
     pair_v = np.zeros(max(m * nr, 1), dtype=np.int64)
     pair_r = np.zeros(max(m * nr, 1), dtype=np.int64)
-    empty = np.zeros(0)
+    pair_rssi = np.zeros(max(m * nr, 1))
+    pair_dec = np.zeros(max(m * nr, 1), dtype=np.bool_)
     tracking_tab = _mode_table(_TRACKING_MODES)
     ignoring_tab = _mode_table(_IGNORING_MODES)
     limiting_tab = _mode_table(_LIMITING_MODES)
@@ -738,23 +821,14 @@ def _run_chunk(
     else:
         fade_kind = kernels.FADE_RICIAN
     fade_los, fade_scatter = rician_los_scatter(rician_k_linear(ch.fading))
-    # Rows of the per-link draws (one Generator call each per tick).
-    n_normal_rows = 0
-    row_shadow = row_fade = row_block_z = -1
-    if sigma > 0:
-        row_shadow, n_normal_rows = n_normal_rows, n_normal_rows + 1
-    if fade_kind == kernels.FADE_RICIAN:
-        row_fade, n_normal_rows = n_normal_rows, n_normal_rows + 2
-    blocking = sh.block_std_db > 0.0
-    if blocking:
-        row_block_z, n_normal_rows = n_normal_rows, n_normal_rows + 1
-    row_block_u = 1 if blocking else -1
-    n_uniform_rows = 2 if blocking else 1
     idm = sc.idm
     hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
     ev = _Events()
     traced = bool(sh.trace_mask[ci["gid"]].any())
     tr: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _TRACE_KEYS}
+    record: dict[str, list[npt.NDArray[Any]]] | None = (
+        {k: [] for k in FRAME_KEYS} if traced and sh.record_frames else None
+    )
     active_ticks = np.zeros(sh.max_steps, dtype=np.bool_)
     zone_phase = 8
     exit_phase = zone_phase + 2 * nr
@@ -810,45 +884,63 @@ def _run_chunk(
         )
         pairs += n_pairs
         skipped += n_skip
-        normals = rng.standard_normal((n_normal_rows, n_pairs))
-        uniforms = rng.random((n_uniform_rows, n_pairs))
-        fade_gain = (
-            rng.gamma(ch.fading.nakagami_m, 1.0 / ch.fading.nakagami_m, n_pairs)
-            if fade_kind == kernels.FADE_GAIN
-            else empty
-        )
-        k_channel(
-            lo,
-            hi,
+        k_links(
             n_pairs,
             pair_v,
             pair_r,
             F[K.F_X],
             I[K.I_LANE],
+            I[K.I_GID],
+            F[K.F_DIR],
+            k,
+            sh.base_seed,
             sh.tab_u0,
             sh.tab_du,
             sh.tab_scale,
             sh.tab_xtx,
             sh.tab_vals,
             sh.tab_npts,
+            sh.site_field,
+            sh.site_x0_m,
+            sh.site_step_m,
             R,
             sigma,
             float(ch.decorrelation_m),
-            normals,
-            uniforms,
-            row_shadow,
+            sh.node_m,
             fade_kind,
-            row_fade,
             fade_los,
             fade_scatter,
-            fade_gain,
+            float(ch.fading.nakagami_m),
             sh.block_std_db,
-            row_block_z,
-            row_block_u,
             float(ch.detect_dbm),
             sh.per_lo_dbm,
             sh.per_step_db,
             sh.per_tab,
+            pair_rssi,
+            pair_dec,
+        )
+        if record is not None and n_pairs:
+            rec_p = np.flatnonzero(
+                sh.trace_mask[I[K.I_GID, pair_v[:n_pairs]]] & np.isfinite(pair_rssi[:n_pairs])
+            )
+            if rec_p.size:
+                pv = pair_v[rec_p]
+                record["time_s"].append(np.full(rec_p.size, t))
+                record["vehicle"].append(I[K.I_GID, pv].copy())
+                record["x_m"].append(F[K.F_X, pv].copy())
+                record["lane"].append(I[K.I_LANE, pv].copy())
+                record["direction"].append(F[K.F_DIR, pv].astype(np.int8))
+                record["rsu_id"].append(sh.rsu_ids[pair_r[rec_p]])
+                record["rssi_dbm"].append(pair_rssi[rec_p].copy())
+                record["decoded"].append(pair_dec[rec_p].copy())
+        k_pick(
+            lo,
+            hi,
+            n_pairs,
+            pair_v,
+            pair_r,
+            pair_rssi,
+            pair_dec,
             state.rsu_id,
             state.mode,
             tracking_tab,
@@ -1077,6 +1169,11 @@ def _run_chunk(
     traces = (
         {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in tr.items()} if traced else None
     )
+    frames = (
+        {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in record.items()}
+        if record is not None
+        else None
+    )
     return {
         "gid": I[K.I_GID].copy(),
         "F": {
@@ -1112,6 +1209,7 @@ def _run_chunk(
         "hist": hist,
         "events": ev.arrays(),
         "traces": traces,
+        "frames": frames,
         "pairs": pairs,
         "skipped": skipped,
         "active_ticks": active_ticks,
@@ -1226,10 +1324,20 @@ def run(
         if not 0 <= int(vid) < n:
             raise ParameterError("trace_ids", vid, f"vehicle numbers 0..{n - 1}")
         trace_mask[int(vid)] = True
-    n_trace = int(trace_mask.sum())
-    chunk_idx = _chunks(leader, opts.chunk_vehicles)
-    sh = _shared(scenario, params, fleet, rng, trace_mask, len(chunk_idx), opts.jit)
-    lanes = np.unique(fleet.lane_y)
+    only = np.unique(np.asarray(opts.only, dtype=np.int64))
+    if only.size:
+        if not opts.independent:
+            raise ParameterError("only", tuple(opts.only), "only with independent vehicles")
+        if only[0] < 0 or only[-1] >= n:
+            raise ParameterError("only", tuple(opts.only), f"vehicle numbers 0..{n - 1}")
+        chunk_idx = [only]
+    else:
+        chunk_idx = _chunks(leader, opts.chunk_vehicles)
+    n_trace = int(trace_mask[only].sum()) if only.size else int(trace_mask.sum())
+    lanes = scenario_lanes(scenario)
+    sh = _shared(
+        scenario, params, fleet, rng, trace_mask, len(chunk_idx), opts.jit, opts.record_frames
+    )
     inputs = (
         (_chunk_input(idx, fleet, spawn, leader, per_vehicle, served, lanes), c)
         for c, idx in enumerate(chunk_idx)
@@ -1310,6 +1418,12 @@ def run(
         traces = {k: np.concatenate([p[k] for p in parts]) for k in _TRACE_KEYS}
         order = np.lexsort((traces["vehicle"], traces["time_s"]))
         traces = {k: v[order] for k, v in traces.items()}
+    frames = None
+    if opts.record_frames and n_trace:
+        fparts = [r["frames"] for r in results if r["frames"] is not None]
+        frames = {k: np.concatenate([p[k] for p in fparts]) for k in FRAME_KEYS}
+        order = np.lexsort((frames["rsu_id"], frames["vehicle"], frames["time_s"]))
+        frames = {k: v[order] for k, v in frames.items()}
 
     # Vehicles still on the road at the end: their state as it is.
     still = ~done
@@ -1329,7 +1443,7 @@ def run(
     if progress is not None:
         progress(1.0)
     path = np.where(np.isfinite(exit_s), np.abs(fleet.exit - fleet.entry), np.nan)
-    return SimResult(
+    result = SimResult(
         scenario=scenario,
         direction=fleet.direction,
         class_index=cls,
@@ -1364,4 +1478,19 @@ def run(
         traces=traces,
         state_names=_state_names(),
         skipped_vehicle_rsu_steps=skipped_steps,
+        frames=frames,
     )
+    return _subset(result, only) if only.size else result
+
+
+def _subset(result: SimResult, ids: IntArray) -> SimResult:
+    """The result restricted to vehicles ``ids`` (per-vehicle arrays indexed by them)."""
+    n = result.vehicles
+    changes: dict[str, Any] = {"vehicle_ids": ids}
+    for f in fields(result):
+        v = getattr(result, f.name)
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n and f.name not in (
+            "ranging_hist",
+        ):
+            changes[f.name] = v[ids]
+    return replace(result, **changes)

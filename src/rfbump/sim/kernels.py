@@ -29,6 +29,7 @@ import numpy as np
 
 from rfbump.jit import HAVE_NUMBA
 from rfbump.jit import jit as _jit
+from rfbump.sim import draws as dr
 
 __all__ = ["HAVE_NUMBA"]
 
@@ -49,7 +50,11 @@ I_ROWS = 14
 
 R_SHADOW, R_SHADOW_X, R_ZONE_V, R_ZONE_VMAX, R_ZONE_T = range(5)
 R_TRIG_X, R_TRIG_V, R_IVU_ERR, R_SERVED = range(5, 9)
-R_ROWS = 9
+# Keyed shadowing (:func:`links`): the link's node index along its travel
+# coordinate (NaN: not started) and the value at the next node (R_SHADOW
+# holds the value at the node itself).
+R_SH_K, R_SH_B = range(9, 11)
+R_ROWS = 11
 
 # Event bits of I_EVBITS (zone events per RSU in the separate ``zbits`` array).
 EV_FIRST_FRAME = 1
@@ -254,6 +259,266 @@ def channel(
             fq = q - kq
             per = per_tab[kq] * (1.0 - fq) + per_tab[kq + 1] * fq
         decoded = uniforms[0, p] >= per
+        if decoded and rsu_cw[r] == direction[i]:
+            if rx > top_rx[i, 0]:
+                top_r[i, 1] = top_r[i, 0]
+                top_rx[i, 1] = top_rx[i, 0]
+                top_r[i, 0] = r
+                top_rx[i, 0] = rx
+            elif rx > top_rx[i, 1]:
+                top_r[i, 1] = r
+                top_rx[i, 1] = rx
+        sc = rx
+        if tracked[i] == rsu_ids[r]:
+            if tracking_tab[mode[i]]:
+                sc += 1e6
+            if ignoring_tab[mode[i]]:
+                sc -= 1e6
+        if sc > score[i]:
+            score[i] = sc
+            best_r[i] = r
+            out_rssi[i] = rx
+            out_dec[i] = decoded
+    for i in range(lo, hi):
+        r = best_r[i]
+        if r < 0:
+            out_got[i] = False
+            out_rssi[i] = np.nan
+            out_dec[i] = False
+            out_zs[i] = np.nan
+            out_zl[i] = np.nan
+            out_zo[i] = np.nan
+            out_rid[i] = -1
+            out_served[i] = False
+        else:
+            out_got[i] = True
+            out_zs[i] = rsu_zone_speed_kmh[r]
+            out_zl[i] = rsu_zone_length_m[r]
+            out_zo[i] = rsu_zone_offset_m[r]
+            out_rid[i] = rsu_ids[r]
+            out_served[i] = rsu_cw[r] == direction[i]
+        r2 = top_r[i, 0] if top_r[i, 0] != r else top_r[i, 1]
+        if r2 < 0:
+            out_rssi2[i] = np.nan
+            out_rid2[i] = -1
+            out_zs2[i] = np.nan
+            out_zl2[i] = np.nan
+            out_zo2[i] = np.nan
+        else:
+            out_rssi2[i] = top_rx[i, 0] if top_r[i, 0] == r2 else top_rx[i, 1]
+            out_rid2[i] = rsu_ids[r2]
+            out_zs2[i] = rsu_zone_speed_kmh[r2]
+            out_zl2[i] = rsu_zone_length_m[r2]
+            out_zo2[i] = rsu_zone_offset_m[r2]
+
+
+@_jit
+def links(
+    n_pairs: int,
+    pair_v: Any,
+    pair_r: Any,
+    x: Any,
+    lane: Any,
+    gid: Any,
+    direction: Any,
+    tick: int,
+    seed: int,
+    tab_u0: Any,
+    tab_du: Any,
+    tab_scale: Any,
+    tab_xtx: Any,
+    tab_vals: Any,
+    tab_npts: Any,
+    site_field: Any,
+    site_x0_m: float,
+    site_step_m: float,
+    R: Any,
+    sigma_db: float,
+    decorrelation_m: float,
+    node_m: float,
+    fade_kind: int,
+    fade_los: float,
+    fade_scatter: float,
+    nakagami_m: float,
+    block_std_db: float,
+    detect_dbm: float,
+    per_lo_dbm: float,
+    per_step_db: float,
+    per_tab: Any,
+    out_rssi: Any,
+    out_dec: Any,
+) -> None:
+    """Received power of every link in range and whether its frame is detected and decoded.
+
+    For link :math:`p` (vehicle :math:`i`, RSU :math:`r`), see
+    :mod:`rfbump.radio.channel`:
+
+    .. math::
+        P = \\bar P_r(x_i, \\mathrm{lane}_i) + S_{site}(x_i) + S_i(x_i) + F - B
+
+    with :math:`\\bar P` interpolated in the RSU's :class:`~rfbump.radio.channel.LinkTable`;
+    :math:`S_{site}` the site's fixed shadowing along the lane (``site_field``,
+    shape ``(rsus, lanes, nodes)``, nodes every ``site_step_m`` from
+    ``site_x0_m``; the same for every vehicle), :math:`S_i` the vehicle's own
+    Gudmundson shadowing of deviation ``sigma_db``: a first-order
+    autoregression over nodes ``node_m`` apart along its travel,
+    :math:`S_{k+1} = \\rho S_k + \\sigma\\sqrt{1-\\rho^2} z_{k+1}`,
+    :math:`\\rho = e^{-\\Delta/d_c}`, interpolated linearly between nodes;
+    :math:`F = 10\\log_{10}|h|^2` the fading (:mod:`rfbump.radio.fading`) and
+    :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)` when the link is drawn NLOSv
+    (TR 37.885 6.2.1). Every draw is keyed (:mod:`rfbump.sim.draws`): the
+    shadowing by (vehicle, RSU, node), the rest by (vehicle, RSU, tick), so a
+    vehicle meets the same channel whatever its speed. Outputs per link:
+    ``out_rssi`` (NaN: not detected, below ``detect_dbm``) and ``out_dec``.
+    """
+    rho = math.exp(-node_m / decorrelation_m)
+    innov = sigma_db * math.sqrt(max(1.0 - rho * rho, 0.0))
+    restart = 4.0 * decorrelation_m / node_m + 2.0
+    n_per = per_tab.shape[0]
+    n_site = site_field.shape[2]
+    for p in range(n_pairs):
+        i = pair_v[p]
+        r = pair_r[p]
+        g = int(gid[i])
+        b = int(r) * dr.N_PURPOSES
+        u = math.asinh((x[i] - tab_xtx[r]) / tab_scale[r])
+        pos = (u - tab_u0[r]) / tab_du[r]
+        k = math.floor(pos)
+        if k < 0:
+            k = 0
+            f = 0.0
+        elif k >= tab_npts[r] - 1:
+            k = tab_npts[r] - 2
+            f = 1.0
+        else:
+            f = pos - k
+        ln = lane[i]
+        rx = tab_vals[r, ln, k, 0] * (1.0 - f) + tab_vals[r, ln, k + 1, 0] * f
+        if n_site > 1:
+            q = (x[i] - site_x0_m) / site_step_m
+            j = math.floor(q)
+            if j < 0:
+                j = 0
+                fq = 0.0
+            elif j >= n_site - 1:
+                j = n_site - 2
+                fq = 1.0
+            else:
+                fq = q - j
+            rx += site_field[r, ln, j] * (1.0 - fq) + site_field[r, ln, j + 1] * fq
+        if sigma_db > 0.0:
+            qv = x[i] * direction[i] / node_m
+            jv = int(math.floor(qv))
+            kf = R[R_SH_K, r, i]
+            kk = jv if math.isnan(kf) else int(kf)
+            if math.isnan(kf) or jv - kk > restart or jv < kk:
+                a = sigma_db * dr.normal(dr.key(seed, g, b + dr.P_SHADOW, jv))
+                R[R_SHADOW, r, i] = a
+                R[R_SH_B, r, i] = rho * a + innov * dr.normal(
+                    dr.key(seed, g, b + dr.P_SHADOW, jv + 1)
+                )
+                kk = jv
+            while kk < jv:
+                kk += 1
+                a = R[R_SH_B, r, i]
+                R[R_SHADOW, r, i] = a
+                R[R_SH_B, r, i] = rho * a + innov * dr.normal(
+                    dr.key(seed, g, b + dr.P_SHADOW, kk + 1)
+                )
+            R[R_SH_K, r, i] = kk
+            a = R[R_SHADOW, r, i]
+            rx += a + (R[R_SH_B, r, i] - a) * (qv - kk)
+        if fade_kind == FADE_RICIAN:
+            z1, z2 = dr.normal_pair(dr.key(seed, g, b + dr.P_FADE, tick))
+            re = fade_los + fade_scatter * z1
+            im = fade_scatter * z2
+            rx += 10.0 * math.log10(max(re * re + im * im, 1e-12))
+        elif fade_kind == FADE_GAIN:
+            gain = dr.gamma_unit(nakagami_m, dr.key(seed, g, b + dr.P_GAMMA, tick))
+            rx += 10.0 * math.log10(max(gain, 1e-12))
+        if block_std_db > 0.0:
+            p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
+            if dr.uniform(dr.key(seed, g, b + dr.P_BLOCK_LOS, tick)) >= p_los:
+                mb = tab_vals[r, ln, k, 2] * (1.0 - f) + tab_vals[r, ln, k + 1, 2] * f
+                loss = mb + block_std_db * dr.normal(dr.key(seed, g, b + dr.P_BLOCK_LOSS, tick))
+                if loss > 0.0:
+                    rx -= loss
+        if not rx >= detect_dbm:
+            out_rssi[p] = np.nan
+            out_dec[p] = False
+            continue
+        qp = (rx - per_lo_dbm) / per_step_db
+        if qp <= 0.0:
+            per = per_tab[0]
+        elif qp >= n_per - 1:
+            per = per_tab[n_per - 1]
+        else:
+            kq = int(qp)
+            fp = qp - kq
+            per = per_tab[kq] * (1.0 - fp) + per_tab[kq + 1] * fp
+        out_rssi[p] = rx
+        out_dec[p] = dr.uniform(dr.key(seed, g, b + dr.P_DECODE, tick)) >= per
+
+
+@_jit
+def pick_frames(
+    lo: int,
+    hi: int,
+    n_pairs: int,
+    pair_v: Any,
+    pair_r: Any,
+    pair_rssi: Any,
+    pair_dec: Any,
+    tracked: Any,
+    mode: Any,
+    tracking_tab: Any,
+    ignoring_tab: Any,
+    rsu_ids: Any,
+    rsu_zone_speed_kmh: Any,
+    rsu_zone_length_m: Any,
+    rsu_zone_offset_m: Any,
+    rsu_cw: Any,
+    direction: Any,
+    score: Any,
+    best_r: Any,
+    out_got: Any,
+    out_rssi: Any,
+    out_dec: Any,
+    out_zs: Any,
+    out_zl: Any,
+    out_zo: Any,
+    out_rid: Any,
+    out_served: Any,
+    top_r: Any,
+    top_rx: Any,
+    out_rssi2: Any,
+    out_rid2: Any,
+    out_zs2: Any,
+    out_zl2: Any,
+    out_zo2: Any,
+) -> None:
+    """The one or two frames of the tick each vehicle's IVU gets (from :func:`links`' links).
+
+    Each vehicle keeps one frame: from the RSU its IVU tracks, else the
+    strongest; an RSU it ignores comes last. It also keeps a second frame
+    (``out_*2``): the strongest other decoded frame from an RSU of its own
+    carriageway (``top_r``/``top_rx``: the two strongest such, per vehicle).
+    Outputs are per slot.
+    """
+    for i in range(lo, hi):
+        best_r[i] = -1
+        score[i] = -np.inf
+        top_r[i, 0] = -1
+        top_r[i, 1] = -1
+        top_rx[i, 0] = -np.inf
+        top_rx[i, 1] = -np.inf
+    for p in range(n_pairs):
+        rx = pair_rssi[p]
+        if not rx == rx:
+            continue
+        i = pair_v[p]
+        r = pair_r[p]
+        decoded = pair_dec[p]
         if decoded and rsu_cw[r] == direction[i]:
             if rx > top_rx[i, 0]:
                 top_r[i, 1] = top_r[i, 0]

@@ -279,6 +279,9 @@ def _parse_channel(data: Mapping[str, Any], source: str) -> ChannelParams:
     top = {
         "shadowing_db",
         "decorrelation_m",
+        "site_shadowing_db",
+        "site_seed",
+        "site_changed",
         "detect_margin_db",
         "beacon_rate_hz",
         "rx_gain_dbi",
