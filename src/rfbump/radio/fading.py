@@ -85,3 +85,26 @@ def fading_db(params: FadingParams, n: int, rng: np.random.Generator) -> FloatAr
     else:
         gain = rician_gain(n, rician_k_linear(params), rng)
     return np.asarray(10.0 * np.log10(np.maximum(gain, 1e-12)))
+
+
+def fading_db_quantile(params: FadingParams, u: FloatArray) -> FloatArray:
+    """The quantile function of the model's gain in dB at probabilities ``u`` (shape of ``u``).
+
+    Rician power gain with mean 1: :math:`|h|^2 = X / (2(K+1))` with
+    :math:`X` noncentral chi-square of 2 degrees of freedom and noncentrality
+    :math:`2K` (Rayleigh: :math:`K = 0`, an exponential); Nakagami-m:
+    :math:`\\Gamma(m, 1/m)`. For sampling by inverse CDF
+    (:func:`rfbump.sim.draws.quantile_table`).
+    """
+    from scipy import stats
+
+    p = np.asarray(u, dtype=np.float64)
+    if params.model == "none":
+        return np.zeros_like(p)
+    if params.model == "nakagami":
+        m = params.nakagami_m
+        gain = stats.gamma.ppf(p, m, scale=1.0 / m)
+    else:
+        k = rician_k_linear(params)
+        gain = -np.log1p(-p) if k == 0.0 else stats.ncx2.ppf(p, 2.0, 2.0 * k) / (2.0 * (k + 1.0))
+    return np.asarray(10.0 * np.log10(np.maximum(gain, 1e-12)))

@@ -16,8 +16,11 @@ The hash is Chris Wellons' ``lowbias32`` (public domain, from his "Hash
 Prospector" write-up), applied in a chain over the key's words; every
 operation is done in 64-bit signed integers and masked to 32 bits, so that
 the compiled (Numba) and the plain-Python versions give the same bits.
-Uniforms take 53 bits from two hashes; normals come in pairs from the
-Box-Muller transform. Quality is ample for a simulation (the tests check
+Uniforms take 53 bits from two hashes; other distributions come by
+inverse-CDF sampling from a quantile table (:func:`quantile_table`: the
+normal's here, a fading model's from :mod:`rfbump.radio.fading`), which is
+exact but for the table's linear interpolation and its ends (5.2 sigma for
+the normal). Quality is ample for a simulation (the tests check
 moments and independence); this is not a cryptographic generator.
 
 Keys: ``seed`` is split into two 32-bit words; ``a``, ``b``, ``c`` are any
@@ -28,9 +31,11 @@ or tick, ...).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.special import ndtri as _norm_ppf
 
 from rfbump.jit import jit, jit_inline
 
@@ -44,7 +49,6 @@ P_FADE = 2
 P_DECODE = 3
 P_BLOCK_LOS = 4
 P_BLOCK_LOSS = 5
-P_GAMMA = 6
 P_SITE = 7
 P_MARKER = 8
 P_GNSS = 9
@@ -85,51 +89,58 @@ def uniform(k: int) -> float:
     return ((h1 >> 5) * _TWO26 + (h2 >> 6) + 0.5) / _TWO53
 
 
+#: Quantile tables are sampled on a uniform grid of :math:`t = \\ln(u / (1 - u))`
+#: (fine in both tails: :math:`u` from 1.1e-7 to 1 - 1.1e-7), linearly interpolated.
+LOGIT_LO = -16.0
+LOGIT_HI = 16.0
+LOGIT_POINTS = 2049
+
+
+def logit_grid() -> npt.NDArray[np.float64]:
+    """The :math:`u` values of a quantile table's points."""
+    t = np.linspace(LOGIT_LO, LOGIT_HI, LOGIT_POINTS)
+    return np.asarray(1.0 / (1.0 + np.exp(-t)))
+
+
+def quantile_table(ppf: Any) -> npt.NDArray[np.float64]:
+    """``ppf`` (a quantile function) tabulated on :func:`logit_grid`."""
+    return np.ascontiguousarray(np.asarray(ppf(logit_grid()), dtype=np.float64))
+
+
+NORMAL_TABLE = quantile_table(_norm_ppf)
+
+
 @jit_inline
-def normal_pair(k: int) -> tuple[float, float]:
-    """Two independent standard normal draws from key ``k`` (Box-Muller)."""
-    u1 = uniform(k)
-    u2 = uniform(h32(k ^ 0x1B56C4E9))
-    r = math.sqrt(-2.0 * math.log(u1))
-    th = 2.0 * math.pi * u2
-    return r * math.cos(th), r * math.sin(th)
+def from_table(table: Any, u: float) -> float:
+    """The quantile of ``u`` in (0, 1) from a :func:`quantile_table` (inverse-CDF sampling).
+
+    Tails beyond the table's ends (probability 1.1e-7 each) take its end values.
+    """
+    t = math.log(u / (1.0 - u))
+    pos = (t - LOGIT_LO) * ((LOGIT_POINTS - 1) / (LOGIT_HI - LOGIT_LO))
+    if pos <= 0.0:
+        return float(table[0])
+    if pos >= LOGIT_POINTS - 1:
+        return float(table[LOGIT_POINTS - 1])
+    j = int(pos)
+    f = pos - j
+    return float(table[j] * (1.0 - f) + table[j + 1] * f)
 
 
 @jit_inline
 def normal(k: int) -> float:
-    """One standard normal draw from key ``k``."""
-    return normal_pair(k)[0]
-
-
-@jit_inline
-def gamma_unit(shape: float, k: int) -> float:
-    """A draw from :math:`\\Gamma(m, 1/m)` (mean 1), key ``k`` (Marsaglia and Tsang 2000).
-
-    Shapes below 1 use the boost :math:`X U^{1/m}` with :math:`X \\sim \\Gamma(m + 1)`.
-    The rejection loop draws from keys ``k``, ``h32(k + 1)``, ... in turn.
-    """
-    m = shape
-    boost = 1.0
-    if m < 1.0:
-        boost = uniform(h32(k ^ 0x2545F491)) ** (1.0 / m)
-        m += 1.0
-    d = m - 1.0 / 3.0
-    c = 1.0 / math.sqrt(9.0 * d)
-    kk = k
-    for _ in range(64):
-        z = normal(kk)
-        v = 1.0 + c * z
-        if v > 0.0:
-            v = v * v * v
-            u = uniform(h32(kk ^ 0x3C6EF372))
-            if math.log(u) < 0.5 * z * z + d - d * v + d * math.log(v):
-                return boost * d * v / shape
-        kk = h32(kk + 1)
-    return boost * d / shape  # pragma: no cover - 64 rejections in a row (p < 1e-60)
+    """One standard normal draw from key ``k`` (:data:`NORMAL_TABLE`, to 5.2 sigma)."""
+    return from_table(NORMAL_TABLE, uniform(k))
 
 
 @jit
-def _fill_normals(seed: int, a: npt.NDArray[np.int64], b: int, c: npt.NDArray[np.int64], out: npt.NDArray[np.float64]) -> None:
+def _fill_normals(
+    seed: int,
+    a: npt.NDArray[np.int64],
+    b: int,
+    c: npt.NDArray[np.int64],
+    out: npt.NDArray[np.float64],
+) -> None:
     for i in range(a.shape[0]):
         out[i] = normal(key(seed, a[i], b, c[i]))
 
@@ -138,5 +149,7 @@ def normals(seed: int, a: npt.ArrayLike, b: int, c: npt.ArrayLike) -> npt.NDArra
     """Vectorized :func:`normal` over arrays of ``a`` and ``c`` (for set-up code)."""
     aa, cc = np.broadcast_arrays(np.asarray(a, dtype=np.int64), np.asarray(c, dtype=np.int64))
     out = np.empty(aa.size)
-    _fill_normals(int(seed), np.ascontiguousarray(aa.ravel()), int(b), np.ascontiguousarray(cc.ravel()), out)
+    _fill_normals(
+        int(seed), np.ascontiguousarray(aa.ravel()), int(b), np.ascontiguousarray(cc.ravel()), out
+    )
     return out.reshape(aa.shape)

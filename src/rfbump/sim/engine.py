@@ -53,7 +53,7 @@ from rfbump.errors import ParameterError, ScenarioError
 from rfbump.ivu import controller as ivu
 from rfbump.physics.vehicle import sample_speed_kmh
 from rfbump.radio.channel import blockage_std_db, link_table, radio_range_m
-from rfbump.radio.fading import rician_k_linear, rician_los_scatter
+from rfbump.radio.fading import fading_db_quantile
 from rfbump.sim import draws, kernels
 from rfbump.sim.scenario import FlowSpec, Scenario
 from rfbump.units import kmh_to_mps, mps_to_kmh
@@ -203,25 +203,41 @@ def _store_state(full: Any, sl: slice, sub: Any, axes: dict[str, Any]) -> None:
             _store_state(v, sl, s, ax)
 
 
-def make_ivu_params(scenario: Scenario) -> Any:
+def make_ivu_params(scenario: Scenario, survey: Any = None) -> Any:
     """Build the controller's ``IvuParams``: the site's calibration, then the ``[ivu]`` table.
 
-    ``[ivu] calibration = "site"`` (the default) starts from what a
-    commissioning survey of the scenario's RSU sites measures
-    (:func:`rfbump.sim.calibration.site_survey`: path loss fitted to the site's
-    channel, where the yagi's RSSI peaks, the fleet's braking on this surface);
-    ``"none"`` starts from the paper's defaults (free space, mu g). Keys given
-    in ``[ivu]`` (and ``[ivu.pathloss]``/``[ivu.fit]`` fields) win over both.
+    ``[ivu] calibration = "site"`` (the default) starts from a commissioning
+    survey of the site (:func:`rfbump.sim.calibration.from_survey`): the
+    ``survey`` given (a :class:`rfbump.sim.survey.SiteSurvey`), else the file
+    named by ``[ivu] survey``, else a survey of the scenario itself driven now
+    (:func:`survey_of`: three drives with their own seed). ``"ground_truth"``
+    is the former calibration that reads the simulator's channel (an oracle,
+    for comparison); ``"none"`` starts from the paper's defaults (free space,
+    mu g). Keys given in ``[ivu]`` (and ``[ivu.pathloss]``/``[ivu.fit]``
+    fields) win over all of these.
     """
-    from rfbump.sim.calibration import CALIBRATIONS, site_survey
+    from rfbump.sim.calibration import CALIBRATIONS, from_survey, ground_truth_calibration
 
     given = dict(scenario.ivu)
     mode = given.pop("calibration", "site")
+    survey_file = given.pop("survey", None)
     if mode not in CALIBRATIONS:
         raise ScenarioError(
             f"{mode!r} is not allowed; allowed: {', '.join(CALIBRATIONS)}", key="ivu.calibration"
         )
-    kwargs: dict[str, Any] = site_survey(scenario) if mode == "site" else {}
+    kwargs: dict[str, Any] = {}
+    if mode == "site":
+        if survey is None and survey_file is not None:
+            from rfbump.sim.survey import load_survey
+
+            if not isinstance(survey_file, str):
+                raise ScenarioError(f"expected a file name, got {survey_file!r}", key="ivu.survey")
+            survey = load_survey(survey_file)
+        if survey is None:
+            survey = survey_of(scenario)
+        kwargs = from_survey(scenario, survey)
+    elif mode == "ground_truth":
+        kwargs = ground_truth_calibration(scenario)
     for key, value in given.items():
         if isinstance(value, dict) and isinstance(kwargs.get(key), dict):
             kwargs[key] = {**kwargs[key], **value}
@@ -252,6 +268,33 @@ def make_ivu_params(scenario: Scenario) -> Any:
         raise ScenarioError(
             f"{exc.value!r} is out of range: allowed {exc.allowed}", key=f"ivu.{exc.name}"
         ) from exc
+
+
+#: Seed salt of the survey driven for a scenario that names none.
+SURVEY_SALT = 0x5A17E
+
+
+_SURVEYS: dict[str, Any] = {}
+
+
+def survey_of(scenario: Scenario, drives: int = 3) -> Any:
+    """A survey of ``scenario`` itself (``drives`` drives, seeded from its seed; cached).
+
+    What ``calibration = "site"`` uses when no survey is given: the site as
+    it is now, surveyed by cars other than the run's own.
+    """
+    from rfbump.sim.survey import survey_site
+    from rfbump.sim.toml_out import scenario_toml
+
+    key = f"{drives}:{scenario_toml(replace(scenario, ivu={}, vehicles=1))}"
+    got = _SURVEYS.get(key)
+    if got is None:
+        if len(_SURVEYS) > 64:
+            _SURVEYS.clear()
+        got = _SURVEYS[key] = survey_site(
+            scenario, drives=drives, seed=(scenario.seed ^ SURVEY_SALT) % 2**62
+        )
+    return got
 
 
 def _state_names() -> dict[int, str]:
@@ -402,6 +445,10 @@ class RunOptions:
     record_frames
         Also record every frame the traced vehicles detect, from every RSU
         (:data:`FRAME_KEYS`, :attr:`SimResult.frames`): a survey drive's log.
+    oracle
+        Drive every vehicle with the oracle IVU instead of the controller
+        (:func:`rfbump.sim.kernels.oracle`: the same braking plan from the
+        true distance to the zone; no radio): the floor of the time lost.
     only
         With ``independent``, simulate only these vehicles (by number) of the
         run's fleet: each gives exactly the drive it has in the full run
@@ -417,6 +464,7 @@ class RunOptions:
     jit: bool = True
     record_frames: bool = False
     only: tuple[int, ...] = ()
+    oracle: bool = False
 
 
 # Modes (codes) the engine treats specially when it picks a frame and books
@@ -448,6 +496,7 @@ class _Shared:
     zone_speed_kmh: FloatArray
     zone_length_m: FloatArray
     zone_offset_m: FloatArray
+    zone_speed_mps: FloatArray
     tab_u0: FloatArray
     tab_du: FloatArray
     tab_scale: FloatArray
@@ -466,13 +515,17 @@ class _Shared:
     site_x0_m: float
     site_step_m: float
     node_m: float
+    fade_db_table: FloatArray
     record_frames: bool
+    oracle: bool
+    oracle_plan_mps2: float
+    oracle_lag_s: float
 
 
 _PER_STEP_DB = 0.01
 _TABLE_MARGIN_M = 50.0
 # Shadowing nodes are this share of the decorrelation distance apart (and at least 0.25 m).
-_NODES_PER_DECORRELATION = 4.0
+_NODES_PER_DECORRELATION = 2.0
 
 
 def scenario_lanes(scenario: Scenario) -> FloatArray:
@@ -515,7 +568,10 @@ def site_field(
     for r in range(nr):
         for k in range(nl):
             total = np.zeros(n)
-            for seed, weight in ((ch.site_seed, np.sqrt(1.0 - c)), (ch.site_seed ^ 0x5EED5EED, np.sqrt(c))):
+            for seed, weight in (
+                (ch.site_seed, np.sqrt(1.0 - c)),
+                (ch.site_seed ^ 0x5EED5EED, np.sqrt(c)),
+            ):
                 if weight == 0.0:
                     continue
                 z = draws.normals(seed, idx, draws.P_SITE + draws.N_PURPOSES * r, k)
@@ -524,6 +580,8 @@ def site_field(
                 total += weight * lfilter([1.0], [1.0, -rho], z)
             out[r, k] = ch.site_shadowing_db * total
     return out, float(x_lo_m), float(step)
+
+
 # The window of a chunk is compacted once this many (and a quarter) of its
 # vehicles have left the road.
 _COMPACT_MIN = 256
@@ -538,6 +596,7 @@ def _shared(
     chunk_count: int,
     jit: bool,
     record_frames: bool = False,
+    oracle: bool = False,
 ) -> _Shared:
     ch = scenario.channel
     dt = scenario.dt_s
@@ -581,6 +640,7 @@ def _shared(
         zone_speed_kmh=np.array([float(r.zone_speed_kmh) for r in rsus]),
         zone_length_m=np.array([float(r.zone_length_m) for r in rsus]),
         zone_offset_m=np.array([float(r.payload_offset_m) for r in rsus]),
+        zone_speed_mps=np.array([kmh_to_mps(float(r.zone_speed_kmh)) for r in rsus]),
         tab_u0=np.array([tb.u0 for tb in tables]),
         tab_du=np.array([tb.du for tb in tables]),
         tab_scale=np.array([tb.scale_m for tb in tables]),
@@ -599,7 +659,15 @@ def _shared(
         site_x0_m=field_x0,
         site_step_m=field_step,
         node_m=shadow_node_m(ch.decorrelation_m),
+        fade_db_table=(
+            np.zeros(1)
+            if ch.fading.model == "none"
+            else draws.quantile_table(lambda u: fading_db_quantile(ch.fading, u))
+        ),
         record_frames=record_frames,
+        oracle=oracle,
+        oracle_plan_mps2=float(getattr(params, "plan_decel_mps2", paper.COMFORT_DECEL_MPS2)),
+        oracle_lag_s=float(getattr(params, "limiter_lag_s", 0.5)),
     )
 
 
@@ -747,6 +815,7 @@ def _run_chunk(
     k_links: Any = kernels.links if use_jit else _py(kernels.links)
     k_pick: Any = kernels.pick_frames if use_jit else _py(kernels.pick_frames)
     k_post: Any = kernels.post_tick if use_jit else _py(kernels.post_tick)
+    k_oracle: Any = kernels.oracle if use_jit else _py(kernels.oracle)
     m = int(ci["gid"].shape[0])
     nr = sh.rsu_x.shape[0]
     K = kernels
@@ -777,7 +846,9 @@ def _run_chunk(
     I[K.I_LEADER] = ci["leader"]
     I[K.I_FINAL_STATE] = -1
     I[K.I_PREV_CODE] = -1
-    R[[K.R_SH_K, K.R_SHADOW_X, K.R_ZONE_V, K.R_ZONE_VMAX, K.R_ZONE_T, K.R_TRIG_X, K.R_TRIG_V]] = np.nan
+    R[[K.R_SH_K, K.R_SHADOW_X, K.R_ZONE_V, K.R_ZONE_VMAX, K.R_ZONE_T, K.R_TRIG_X, K.R_TRIG_V]] = (
+        np.nan
+    )
     R[K.R_IVU_ERR] = np.nan
     R[K.R_SERVED] = ci["served"].T
     exempt = np.asarray(ci["exempt"], dtype=np.bool_).copy()
@@ -808,19 +879,16 @@ def _run_chunk(
     zo2 = np.full(m, np.nan)
     pair_v = np.zeros(max(m * nr, 1), dtype=np.int64)
     pair_r = np.zeros(max(m * nr, 1), dtype=np.int64)
+    o_limit = np.zeros(m)
+    o_state = np.zeros(m, dtype=np.int8)
+    o_est = np.zeros(m)
+    o_dir = np.zeros(m, dtype=np.int8)
     pair_rssi = np.zeros(max(m * nr, 1))
     pair_dec = np.zeros(max(m * nr, 1), dtype=np.bool_)
     tracking_tab = _mode_table(_TRACKING_MODES)
     ignoring_tab = _mode_table(_IGNORING_MODES)
     limiting_tab = _mode_table(_LIMITING_MODES)
     sigma = float(ch.shadowing_db)
-    if ch.fading.model == "none":
-        fade_kind = kernels.FADE_NONE
-    elif ch.fading.model == "nakagami":
-        fade_kind = kernels.FADE_GAIN
-    else:
-        fade_kind = kernels.FADE_RICIAN
-    fade_los, fade_scatter = rician_los_scatter(rician_k_linear(ch.fading))
     idm = sc.idm
     hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
     ev = _Events()
@@ -877,133 +945,154 @@ def _run_chunk(
             continue
         active_ticks[k - 1] = True
         sl = slice(lo, hi)
-        # 2. radio: the links in range, their draws, the frame each IVU keeps
-        beacon = np.flatnonzero(sh.beacons[k]).astype(np.int64)
-        n_pairs, n_skip = k_pairs(
-            lo, hi, F[K.F_X], I[K.I_DONE], beacon, sh.rsu_x, sh.ranges, pair_v, pair_r
-        )
-        pairs += n_pairs
-        skipped += n_skip
-        k_links(
-            n_pairs,
-            pair_v,
-            pair_r,
-            F[K.F_X],
-            I[K.I_LANE],
-            I[K.I_GID],
-            F[K.F_DIR],
-            k,
-            sh.base_seed,
-            sh.tab_u0,
-            sh.tab_du,
-            sh.tab_scale,
-            sh.tab_xtx,
-            sh.tab_vals,
-            sh.tab_npts,
-            sh.site_field,
-            sh.site_x0_m,
-            sh.site_step_m,
-            R,
-            sigma,
-            float(ch.decorrelation_m),
-            sh.node_m,
-            fade_kind,
-            fade_los,
-            fade_scatter,
-            float(ch.fading.nakagami_m),
-            sh.block_std_db,
-            float(ch.detect_dbm),
-            sh.per_lo_dbm,
-            sh.per_step_db,
-            sh.per_tab,
-            pair_rssi,
-            pair_dec,
-        )
-        if record is not None and n_pairs:
-            rec_p = np.flatnonzero(
-                sh.trace_mask[I[K.I_GID, pair_v[:n_pairs]]] & np.isfinite(pair_rssi[:n_pairs])
+        if sh.oracle:
+            k_oracle(
+                lo,
+                hi,
+                F,
+                I,
+                R,
+                sh.zone_start,
+                sh.zone_end,
+                sh.zone_speed_mps,
+                sh.oracle_plan_mps2,
+                sh.oracle_lag_s,
+                sh.release_mps,
+                int(_MODE.BRAKING),
+                int(_MODE.ZONE),
+                int(_MODE.RELEASED),
+                o_limit,
+                o_state,
+                o_est,
+                o_dir,
             )
-            if rec_p.size:
-                pv = pair_v[rec_p]
-                record["time_s"].append(np.full(rec_p.size, t))
-                record["vehicle"].append(I[K.I_GID, pv].copy())
-                record["x_m"].append(F[K.F_X, pv].copy())
-                record["lane"].append(I[K.I_LANE, pv].copy())
-                record["direction"].append(F[K.F_DIR, pv].astype(np.int8))
-                record["rsu_id"].append(sh.rsu_ids[pair_r[rec_p]])
-                record["rssi_dbm"].append(pair_rssi[rec_p].copy())
-                record["decoded"].append(pair_dec[rec_p].copy())
-        k_pick(
-            lo,
-            hi,
-            n_pairs,
-            pair_v,
-            pair_r,
-            pair_rssi,
-            pair_dec,
-            state.rsu_id,
-            state.mode,
-            tracking_tab,
-            ignoring_tab,
-            sh.rsu_ids,
-            sh.zone_speed_kmh,
-            sh.zone_length_m,
-            sh.zone_offset_m,
-            sh.rsu_cw,
-            F[K.F_DIR],
-            score,
-            best_r,
-            got,
-            rssi,
-            dec,
-            zs,
-            zl,
-            zo,
-            rid,
-            served_dir,
-            top_r,
-            top_rx,
-            rssi2,
-            rid2,
-            zs2,
-            zl2,
-            zo2,
-        )
-        # 3-4. the IVU controller (the one the daemon and SUMO call)
-        tin_t[sl] = t
-        tin_v[sl] = F[K.F_V, sl]
-        tin_s[sl] = F[K.F_ODO, sl]
-        ver[sl] = dec[sl]
-        inputs = ivu.TickInputs(
-            time_s=tin_t[sl],
-            speed_mps=tin_v[sl],
-            odometer_m=tin_s[sl],
-            frame_received=got[sl],
-            rssi_dbm=rssi[sl],
-            zone_speed_kmh=zs[sl],
-            zone_length_m=zl[sl],
-            zone_offset_m=zo[sl],
-            rsu_id=rid[sl],
-            decoded=dec[sl],
-            verified=ver[sl],
-            served_direction=served_dir[sl],
-            exempt=exempt[sl],
-            rssi2_dbm=rssi2[sl],
-            rsu2_id=rid2[sl],
-            zone_speed2_kmh=zs2[sl],
-            zone_length2_m=zl2[sl],
-            zone_offset2_m=zo2[sl],
-        )
-        if lo == 0 and hi == m:
-            state, cmd = ivu.step(state, inputs, params)
+            w = hi - lo
+            cmd_limit, cmd_state, cmd_est, cmd_dir = o_limit[:w], o_state[:w], o_est[:w], o_dir[:w]
         else:
-            sub = _slice_state(state, sl, axes)
-            sub, cmd = ivu.step(sub, inputs, params)
-            _store_state(state, sl, sub, axes)
-        cmd_limit = np.asarray(cmd.limit_mps, dtype=np.float64)
-        cmd_est = np.asarray(cmd.distance_estimate_m, dtype=np.float64)
-        cmd_dir = np.asarray(cmd.direction)
-        cmd_state = np.asarray(cmd.state)
+            # 2. radio: the links in range, their draws, the frame each IVU keeps
+            beacon = np.flatnonzero(sh.beacons[k]).astype(np.int64)
+            n_pairs, n_skip = k_pairs(
+                lo, hi, F[K.F_X], I[K.I_DONE], beacon, sh.rsu_x, sh.ranges, pair_v, pair_r
+            )
+            pairs += n_pairs
+            skipped += n_skip
+            k_links(
+                n_pairs,
+                pair_v,
+                pair_r,
+                F[K.F_X],
+                I[K.I_LANE],
+                I[K.I_GID],
+                F[K.F_DIR],
+                k,
+                sh.base_seed,
+                sh.tab_u0,
+                sh.tab_du,
+                sh.tab_scale,
+                sh.tab_xtx,
+                sh.tab_vals,
+                sh.tab_npts,
+                sh.site_field,
+                sh.site_x0_m,
+                sh.site_step_m,
+                R,
+                sigma,
+                float(ch.decorrelation_m),
+                sh.node_m,
+                sh.fade_db_table,
+                sh.block_std_db,
+                float(ch.detect_dbm),
+                sh.per_lo_dbm,
+                sh.per_step_db,
+                sh.per_tab,
+                pair_rssi,
+                pair_dec,
+            )
+            if record is not None and n_pairs:
+                rec_p = np.flatnonzero(
+                    sh.trace_mask[I[K.I_GID, pair_v[:n_pairs]]] & np.isfinite(pair_rssi[:n_pairs])
+                )
+                if rec_p.size:
+                    pv = pair_v[rec_p]
+                    record["time_s"].append(np.full(rec_p.size, t))
+                    record["vehicle"].append(I[K.I_GID, pv].copy())
+                    record["x_m"].append(F[K.F_X, pv].copy())
+                    record["lane"].append(I[K.I_LANE, pv].copy())
+                    record["direction"].append(F[K.F_DIR, pv].astype(np.int8))
+                    record["rsu_id"].append(sh.rsu_ids[pair_r[rec_p]])
+                    record["rssi_dbm"].append(pair_rssi[rec_p].copy())
+                    record["decoded"].append(pair_dec[rec_p].copy())
+            k_pick(
+                lo,
+                hi,
+                n_pairs,
+                pair_v,
+                pair_r,
+                pair_rssi,
+                pair_dec,
+                state.rsu_id,
+                state.mode,
+                tracking_tab,
+                ignoring_tab,
+                sh.rsu_ids,
+                sh.zone_speed_kmh,
+                sh.zone_length_m,
+                sh.zone_offset_m,
+                sh.rsu_cw,
+                F[K.F_DIR],
+                score,
+                best_r,
+                got,
+                rssi,
+                dec,
+                zs,
+                zl,
+                zo,
+                rid,
+                served_dir,
+                top_r,
+                top_rx,
+                rssi2,
+                rid2,
+                zs2,
+                zl2,
+                zo2,
+            )
+            # 3-4. the IVU controller (the one the daemon and SUMO call)
+            tin_t[sl] = t
+            tin_v[sl] = F[K.F_V, sl]
+            tin_s[sl] = F[K.F_ODO, sl]
+            ver[sl] = dec[sl]
+            inputs = ivu.TickInputs(
+                time_s=tin_t[sl],
+                speed_mps=tin_v[sl],
+                odometer_m=tin_s[sl],
+                frame_received=got[sl],
+                rssi_dbm=rssi[sl],
+                zone_speed_kmh=zs[sl],
+                zone_length_m=zl[sl],
+                zone_offset_m=zo[sl],
+                rsu_id=rid[sl],
+                decoded=dec[sl],
+                verified=ver[sl],
+                served_direction=served_dir[sl],
+                exempt=exempt[sl],
+                rssi2_dbm=rssi2[sl],
+                rsu2_id=rid2[sl],
+                zone_speed2_kmh=zs2[sl],
+                zone_length2_m=zl2[sl],
+                zone_offset2_m=zo2[sl],
+            )
+            if lo == 0 and hi == m:
+                state, cmd = ivu.step(state, inputs, params)
+            else:
+                sub = _slice_state(state, sl, axes)
+                sub, cmd = ivu.step(sub, inputs, params)
+                _store_state(state, sl, sub, axes)
+            cmd_limit = np.asarray(cmd.limit_mps, dtype=np.float64)
+            cmd_est = np.asarray(cmd.distance_estimate_m, dtype=np.float64)
+            cmd_dir = np.asarray(cmd.direction)
+            cmd_state = np.asarray(cmd.state)
         tsel = None
         if traced:
             tsel = lo + np.flatnonzero(sh.trace_mask[I[K.I_GID, sl]] & (I[K.I_DONE, sl] == 0))
@@ -1027,7 +1116,7 @@ def _run_chunk(
             sh.zone_end,
             sh.ranges,
             limiting_tab,
-            int(_MODE.ZONE),
+            sh.zone_speed_mps,
             float(idm.time_headway_s),
             float(idm.jam_distance_m),
             float(idm.comfortable_decel_mps2),
@@ -1238,6 +1327,7 @@ def run(
     scenario: Scenario,
     options: RunOptions | None = None,
     progress: Callable[[float], None] | None = None,
+    survey: Any = None,
 ) -> SimResult:
     """Simulate one scenario; see the module docstring for the tick.
 
@@ -1256,6 +1346,9 @@ def run(
         How (replicas, traces, independent approaches, chunks, workers).
     progress
         Called now and then with the share of the run done, in [0, 1].
+    survey
+        The site survey the IVU is calibrated from (``calibration = "site"``;
+        default: the scenario's ``[ivu] survey`` file, else one driven now).
     """
     opts = options or RunOptions()
     if opts.replicas < 1:
@@ -1273,7 +1366,7 @@ def run(
             key="channel.beacon_rate_hz",
         )
     rng = np.random.default_rng(scenario.seed)
-    params = make_ivu_params(scenario)
+    params = make_ivu_params(scenario, survey)
     fleet = _generate(scenario, rng, opts.replicas)
     n = fleet.direction.shape[0]
     if opts.independent:
@@ -1336,7 +1429,15 @@ def run(
     n_trace = int(trace_mask[only].sum()) if only.size else int(trace_mask.sum())
     lanes = scenario_lanes(scenario)
     sh = _shared(
-        scenario, params, fleet, rng, trace_mask, len(chunk_idx), opts.jit, opts.record_frames
+        scenario,
+        params,
+        fleet,
+        rng,
+        trace_mask,
+        len(chunk_idx),
+        opts.jit,
+        opts.record_frames,
+        opts.oracle,
     )
     inputs = (
         (_chunk_input(idx, fleet, spawn, leader, per_vehicle, served, lanes), c)
@@ -1489,8 +1590,11 @@ def _subset(result: SimResult, ids: IntArray) -> SimResult:
     changes: dict[str, Any] = {"vehicle_ids": ids}
     for f in fields(result):
         v = getattr(result, f.name)
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n and f.name not in (
-            "ranging_hist",
+        if (
+            isinstance(v, np.ndarray)
+            and v.ndim >= 1
+            and v.shape[0] == n
+            and f.name not in ("ranging_hist",)
         ):
             changes[f.name] = v[ids]
     return replace(result, **changes)

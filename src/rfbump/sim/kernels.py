@@ -74,6 +74,9 @@ FADE_NONE = 0
 FADE_RICIAN = 1
 FADE_GAIN = 2
 
+# A limit this close above a zone's speed holds it [m/s] (0.5 km/h).
+HELD_TOL_MPS = 0.5 / 3.6
+
 # physics/vehicle.py and physics/idm.py constants, repeated as plain floats.
 _AIR_DENSITY_KGPM3 = 1.225
 _MIN_GAP_M = 0.1
@@ -336,10 +339,7 @@ def links(
     sigma_db: float,
     decorrelation_m: float,
     node_m: float,
-    fade_kind: int,
-    fade_los: float,
-    fade_scatter: float,
-    nakagami_m: float,
+    fade_db_table: Any,
     block_std_db: float,
     detect_dbm: float,
     per_lo_dbm: float,
@@ -364,7 +364,9 @@ def links(
     autoregression over nodes ``node_m`` apart along its travel,
     :math:`S_{k+1} = \\rho S_k + \\sigma\\sqrt{1-\\rho^2} z_{k+1}`,
     :math:`\\rho = e^{-\\Delta/d_c}`, interpolated linearly between nodes;
-    :math:`F = 10\\log_{10}|h|^2` the fading (:mod:`rfbump.radio.fading`) and
+    :math:`F = 10\\log_{10}|h|^2` the fading (:mod:`rfbump.radio.fading`, drawn by
+    inverse CDF from ``fade_db_table``, a :func:`rfbump.sim.draws.quantile_table`;
+    one entry: no fading) and
     :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)` when the link is drawn NLOSv
     (TR 37.885 6.2.1). Every draw is keyed (:mod:`rfbump.sim.draws`): the
     shadowing by (vehicle, RSU, node), the rest by (vehicle, RSU, tick), so a
@@ -408,7 +410,7 @@ def links(
             rx += site_field[r, ln, j] * (1.0 - fq) + site_field[r, ln, j + 1] * fq
         if sigma_db > 0.0:
             qv = x[i] * direction[i] / node_m
-            jv = int(math.floor(qv))
+            jv = math.floor(qv)
             kf = R[R_SH_K, r, i]
             kk = jv if math.isnan(kf) else int(kf)
             if math.isnan(kf) or jv - kk > restart or jv < kk:
@@ -428,14 +430,8 @@ def links(
             R[R_SH_K, r, i] = kk
             a = R[R_SHADOW, r, i]
             rx += a + (R[R_SH_B, r, i] - a) * (qv - kk)
-        if fade_kind == FADE_RICIAN:
-            z1, z2 = dr.normal_pair(dr.key(seed, g, b + dr.P_FADE, tick))
-            re = fade_los + fade_scatter * z1
-            im = fade_scatter * z2
-            rx += 10.0 * math.log10(max(re * re + im * im, 1e-12))
-        elif fade_kind == FADE_GAIN:
-            gain = dr.gamma_unit(nakagami_m, dr.key(seed, g, b + dr.P_GAMMA, tick))
-            rx += 10.0 * math.log10(max(gain, 1e-12))
+        if fade_db_table.shape[0] > 1:
+            rx += dr.from_table(fade_db_table, dr.uniform(dr.key(seed, g, b + dr.P_FADE, tick)))
         if block_std_db > 0.0:
             p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
             if dr.uniform(dr.key(seed, g, b + dr.P_BLOCK_LOS, tick)) >= p_los:
@@ -514,7 +510,7 @@ def pick_frames(
         top_rx[i, 1] = -np.inf
     for p in range(n_pairs):
         rx = pair_rssi[p]
-        if not rx == rx:
+        if math.isnan(rx):
             continue
         i = pair_v[p]
         r = pair_r[p]
@@ -592,7 +588,7 @@ def post_tick(
     zone_end: Any,
     ranges: Any,
     limiting_tab: Any,
-    zone_code: int,
+    zone_speed_mps: Any,
     idm_headway_s: float,
     idm_jam_m: float,
     idm_comfort_mps2: float,
@@ -610,7 +606,8 @@ def post_tick(
 
     - events: first frame, first decode, direction decided; the zone it
       approaches (nearest served zone not yet left, within radio range) and
-      the ranging error against it; where the IVU starts holding a zone;
+      the ranging error against it; where the IVU first holds the zone speed
+      (its limit within :data:`HELD_TOL_MPS` of the target zone's speed);
     - dynamics (:mod:`rfbump.physics.idm`, :mod:`rfbump.physics.vehicle`):
       :math:`a_{cmd} = \\mathrm{clip}(\\min(a_{IDM}, (L - v)/\\tau_{lim}),
       -b_{max}, \\max(a_{avail}, 0))`, first-order actuator
@@ -661,8 +658,9 @@ def post_tick(
             if b > n_hist - 1:
                 b = n_hist - 1
             hist[b] += 1
-        into_zone = live and code == zone_code and I[I_PREV_CODE, i] != zone_code
-        if into_zone and has_target and math.isnan(R[R_IVU_ERR, target, i]):
+        # The zone speed is first held: the limit reaches the target zone's speed.
+        held = live and has_target and lim <= zone_speed_mps[target] + HELD_TOL_MPS
+        if held and math.isnan(R[R_IVU_ERR, target, i]):
             R[R_IVU_ERR, target, i] = tdist
             evb |= EV_IVU_ZONE
         I[I_PREV_CODE, i] = code
@@ -776,3 +774,65 @@ def post_tick(
         F[F_A, i] = F[F_AN, i]
         if I[I_EVBITS, i] & EV_EXITED:
             I[I_DONE, i] = 1
+
+
+@_jit
+def oracle(
+    lo: int,
+    hi: int,
+    F: Any,
+    I: Any,  # noqa: E741 - the int64 rows, as in the module docstring
+    R: Any,
+    zone_start: Any,
+    zone_end: Any,
+    zone_speed_mps: Any,
+    plan_decel_mps2: float,
+    lag_s: float,
+    release_mps: float,
+    braking_code: int,
+    zone_code: int,
+    released_code: int,
+    out_limit: Any,
+    out_state: Any,
+    out_est: Any,
+    out_dir: Any,
+) -> None:
+    """The oracle IVU: the braking plan to the zone, from exactly where the zone is.
+
+    For slots [lo, hi) (outputs indexed ``i - lo``): the nearest served zone
+    whose end is ahead, at true distance :math:`d` from the vehicle's front,
+
+    .. math::
+        L = \\sqrt{v_z^2 + 2 a_{plan} \\max(d - v\\,t_{lag}, 0)}
+
+    capped at the release speed, :math:`v_z` inside the zone, the release
+    speed past it. No radio, no estimate: the floor of the time any IVU that
+    brakes on the same plan (``plan_decel_mps2``, ``lag_s``) can lose.
+    """
+    nr = zone_start.shape[0]
+    for i in range(lo, hi):
+        j = i - lo
+        xs = F[F_X, i]
+        ds = F[F_DIR, i]
+        v = F[F_V, i]
+        lim = release_mps
+        state = released_code
+        dist = np.nan
+        for r in range(nr):
+            if R[R_SERVED, r, i] <= 0.0 or (zone_end[r] - xs) * ds <= 0.0:
+                continue
+            d = (zone_start[r] - xs) * ds
+            vz = zone_speed_mps[r]
+            if d <= 0.0:
+                cand = vz
+            else:
+                room = max(d - v * lag_s, 0.0)
+                cand = math.sqrt(vz * vz + 2.0 * plan_decel_mps2 * room)
+            if cand < lim:
+                lim = cand
+                state = zone_code if d <= 0.0 else braking_code
+                dist = d
+        out_limit[j] = lim
+        out_state[j] = state if lim < release_mps else released_code
+        out_est[j] = dist
+        out_dir[j] = 1
