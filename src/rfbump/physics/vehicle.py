@@ -37,7 +37,9 @@ AIR_DENSITY_KGPM3 = 1.225
 
 # Tyre-road friction coefficients by surface (paper's mu = 0.7 for dry).
 # Wet asphalt about 0.4: AASHTO Green Book, braking friction on wet pavement.
-SURFACE_FRICTION = {"dry": paper.MU, "wet": 0.4}
+# Loose gravel 0.5: the middle of the 0.4-0.7 usually tabulated for accident
+# reconstruction (a typical value, not a measurement of this project's).
+SURFACE_FRICTION = {"dry": paper.MU, "wet": 0.4, "gravel": 0.5}
 
 
 @dataclass(frozen=True)

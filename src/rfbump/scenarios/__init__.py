@@ -39,10 +39,23 @@ def load(name_or_path: str | pathlib.Path) -> Scenario:
     path = path_of(name_or_path)
     try:
         text = path.read_text(encoding="utf-8")
+    except IsADirectoryError as exc:
+        raise ScenarioError(
+            "is a directory, expected a scenario TOML file", file=str(path)
+        ) from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"not UTF-8 text: {exc.reason}", file=str(path)) from exc
     except OSError as exc:
         raise ScenarioError(f"cannot read: {exc.strerror}", file=str(path)) from exc
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"not valid TOML: {exc}", file=str(path)) from exc
-    return parse_scenario(data, source=str(path))
+    sc = parse_scenario(data, source=str(path))
+    survey = sc.ivu.get("survey")
+    if isinstance(survey, str) and not pathlib.Path(survey).is_absolute():
+        # A survey file named in the scenario is found beside the scenario.
+        from dataclasses import replace
+
+        sc = replace(sc, ivu={**dict(sc.ivu), "survey": str(path.parent / survey)})
+    return sc

@@ -482,7 +482,9 @@ def _parse_flow(data: Any, source: str, key: str, default_share: float) -> FlowS
         share=share,
         flow_vph=flow,
         min_headway_s=hmin,
-        mix=tuple((c, w / total) for c, w in mix),
+        # Shares that already add up to 1 are kept as written (so that a
+        # scenario written back as TOML reads back the same, bit for bit).
+        mix=tuple((c, w if abs(total - 1.0) < 1e-9 else w / total) for c, w in mix),
         entry_m=entry,
         speed_kmh=speed,
     )
