@@ -1,4 +1,4 @@
-"""The site survey (rfbump.sim.calibration): what it measures, on the detectors the IVU runs."""
+"""The ground-truth calibration (rfbump.sim.calibration) and the IVU's detectors it surveys."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from rfbump import scenarios
 from rfbump.sim.calibration import (
     PASS_CREDIT_MARGIN_M,
     early_pass_draws,
+    ground_truth_calibration,
     pass_fires_past_pole_m,
     peak_caps_m,
-    site_survey,
 )
 
 
@@ -32,15 +32,15 @@ def test_pass_detector_on_a_closed_form_profile() -> None:
 def test_pass_credit_is_surveyed_with_the_ivus_own_pass_detector() -> None:
     """``[ivu] pass_drop_db`` changes where the detector fires, so the credit follows it."""
     hw = scenarios.load("highway")
-    default = site_survey(hw)["pass_credit_m"]
+    default = ground_truth_calibration(hw)["pass_credit_m"]
     # (the confirmation pinned: a 12 dB drop fires in the highway's shadowing
     # before the pole, and the survey would lengthen it)
-    shallow = site_survey(replace(hw, ivu={"pass_drop_db": 12.0, "pass_confirm_m": 15.0}))[
-        "pass_credit_m"
-    ]
+    shallow = ground_truth_calibration(
+        replace(hw, ivu={"pass_drop_db": 12.0, "pass_confirm_m": 15.0})
+    )["pass_credit_m"]
     # A 12 dB drop is reached sooner past the pole than a 20 dB one.
     assert shallow < default - 10.0
-    explicit = site_survey(replace(hw, ivu={"pass_drop_db": 20.0}))["pass_credit_m"]
+    explicit = ground_truth_calibration(replace(hw, ivu={"pass_drop_db": 20.0}))["pass_credit_m"]
     assert explicit == default  # 20 dB is the controller's default
 
 
@@ -48,7 +48,7 @@ def test_pass_credit_keeps_its_margin_to_the_earliest_lane() -> None:
     from rfbump.ivu.controller import IvuParams
 
     hw = scenarios.load("highway")
-    credit = site_survey(hw)["pass_credit_m"]
+    credit = ground_truth_calibration(hw)["pass_credit_m"]
     d = IvuParams()
     # Recompute on the lanes' median profiles: the earliest firing less the margin.
     from rfbump.radio.channel import mean_rx_power_dbm
@@ -91,11 +91,13 @@ def test_the_confirmation_is_surveyed_long_enough_for_the_sites_nulls() -> None:
     # lengthens it (and the credit follows); the highway keeps the default.
     from rfbump.ivu.controller import IvuParams
 
-    wet = site_survey(scenarios.load("wet_trucks"))
+    wet = ground_truth_calibration(scenarios.load("wet_trucks"))
     assert wet["pass_confirm_m"] > IvuParams().pass_confirm_m
-    assert "pass_confirm_m" not in site_survey(scenarios.load("highway"))
+    assert "pass_confirm_m" not in ground_truth_calibration(scenarios.load("highway"))
     # An explicit [ivu] pass_confirm_m is the IVU's: not surveyed over.
-    given = site_survey(replace(scenarios.load("wet_trucks"), ivu={"pass_confirm_m": 15.0}))
+    given = ground_truth_calibration(
+        replace(scenarios.load("wet_trucks"), ivu={"pass_confirm_m": 15.0})
+    )
     assert "pass_confirm_m" not in given
     assert given["pass_credit_m"] < wet["pass_credit_m"]
 
@@ -133,7 +135,7 @@ def test_the_survey_measures_how_late_the_cap_can_fall() -> None:
     from rfbump.sim.calibration import CONFIRM_DRAWS, _drive_grid, _fading_sigma_db, _lanes
 
     sc = scenarios.load("two_rsus")
-    fit = site_survey(sc)["fit"]
+    fit = ground_truth_calibration(sc)["fit"]
     k = IvuParams().k_sigma
     drive = _drive_grid()
     latest = -np.inf
@@ -158,4 +160,4 @@ def test_the_survey_measures_how_late_the_cap_can_fall() -> None:
     assert latest > k * fit["peak_sigma_m"]  # the lane spread's sigmas would not cover it
     assert fit["peak_late_m"] == pytest.approx(latest)
     # Without shadowing or fading no cap falls past the pole (the paper's site).
-    assert "peak_late_m" not in site_survey(scenarios.load("paper"))["fit"]
+    assert "peak_late_m" not in ground_truth_calibration(scenarios.load("paper"))["fit"]

@@ -1,41 +1,36 @@
-"""Per-site calibration of the IVU: what a commissioning survey of an RSU site measures.
+"""Per-site calibration of the IVU from a commissioning survey.
 
 The IVU ranges with a log-distance model and brakes with a planned
 deceleration. The paper's defaults (free space with the Table II link budget,
 :math:`\\mu g` = 7 m/s^2 on a dry road) are wrong at most real sites: a yagi
 beside the road, two-ray ground reflection, a wet surface, a fleet of trucks.
-A site engineer commissioning an RSU drives the served lanes once and fits,
-from the recorded median RSSI (this module does it on the scenario's own mean
-channel, no shadowing or fading):
+:func:`from_survey` turns a survey of the site (:mod:`rfbump.sim.survey`: a
+few drives' log, fitted with nothing of the simulator's truth) into the
+controller's parameters:
 
-- the path-loss intercept :math:`A` and exponent :math:`n` by least squares
-  (:func:`rfbump.ivu.ranging.calibrate`) over the far field, 40-500 m before
-  the RSU, where the approach ranging works;
-- the scatter about that fit, plus the channel's shadowing and fading
-  (their spread in dB, sampled from the fading model), as ``sigma_db``;
-- the lateral distance of the RSU from the served lanes (and its height);
-- where the RSSI peaks on the lanes relative to the pole (a yagi aimed down
-  the road peaks 19-35 m *before* its pole): the peak detector's
-  ``peak_offset_m``, and the lane-to-lane spread of that peak as part of its
-  ``peak_sigma_m``; and how late the near-peak cap can fall past the pole,
-  ``peak_late_m``: the latest cap of the same drives as the pass detector's
-  below (a shadowing maximum on a yagi's flat peak puts the cap 30-40 m past
-  the pole in a few drives in ten thousand);
-- how long the pass detector must see the RSSI down before it counts the pole
-  passed (``pass_confirm_m``): the shortest of ``CONFIRM_CHOICES_M`` that no
-  drive of ``CONFIRM_DRAWS`` fires before the pole, the lanes' mean profile
-  with the channel's shadowing and fading added (a two-ray site's nulls before
-  the pole need more than the default's 15 m), and from it where the detector
-  fires on the mean profile (``pass_credit_m``);
-- the worst braking the site's traffic can do: the tyre-road friction of the
-  surface against the weakest brakes of the fleet's classes, and the slowest
-  brake actuator plus the limiter's response as ``limiter_lag_s``.
+- the path-loss intercept :math:`A` and exponent :math:`n` of the survey's
+  far-field fit, and the scatter of the frames about the surveyed profile,
+  split into its correlated part (shadowing, with its decorrelation distance)
+  and fading, as the survey estimated them;
+- the lateral distance of the RSU from the served lanes (surveyed);
+- where the surveyed RSSI peaks relative to the pole (a yagi aimed down the
+  road peaks 19-35 m *before* its pole): the peak detector's
+  ``peak_offset_m``, the lane-to-lane spread of that peak in ``peak_sigma_m``,
+  and how late the near-peak cap can fall past the pole, ``peak_late_m``: the
+  latest cap of drives simulated on the surveyed profiles with the surveyed
+  noise;
+- the pass detector's confirmation ``pass_confirm_m``: the shortest of
+  ``CONFIRM_CHOICES_M`` that none of those drives fires before the pole, and
+  from it where the detector fires on the surveyed profile (``pass_credit_m``);
+- the braking: the friction of the surface as surveyed against the weakest
+  brakes of the vehicles the IVU is fitted to (its own configuration), and
+  their slowest actuator plus the limiter's response as ``limiter_lag_s``.
 
-This is an assumption about deployment, stated plainly: the IVU is taken to
-know these figures for the site it approaches (from a site table delivered
-with its firmware, keyed by RSU id). The beacon's wire format is unchanged.
-Robustness to a prior that does not match the channel is measured (README,
-``[ivu] calibration = "none"``) and tested.
+The IVU is taken to know these figures for the site it approaches (a site
+table keyed by RSU id). :func:`ground_truth_calibration` is the former
+calibration, which read the simulator's own mean channel, shadowing and
+fading: kept only as an oracle to compare a survey against
+(``[ivu] calibration = "ground_truth"``).
 
 Sources: log-distance path loss (Rappaport, *Wireless Communications*, 2nd
 ed., eq. 4.68); the survey procedure is this project's.
@@ -67,7 +62,7 @@ PLAN_SHARE = 0.5
 #: The pass detector's credit keeps this margin to the survey's earliest firing [m].
 PASS_CREDIT_MARGIN_M = 30.0
 #: Calibration modes of the ``[ivu] calibration`` key.
-CALIBRATIONS = ("site", "none")
+CALIBRATIONS = ("site", "ground_truth", "none")
 #: The pass detector's confirmation lengths the survey chooses from [m]: the
 #: shortest that never fires before the pole in ``CONFIRM_DRAWS`` shadowing and
 #: fading draws on the served lanes' mean profile (the controller's default
@@ -325,8 +320,12 @@ def _surveyed_late_cap(
     return latest
 
 
-def site_survey(scenario: Scenario) -> dict[str, Any]:
-    """Survey every enabled RSU's served lanes; the IVU's calibrated parameters.
+def ground_truth_calibration(scenario: Scenario) -> dict[str, Any]:
+    """The oracle calibration: what a perfect survey would give, read from the simulator.
+
+    For comparison only (``calibration = "ground_truth"``): it reads the
+    scenario's mean channel, its shadowing and fading parameters and the exact
+    lane offsets, which no commissioning engineer has.
 
     Returns
     -------
@@ -458,6 +457,13 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
         )
         if late > 0.0:
             out["fit"]["peak_late_m"] = min(late, 1000.0)
+    out.update(_braking(scenario, scenario.friction))
+    return out
+
+
+def _braking(scenario: Scenario, friction: float) -> dict[str, Any]:
+    """Planned and hardest braking, and the lag, of the vehicles the IVU is fitted to."""
+    out: dict[str, Any] = {}
     # Braking: the weakest brakes of the classes the IVU limits, on this surface.
     limited = set()
     for flow in (scenario.forward, scenario.reverse):
@@ -466,8 +472,125 @@ def site_survey(scenario: Scenario) -> dict[str, Any]:
     classes = [scenario.classes[c] for c in sorted(limited) if not scenario.classes[c].exempt]
     brakes = min((c.max_decel_mps2 for c in classes), default=paper.MU * paper.G_MPS2)
     lag = max((c.actuator_lag_s for c in classes), default=0.0)
-    max_decel = min(scenario.friction * paper.G_MPS2, brakes)
+    max_decel = min(friction * paper.G_MPS2, brakes)
     out["max_decel_mps2"] = max_decel
     out["plan_decel_mps2"] = PLAN_SHARE * max_decel
     out["limiter_lag_s"] = lag + scenario.limiter_tau_s
+    return out
+
+
+def _lane_drive_profiles(rs: Any) -> tuple[np.ndarray, ...]:
+    """The served lanes' surveyed profiles on the drive grid (gaps from the fit)."""
+    drive = _drive_grid()
+    h = math.hypot(rs.lateral_m, rs.geometry.height_m - 1.5)
+    model = rs.rssi_1m_dbm - 10.0 * rs.exponent * np.log10(np.hypot(drive, h))
+    out = []
+    for prof in rs.served_lanes or (rs.served,):
+        vals = prof.at(drive)
+        ok = np.isfinite(vals)
+        if ok.sum() < 2:
+            out.append(model)
+            continue
+        first, last = np.flatnonzero(ok)[[0, -1]]
+        filled = vals.copy()
+        filled[:first] = model[:first] + (vals[first] - model[first])
+        filled[last + 1 :] = vals[last]
+        inner = ~np.isfinite(filled)
+        if inner.any():
+            filled[inner] = np.interp(drive[inner], drive[~inner], filled[~inner])
+        out.append(filled)
+    return tuple(out)
+
+
+def from_survey(scenario: Scenario, survey: Any) -> dict[str, Any]:
+    """The controller's parameters for ``scenario``'s vehicles from a site survey.
+
+    ``survey`` is a :class:`rfbump.sim.survey.SiteSurvey`; of ``scenario``
+    only the ``[ivu]`` settings of the pass detector and the vehicle classes
+    the IVU is fitted to (their brakes, their actuator lag) are read, and the
+    surface's friction as surveyed is taken from the survey's scenario (the
+    caller passes the surveyed state, not today's).
+
+    Returns keyword arguments for :class:`rfbump.ivu.controller.IvuParams`
+    (``pathloss`` and ``fit`` as nested dicts).
+    """
+    from rfbump.ivu.controller import IvuParams
+
+    defaults = IvuParams()
+    detector = {
+        key: float(scenario.ivu.get(key, getattr(defaults, key)))
+        for key in (
+            "pass_drop_db",
+            "pass_smoothing_m",
+            "pass_confirm_m",
+            "near_drop_db",
+            "near_window_m",
+        )
+    }
+    out: dict[str, Any] = {}
+    rsus = [r for r in survey.rsus if r.frames > 0]
+    if rsus:
+        profiles = [p for r in rsus for p in _lane_drive_profiles(r)]
+        surveyed = tuple(p.astype(np.float64).tobytes() for p in profiles)
+        shadow = float(np.mean([r.shadow_db for r in rsus]))
+        fade = float(np.mean([r.fade_db for r in rsus]))
+        dc = float(np.median([r.decorrelation_m for r in rsus]))
+        if "pass_confirm_m" not in scenario.ivu:
+            confirm = _surveyed_confirm(
+                surveyed,
+                detector["pass_drop_db"],
+                detector["pass_smoothing_m"],
+                shadow,
+                dc,
+                fade,
+            )
+            detector["pass_confirm_m"] = confirm
+            if confirm != defaults.pass_confirm_m:
+                out["pass_confirm_m"] = confirm
+        past = np.arange(-300.0, 300.0 + 1e-9, 1.0)
+        drive = _drive_grid()
+        fires = [
+            pass_fires_past_pole_m(
+                past,
+                np.interp(past, drive, p),
+                detector["pass_drop_db"],
+                detector["pass_smoothing_m"],
+                detector["pass_confirm_m"],
+            )
+            for p in profiles
+        ]
+        a = float(np.mean([r.rssi_1m_dbm for r in rsus]))
+        n = float(np.mean([r.exponent for r in rsus]))
+        lateral = float(np.mean([r.lateral_m for r in rsus]))
+        fit_sd = float(np.sqrt(np.mean([r.fit_sigma_db**2 for r in rsus])))
+        sigma = min(max(fit_sd, 1.0), 30.0)
+        out["pathloss"] = {
+            "rssi_1m_dbm": a,
+            "exponent": min(max(n, 1.0), 6.0),
+            "sigma_db": sigma,
+            "lateral_offset_m": min(max(lateral, 0.1), 100.0),
+            # All but the white part (fading) is correlated along the road.
+            "shadow_fraction": min(max(1.0 - fade**2 / max(sigma**2, 1e-9), 0.0), 1.0),
+            "decorrelation_m": min(max(dc, 0.1), 10000.0),
+        }
+        fine = np.arange(-PEAK_SEARCH_BEFORE_M, PEAK_SEARCH_AFTER_M + 1e-9, 0.5)
+        peaks = [float(fine[int(np.argmax(np.interp(fine, drive, p)))]) for p in profiles]
+        peak_u = float(np.mean(peaks))
+        spread = float(np.max(peaks) - np.min(peaks)) / 2.0
+        if fires and all(math.isfinite(f) for f in fires):
+            out["pass_credit_m"] = max(min(fires) - PASS_CREDIT_MARGIN_M, 0.0)
+        out["fit"] = {"peak_offset_m": peak_u, "peak_sigma_m": math.hypot(8.0, spread)}
+        late = _surveyed_late_cap(
+            surveyed,
+            detector["near_drop_db"],
+            detector["pass_smoothing_m"],
+            peak_u,
+            detector["near_window_m"],
+            shadow,
+            dc,
+            fade,
+        )
+        if late > 0.0:
+            out["fit"]["peak_late_m"] = min(late, 1000.0)
+    out.update(_braking(scenario, scenario.friction))
     return out
