@@ -32,6 +32,8 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "replay",
     "simulate",
     "sweep",
+    "sites",
+    "evaluate",
     "rsu",
     "ivu",
     "hil",

@@ -7,7 +7,7 @@ import math
 import os
 import pathlib
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Annotated, Any
 
 import typer
@@ -37,39 +37,6 @@ def load_sweep(path: pathlib.Path) -> Any:
     return sweep
 
 
-def _local(tasks: list[dict[str, Any]], workers: int) -> Iterator[dict[str, Any]]:
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from rfbump.sim.sweep import run_task
-
-    if workers <= 1:
-        for t in tasks:
-            yield run_task(t)
-        return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(run_task, t) for t in tasks]
-        for f in as_completed(futures):
-            yield f.result()
-
-
-def _dask(tasks: list[dict[str, Any]], address: str) -> Iterator[dict[str, Any]]:
-    try:
-        from dask.distributed import Client, as_completed
-    except ImportError as exc:
-        from rfbump.errors import BackendUnavailableError
-
-        raise BackendUnavailableError(
-            "--scheduler needs Dask: pip install 'rfbump[cluster]'"
-        ) from exc
-    from rfbump.sim.sweep import run_task
-
-    with Client(address, timeout="10s") as client:  # type: ignore[no-untyped-call]
-        futures = client.map(run_task, tasks, pure=False)
-        for f in as_completed(futures):  # type: ignore[no-untyped-call]
-            yield f.result()
-
-
 def run_sweep(
     sweep: Any,
     *,
@@ -88,7 +55,15 @@ def run_sweep(
         t["source"] = sweep.source
     # Interleave scenarios and points, so that a sweep stopped early covers them all.
     tasks.sort(key=lambda t: (t["run"], t["point"], t["scenario"]))
-    it = _dask(tasks, scheduler) if scheduler else _local(tasks, workers)
+    from rfbump.cli._tasks import run_tasks
+    from rfbump.sim.sweep import run_task
+
+    it = (
+        row
+        for _, row in run_tasks(
+            run_task, [(t,) for t in tasks], workers=workers, scheduler=scheduler
+        )
+    )
     rows = []
     log = None
     if rows_log is not None:
