@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rfbump.errors import ParameterError
-from rfbump.ivu import kernel
+from rfbump.ivu import legacy_kernel as kernel
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

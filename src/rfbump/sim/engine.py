@@ -42,7 +42,7 @@ vehicles interact (IDM) only with the leader in their own lane of their own copy
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -54,44 +54,26 @@ from rfbump.ivu import controller as ivu
 from rfbump.physics.vehicle import sample_speed_kmh
 from rfbump.radio.channel import blockage_std_db, link_table, radio_range_m
 from rfbump.radio.fading import fading_db_quantile
-from rfbump.sim import draws, kernels
+from rfbump.sim import draws
 from rfbump.sim.scenario import FlowSpec, Scenario
-from rfbump.units import kmh_to_mps, mps_to_kmh
+from rfbump.units import kmh_to_mps
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
-# A limit this far below the speed makes the limiter brake the vehicle [m/s].
-BINDING_MARGIN_MPS = 0.3
-# While braking or in a zone, a limit this far below the speed acts [m/s].
-LIMIT_AT_SPEED_MPS = 0.05
-# Ranging errors are histogrammed in bins of this width up to RANGING_MAX_M [m].
-RANGING_BIN_M = 0.25
-RANGING_MAX_M = 2000.0
-
-EVENT_NAMES = (
-    "entered",
-    "ivu_zone",
-    "first_frame",
-    "first_decode",
-    "direction_decided",
-    "trigger",
-    "false_braking",
-    "zone_entered",
-    "zone_left",
-    "released",
-    "exited",
+from rfbump.sim.chunk import (  # noqa: E402 - re-exported names of the engine's tables
+    EVENT_CODE,
+    EVENT_KEYS,
+    EVENT_NAMES,
+    FRAME_KEYS,
+    RANGING_BIN_M,
+    RANGING_MAX_M,
+    TRACE_KEYS,
+    Chunk,
 )
-EVENT_CODE = {name: i for i, name in enumerate(EVENT_NAMES)}
 
-_MODE = ivu.IvuMode
-# The RSU an IVU brakes for wins over stronger ones; before braking the
-# strongest frame goes to the IVU, which decides whether to switch to a nearer
-# RSU (IvuParams.switch_margin_db).
-_TRACKING_MODES = np.array([_MODE.BRAKING, _MODE.ZONE])
-_IGNORING_MODES = np.array([_MODE.DEPARTING, _MODE.IGNORING, _MODE.RELEASED])
-_LIMITING_MODES = np.array([_MODE.BRAKING, _MODE.ZONE])
+__all__ = ["EVENT_CODE", "EVENT_NAMES", "FRAME_KEYS", "RANGING_BIN_M", "TRACE_KEYS"]
 
 
 @dataclass
@@ -147,77 +129,18 @@ class SimResult:
         return int(self.direction.shape[0])
 
 
-# --- helpers over the controller's structure-of-arrays state ----------------------
-# The controller's state is a (nested) dataclass of arrays, one row per vehicle
-# along some axis (H4's IvuState has (n,), (k, n) and (n, k) arrays). Which axis
-# is the vehicle axis is found once by allocating states of two sizes.
-
-
-def _axis_map(a: Any, b: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for f in fields(a):
-        va, vb = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(va, np.ndarray) and isinstance(vb, np.ndarray) and va.ndim == vb.ndim:
-            diff = [i for i in range(va.ndim) if va.shape[i] != vb.shape[i]]
-            if len(diff) == 1:
-                out[f.name] = diff[0]
-        elif is_dataclass(va) and not isinstance(va, type):
-            out[f.name] = _axis_map(va, vb)
-    return out
-
-
-def state_axes(params: Any) -> dict[str, Any]:
-    """Vehicle axis of every array in the controller's state (nested dict by field)."""
-    return _axis_map(ivu.init_state(3, params), ivu.init_state(4, params))
-
-
-def _index(axis: int, sl: slice) -> tuple[slice, ...]:
-    return (slice(None),) * axis + (sl,)
-
-
-def _slice_state(state: Any, sl: slice, axes: dict[str, Any]) -> Any:
-    """Rows ``sl`` of the state, as views (the controller updates them in place)."""
-    values = {}
-    for f in fields(state):
-        v = getattr(state, f.name)
-        ax = axes.get(f.name)
-        if isinstance(ax, int):
-            values[f.name] = v[_index(ax, sl)]
-        elif isinstance(ax, dict):
-            values[f.name] = _slice_state(v, sl, ax)
-        else:
-            values[f.name] = v
-    return type(state)(**values)
-
-
-def _store_state(full: Any, sl: slice, sub: Any, axes: dict[str, Any]) -> None:
-    """Write back rows ``sl`` of ``sub`` where the controller replaced an array."""
-    for f in fields(full):
-        ax = axes.get(f.name)
-        v = getattr(full, f.name)
-        s = getattr(sub, f.name)
-        if isinstance(ax, int):
-            if not np.shares_memory(v, s):
-                v[_index(ax, sl)] = s
-        elif isinstance(ax, dict):
-            _store_state(v, sl, s, ax)
-
-
 def make_ivu_params(scenario: Scenario, survey: Any = None) -> Any:
-    """Build the controller's ``IvuParams``: the site's calibration, then the ``[ivu]`` table.
+    """Build the controller's ``IvuParams``: its site table, then the ``[ivu]`` table.
 
-    ``[ivu] calibration = "site"`` (the default) starts from a commissioning
-    survey of the site (:func:`rfbump.sim.calibration.from_survey`): the
-    ``survey`` given (a :class:`rfbump.sim.survey.SiteSurvey`), else the file
-    named by ``[ivu] survey``, else a survey of the scenario itself driven now
-    (:func:`survey_of`: three drives with their own seed). ``"ground_truth"``
-    is the former calibration that reads the simulator's channel (an oracle,
-    for comparison); ``"none"`` starts from the paper's defaults (free space,
-    mu g). Keys given in ``[ivu]`` (and ``[ivu.pathloss]``/``[ivu.fit]``
-    fields) win over all of these.
+    ``[ivu] calibration = "site"`` (the default): the site table from a
+    commissioning survey of the site (:func:`rfbump.ivu.sitetable.from_survey`):
+    the ``survey`` given (a :class:`rfbump.sim.survey.SiteSurvey`), else the
+    file named by ``[ivu] survey``, else a survey of the scenario itself
+    driven now (:func:`survey_of`: three drives with their own seed).
+    ``"ground_truth"``: an oracle's table, read from the simulator's channel
+    (for comparison only); ``"none"``: no table, every RSU the generic model.
+    Other keys of ``[ivu]`` are fields of :class:`rfbump.ivu.controller.IvuParams`.
     """
-    from rfbump.sim.calibration import CALIBRATIONS, from_survey, ground_truth_calibration
-
     given = dict(scenario.ivu)
     mode = given.pop("calibration", "site")
     survey_file = given.pop("survey", None)
@@ -225,7 +148,9 @@ def make_ivu_params(scenario: Scenario, survey: Any = None) -> Any:
         raise ScenarioError(
             f"{mode!r} is not allowed; allowed: {', '.join(CALIBRATIONS)}", key="ivu.calibration"
         )
-    kwargs: dict[str, Any] = {}
+    from rfbump.ivu import sitetable
+
+    tables = sitetable.generic_only()
     if mode == "site":
         if survey is None and survey_file is not None:
             from rfbump.sim.survey import load_survey
@@ -235,41 +160,73 @@ def make_ivu_params(scenario: Scenario, survey: Any = None) -> Any:
             survey = load_survey(survey_file)
         if survey is None:
             survey = survey_of(scenario)
-        kwargs = from_survey(scenario, survey)
+        tables = sitetable.from_survey(survey)
     elif mode == "ground_truth":
-        kwargs = ground_truth_calibration(scenario)
+        tables = sitetable.from_survey(ground_truth_survey(scenario))
+    kwargs: dict[str, Any] = {"tables": tables, **_fleet_braking(scenario)}
+    allowed = {f.name for f in fields(ivu.IvuParams)} - {"tables"}
     for key, value in given.items():
-        if isinstance(value, dict) and isinstance(kwargs.get(key), dict):
-            kwargs[key] = {**kwargs[key], **value}
-        else:
-            kwargs[key] = value
-    # Nested tables build the controller's nested parameter dataclasses
-    # ([ivu.pathloss] -> PathLossModel, [ivu.fit] -> FitParams).
-    defaults = ivu.IvuParams()
-    for key, value in list(kwargs.items()):
-        current = getattr(defaults, key, None)
-        if isinstance(value, dict) and is_dataclass(current) and not isinstance(current, type):
-            try:
-                kwargs[key] = type(current)(**value)
-            except TypeError as exc:
-                allowed = ", ".join(f.name for f in fields(current))
-                raise ScenarioError(f"{exc}; allowed: {allowed}", key=f"ivu.{key}") from exc
-            except ParameterError as exc:
-                raise ScenarioError(
-                    f"{exc.value!r} is out of range: allowed {exc.allowed}",
-                    key=f"ivu.{key}.{exc.name}",
-                ) from exc
+        if key not in allowed:
+            raise ScenarioError(
+                f"unknown key; allowed: {', '.join(sorted(allowed))}", key=f"ivu.{key}"
+            )
+        kwargs[key] = value
     try:
         return ivu.IvuParams(**kwargs)
-    except TypeError as exc:
-        allowed = ", ".join(f.name for f in fields(ivu.IvuParams))
-        raise ScenarioError(f"{exc}; allowed: {allowed}", key="ivu") from exc
     except ParameterError as exc:
         raise ScenarioError(
             f"{exc.value!r} is out of range: allowed {exc.allowed}", key=f"ivu.{exc.name}"
         ) from exc
 
 
+def _fleet_braking(scenario: Scenario) -> dict[str, Any]:
+    """The limiter's lag the IVU allows for: the slowest actuator of the classes it limits.
+
+    (Each IVU is fitted to a vehicle and configured for its brakes; the
+    simulator fits one configuration to the fleet, the slowest one.)
+    """
+    limited = set()
+    for flow in (scenario.forward, scenario.reverse):
+        if flow.share > 0:
+            limited |= {c for c, share in flow.mix if share > 0}
+    classes = [scenario.classes[c] for c in sorted(limited) if not scenario.classes[c].exempt]
+    lag = max((c.actuator_lag_s for c in classes), default=0.0)
+    return {"limiter_lag_s": min(lag + scenario.limiter_tau_s, 5.0)}
+
+
+def ground_truth_survey(scenario: Scenario) -> Any:
+    """An oracle survey: the site table a perfect survey would give, read from the simulator.
+
+    For comparison only (``calibration = "ground_truth"``): many noise-free
+    drives of the scenario's mean channel (its fixed shadowing included),
+    with the channel's own shadowing and fading figures put in as the noise.
+    """
+    from rfbump.sim.survey import survey_site
+
+    quiet = replace(
+        scenario,
+        channel=replace(
+            scenario.channel,
+            shadowing_db=0.0,
+            fading=replace(scenario.channel.fading, model="none"),
+        ),
+    )
+    sv = survey_site(quiet, drives=2, seed=1)
+    ch = scenario.channel
+    rsus = tuple(
+        replace(
+            r,
+            shadow_db=max(ch.shadowing_db, 0.5),
+            decorrelation_m=ch.decorrelation_m,
+            fade_db=4.0 if ch.fading.model != "none" else 0.5,
+        )
+        for r in sv.rsus
+    )
+    return replace(sv, rsus=rsus)
+
+
+#: The ``[ivu] calibration`` modes (see :func:`make_ivu_params`).
+CALIBRATIONS = ("site", "ground_truth", "none")
 #: Seed salt of the survey driven for a scenario that names none.
 SURVEY_SALT = 0x5A17E
 
@@ -298,7 +255,8 @@ def survey_of(scenario: Scenario, drives: int = 3) -> Any:
 
 
 def _state_names() -> dict[int, str]:
-    return {int(m.value): str(m.name) for m in ivu.IvuMode}
+    names = {int(m.value): str(m.name) for m in ivu.IvuMode}
+    return {c: names.get(c, str(c)) for c in range(max(names) + 1)}
 
 
 # --- traffic generation ----------------------------------------------------------
@@ -467,17 +425,6 @@ class RunOptions:
     oracle: bool = False
 
 
-# Modes (codes) the engine treats specially when it picks a frame and books
-# braking episodes.
-_N_MODES = max(int(m) for m in ivu.IvuMode) + 1
-
-
-def _mode_table(modes: npt.NDArray[Any]) -> BoolArray:
-    table = np.zeros(_N_MODES, dtype=np.bool_)
-    table[np.asarray(modes, dtype=np.int64)] = True
-    return table
-
-
 @dataclass(frozen=True)
 class _Shared:
     """Everything a chunk needs that is the same for every chunk (picklable)."""
@@ -497,6 +444,10 @@ class _Shared:
     zone_length_m: FloatArray
     zone_offset_m: FloatArray
     zone_speed_mps: FloatArray
+    marker_offset_m: FloatArray  # (r,): announced marker-to-zone distance (NaN: none)
+    bearing_deg: FloatArray  # (r,): of the direction each serves
+    zone_lat_deg: FloatArray
+    zone_lon_deg: FloatArray
     tab_u0: FloatArray
     tab_du: FloatArray
     tab_scale: FloatArray
@@ -520,12 +471,28 @@ class _Shared:
     oracle: bool
     oracle_plan_mps2: float
     oracle_lag_s: float
+    # Markers simulated (positioning "marker"): position, RSU id, rate, earshot,
+    # link tables, channel.
+    marker_x: FloatArray
+    marker_ids: IntArray
+    marker_rate: FloatArray
+    marker_range: FloatArray
+    mtab_u0: FloatArray
+    mtab_du: FloatArray
+    mtab_scale: FloatArray
+    mtab_vals: FloatArray
+    mtab_npts: IntArray
+    marker_sigma: FloatArray
+    marker_decorr: FloatArray
+    marker_fade: FloatArray
+    outage_lo: FloatArray
+    outage_hi: FloatArray
 
 
 _PER_STEP_DB = 0.01
 _TABLE_MARGIN_M = 50.0
 # Shadowing nodes are this share of the decorrelation distance apart (and at least 0.25 m).
-_NODES_PER_DECORRELATION = 2.0
+_NODES_PER_DECORRELATION = 8.0
 
 
 def scenario_lanes(scenario: Scenario) -> FloatArray:
@@ -535,7 +502,7 @@ def scenario_lanes(scenario: Scenario) -> FloatArray:
 
 def shadow_node_m(decorrelation_m: float) -> float:
     """Spacing of the keyed shadowing's nodes [m] for a decorrelation distance [m]."""
-    return max(decorrelation_m / _NODES_PER_DECORRELATION, 0.25)
+    return max(decorrelation_m / _NODES_PER_DECORRELATION, 0.5)
 
 
 def site_field(
@@ -625,6 +592,9 @@ def _shared(
     per_grid = per_lo + _PER_STEP_DB * np.arange(
         int(np.ceil((ch.frame.sensitivity_dbm + 31.0 - per_lo) / _PER_STEP_DB)) + 1
     )
+    payload = _payload(scenario)
+    markers = _markers(scenario, lanes, x_lo, x_hi)
+    outages = np.array(scenario.gnss.outages, dtype=np.float64).reshape(-1, 2)
     return _Shared(
         scenario=scenario,
         params=params,
@@ -668,7 +638,112 @@ def _shared(
         oracle=oracle,
         oracle_plan_mps2=float(getattr(params, "plan_decel_mps2", paper.COMFORT_DECEL_MPS2)),
         oracle_lag_s=float(getattr(params, "limiter_lag_s", 0.5)),
+        outage_lo=np.ascontiguousarray(outages[:, 0]),
+        outage_hi=np.ascontiguousarray(outages[:, 1]),
+        **payload,
+        **markers,
     )
+
+
+def _payload(scenario: Scenario) -> dict[str, FloatArray]:
+    """What each RSU's beacon announces beyond its zone: marker, bearing, the zone start's place."""
+    from rfbump.ivu.geometry import offset
+
+    rsus = scenario.rsus
+    use_markers = scenario.positioning == "marker"
+    marker = np.array(
+        [r.marker.distance_m if (use_markers and r.marker is not None) else np.nan for r in rsus]
+    )
+    bearing = np.array(
+        [(scenario.bearing_deg + (0.0 if r.carriageway > 0 else 180.0)) % 360.0 for r in rsus]
+    )
+    lat = np.zeros(len(rsus))
+    lon = np.zeros(len(rsus))
+    for i, r in enumerate(rsus):
+        lanes = scenario.lanes_forward_m if r.carriageway > 0 else scenario.lanes_reverse_m
+        y = float(np.mean(lanes)) if lanes else 0.0
+        lat[i], lon[i] = offset(
+            scenario.site_lat_deg, scenario.site_lon_deg, scenario.bearing_deg, r.zone_start_m, -y
+        )
+    return {"marker_offset_m": marker, "bearing_deg": bearing, "zone_lat_deg": lat,
+            "zone_lon_deg": lon}  # fmt: skip
+
+
+#: A marker frame is simulated for vehicles this close to the marker along the road [m].
+MARKER_EARSHOT_M = 120.0
+
+
+def _markers(
+    scenario: Scenario, lanes: FloatArray, x_lo: float, x_hi: float
+) -> dict[str, npt.NDArray[Any]]:
+    """The markers a run simulates (``positioning = "marker"``): their radio and link tables."""
+    from rfbump.radio.antenna import YagiPattern
+    from rfbump.radio.channel import ChannelParams, Transmitter
+    from rfbump.radio.fading import FadingParams
+    from rfbump.radio.pathloss import PathlossParams
+
+    specs = [
+        r for r in scenario.rsus
+        if scenario.positioning == "marker" and r.marker is not None and r.enabled
+    ]  # fmt: skip
+    ch = scenario.channel
+    tables, sig, dec = [], [], []
+    fade = np.zeros(1)
+    for r in specs:
+        m = r.marker
+        assert m is not None
+        mch = ChannelParams(
+            pathloss=PathlossParams(model="log_distance", exponent=2.0),
+            fading=FadingParams(model="rician", k_factor_db=m.k_factor_db),
+            frame=ch.frame,
+            detect_margin_db=ch.detect_margin_db,
+            rx_gain_dbi=ch.rx_gain_dbi,
+            rx_loss_db=ch.rx_loss_db,
+            other_losses_db=ch.other_losses_db,
+            rx_height_m=ch.rx_height_m,
+            freq_hz=ch.freq_hz,
+        )
+        # Beside the served carriageway, aimed across the road at its traffic.
+        tx = Transmitter(
+            x_m=r.marker_x_m,
+            y_m=-r.carriageway * m.lateral_m,
+            height_m=m.height_m,
+            boresight_deg=90.0 if r.carriageway > 0 else -90.0,
+            tilt_deg=0.0,
+            tx_power_dbm=m.tx_power_dbm,
+            tx_loss_db=0.0,
+            antenna=YagiPattern(
+                gain_dbi=m.gain_dbi,
+                beamwidth_deg=m.beamwidth_deg,
+                vertical_beamwidth_deg=max(m.beamwidth_deg, 60.0),
+                front_to_back_db=m.front_to_back_db,
+            ),
+        )
+        lo = max(x_lo, r.marker_x_m - MARKER_EARSHOT_M - 20.0)
+        hi = min(x_hi, r.marker_x_m + MARKER_EARSHOT_M + 20.0)
+        tables.append(link_table(mch, tx, lanes, lo, hi, scale_m=2.0))
+        sig.append(m.shadowing_db)
+        dec.append(m.decorrelation_m)
+        fade = draws.quantile_table(lambda u, f=mch.fading: fading_db_quantile(f, u))
+    nm = len(specs)
+    npts = np.array([tb.values.shape[1] for tb in tables], dtype=np.int64)
+    vals = np.zeros((nm, lanes.size, int(npts.max()) if nm else 2, 3))
+    for i, tb in enumerate(tables):
+        vals[i, :, : tb.values.shape[1]] = tb.values
+    return {
+        "marker_x": np.array([r.marker_x_m for r in specs]),
+        "marker_ids": np.array([r.rsu_id for r in specs], dtype=np.int64),
+        "marker_rate": np.array([r.marker.rate_hz for r in specs if r.marker is not None]),
+        "marker_range": np.full(nm, MARKER_EARSHOT_M),
+        "mtab_u0": np.array([tb.u0 for tb in tables]),
+        "mtab_du": np.array([tb.du for tb in tables]),
+        "mtab_scale": np.array([tb.scale_m for tb in tables]),
+        "mtab_vals": vals,
+        "mtab_npts": npts,
+        "marker_sigma": np.array(sig),
+        "marker_decorr": np.array(dec),
+        "marker_fade": fade,
+    }
 
 
 def _chunks(leader: IntArray, size: int) -> list[IntArray]:
@@ -690,77 +765,6 @@ def _chunks(leader: IntArray, size: int) -> list[IntArray]:
     return [np.asarray(c, dtype=np.int64) for c in np.split(order, bounds)]
 
 
-#: Columns of :attr:`SimResult.frames`: every frame a traced vehicle detected
-#: (``RunOptions.record_frames``), whichever frame its IVU kept.
-FRAME_KEYS = ("time_s", "vehicle", "x_m", "lane", "direction", "rsu_id", "rssi_dbm", "decoded")
-
-_EVENT_KEYS = ("vehicle", "time_s", "x_m", "event", "rsu_id", "value", "phase")
-_TRACE_KEYS = (
-    "time_s",
-    "vehicle",
-    "x_m",
-    "speed_mps",
-    "accel_mps2",
-    "limit_mps",
-    "rssi_dbm",
-    "decoded",
-    "frame_rsu_id",
-    "tracked_rsu_id",
-    "distance_estimate_m",
-    "true_distance_m",
-    "direction",
-    "state",
-    # The IVU's own state after the tick, to explain a decision: the odometer it
-    # counts in, the RSU's position and bounds on that odometer, the pass
-    # detector's smoothed RSSI, its maximum and where that was, the near-peak
-    # cap and the pass point (NaN: none).
-    "odometer_m",
-    "ivu_rsu_m",
-    "ivu_rsu_low_m",
-    "ivu_rsu_high_m",
-    "ivu_smooth_dbm",
-    "ivu_max_dbm",
-    "ivu_max_at_m",
-    "ivu_near_cap_m",
-    "ivu_passed_m",
-)
-
-
-class _Events:
-    """Event rows of one chunk; ``phase`` orders events within a tick (see ``run``)."""
-
-    def __init__(self) -> None:
-        self.cols: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _EVENT_KEYS}
-
-    def add(
-        self,
-        gid: IntArray,
-        t: float,
-        x: FloatArray,
-        name: str,
-        phase: int,
-        rsu: IntArray | int = -1,
-        value: FloatArray | float = np.nan,
-    ) -> None:
-        if gid.size == 0:
-            return
-        c = self.cols
-        c["vehicle"].append(gid.astype(np.int64))
-        c["time_s"].append(np.full(gid.size, t))
-        c["x_m"].append(np.asarray(x, dtype=np.float64).copy())
-        c["event"].append(np.full(gid.size, EVENT_CODE[name], dtype=np.int8))
-        c["rsu_id"].append(np.broadcast_to(np.asarray(rsu, dtype=np.int64), gid.shape).copy())
-        c["value"].append(np.broadcast_to(np.asarray(value, dtype=np.float64), gid.shape).copy())
-        c["phase"].append(np.full(gid.size, phase, dtype=np.int16))
-
-    def arrays(self) -> dict[str, npt.NDArray[Any]]:
-        dtypes = {"vehicle": np.int64, "event": np.int8, "rsu_id": np.int64, "phase": np.int16}
-        return {
-            k: (np.concatenate(v) if v else np.zeros(0, dtype=dtypes.get(k, np.float64)))
-            for k, v in self.cols.items()
-        }
-
-
 def _chunk_input(
     idx: IntArray,
     fleet: _Fleet,
@@ -780,6 +784,7 @@ def _chunk_input(
         "exit": fleet.exit[idx],
         "direction": fleet.direction[idx].astype(np.float64),
         "lane": np.searchsorted(lanes, fleet.lane_y[idx]).astype(np.int64),
+        "lane_y": fleet.lane_y[idx],
         "desired": fleet.desired[idx],
         "spawn": spawn[idx],
         "leader": np.where(ld >= 0, local[np.maximum(ld, 0)], -1),
@@ -788,526 +793,14 @@ def _chunk_input(
     }
 
 
-def _permute_state(state: Any, lo: int, hi: int, order: IntArray, axes: dict[str, Any]) -> None:
-    """Reorder rows [lo, hi) of the controller's state in place (row lo + j <- ``order[j]``)."""
-    for f in fields(state):
-        ax = axes.get(f.name)
-        v = getattr(state, f.name)
-        if isinstance(ax, int):
-            v[_index(ax, slice(lo, hi))] = np.take(v, order, axis=ax)
-        elif isinstance(ax, dict):
-            _permute_state(v, lo, hi, order, ax)
-
-
 def _run_chunk(
     sh: _Shared,
     ci: dict[str, Any],
     chunk_no: int,
     progress: Callable[[float], None] | None = None,
 ) -> dict[str, Any]:
-    """Simulate one chunk of vehicles from the first tick to the last."""
-    sc = sh.scenario
-    ch = sc.channel
-    dt = sc.dt_s
-    params = sh.params
-    use_jit = sh.jit and kernels.HAVE_NUMBA
-    k_pairs: Any = kernels.select_pairs if use_jit else _py(kernels.select_pairs)
-    k_links: Any = kernels.links if use_jit else _py(kernels.links)
-    k_pick: Any = kernels.pick_frames if use_jit else _py(kernels.pick_frames)
-    k_post: Any = kernels.post_tick if use_jit else _py(kernels.post_tick)
-    k_oracle: Any = kernels.oracle if use_jit else _py(kernels.oracle)
-    m = int(ci["gid"].shape[0])
-    nr = sh.rsu_x.shape[0]
-    K = kernels
-    F = np.zeros((K.F_ROWS, m))
-    I = np.zeros((K.I_ROWS, m), dtype=np.int64)  # noqa: E741
-    R = np.zeros((K.R_ROWS, nr, m))
-    F[K.F_X] = ci["entry"]
-    F[K.F_V] = ci["desired"]
-    F[K.F_LIMIT] = sh.release_mps
-    F[K.F_DESIRED] = ci["desired"]
-    F[K.F_EXIT] = ci["exit"]
-    F[K.F_DIR] = ci["direction"]
-    for row, key in (
-        (K.F_MASS, "mass"),
-        (K.F_CDA, "cda"),
-        (K.F_CRR, "crr"),
-        (K.F_POWER, "power_w"),
-        (K.F_AMAX, "a_max"),
-        (K.F_ALPHA, "alpha"),
-        (K.F_LENGTH, "length"),
-        (K.F_BRAKE, "brake_max"),
-    ):
-        F[row] = ci[key]
-    F[K.F_SPAWN] = ci["spawn"]
-    F[[K.F_EXIT_S, K.F_FINAL_LIMIT, K.F_FINAL_SPEED, K.F_TDIST]] = np.nan
-    I[K.I_GID] = ci["gid"]
-    I[K.I_LANE] = ci["lane"]
-    I[K.I_LEADER] = ci["leader"]
-    I[K.I_FINAL_STATE] = -1
-    I[K.I_PREV_CODE] = -1
-    R[[K.R_SH_K, K.R_SHADOW_X, K.R_ZONE_V, K.R_ZONE_VMAX, K.R_ZONE_T, K.R_TRIG_X, K.R_TRIG_V]] = (
-        np.nan
-    )
-    R[K.R_IVU_ERR] = np.nan
-    R[K.R_SERVED] = ci["served"].T
-    exempt = np.asarray(ci["exempt"], dtype=np.bool_).copy()
-    zbits = np.zeros((nr, m), dtype=np.int8)
-    state = ivu.init_state(m, params)
-    axes = state_axes(params)
-    # Buffers the kernels fill every tick (slot-indexed).
-    tin_t = np.zeros(m)
-    tin_v = np.zeros(m)
-    tin_s = np.zeros(m)
-    got = np.zeros(m, dtype=np.bool_)
-    rssi = np.full(m, np.nan)
-    dec = np.zeros(m, dtype=np.bool_)
-    ver = np.zeros(m, dtype=np.bool_)
-    zs = np.full(m, np.nan)
-    zl = np.full(m, np.nan)
-    zo = np.full(m, np.nan)
-    rid = np.full(m, -1, dtype=np.int64)
-    served_dir = np.zeros(m, dtype=np.bool_)
-    score = np.zeros(m)
-    best_r = np.zeros(m, dtype=np.int64)
-    top_r = np.zeros((m, 2), dtype=np.int64)
-    top_rx = np.zeros((m, 2))
-    rssi2 = np.full(m, np.nan)
-    rid2 = np.full(m, -1, dtype=np.int64)
-    zs2 = np.full(m, np.nan)
-    zl2 = np.full(m, np.nan)
-    zo2 = np.full(m, np.nan)
-    pair_v = np.zeros(max(m * nr, 1), dtype=np.int64)
-    pair_r = np.zeros(max(m * nr, 1), dtype=np.int64)
-    o_limit = np.zeros(m)
-    o_state = np.zeros(m, dtype=np.int8)
-    o_est = np.zeros(m)
-    o_dir = np.zeros(m, dtype=np.int8)
-    pair_rssi = np.zeros(max(m * nr, 1))
-    pair_dec = np.zeros(max(m * nr, 1), dtype=np.bool_)
-    tracking_tab = _mode_table(_TRACKING_MODES)
-    ignoring_tab = _mode_table(_IGNORING_MODES)
-    limiting_tab = _mode_table(_LIMITING_MODES)
-    sigma = float(ch.shadowing_db)
-    idm = sc.idm
-    hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
-    ev = _Events()
-    traced = bool(sh.trace_mask[ci["gid"]].any())
-    tr: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _TRACE_KEYS}
-    record: dict[str, list[npt.NDArray[Any]]] | None = (
-        {k: [] for k in FRAME_KEYS} if traced and sh.record_frames else None
-    )
-    active_ticks = np.zeros(sh.max_steps, dtype=np.bool_)
-    zone_phase = 8
-    exit_phase = zone_phase + 2 * nr
-
-    lo = 0
-    hi = 0
-    n_done = 0
-    pairs = 0
-    skipped = 0
-    last_report = -1.0
-    for k in range(1, sh.max_steps + 1):
-        t = k * dt
-        # 1. arrivals
-        new_hi = hi + int(np.searchsorted(F[K.F_SPAWN, hi:], t, side="right"))
-        if new_hi > hi:
-            new = np.arange(hi, new_hi)
-            ld = I[K.I_LEADER, new]
-            ldc = np.maximum(ld, 0)
-            has = (ld >= 0) & (ld < hi) & (I[K.I_DONE, ldc] == 0)
-            if has.any():
-                li = ld[has]
-                ni = new[has]
-                gap = (F[K.F_X, li] - F[K.F_X, ni]) * F[K.F_DIR, ni] - F[K.F_LENGTH, li]
-                jam = idm.jam_distance_m
-                close = gap < jam + F[K.F_V, ni] * idm.time_headway_s
-                # Inserted close behind its leader, a vehicle enters no faster
-                # than the leader and than the speed whose IDM safe gap fits,
-                # and, were the leader's rear still within the jam distance of
-                # the entry, that much behind the entry (session 13's trace of
-                # the highway's one collision in traffic: a car spawned 1.1 s
-                # after a 16 m truck at 53 km/h entered 0.4 m behind its rear
-                # at 51 km/h and hit it).
-                ci, cl = ni[close], li[close]
-                room = np.maximum(gap[close] - jam, 0.0)
-                F[K.F_V, ci] = np.minimum(
-                    np.minimum(F[K.F_V, ci], F[K.F_V, cl]), room / idm.time_headway_s
-                )
-                F[K.F_X, ci] -= F[K.F_DIR, ci] * np.maximum(jam - gap[close], 0.0)
-            ev.add(I[K.I_GID, new], t, F[K.F_X, new], "entered", 0)
-            hi = new_hi
-        while lo < hi and I[K.I_DONE, lo] != 0:
-            lo += 1
-        if lo >= hi:
-            if hi >= m:
-                break
-            continue
-        active_ticks[k - 1] = True
-        sl = slice(lo, hi)
-        if sh.oracle:
-            k_oracle(
-                lo,
-                hi,
-                F,
-                I,
-                R,
-                sh.zone_start,
-                sh.zone_end,
-                sh.zone_speed_mps,
-                sh.oracle_plan_mps2,
-                sh.oracle_lag_s,
-                sh.release_mps,
-                int(_MODE.BRAKING),
-                int(_MODE.ZONE),
-                int(_MODE.RELEASED),
-                o_limit,
-                o_state,
-                o_est,
-                o_dir,
-            )
-            w = hi - lo
-            cmd_limit, cmd_state, cmd_est, cmd_dir = o_limit[:w], o_state[:w], o_est[:w], o_dir[:w]
-        else:
-            # 2. radio: the links in range, their draws, the frame each IVU keeps
-            beacon = np.flatnonzero(sh.beacons[k]).astype(np.int64)
-            n_pairs, n_skip = k_pairs(
-                lo, hi, F[K.F_X], I[K.I_DONE], beacon, sh.rsu_x, sh.ranges, pair_v, pair_r
-            )
-            pairs += n_pairs
-            skipped += n_skip
-            k_links(
-                n_pairs,
-                pair_v,
-                pair_r,
-                F[K.F_X],
-                I[K.I_LANE],
-                I[K.I_GID],
-                F[K.F_DIR],
-                k,
-                sh.base_seed,
-                sh.tab_u0,
-                sh.tab_du,
-                sh.tab_scale,
-                sh.tab_xtx,
-                sh.tab_vals,
-                sh.tab_npts,
-                sh.site_field,
-                sh.site_x0_m,
-                sh.site_step_m,
-                R,
-                sigma,
-                float(ch.decorrelation_m),
-                sh.node_m,
-                sh.fade_db_table,
-                sh.block_std_db,
-                float(ch.detect_dbm),
-                sh.per_lo_dbm,
-                sh.per_step_db,
-                sh.per_tab,
-                pair_rssi,
-                pair_dec,
-            )
-            if record is not None and n_pairs:
-                rec_p = np.flatnonzero(
-                    sh.trace_mask[I[K.I_GID, pair_v[:n_pairs]]] & np.isfinite(pair_rssi[:n_pairs])
-                )
-                if rec_p.size:
-                    pv = pair_v[rec_p]
-                    record["time_s"].append(np.full(rec_p.size, t))
-                    record["vehicle"].append(I[K.I_GID, pv].copy())
-                    record["x_m"].append(F[K.F_X, pv].copy())
-                    record["lane"].append(I[K.I_LANE, pv].copy())
-                    record["direction"].append(F[K.F_DIR, pv].astype(np.int8))
-                    record["rsu_id"].append(sh.rsu_ids[pair_r[rec_p]])
-                    record["rssi_dbm"].append(pair_rssi[rec_p].copy())
-                    record["decoded"].append(pair_dec[rec_p].copy())
-            k_pick(
-                lo,
-                hi,
-                n_pairs,
-                pair_v,
-                pair_r,
-                pair_rssi,
-                pair_dec,
-                state.rsu_id,
-                state.mode,
-                tracking_tab,
-                ignoring_tab,
-                sh.rsu_ids,
-                sh.zone_speed_kmh,
-                sh.zone_length_m,
-                sh.zone_offset_m,
-                sh.rsu_cw,
-                F[K.F_DIR],
-                score,
-                best_r,
-                got,
-                rssi,
-                dec,
-                zs,
-                zl,
-                zo,
-                rid,
-                served_dir,
-                top_r,
-                top_rx,
-                rssi2,
-                rid2,
-                zs2,
-                zl2,
-                zo2,
-            )
-            # 3-4. the IVU controller (the one the daemon and SUMO call)
-            tin_t[sl] = t
-            tin_v[sl] = F[K.F_V, sl]
-            tin_s[sl] = F[K.F_ODO, sl]
-            ver[sl] = dec[sl]
-            inputs = ivu.TickInputs(
-                time_s=tin_t[sl],
-                speed_mps=tin_v[sl],
-                odometer_m=tin_s[sl],
-                frame_received=got[sl],
-                rssi_dbm=rssi[sl],
-                zone_speed_kmh=zs[sl],
-                zone_length_m=zl[sl],
-                zone_offset_m=zo[sl],
-                rsu_id=rid[sl],
-                decoded=dec[sl],
-                verified=ver[sl],
-                served_direction=served_dir[sl],
-                exempt=exempt[sl],
-                rssi2_dbm=rssi2[sl],
-                rsu2_id=rid2[sl],
-                zone_speed2_kmh=zs2[sl],
-                zone_length2_m=zl2[sl],
-                zone_offset2_m=zo2[sl],
-            )
-            if lo == 0 and hi == m:
-                state, cmd = ivu.step(state, inputs, params)
-            else:
-                sub = _slice_state(state, sl, axes)
-                sub, cmd = ivu.step(sub, inputs, params)
-                _store_state(state, sl, sub, axes)
-            cmd_limit = np.asarray(cmd.limit_mps, dtype=np.float64)
-            cmd_est = np.asarray(cmd.distance_estimate_m, dtype=np.float64)
-            cmd_dir = np.asarray(cmd.direction)
-            cmd_state = np.asarray(cmd.state)
-        tsel = None
-        if traced:
-            tsel = lo + np.flatnonzero(sh.trace_mask[I[K.I_GID, sl]] & (I[K.I_DONE, sl] == 0))
-        # 5-6. dynamics and book-keeping
-        k_post(
-            lo,
-            hi,
-            t,
-            dt,
-            F,
-            I,
-            R,
-            zbits,
-            cmd_limit,
-            cmd_est,
-            cmd_dir,
-            cmd_state,
-            got,
-            dec,
-            sh.zone_start,
-            sh.zone_end,
-            sh.ranges,
-            limiting_tab,
-            sh.zone_speed_mps,
-            float(idm.time_headway_s),
-            float(idm.jam_distance_m),
-            float(idm.comfortable_decel_mps2),
-            float(idm.delta),
-            float(sc.limiter_tau_s),
-            float(paper.G_MPS2),
-            LIMIT_AT_SPEED_MPS,
-            BINDING_MARGIN_MPS,
-            hist,
-            RANGING_BIN_M,
-        )
-        nz = np.flatnonzero(I[K.I_EVBITS, sl])
-        if nz.size:
-            s = lo + nz
-            bits = I[K.I_EVBITS, s]
-            gid = I[K.I_GID, s]
-            xo = F[K.F_XOLD, s]
-
-            def pick(bit: int, bits: IntArray = bits) -> BoolArray:
-                return np.asarray((bits & bit) != 0)
-
-            b = pick(K.EV_FIRST_FRAME)
-            ev.add(gid[b], t, xo[b], "first_frame", 1, rid[s[b]], rssi[s[b]])
-            b = pick(K.EV_FIRST_DECODE)
-            ev.add(gid[b], t, xo[b], "first_decode", 2, rid[s[b]], rssi[s[b]])
-            b = pick(K.EV_DIRECTION)
-            ev.add(
-                gid[b],
-                t,
-                xo[b],
-                "direction_decided",
-                3,
-                rid[s[b]],
-                cmd_dir[s[b] - lo].astype(np.float64),
-            )
-            target = I[K.I_TARGET, s]
-            tdist = F[K.F_TDIST, s]
-            b = pick(K.EV_IVU_ZONE)
-            ev.add(gid[b], t, xo[b], "ivu_zone", 4, sh.rsu_ids[target[b]], tdist[b])
-            b = pick(K.EV_FALSE_BRAKING)
-            ev.add(gid[b], t, xo[b], "false_braking", 5, -1, mps_to_kmh(F[K.F_VOLD, s[b]]))
-            b = pick(K.EV_TRIGGER)
-            ev.add(gid[b], t, xo[b], "trigger", 6, sh.rsu_ids[target[b]], tdist[b])
-            b = pick(K.EV_RELEASED)
-            ev.add(gid[b], t, xo[b], "released", 7, -1, mps_to_kmh(F[K.F_LIMIT, s[b]]))
-            b = pick(K.EV_ZONE)
-            if b.any():
-                zsl = s[b]
-                for r in range(nr):
-                    zb = zbits[r, zsl]
-                    e = (zb & K.ZB_ENTERED) != 0
-                    ev.add(
-                        I[K.I_GID, zsl[e]],
-                        t,
-                        F[K.F_XOLD, zsl[e]],
-                        "zone_entered",
-                        zone_phase + 2 * r,
-                        int(sh.rsu_ids[r]),
-                        mps_to_kmh(R[K.R_ZONE_V, r, zsl[e]]),
-                    )
-                    e = (zb & K.ZB_LEFT) != 0
-                    ev.add(
-                        I[K.I_GID, zsl[e]],
-                        t,
-                        F[K.F_XOLD, zsl[e]],
-                        "zone_left",
-                        zone_phase + 2 * r + 1,
-                        int(sh.rsu_ids[r]),
-                    )
-            b = pick(K.EV_EXITED)
-            if b.any():
-                n_done += int(b.sum())
-                ev.add(
-                    gid[b],
-                    t,
-                    F[K.F_X, s[b]],
-                    "exited",
-                    exit_phase,
-                    -1,
-                    mps_to_kmh(F[K.F_LIMIT, s[b]]),
-                )
-        if tsel is not None and tsel.size:
-            j = tsel - lo
-            tr["time_s"].append(np.full(tsel.size, t))
-            tr["vehicle"].append(I[K.I_GID, tsel].copy())
-            # What the controller saw at the start of the tick, and what it commanded.
-            tr["x_m"].append(F[K.F_XOLD, tsel].copy())
-            tr["speed_mps"].append(F[K.F_VOLD, tsel].copy())
-            tr["accel_mps2"].append(F[K.F_AOLD, tsel].copy())
-            tr["limit_mps"].append(F[K.F_LIMIT, tsel].copy())
-            tr["rssi_dbm"].append(rssi[tsel].copy())
-            tr["decoded"].append(dec[tsel].copy())
-            # The frame handed to the IVU this tick (-1: none) and the RSU it tracks after it.
-            tr["frame_rsu_id"].append(np.where(got[tsel], rid[tsel], -1))
-            tr["tracked_rsu_id"].append(np.asarray(state.rsu_id)[tsel].astype(np.int64))
-            tr["distance_estimate_m"].append(cmd_est[j].copy())
-            tr["true_distance_m"].append(F[K.F_TDIST, tsel].copy())
-            tr["direction"].append(cmd_dir[j].astype(np.int8))
-            tr["state"].append(cmd_state[j].astype(np.int16))
-            tr["odometer_m"].append(tin_s[tsel].copy())
-            for key, arr in (
-                ("ivu_rsu_m", state.rsu_pos_m),
-                ("ivu_rsu_low_m", state.rsu_low_m),
-                ("ivu_rsu_high_m", state.rsu_high_m),
-                ("ivu_smooth_dbm", state.pass_smooth_dbm),
-                ("ivu_max_dbm", state.pass_max_dbm),
-                ("ivu_max_at_m", state.pass_max_s_m),
-                ("ivu_near_cap_m", state.near_cap_m),
-                ("ivu_passed_m", state.passed_m),
-            ):
-                tr[key].append(np.asarray(arr, dtype=np.float64)[tsel].copy())
-        if progress is not None and t / sc.max_time_s - last_report >= 0.01:
-            last_report = t / sc.max_time_s
-            progress(min(1.0, last_report))
-        if hi >= m and n_done >= m:
-            break
-        # Keep the window dense: move the vehicles that left to its front.
-        done_in = n_done - lo
-        if done_in >= max(_COMPACT_MIN, (hi - lo) // 4):
-            d_w = I[K.I_DONE, sl] != 0
-            order = lo + np.concatenate([np.flatnonzero(d_w), np.flatnonzero(~d_w)])
-            F[:, sl] = F[:, order]
-            I[:, sl] = I[:, order]
-            R[:, :, sl] = R[:, :, order]
-            exempt[sl] = exempt[order]
-            _permute_state(state, lo, hi, order, axes)
-            new_slot = np.arange(m)
-            new_slot[order] = np.arange(lo, hi)
-            ldr = I[K.I_LEADER]
-            has_l = ldr >= 0
-            ldr[has_l] = new_slot[ldr[has_l]]
-            lo += done_in
-
-    still = I[K.I_DONE] == 0
-    F[K.F_FINAL_LIMIT, still] = F[K.F_LIMIT, still]
-    F[K.F_FINAL_SPEED, still] = F[K.F_V, still]
-    I[K.I_FINAL_STATE, still] = -1
-    spawned = np.arange(m) < hi
-    traces = (
-        {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in tr.items()} if traced else None
-    )
-    frames = (
-        {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in record.items()}
-        if record is not None
-        else None
-    )
-    return {
-        "gid": I[K.I_GID].copy(),
-        "F": {
-            name: F[row].copy()
-            for name, row in (
-                ("exit_s", K.F_EXIT_S),
-                ("final_limit", K.F_FINAL_LIMIT),
-                ("final_speed", K.F_FINAL_SPEED),
-                ("peak_decel", K.F_PEAK_DECEL),
-                ("peak_demand", K.F_PEAK_DEMAND),
-                ("peak_jerk", K.F_PEAK_JERK),
-                ("limit", K.F_LIMIT),
-            )
-        },
-        "I": {
-            "final_state": I[K.I_FINAL_STATE].copy(),
-            "false_brakings": I[K.I_FALSE_BRAKINGS].copy(),
-            "collided": I[K.I_COLLIDED] != 0,
-            "done": I[K.I_DONE] != 0,
-            "active": spawned,
-        },
-        "R": {
-            name: R[row].T.copy()
-            for name, row in (
-                ("zone_v", K.R_ZONE_V),
-                ("zone_vmax", K.R_ZONE_VMAX),
-                ("zone_t", K.R_ZONE_T),
-                ("trig_x", K.R_TRIG_X),
-                ("trig_v", K.R_TRIG_V),
-                ("ivu_err", K.R_IVU_ERR),
-            )
-        },
-        "hist": hist,
-        "events": ev.arrays(),
-        "traces": traces,
-        "frames": frames,
-        "pairs": pairs,
-        "skipped": skipped,
-        "active_ticks": active_ticks,
-    }
-
-
-def _py(fn: Any) -> Any:
-    """The plain-Python function behind a Numba dispatcher (itself without Numba)."""
-    return getattr(fn, "py_func", fn)
+    """Simulate one chunk of vehicles from the first tick to the last (:class:`Chunk`)."""
+    return Chunk(sh, ci).run(progress)
 
 
 _WORKER_SHARED: _Shared | None = None
@@ -1510,13 +1003,13 @@ def run(
         pair_steps += int(res["pairs"])
         skipped_steps += int(res["skipped"])
     ev_parts = [r["events"] for r in results]
-    events = {k: np.concatenate([p[k] for p in ev_parts]) for k in _EVENT_KEYS}
+    events = {k: np.concatenate([p[k] for p in ev_parts]) for k in EVENT_KEYS}
     order = np.lexsort((events["vehicle"], events["phase"], events["time_s"]))
     events = {k: v[order] for k, v in events.items() if k != "phase"}
     traces = None
     if n_trace:
         parts = [r["traces"] for r in results if r["traces"] is not None]
-        traces = {k: np.concatenate([p[k] for p in parts]) for k in _TRACE_KEYS}
+        traces = {k: np.concatenate([p[k] for p in parts]) for k in TRACE_KEYS}
         order = np.lexsort((traces["vehicle"], traces["time_s"]))
         traces = {k: v[order] for k, v in traces.items()}
     frames = None

@@ -836,3 +836,66 @@ def oracle(
         out_state[j] = state if lim < release_mps else released_code
         out_est[j] = dist
         out_dir[j] = 1
+
+
+@_jit
+def frames_of(
+    lo: int,
+    n_pairs: int,
+    pair_v: Any,
+    pair_r: Any,
+    pair_rssi: Any,
+    pair_dec: Any,
+    rsu_ids: Any,
+    zone_speed_kmh: Any,
+    zone_length_m: Any,
+    zone_offset_m: Any,
+    marker_offset_m: Any,
+    bearing_deg: Any,
+    zone_lat_deg: Any,
+    zone_lon_deg: Any,
+    o_vehicle: Any,
+    o_rsu: Any,
+    o_rssi: Any,
+    o_dec: Any,
+    o_vz: Any,
+    o_len: Any,
+    o_off: Any,
+    o_mark: Any,
+    o_bear: Any,
+    o_lat: Any,
+    o_lon: Any,
+    best: Any,
+    count: Any,
+) -> int:
+    """The tick's detected frames as the controller's flat list (vehicle ``i - lo``, sorted).
+
+    Links come from :func:`select_pairs` in vehicle order, so the frames do
+    too; each carries its RSU's payload (per-RSU arrays). Also per vehicle
+    slot: the strongest frame's RSSI (``best``, which the caller sets to NaN
+    first) and how many frames (``count``, set to 0 first). Returns the
+    number of frames.
+    """
+    m = 0
+    for p in range(n_pairs):
+        i = pair_v[p]
+        rx = pair_rssi[p]
+        if math.isnan(rx):
+            continue
+        r = pair_r[p]
+        o_vehicle[m] = i - lo
+        o_rsu[m] = rsu_ids[r]
+        o_rssi[m] = rx
+        o_dec[m] = pair_dec[p]
+        o_vz[m] = zone_speed_kmh[r]
+        o_len[m] = zone_length_m[r]
+        o_off[m] = zone_offset_m[r]
+        o_mark[m] = marker_offset_m[r]
+        o_bear[m] = bearing_deg[r]
+        o_lat[m] = zone_lat_deg[r]
+        o_lon[m] = zone_lon_deg[r]
+        if math.isnan(best[i]) or rx > best[i]:
+            best[i] = rx
+        count[i] += 1
+        m += 1
+    return m

@@ -35,6 +35,118 @@ from rfbump.radio.per import FrameErrorModel
 
 CARRIAGEWAYS = {"forward": 1, "reverse": -1}
 SIDES = ("right", "left")
+#: How the IVUs of a run place a zone: the paper's RSSI alone, with the RSUs'
+#: markers, or with GNSS receivers.
+POSITIONING = ("rssi", "marker", "gnss")
+#: Where a scenario's road is, when it does not say (on the Abuja-Kaduna road).
+DEFAULT_SITE = (9.35, 7.40, 20.0)
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """An RSU's short-range marker: a transmitter beside the road, aimed across it.
+
+    Attributes
+    ----------
+    distance_m
+        From the marker to the zone's start along the served direction [m]
+        (far enough out to brake from the highest speed: ``rfbump plan``).
+    lateral_m
+        Distance from the road's centre line, on the served carriageway's
+        right [m]; ``height_m`` its height [m].
+    tx_power_dbm, gain_dbi, beamwidth_deg, front_to_back_db
+        Its radio: low power, a wide patch aimed across the road.
+    rate_hz
+        Frames per second.
+    shadowing_db, decorrelation_m, k_factor_db
+        Its own channel: shadowing over short distances, Rician fading.
+    """
+
+    distance_m: float = 150.0
+    lateral_m: float = 9.0
+    height_m: float = 1.0
+    tx_power_dbm: float = -10.0
+    gain_dbi: float = 6.0
+    beamwidth_deg: float = 60.0
+    front_to_back_db: float = 20.0
+    rate_hz: float = 50.0
+    shadowing_db: float = 3.0
+    decorrelation_m: float = 3.0
+    k_factor_db: float = 6.0
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("distance_m", 5.0, 5000.0),
+            ("lateral_m", 0.0, 100.0),
+            ("height_m", 0.1, 20.0),
+            ("tx_power_dbm", -60.0, 30.0),
+            ("gain_dbi", -10.0, 30.0),
+            ("beamwidth_deg", 5.0, 360.0),
+            ("front_to_back_db", 0.0, 60.0),
+            ("rate_hz", 1.0, 1000.0),
+            ("shadowing_db", 0.0, 20.0),
+            ("decorrelation_m", 0.1, 1000.0),
+            ("k_factor_db", -30.0, 40.0),
+        )
+        for name, lo, hi in checks:
+            v = getattr(self, name)
+            if not (lo <= v <= hi):
+                raise ParameterError(f"marker.{name}", v, f"[{lo:g}, {hi:g}]")
+
+
+@dataclass(frozen=True)
+class GnssSpec:
+    r"""The fleet's GNSS receivers, as a real one behaves (``positioning = "gnss"``).
+
+    Errors along and across the road, per receiver: white noise
+    (``white_m``) at each epoch (``rate_hz``); a bias wandering as a
+    first-order Gauss-Markov process (``bias_m``, ``bias_tau_s``); multipath
+    jumps (``multipath_per_min`` a minute, ``multipath_m`` each, lasting
+    ``multipath_s``); no fix on the road's ``outages`` (``[[x_from, x_to]]``
+    [m]: a cutting, a bridge, trees) nor for a share ``outage_share`` of the
+    vehicles over their whole approach. The receiver states an accuracy of
+    :math:`\sqrt{w^2 + b^2}`, blind to its jumps. A spoofer (a fault case)
+    adds ``spoof_offset_m`` along the road from where the vehicle is at
+    ``spoof_from_m`` (its position along the road [m]; the default: from the
+    start), built up at ``spoof_drag_mps`` (0: at once).
+    """
+
+    rate_hz: float = 5.0
+    white_m: float = 1.5
+    bias_m: float = 2.0
+    bias_tau_s: float = 60.0
+    multipath_per_min: float = 1.0
+    multipath_m: float = 8.0
+    multipath_s: float = 4.0
+    outage_share: float = 0.02
+    outages: tuple[tuple[float, float], ...] = ()
+    spoof_offset_m: float = 0.0
+    spoof_from_m: float = -1e9
+    spoof_drag_mps: float = 0.0
+    course_sd_deg: float = 2.0
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("rate_hz", 0.1, 20.0),
+            ("white_m", 0.0, 100.0),
+            ("bias_m", 0.0, 100.0),
+            ("bias_tau_s", 0.1, 1e5),
+            ("multipath_per_min", 0.0, 60.0),
+            ("multipath_m", 0.0, 500.0),
+            ("multipath_s", 0.1, 600.0),
+            ("outage_share", 0.0, 1.0),
+            ("spoof_offset_m", -10_000.0, 10_000.0),
+            ("spoof_from_m", -1e9, 1e7),
+            ("spoof_drag_mps", 0.0, 1000.0),
+            ("course_sd_deg", 0.0, 180.0),
+        )
+        for name, lo, hi in checks:
+            v = getattr(self, name)
+            if not (lo <= v <= hi):
+                raise ParameterError(f"gnss.{name}", v, f"[{lo:g}, {hi:g}]")
+        for a, b in self.outages:
+            if not (math.isfinite(a) and math.isfinite(b) and a < b):
+                raise ParameterError("gnss.outages", (a, b), "[x_from, x_to] with x_from < x_to")
 
 
 @dataclass(frozen=True)
@@ -68,6 +180,14 @@ class RsuSpec:
     zone_offset_m: float = paper.RSU_BEFORE_BUMP_M
     enabled: bool = True
     announced_offset_m: float | None = None
+    marker: MarkerSpec | None = None
+
+    @property
+    def marker_x_m(self) -> float:
+        """Where the marker stands on the road [m] (NaN: no marker)."""
+        if self.marker is None:
+            return math.nan
+        return self.zone_start_m - self.carriageway * self.marker.distance_m
 
     @property
     def payload_offset_m(self) -> float:
@@ -138,8 +258,24 @@ class Scenario:
     limiter_tau_s: float = 0.1
     release_speed_kmh: float = paper.MAX_SPEED_KMH
     ivu: Mapping[str, Any] = field(default_factory=dict)
+    positioning: str = "rssi"
+    site_lat_deg: float = DEFAULT_SITE[0]
+    site_lon_deg: float = DEFAULT_SITE[1]
+    bearing_deg: float = DEFAULT_SITE[2]
+    gnss: GnssSpec = field(default_factory=GnssSpec)
+    odometer_scale_sd: float = 0.005
 
     def __post_init__(self) -> None:
+        if self.positioning not in POSITIONING:
+            raise ParameterError("positioning", self.positioning, ", ".join(POSITIONING))
+        if not (-80.0 <= self.site_lat_deg <= 80.0):
+            raise ParameterError("site.lat_deg", self.site_lat_deg, "[-80, 80] degrees")
+        if not (-180.0 <= self.site_lon_deg <= 180.0):
+            raise ParameterError("site.lon_deg", self.site_lon_deg, "[-180, 180] degrees")
+        if not (0.0 <= self.bearing_deg < 360.0):
+            raise ParameterError("site.bearing_deg", self.bearing_deg, "[0, 360) degrees")
+        if not (0.0 <= self.odometer_scale_sd <= 0.1):
+            raise ParameterError("odometer_scale_sd", self.odometer_scale_sd, "[0, 0.1]")
         checks = (
             ("dt_s", 0.001, 1.0),
             ("max_time_s", 0.01, 1e6),
@@ -367,6 +503,7 @@ _RSU_KEYS = {
     "enabled",
     "antenna",
     "announced_zone_offset_m",
+    "marker",
 }
 
 
@@ -432,8 +569,14 @@ def _parse_rsu(data: Any, index: int, source: str, road_length_m: float) -> RsuS
                 f"{p}.announced_zone_offset_m",
                 f"{announced} is out of range: allowed [0, 5000] m",
             )
+    marker = None
+    if "marker" in t:
+        marker = _dataclass_from(
+            MarkerSpec, _table(t["marker"], source, f"{p}.marker"), source, f"{p}.marker"
+        )
     return RsuSpec(
         rsu_id=_int(t, "id", index + 1, source, p),
+        marker=marker,
         announced_offset_m=announced,
         carriageway=cw,
         tx=tx,
@@ -505,6 +648,10 @@ _TOP_KEYS = {
     "vehicles",
     "idm",
     "ivu",
+    "positioning",
+    "site",
+    "gnss",
+    "odometer_scale_sd",
 }
 
 
@@ -566,6 +713,9 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
                 )
     idm = _dataclass_from(IdmParams, _table(data.get("idm", {}), source, "idm"), source, "idm")
     ivu = dict(_table(data.get("ivu", {}), source, "ivu"))
+    site = _table(data.get("site", {}), source, "site")
+    _check_keys(site, {"lat_deg", "lon_deg", "bearing_deg"}, source, "site")
+    gnss = _parse_gnss(_table(data.get("gnss", {}), source, "gnss"), source)
     seed = _int(data, "seed", 1, source, "")
     if not (0 <= seed < 2**63):
         raise _fail(source, "seed", f"{seed} is out of range: allowed [0, 2^63)")
@@ -590,11 +740,38 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
             limiter_tau_s=_num(data, "limiter_tau_s", 0.1, source, ""),
             release_speed_kmh=_num(data, "release_speed_kmh", paper.MAX_SPEED_KMH, source, ""),
             ivu=ivu,
+            positioning=_str(data, "positioning", "rssi", source, "", POSITIONING),
+            site_lat_deg=_num(site, "lat_deg", DEFAULT_SITE[0], source, "site"),
+            site_lon_deg=_num(site, "lon_deg", DEFAULT_SITE[1], source, "site"),
+            bearing_deg=_num(site, "bearing_deg", DEFAULT_SITE[2], source, "site"),
+            gnss=gnss,
+            odometer_scale_sd=_num(data, "odometer_scale_sd", 0.005, source, ""),
         )
     except ParameterError as exc:
         raise _fail(
             source, exc.name, f"{exc.value!r} is out of range: allowed {exc.allowed}"
         ) from exc
+
+
+def _parse_gnss(t: Mapping[str, Any], source: str) -> GnssSpec:
+    outages_raw = t.get("outages", [])
+    rest = {k: v for k, v in t.items() if k != "outages"}
+    if not isinstance(outages_raw, list):
+        raise _fail(source, "gnss.outages", "expected a list of [x_from, x_to] pairs [m]")
+    outages = []
+    for i, pair in enumerate(outages_raw):
+        ok = (
+            isinstance(pair, list)
+            and len(pair) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair)
+            and all(math.isfinite(v) for v in pair)
+            and pair[0] < pair[1]
+        )
+        if not ok:
+            raise _fail(source, f"gnss.outages[{i}]", "expected [x_from, x_to] with x_from < x_to")
+        outages.append((float(pair[0]), float(pair[1])))
+    spec: GnssSpec = _dataclass_from(GnssSpec, rest, source, "gnss", outages=tuple(outages))
+    return spec
 
 
 # --- overrides (CLI quick flags and sweep parameters) --------------------------------
@@ -611,6 +788,7 @@ OVERRIDE_KEYS = (
     "estimator",
     "vehicles",
     "seed",
+    "positioning",
     "ivu.<field>",
 )
 
@@ -662,4 +840,6 @@ def override(scenario: Scenario, key: str, value: Any) -> Scenario:
         return replace(scenario, vehicles=int(value))
     if key == "seed":
         return replace(scenario, seed=int(value))
+    if key == "positioning":
+        return replace(scenario, positioning=str(value))
     raise ParameterError("parameter", key, ", ".join(OVERRIDE_KEYS))

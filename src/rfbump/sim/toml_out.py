@@ -152,8 +152,17 @@ def _rsu(r: RsuSpec) -> dict[str, Any]:
 
 
 def scenario_rsu_extras(r: RsuSpec) -> dict[str, Any]:
-    """Keys of an RSU beyond the radio and the zone (none yet; markers add theirs)."""
-    return {}
+    """Keys of an RSU beyond the radio and the zone: its marker."""
+    from rfbump.sim.scenario import MarkerSpec
+
+    if r.marker is None:
+        return {}
+    return {
+        "marker": {
+            **_dataclass_diff(r.marker, MarkerSpec()),
+            "distance_m": r.marker.distance_m,
+        }
+    }
 
 
 def _flow(f: FlowSpec) -> dict[str, Any]:
@@ -228,6 +237,22 @@ def scenario_mapping(sc: Scenario) -> dict[str, Any]:
         out["idm"] = idm
     if sc.ivu:
         out["ivu"] = dict(sc.ivu)
+    from rfbump.sim.scenario import DEFAULT_SITE, GnssSpec
+
+    out["positioning"] = sc.positioning
+    if (sc.site_lat_deg, sc.site_lon_deg, sc.bearing_deg) != DEFAULT_SITE:
+        out["site"] = {
+            "lat_deg": sc.site_lat_deg,
+            "lon_deg": sc.site_lon_deg,
+            "bearing_deg": sc.bearing_deg,
+        }
+    gnss = _dataclass_diff(sc.gnss, GnssSpec())
+    if "outages" in gnss:
+        gnss["outages"] = [list(p) for p in sc.gnss.outages]
+    if gnss:
+        out["gnss"] = gnss
+    if sc.odometer_scale_sd != 0.005:
+        out["odometer_scale_sd"] = sc.odometer_scale_sd
     return out
 
 

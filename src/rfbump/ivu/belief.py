@@ -1,0 +1,531 @@
+"""One belief per RSU: where its pole is on the vehicle's odometer, on a moving grid.
+
+For each RSU a vehicle hears, the IVU keeps a belief over one static
+quantity, :math:`p`, the odometer reading at which the vehicle is (or was)
+level with the RSU's pole, under two hypotheses :math:`h`: the vehicle
+travels the carriageway the RSU serves (:math:`h = 0`, the zone lies
+``offset`` past the pole) or the other one (:math:`h = 1`, the zone is not
+ahead of it). Odometry is the motion model: with :math:`s` the odometer
+now, the vehicle is :math:`u = s - p` past the pole in the served direction
+(:math:`u = p - s` under :math:`h = 1`), and :math:`p` does not move.
+
+The belief under each hypothesis is a histogram of :data:`CELLS` cells over
+:math:`p` (origin ``g0``, width ``dg``), regridded onto the part that holds
+its mass as it narrows (:func:`regrid`), and a weight :math:`w_h`. Every
+sensor is a likelihood over the cells:
+
+RSSI (:func:`rssi_update`)
+    The frame's RSSI against the site's surveyed profile :math:`\\mu_h(u)`
+    (:mod:`rfbump.ivu.sitetable`). The deviation :math:`r = y - \\mu_h(u)`
+    is a shadowing term correlated along the road plus white fading,
+    :math:`r_t = a_t + w_t`, :math:`a_t = \\rho a_{t-1} + \\sqrt{1-\\rho^2}\\,\\sigma_s z`,
+    :math:`\\rho = e^{-\\Delta s/d_c}`. Each cell runs the scalar Kalman filter
+    of :math:`a` on its own residuals (the gain and variance are the same for
+    every cell, only the mean :math:`m_j` differs), so correlated shadowing
+    counts once, not once per frame:
+
+    .. math::
+        e_j = r_j - \\rho m_j, \\quad S_j = \\rho^2 P + \\sigma_s^2 (1-\\rho^2)
+              + \\sigma_f^2 + \\sigma_\\mu^2(u_j), \\quad
+        L_j \\propto S_j^{-1/2} \\left(1 + \\frac{e_j^2}{\\nu S_j}\\right)^{-(\\nu+1)/2}
+
+    a Student-t of :data:`NU` degrees of freedom, robust to a blocked or
+    deeply faded frame.
+Silence (:func:`silence_update`)
+    No frame from the RSU although a cell's profile says it would be heard:
+    that cell's probability falls with the chance of missing the frame.
+Marker fix (:func:`fix_update`)
+    The marker's pass detector says the vehicle was level with the marker
+    at odometer :math:`s_f`, within :math:`\\sigma_f`: a Student-t
+    likelihood of :math:`s_f - p - c_h` (:math:`c_h` the marker's offset
+    from the pole under hypothesis :math:`h`).
+Marker not seen (:func:`miss_update`)
+    No fix yet although a cell puts the marker ``confirm`` metres behind:
+    that cell's probability times :math:`p_{miss}`, once.
+
+GNSS is a separate two-state Kalman filter per RSU (:func:`gnss_update`,
+the zone start on the odometer and the receiver's wandering bias), fused
+with the grid where they agree (:func:`product_quantile`).
+
+Every function works on one (vehicle, slot, hypothesis) of arrays laid out
+as in :mod:`rfbump.ivu.kernel`; none allocates. Equations are beside their
+lines; the decisions (which slot, when to brake) are the kernel's.
+
+Sources: grid-based Bayesian filtering (Arulampalam et al., "A tutorial on
+particle filters for online nonlinear/non-Gaussian Bayesian tracking", IEEE
+Trans. Signal Processing 50(2), 2002, sec. IV-B); Gudmundson's correlation
+model (Electronics Letters 27(23), 1991); the Student-t as a robust
+measurement model (Roth et al., "Robust Bayesian filtering with Student's
+t", 2013); Kalman filter (Bar-Shalom et al., 2001, ch. 5).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rfbump.ivu import sitetable as st
+from rfbump.jit import jit_inline
+
+#: Cells of each belief's histogram.
+CELLS = 64
+#: Student-t degrees of freedom of the RSSI and fix likelihoods.
+NU = 3.0
+#: Mass below which the tails are cut when the grid is narrowed.
+TAIL_MASS = 1e-10
+#: Smallest cell [m].
+MIN_CELL_M = 0.2
+#: A position fix's gross-error probability and the span it may then fall in [m].
+FIX_GROSS = 1e-5
+FIX_GROSS_SPAN_M = 1000.0
+#: Least likelihood a silence gives a cell (an RSU unheard is never proof).
+SILENCE_FLOOR = 1e-4
+
+# Per-hypothesis scalars (array HF, shape (n, K, 2, HF_ROWS)).
+HF_ALIVE, HF_LOGW, HF_G0, HF_DG, HF_P, HF_LAST_ODO, HF_MISS_UPTO = range(7)
+HF_ROWS = 7
+
+_TAB_N = int(round((st.U_LAST_M - st.U_FIRST_M) / st.U_STEP_M)) + 1
+
+
+@jit_inline
+def profile_at(tab: Any, row: int, h: int, u: float) -> tuple[float, float]:
+    """(mean, sd) of RSU table row ``row``'s profile for hypothesis ``h`` at offset ``u``."""
+    pos = (u - st.U_FIRST_M) / st.U_STEP_M
+    if pos <= 0.0:
+        return tab[row, h, st.T_MEAN, 0], tab[row, h, st.T_SD, 0]
+    if pos >= _TAB_N - 1:
+        return tab[row, h, st.T_MEAN, _TAB_N - 1], tab[row, h, st.T_SD, _TAB_N - 1]
+    j = int(pos)
+    f = pos - j
+    m = tab[row, h, st.T_MEAN, j] * (1.0 - f) + tab[row, h, st.T_MEAN, j + 1] * f
+    s = tab[row, h, st.T_SD, j] * (1.0 - f) + tab[row, h, st.T_SD, j + 1] * f
+    return m, s
+
+
+@jit_inline
+def init_grid(
+    HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, logw: float
+) -> None:
+    """A uniform belief over :math:`p \\in [lo, hi]` with log-weight ``logw``."""
+    dg = max((hi - lo) / CELLS, MIN_CELL_M)
+    HF[i, k, h, HF_ALIVE] = 1.0
+    HF[i, k, h, HF_LOGW] = logw
+    HF[i, k, h, HF_G0] = lo
+    HF[i, k, h, HF_DG] = dg
+    HF[i, k, h, HF_P] = 0.0
+    HF[i, k, h, HF_LAST_ODO] = math.nan
+    HF[i, k, h, HF_MISS_UPTO] = -math.inf
+    for j in range(CELLS):
+        GP[i, k, h, j] = 1.0 / CELLS
+        GM[i, k, h, j] = 0.0
+
+
+@jit_inline
+def rssi_update(
+    HF: Any,
+    GP: Any,
+    GM: Any,
+    i: int,
+    k: int,
+    h: int,
+    s: float,
+    y: float,
+    tab: Any,
+    row: int,
+    shadow_db: float,
+    fade_db: float,
+    decorr_m: float,
+) -> float:
+    """Update with one frame's RSSI ``y`` [dBm] at odometer ``s``; returns the log evidence.
+
+    The grid is left unnormalized by the constant factor the log evidence
+    (log of the sum of the updated cells, the prior summing to 1) carries;
+    :func:`normalize` divides it out.
+    """
+    last = HF[i, k, h, HF_LAST_ODO]
+    # rho = exp(-|ds| / d_c): the shadowing's correlation since the last frame.
+    rho = 0.0 if math.isnan(last) else math.exp(-abs(s - last) / decorr_m)
+    q = shadow_db * shadow_db * (1.0 - rho * rho)
+    p_pred = rho * rho * HF[i, k, h, HF_P] + q  # P- = rho^2 P + sigma_s^2 (1 - rho^2)
+    s_base = p_pred + fade_db * fade_db
+    gain = p_pred / s_base  # K = P- / (P- + sigma_f^2)
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    sign = 1.0 if h == 0 else -1.0
+    total = 0.0
+    for j in range(CELLS):
+        p = g0 + (j + 0.5) * dg
+        mu, sd = profile_at(tab, row, h, sign * (s - p))  # u = s - p (h = 0), p - s (h = 1)
+        m = GM[i, k, h, j]
+        e = (y - mu) - rho * m  # innovation e_j = r_j - rho m_j
+        var = s_base + sd * sd  # S_j
+        t = e * e / (NU * var)
+        lik = 1.0 / ((1.0 + t) * (1.0 + t) * math.sqrt(var))  # Student-t, nu = 3
+        b = GP[i, k, h, j] * lik
+        GP[i, k, h, j] = b
+        total += b
+        # m_j <- rho m_j + w K e_j, with the Student-t's weight w = 1 / (1 + t) of the
+        # frame: an outlier (a blocked frame) moves the shadowing estimate little.
+        GM[i, k, h, j] = rho * m + gain * e / (1.0 + t)
+    HF[i, k, h, HF_P] = (1.0 - gain) * p_pred
+    HF[i, k, h, HF_LAST_ODO] = s
+    return math.log(total) if total > 0.0 else -745.0
+
+
+@jit_inline
+def silence_update(
+    HF: Any,
+    GP: Any,
+    i: int,
+    k: int,
+    h: int,
+    s: float,
+    tab: Any,
+    row: int,
+    shadow_db: float,
+    fade_db: float,
+    detect_dbm: float,
+) -> float:
+    """Update with the RSU's silence: no frame heard from it at odometer ``s``.
+
+    A cell whose profile puts the RSSI well above what the receiver detects
+    is unlikely to go unheard: :math:`L_j = 1 - \Phi((\mu_h(u_j) - d)/\sigma_j)`,
+    :math:`\sigma_j^2 = \sigma_s^2 + \sigma_f^2 + \sigma_\mu^2(u_j)`, floored at
+    :data:`SILENCE_FLOOR` (a truck in the way, a fault: silence is never
+    proof). The caller spaces these updates by the shadowing's decorrelation,
+    since silences close together are one event. Returns the log evidence.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    base = shadow_db * shadow_db + fade_db * fade_db
+    sign = 1.0 if h == 0 else -1.0
+    total = 0.0
+    for j in range(CELLS):
+        mu, sd = profile_at(tab, row, h, sign * (s - (g0 + (j + 0.5) * dg)))
+        z = (mu - detect_dbm) / math.sqrt(2.0 * (base + sd * sd))
+        miss = max(0.5 * math.erfc(z), SILENCE_FLOOR)  # 1 - Phi
+        b = GP[i, k, h, j] * miss
+        GP[i, k, h, j] = b
+        total += b
+    return math.log(total) if total > 0.0 else -745.0
+
+
+@jit_inline
+def fix_update(
+    HF: Any, GP: Any, i: int, k: int, h: int, s_fix: float, c: float, sigma_m: float
+) -> float:
+    """Update with a position fix: the vehicle was at :math:`p + c` at odometer ``s_fix``.
+
+    For a marker :math:`c` is the marker's offset from the pole along the
+    vehicle's travel under the hypothesis. The likelihood is a normal of
+    deviation ``sigma_m`` with a gross-error floor: with probability
+    :data:`FIX_GROSS` the fix is anywhere within :data:`FIX_GROSS_SPAN_M`
+    (a detector fooled by a fade), :math:`L = (1-g)\,N(e; 0, \sigma^2) + g / W`.
+    Returns the log evidence.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    inv = 1.0 / (2.0 * sigma_m * sigma_m)
+    norm = (1.0 - FIX_GROSS) / (sigma_m * math.sqrt(2.0 * math.pi))
+    floor = FIX_GROSS / FIX_GROSS_SPAN_M
+    total = 0.0
+    for j in range(CELLS):
+        e = s_fix - (g0 + (j + 0.5) * dg + c)
+        b = GP[i, k, h, j] * (norm * math.exp(-e * e * inv) + floor)
+        GP[i, k, h, j] = b
+        total += b
+    return math.log(total) if total > 0.0 else -745.0
+
+
+@jit_inline
+def miss_update(
+    HF: Any, GP: Any, i: int, k: int, h: int, s: float, c: float, confirm_m: float, p_miss: float
+) -> float:
+    r"""No marker fix yet: cells that put the marker ``confirm_m`` or more behind, times p_miss.
+
+    The marker is passed at odometer :math:`p + c`; a cell's factor is
+    applied once (``HF_MISS_UPTO`` keeps how far in :math:`p` it has been),
+    so a tick costs only the cells newly passed. Returns the log evidence,
+    :math:`\log(1 - (1 - p_{miss}) m)` with :math:`m` the mass of those cells.
+    """
+    upto = s - confirm_m - c  # cells with p <= upto have the marker confirm_m behind
+    done = HF[i, k, h, HF_MISS_UPTO]
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    j_hi = int(math.floor((upto - g0) / dg - 0.5))  # last cell centre <= upto
+    if j_hi < 0 or upto <= done:
+        return 0.0
+    j_lo = 0 if done == -math.inf else max(int(math.floor((done - g0) / dg - 0.5)) + 1, 0)
+    j_hi = min(j_hi, CELLS - 1)
+    if j_lo > j_hi:
+        return 0.0
+    hit = 0.0
+    for j in range(j_lo, j_hi + 1):
+        hit += GP[i, k, h, j]
+        GP[i, k, h, j] *= p_miss
+    HF[i, k, h, HF_MISS_UPTO] = g0 + (j_hi + 0.5) * dg
+    return math.log(max(1.0 - (1.0 - p_miss) * hit, 1e-300))
+
+
+@jit_inline
+def normalize(GP: Any, i: int, k: int, h: int) -> float:
+    """Scale the cells to sum to 1; returns the sum they had."""
+    total = 0.0
+    for j in range(CELLS):
+        total += GP[i, k, h, j]
+    if total > 0.0:
+        inv = 1.0 / total
+        for j in range(CELLS):
+            GP[i, k, h, j] *= inv
+    return total
+
+
+@jit_inline
+def cdf_at(HF: Any, GP: Any, i: int, k: int, h: int, p: float) -> float:
+    """:math:`P(p' < p)` under the (normalized) histogram, uniform within each cell."""
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    x = (p - g0) / dg
+    if x <= 0.0:
+        return 0.0
+    if x >= CELLS:
+        return 1.0
+    j = int(x)
+    acc = 0.0
+    for q in range(j):
+        acc += GP[i, k, h, q]
+    return acc + GP[i, k, h, j] * (x - j)
+
+
+@jit_inline
+def quantile(HF: Any, GP: Any, i: int, k: int, h: int, q: float) -> float:
+    """The ``q``-quantile of :math:`p` (``q`` in [0, 1]), interpolated within a cell."""
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    if q <= 0.0:
+        return g0
+    acc = 0.0
+    for j in range(CELLS):
+        b = GP[i, k, h, j]
+        if acc + b >= q:
+            frac = (q - acc) / b if b > 0.0 else 0.0
+            return g0 + (j + frac) * dg
+        acc += b
+    return g0 + CELLS * dg
+
+
+@jit_inline
+def regrid(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, tmp: Any) -> bool:
+    """Narrow the grid to where the mass is, keeping the tails above :data:`TAIL_MASS`.
+
+    The new cells' masses are differences of the old cumulative distribution
+    at their edges (uniform within each old cell), so no mass is made or
+    lost but the cut tails; the shadowing means are interpolated. Only when
+    the mass occupies less than half the grid. ``tmp``: scratch of 2 CELLS.
+    Returns whether it regridded.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    lo_j = 0
+    acc = 0.0
+    for j in range(CELLS):
+        acc += GP[i, k, h, j]
+        if acc > TAIL_MASS:
+            lo_j = j
+            break
+    hi_j = CELLS - 1
+    acc = 0.0
+    for j in range(CELLS - 1, -1, -1):
+        acc += GP[i, k, h, j]
+        if acc > TAIL_MASS:
+            hi_j = j
+            break
+    used = hi_j - lo_j + 1
+    if used * 2 > CELLS or dg <= MIN_CELL_M * 1.001:
+        return False
+    lo = g0 + (lo_j - 1) * dg
+    hi = g0 + (hi_j + 2) * dg
+    ndg = max((hi - lo) / CELLS, MIN_CELL_M)
+    # New masses: differences of the old CDF at the new edges.
+    prev = cdf_at(HF, GP, i, k, h, lo)
+    for j in range(CELLS):
+        cur = cdf_at(HF, GP, i, k, h, lo + (j + 1) * ndg)
+        tmp[j] = cur - prev
+        prev = cur
+        # The shadowing mean at the new centre, from the old cells around it.
+        x = (lo + (j + 0.5) * ndg - g0) / dg - 0.5
+        a = min(max(int(math.floor(x)), 0), CELLS - 1)
+        b = min(a + 1, CELLS - 1)
+        f = min(max(x - a, 0.0), 1.0)
+        tmp[CELLS + j] = GM[i, k, h, a] * (1.0 - f) + GM[i, k, h, b] * f
+    total = 0.0
+    for j in range(CELLS):
+        GP[i, k, h, j] = max(tmp[j], 0.0)
+        GM[i, k, h, j] = tmp[CELLS + j]
+        total += GP[i, k, h, j]
+    if total > 0.0:
+        for j in range(CELLS):
+            GP[i, k, h, j] /= total
+    HF[i, k, h, HF_G0] = lo
+    HF[i, k, h, HF_DG] = ndg
+    return True
+
+
+# --- GNSS ---------------------------------------------------------------------------
+# Per slot (array GF, shape (n, K, GF_ROWS)): the zone start on the odometer (z) and
+# the receiver's bias (b) with their covariance, the last epoch's time, rejections.
+GF_Z, GF_B, GF_PZZ, GF_PZB, GF_PBB, GF_T, GF_REJECTED, GF_ACCEPTED = range(8)
+GF_ROWS = 8
+#: The zone start's prior deviation before the first GNSS epoch [m].
+GNSS_PRIOR_M = 1e4
+
+
+@jit_inline
+def gnss_reset(GF: Any, i: int, k: int) -> None:
+    """No GNSS information for this slot yet."""
+    GF[i, k, GF_Z] = math.nan
+    GF[i, k, GF_B] = 0.0
+    GF[i, k, GF_PZZ] = GNSS_PRIOR_M * GNSS_PRIOR_M
+    GF[i, k, GF_PZB] = 0.0
+    GF[i, k, GF_PBB] = 0.0
+    GF[i, k, GF_T] = math.nan
+    GF[i, k, GF_REJECTED] = 0.0
+    GF[i, k, GF_ACCEPTED] = 0.0
+
+
+@jit_inline
+def gnss_update(
+    GF: Any,
+    i: int,
+    k: int,
+    t: float,
+    z_meas: float,
+    sigma_w: float,
+    sigma_b: float,
+    tau_b: float,
+    gate: float,
+) -> bool:
+    """One GNSS epoch: ``z_meas`` = odometer now less the distance past the zone start.
+
+    State :math:`(z, b)`: the zone start on the odometer (static) and the
+    receiver's bias along the axis, a first-order Gauss-Markov process
+    (:math:`\\phi = e^{-\\Delta t/\\tau}`, stationary deviation :math:`\\sigma_b`);
+    measurement :math:`y = z + b + w`, :math:`w \\sim N(0, \\sigma_w^2)`.
+    An epoch whose innovation is beyond ``gate`` standard deviations is not
+    used (a multipath jump; counted in ``GF_REJECTED``). Returns whether used.
+    """
+    if math.isnan(GF[i, k, GF_Z]):
+        # First epoch: z from it, b from its prior.
+        GF[i, k, GF_Z] = z_meas
+        GF[i, k, GF_B] = 0.0
+        GF[i, k, GF_PZZ] = sigma_b * sigma_b + sigma_w * sigma_w
+        GF[i, k, GF_PZB] = -sigma_b * sigma_b
+        GF[i, k, GF_PBB] = sigma_b * sigma_b
+        GF[i, k, GF_T] = t
+        GF[i, k, GF_ACCEPTED] += 1.0
+        return True
+    dt = max(t - GF[i, k, GF_T], 0.0)
+    phi = math.exp(-dt / tau_b)
+    b = phi * GF[i, k, GF_B]
+    pzz = GF[i, k, GF_PZZ]
+    pzb = phi * GF[i, k, GF_PZB]
+    pbb = phi * phi * GF[i, k, GF_PBB] + sigma_b * sigma_b * (1.0 - phi * phi)
+    z = GF[i, k, GF_Z]
+    innov = z_meas - (z + b)  # y - H x, H = [1, 1]
+    s_var = pzz + 2.0 * pzb + pbb + sigma_w * sigma_w  # H P H' + R
+    GF[i, k, GF_T] = t
+    if innov * innov > gate * gate * s_var:
+        GF[i, k, GF_B] = b
+        GF[i, k, GF_PZB] = pzb
+        GF[i, k, GF_PBB] = pbb
+        GF[i, k, GF_REJECTED] += 1.0
+        return False
+    kz = (pzz + pzb) / s_var  # K = P H' / S
+    kb = (pzb + pbb) / s_var
+    GF[i, k, GF_Z] = z + kz * innov
+    GF[i, k, GF_B] = b + kb * innov
+    # P <- (I - K H) P
+    GF[i, k, GF_PZZ] = pzz - kz * (pzz + pzb)
+    GF[i, k, GF_PZB] = pzb - kz * (pzb + pbb)
+    GF[i, k, GF_PBB] = pbb - kb * (pzb + pbb)
+    GF[i, k, GF_ACCEPTED] += 1.0
+    return True
+
+
+# Coefficients of Acklam's rational approximation of the normal quantile
+# (P. J. Acklam, 2003; relative error below 1.2e-9 over (0, 1)).
+_A = (-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02,
+      1.383577518672690e02, -3.066479806614716e01, 2.506628277459239e00)  # fmt: skip
+_B = (-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02,
+      6.680131188771972e01, -1.328068155288572e01)  # fmt: skip
+_C = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00,
+      -2.549732539343734e00, 4.374664141464968e00, 2.938163982698783e00)  # fmt: skip
+_D = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00,
+      3.754408661907416e00)  # fmt: skip
+
+
+@jit_inline
+def norm_ppf(q: float) -> float:
+    """The standard normal quantile of ``q`` in (0, 1) (Acklam's approximation)."""
+    if q <= 0.0:
+        return -math.inf
+    if q >= 1.0:
+        return math.inf
+    if q < 0.02425:
+        r = math.sqrt(-2.0 * math.log(q))
+        num = ((((_C[0] * r + _C[1]) * r + _C[2]) * r + _C[3]) * r + _C[4]) * r + _C[5]
+        return num / ((((_D[0] * r + _D[1]) * r + _D[2]) * r + _D[3]) * r + 1.0)
+    if q > 1.0 - 0.02425:
+        r = math.sqrt(-2.0 * math.log(1.0 - q))
+        num = ((((_C[0] * r + _C[1]) * r + _C[2]) * r + _C[3]) * r + _C[4]) * r + _C[5]
+        return -num / ((((_D[0] * r + _D[1]) * r + _D[2]) * r + _D[3]) * r + 1.0)
+    x = q - 0.5
+    r = x * x
+    num = (((((_A[0] * r + _A[1]) * r + _A[2]) * r + _A[3]) * r + _A[4]) * r + _A[5]) * x
+    return num / (((((_B[0] * r + _B[1]) * r + _B[2]) * r + _B[3]) * r + _B[4]) * r + 1.0)
+
+
+@jit_inline
+def product_quantile(
+    HF: Any, GP: Any, i: int, k: int, h: int, q: float, p_mean: float, p_sd: float
+) -> float:
+    """The ``q``-quantile of :math:`p` under the grid times a Gaussian N(p_mean, p_sd^2).
+
+    The grid's density is constant within a cell, so within cell :math:`j`
+    the product's distribution is :math:`\rho_j \\Phi((p - \bar p)/\\sigma)`
+    up to a constant: exact masses per cell from :math:`\\Phi` at the edges,
+    and the quantile inverted exactly inside its cell (:func:`norm_ppf`),
+    however coarse the grid is against the Gaussian. NaN if they do not
+    overlap at all (the product is empty).
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    inv = 1.0 / (p_sd * math.sqrt(2.0))
+    total = 0.0
+    prev = 0.5 * math.erfc(-(g0 - p_mean) * inv)
+    for j in range(CELLS):
+        cur = 0.5 * math.erfc(-(g0 + (j + 1) * dg - p_mean) * inv)
+        total += GP[i, k, h, j] * (cur - prev)
+        prev = cur
+    if total <= 1e-300:
+        return math.nan
+    target = q * total
+    acc = 0.0
+    prev = 0.5 * math.erfc(-(g0 - p_mean) * inv)
+    for j in range(CELLS):
+        cur = 0.5 * math.erfc(-(g0 + (j + 1) * dg - p_mean) * inv)
+        m = GP[i, k, h, j] * (cur - prev)
+        if acc + m >= target and GP[i, k, h, j] > 0.0:
+            phi = prev + (target - acc) / GP[i, k, h, j]
+            x = p_mean + p_sd * norm_ppf(min(max(phi, 1e-300), 1.0 - 1e-16))
+            return min(max(x, g0 + j * dg), g0 + (j + 1) * dg)
+        acc += m
+        prev = cur
+    return g0 + CELLS * dg
+
+
+@jit_inline
+def mass_between(HF: Any, GP: Any, i: int, k: int, h: int, lo: float, hi: float) -> float:
+    """:math:`P(lo \\le p < hi)` under the histogram."""
+    return cdf_at(HF, GP, i, k, h, hi) - cdf_at(HF, GP, i, k, h, lo)
