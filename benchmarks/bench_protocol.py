@@ -127,7 +127,7 @@ def main() -> None:
         "beacon_secured": len(secured[0]),
         "certificate": len(cert.to_bytes()),
         "revocation_1": p.revocation_bytes(1),
-        "revocation_5": p.revocation_bytes(5),
+        "revocation_4": p.revocation_bytes(4),
     }
     result = {
         "encode_per_s": round(encode),

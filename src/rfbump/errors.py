@@ -46,7 +46,22 @@ class ParameterError(RfBumpError, ValueError):
         self.name = name
         self.value = value
         self.allowed = allowed
-        super().__init__(f"{name} = {value!r} is out of range: allowed {allowed}")
+        super().__init__(f"{name} = {short_repr(value)} is out of range: allowed {allowed}")
+
+
+def short_repr(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` for a message: one line, at most about ``limit`` characters.
+
+    A huge integer (past Python's 4300-digit conversion limit) is described by
+    its size instead, and a long repr is cut with its length given.
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 192:
+        digits = str(len(str(abs(value)))) if value.bit_length() < 14_000 else "over 4,000"
+        return f"<an integer of {digits} digits>"
+    text = repr(value)
+    if len(text) > limit:
+        return f"{text[: limit - 20]}... ({len(text)} characters)"
+    return text
 
 
 class ConfigError(RfBumpError):
@@ -101,6 +116,8 @@ class BackendUnavailableError(BackendError):
 #     │   └── CertificateNotYetValidError
 #     ├── PermissionExceededError
 #     ├── StaleFrameError, FutureFrameError
+#     ├── ExpiredBeaconError             past the beacon's own valid_until
+#     ├── RevocationOverdueError         the root's revocation list is past its next update
 #     └── ReplayedFrameError
 
 
@@ -150,10 +167,13 @@ class BadMagicError(FrameError):
 class UnsupportedVersionError(FrameError):
     """A protocol version this codec does not speak."""
 
-    def __init__(self, version: int, supported: tuple[int, ...]) -> None:
+    def __init__(self, version: int, supported: tuple[int, ...], note: str = "") -> None:
         self.version = version
         self.supported = supported
-        super().__init__(f"unsupported protocol version {version}: supported {list(supported)}")
+        super().__init__(
+            f"unsupported protocol version {version}: supported {list(supported)}"
+            + (f" ({note})" if note else "")
+        )
 
 
 class UnknownFrameTypeError(FrameError):
@@ -312,6 +332,42 @@ class RevokedError(VerificationError):
     def __init__(self, digest: bytes) -> None:
         self.digest = digest
         super().__init__(f"certificate {digest.hex()} is revoked")
+
+
+class ExpiredBeaconError(VerificationError):
+    """A beacon received after its own ``valid_until``: its settings no longer hold."""
+
+    def __init__(self, valid_until_ms: int, now_ms: int) -> None:
+        self.valid_until_ms = valid_until_ms
+        self.now_ms = now_ms
+        super().__init__(
+            f"expired beacon: valid until {valid_until_ms} ms, received at {now_ms} ms "
+            f"({now_ms - valid_until_ms} ms late)"
+        )
+
+
+class RevocationOverdueError(VerificationError):
+    """The receiver's revocation list of a root is past its next update (or was never heard).
+
+    The receiver cannot tell whether the signer's certificate has been revoked
+    since, so it does not act on the beacon.
+    """
+
+    def __init__(self, issuer_id: bytes, next_update_ms: int | None, now_ms: int) -> None:
+        self.issuer_id = issuer_id
+        self.next_update_ms = next_update_ms
+        self.now_ms = now_ms
+        if next_update_ms is None:
+            what = "no revocation list heard yet"
+        else:
+            what = (
+                f"next update was due at {next_update_ms} ms, "
+                f"{now_ms - next_update_ms} ms before now"
+            )
+        super().__init__(
+            f"revocation list of root {issuer_id.hex()} is not current ({what}): "
+            "cannot tell whether the signer is revoked"
+        )
 
 
 # --- end of protocol section ---------------------------------------------------

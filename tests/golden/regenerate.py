@@ -59,7 +59,11 @@ def vectors() -> dict[str, dict[str, object]]:
         test_mode=True,
     )
     rev = p.issue_revocation(
-        root, (cert.digest, bytes.fromhex("0123456789abcdef")), time_ms=T0_MS, deterministic=True
+        root,
+        (cert.digest, bytes.fromhex("0123456789abcdef")),
+        this_update_ms=T0_MS,
+        next_update_ms=T0_MS + 7 * 86_400_000,
+        deterministic=True,
     )
 
     def beacon_fields(b: p.Beacon) -> dict[str, object]:
@@ -104,7 +108,8 @@ def vectors() -> dict[str, dict[str, object]]:
             "hex": rev.to_bytes().hex(),
             "fields": {
                 "issuer_id": rev.issuer_id.hex(),
-                "time_ms": rev.time_ms,
+                "this_update_ms": rev.this_update_ms,
+                "next_update_ms": rev.next_update_ms,
                 "digests": [d.hex() for d in rev.digests],
             },
         },

@@ -27,6 +27,6 @@ def test_bench_json_has_the_named_keys() -> None:
         "beacon_compact": 31,
         "beacon_secured": 103,
         "certificate": 125,
-        "revocation_1": 92,
-        "revocation_5": 124,
+        "revocation_1": 98,
+        "revocation_4": 122,
     }

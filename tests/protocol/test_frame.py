@@ -11,6 +11,27 @@ from rfbump import errors
 from rfbump import protocol as p
 from rfbump.protocol import frame as f
 
+#: The golden vectors of protocol version 1 (the format before HashedId8), kept to check
+#: that old frames are refused clearly.
+OLD_V1_FRAMES = {
+    "beacon_secured": (
+        "524212000000070000000101a3185c50000c00c8032024220000ea6001840774dce1d28d55f087c4"
+        "bc405e0fe21ab2b5aa6f01d31062075a9f5de894c31c01a1470c6716f095ca1408dddc2c10f87e79"
+        "e28b58f0e780d7097ddcf6e97ed6276cd9d2a1f61fe39b"
+    ),
+    "certificate": (
+        "524213c790e7a37fcbfd1d0000000702b20fbdbf9ecb73d8149dee2c5940a1ea3e43c6b104f56427"
+        "caf163436005cabd6ab13b806be268800c00c8f0118b60b96e920e66b765e122e915ecbeb5f825c1"
+        "033be50492312503df65c378068641752893b7b613d83a37c79a51f44df0a3be0ab6fec3889dcd7f"
+        "364f265185"
+    ),
+    "revocation": (
+        "524214c790e7a37fcbfd1d01a3185c500002840774dce1d28d550123456789abcdef008db775f150"
+        "2684671befeefe78d01c02dfadd2e71c8fa33308b6f659274dd2f69843590555a67e0214aaf037ae"
+        "57c5837df7cd9be1cb2c5c65637e2ecbfaa6cedd"
+    ),
+}
+
 
 def test_crc_is_ccitt_false_with_its_check_value() -> None:
     assert p.crc16_ccitt_false(b"123456789") == 0x29B1 == p.CRC_CHECK_VALUE
@@ -23,16 +44,18 @@ def test_profiles_fit_their_radio_limits(signer: p.Signer, root_key: p.PrivateKe
     assert p.COMPACT_BEACON_BYTES <= p.COMPACT_PAYLOAD_LIMIT == 32
     assert len(p.encode_beacon(b, signer)) == p.SECURED_BEACON_BYTES == 103
     assert len(signer.certificate_frame()) == p.CERTIFICATE_BYTES == 125
-    rev = p.issue_revocation(root_key, (b"\x01" * 8,) * 5, time_ms=T0_MS)
-    assert len(rev.to_bytes()) == p.revocation_bytes(5) == 124
-    for size in (p.SECURED_BEACON_BYTES, p.CERTIFICATE_BYTES, p.revocation_bytes(5)):
+    rev = p.issue_revocation(
+        root_key, (b"\x01" * 8,) * 4, this_update_ms=T0_MS, next_update_ms=T0_MS + 3_600_000
+    )
+    assert len(rev.to_bytes()) == p.revocation_bytes(4) == 122
+    for size in (p.SECURED_BEACON_BYTES, p.CERTIFICATE_BYTES, p.revocation_bytes(4)):
         assert size <= p.SECURED_FRAME_LIMIT == 127
 
 
 def test_compact_layout_byte_by_byte() -> None:
     b = make_beacon(bearing_deg=None, test_mode=True)
     frame = p.encode_compact(b)
-    assert frame[:3] == b"RB\x11"
+    assert frame[:3] == b"RB\x21"
     body = struct.unpack(">IIHIBHhHIB", frame[3:29])
     assert body == (7, 100, T0_MS >> 32, T0_MS & 0xFFFFFFFF, 12, 200, 800, 0xFFFF, 60_000, 0b11)
     assert int.from_bytes(frame[29:], "big") == p.crc16_ccitt_false(frame[:29])
@@ -85,7 +108,7 @@ def test_near_grid_values_are_normalized_to_the_wire_value() -> None:
 @pytest.mark.parametrize("n", [0, 1, 2])
 def test_header_truncation(n: int) -> None:
     with pytest.raises(errors.TruncatedFrameError):
-        p.parse_frame(b"RB\x11"[:n])
+        p.parse_frame(b"RB\x21"[:n])
 
 
 def test_bad_magic() -> None:
@@ -97,15 +120,26 @@ def test_bad_magic() -> None:
 
 def test_unsupported_version() -> None:
     frame = bytearray(p.encode_compact(make_beacon()))
-    frame[2] = 0x21
+    frame[2] = 0x31
     with pytest.raises(errors.UnsupportedVersionError) as info:
         p.parse_frame(with_crc(bytes(frame[:-2])))
-    assert info.value.version == 2
+    assert info.value.version == 3
+
+
+@pytest.mark.parametrize("name", ["beacon_secured", "certificate", "revocation"])
+def test_a_version_1_frame_is_refused_with_a_clear_error(name: str) -> None:
+    """Frames of the format before HashedId8 digests (the old golden vectors) are refused
+    in one line that says why, not misread."""
+    old = bytes.fromhex(OLD_V1_FRAMES[name])
+    with pytest.raises(errors.UnsupportedVersionError) as info:
+        p.parse_frame(old)
+    assert info.value.version == 1
+    assert "HashedId8" in str(info.value)
 
 
 def test_unknown_frame_type() -> None:
     frame = bytearray(p.encode_compact(make_beacon()))
-    frame[2] = 0x1F
+    frame[2] = 0x2F
     with pytest.raises(errors.UnknownFrameTypeError):
         p.parse_frame(bytes(frame))
 
@@ -154,11 +188,15 @@ def test_certificate_range_checks(certificate: p.Certificate) -> None:
 
 
 def test_revocation_count_checks(root_key: p.PrivateKey) -> None:
-    frame = bytearray(p.issue_revocation(root_key, (b"\x02" * 8,), time_ms=T0_MS).to_bytes())
-    frame[17] = 0
+    frame = bytearray(
+        p.issue_revocation(
+            root_key, (b"\x02" * 8,), this_update_ms=T0_MS, next_update_ms=T0_MS + 3_600_000
+        ).to_bytes()
+    )
+    frame[23] = 5
     with pytest.raises(errors.ValueOutOfRangeError):
         p.parse_frame(bytes(frame))
-    frame[17] = 2
+    frame[23] = 2
     with pytest.raises(errors.TruncatedFrameError):
         p.parse_frame(bytes(frame))
 
@@ -169,7 +207,12 @@ def test_every_frame_type_round_trips(
     b = make_beacon()
     assert p.decode_frame(p.encode_beacon(b, signer)) == b
     assert p.decode_frame(certificate.to_bytes()) == certificate
-    rev = p.issue_revocation(root_key, (certificate.digest, b"\x03" * 8), time_ms=T0_MS)
+    rev = p.issue_revocation(
+        root_key,
+        (certificate.digest, b"\x03" * 8),
+        this_update_ms=T0_MS,
+        next_update_ms=T0_MS + 3_600_000,
+    )
     assert p.decode_frame(rev.to_bytes()) == rev
     parsed = p.parse_frame(p.encode_beacon(b, signer))
     assert parsed.profile is p.Profile.SECURED
@@ -181,7 +224,7 @@ def test_layout_constants_match_the_docstring() -> None:
     assert f.BEACON_TBS_COMPACT_BYTES == 29
     assert f.BEACON_TBS_SECURED_BYTES == 37
     assert f.CERT_TBS_BYTES == 59
-    for line in ("31 bytes", "103 bytes", "125 bytes", "84 + 8 n bytes"):
+    for line in ("31 bytes", "103 bytes", "125 bytes", "90 + 8 n bytes"):
         assert line in (f.__doc__ or "")
 
 

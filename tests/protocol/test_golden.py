@@ -117,9 +117,17 @@ def test_revocation(cert: p.Certificate) -> None:
     rev = p.decode_frame(frame)
     assert isinstance(rev, p.Revocation)
     assert [d.hex() for d in rev.digests] == fields["digests"]
-    assert (rev.issuer_id.hex(), rev.time_ms) == (fields["issuer_id"], fields["time_ms"])
+    assert (rev.issuer_id.hex(), rev.this_update_ms, rev.next_update_ms) == (
+        fields["issuer_id"],
+        fields["this_update_ms"],
+        fields["next_update_ms"],
+    )
     again = p.issue_revocation(
-        load_key("root"), rev.digests, time_ms=rev.time_ms, deterministic=DETERMINISTIC
+        load_key("root"),
+        rev.digests,
+        this_update_ms=rev.this_update_ms,
+        next_update_ms=rev.next_update_ms,
+        deterministic=DETERMINISTIC,
     )
     assert again.tbs == rev.tbs
     if DETERMINISTIC:

@@ -84,7 +84,12 @@ def test_certificate_round_trip(
 
 
 def valid_frames(signer: p.Signer, root_key: p.PrivateKey) -> dict[str, bytes]:
-    rev = p.issue_revocation(root_key, (b"\x11" * 8, b"\x22" * 8, b"\x33" * 8), time_ms=T0_MS)
+    rev = p.issue_revocation(
+        root_key,
+        (b"\x11" * 8, b"\x22" * 8, b"\x33" * 8),
+        this_update_ms=T0_MS,
+        next_update_ms=T0_MS + 3_600_000,
+    )
     return {
         "compact": p.encode_beacon(make_beacon()),
         "secured": p.encode_beacon(make_beacon(), signer),
@@ -101,7 +106,7 @@ def expected_error(kind: str, byte: int, bit: int) -> tuple[type[Exception], ...
         return (errors.UnsupportedVersionError,)
     if byte == 2:
         return (errors.UnknownFrameTypeError, errors.FrameLengthError)
-    if kind == "revocation" and byte == 17:
+    if kind == "revocation" and byte == 23:
         return (errors.ValueOutOfRangeError, errors.FrameLengthError)
     return (errors.CrcMismatchError,)
 

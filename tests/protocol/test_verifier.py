@@ -218,7 +218,9 @@ def test_revocation_frame_withdraws_a_certificate(
     verifier: p.Verifier, signer: p.Signer, root_key: p.PrivateKey
 ) -> None:
     assert verifier.verify(p.encode_beacon(make_beacon(seq=1), signer), T0_MS)
-    rev = p.issue_revocation(root_key, (signer.digest,), time_ms=T0_MS)
+    rev = p.issue_revocation(
+        root_key, (signer.digest,), this_update_ms=T0_MS, next_update_ms=T0_MS + 3_600_000
+    )
     assert verifier.process(rev.to_bytes(), T0_MS) == rev
     assert verifier.is_revoked(signer.digest)
     with pytest.raises(errors.RevokedError):
@@ -230,12 +232,19 @@ def test_revocation_frame_withdraws_a_certificate(
 def test_revocation_must_come_from_a_trusted_root(
     verifier: p.Verifier, signer: p.Signer, root_key: p.PrivateKey
 ) -> None:
-    rogue = p.issue_revocation(load_key("other_root"), (signer.digest,), time_ms=T0_MS)
+    rogue = p.issue_revocation(
+        load_key("other_root"),
+        (signer.digest,),
+        this_update_ms=T0_MS,
+        next_update_ms=T0_MS + 3_600_000,
+    )
     with pytest.raises(errors.UnknownSignerError):
         verifier.process(rogue.to_bytes(), T0_MS)
-    genuine = p.issue_revocation(root_key, (signer.digest,), time_ms=T0_MS)
+    genuine = p.issue_revocation(
+        root_key, (signer.digest,), this_update_ms=T0_MS, next_update_ms=T0_MS + 3_600_000
+    )
     forged = bytearray(genuine.to_bytes())
-    forged[18] ^= 0xFF  # revoke another digest under the genuine signature
+    forged[24] ^= 0xFF  # revoke another digest under the genuine signature
     with pytest.raises(errors.BadSignatureError):
         verifier.process(with_crc(bytes(forged[:-2])), T0_MS)
     assert not verifier.is_revoked(signer.digest)
@@ -271,3 +280,149 @@ def test_forged_compact_frames_cannot_block_secured_ones(
     assert v.verify(p.encode_beacon(make_beacon(seq=1), signer), T0_MS).seq == 1
     assert v.replay_compact.last_seq(7) == 2**32 - 1
     assert v.replay.last_seq(7) == 1
+
+
+# --- issue 23: expiry, revocation freshness, HashedId8 ----------------------------
+
+
+def test_a_beacon_past_its_valid_until_is_refused(verifier: p.Verifier, signer: p.Signer) -> None:
+    """``valid_until`` is what the RSU promises its settings for; past it they no longer hold."""
+    once = make_beacon(seq=1, time_ms=T0_MS, valid_until_ms=T0_MS)  # --valid-for-s 0
+    assert verifier.verify(p.encode_beacon(once, signer), T0_MS) == once  # at the instant
+    late = make_beacon(seq=2, time_ms=T0_MS, valid_until_ms=T0_MS + 100)
+    with pytest.raises(errors.ExpiredBeaconError, match="101 ms late") as info:
+        verifier.verify(p.encode_beacon(late, signer), T0_MS + 201)
+    assert info.value.valid_until_ms == T0_MS + 100
+    # refused before acceptance: the replay window did not move past seq 1
+    assert verifier.replay.last_seq(7) == 1
+    fresh = make_beacon(seq=2, time_ms=T0_MS + 150, valid_until_ms=T0_MS + 60_000)
+    assert verifier.verify(p.encode_beacon(fresh, signer), T0_MS + 201) == fresh
+
+
+def test_an_expired_disabled_beacon_is_refused_too(verifier: p.Verifier, signer: p.Signer) -> None:
+    off = make_beacon(seq=1, enabled=False, valid_until_ms=T0_MS)
+    with pytest.raises(errors.ExpiredBeaconError):
+        verifier.verify(p.encode_beacon(off, signer), T0_MS + 1)
+
+
+def _revocation(root_key: p.PrivateKey, this_ms: int, next_ms: int, *digests: bytes) -> bytes:
+    rev = p.issue_revocation(root_key, digests, this_update_ms=this_ms, next_update_ms=next_ms)
+    return rev.to_bytes()
+
+
+def test_an_overdue_revocation_list_stops_beacons_of_that_root(
+    verifier: p.Verifier, signer: p.Signer, root_key: p.PrivateKey
+) -> None:
+    hour = 3_600_000
+    # Before any revocation frame of the root the IVU cannot know one is due.
+    assert verifier.verify(p.encode_beacon(make_beacon(seq=1), signer), T0_MS)
+    verifier.process(_revocation(root_key, T0_MS, T0_MS + hour), T0_MS)  # nothing revoked
+    assert verifier.revocations_current_until(p.key_id(root_key)) == T0_MS + hour
+    at = T0_MS + hour
+    assert verifier.verify(p.encode_beacon(make_beacon(seq=2, time_ms=at), signer), at)
+    late = at + 1
+    with pytest.raises(errors.RevocationOverdueError, match="1 ms before now") as info:
+        verifier.verify(p.encode_beacon(make_beacon(seq=3, time_ms=late), signer), late)
+    assert info.value.next_update_ms == T0_MS + hour
+    # An old frame replayed does not bring the list back to life ...
+    verifier.process(_revocation(root_key, T0_MS - hour, T0_MS), late)
+    with pytest.raises(errors.RevocationOverdueError):
+        verifier.verify(p.encode_beacon(make_beacon(seq=3, time_ms=late), signer), late)
+    # ... the next one does.
+    verifier.process(_revocation(root_key, at, at + hour), late)
+    assert verifier.verify(p.encode_beacon(make_beacon(seq=3, time_ms=late), signer), late)
+
+
+def test_require_revocation_status_refuses_until_the_list_is_heard(
+    root_key: p.PrivateKey, signer: p.Signer
+) -> None:
+    v = p.Verifier([root_key.public_key()], require_revocation_status=True)
+    v.add_certificate(signer.certificate, T0_MS)
+    frame = p.encode_beacon(make_beacon(), signer)
+    with pytest.raises(errors.RevocationOverdueError, match="no revocation list heard"):
+        v.verify(frame, T0_MS)
+    v.process(_revocation(root_key, T0_MS, T0_MS + 1000), T0_MS)
+    assert v.verify(frame, T0_MS) == make_beacon()
+
+
+def test_a_revocation_frame_may_list_nothing_and_its_next_update_is_checked(
+    root_key: p.PrivateKey,
+) -> None:
+    empty = _revocation(root_key, T0_MS, T0_MS)
+    assert p.decode_frame(empty).digests == ()  # type: ignore[union-attr]
+    with pytest.raises(errors.ParameterError, match="next_update_ms"):
+        p.issue_revocation(root_key, (), this_update_ms=T0_MS, next_update_ms=T0_MS - 1)
+    frame = bytearray(empty)
+    frame[17:23] = (T0_MS - 1).to_bytes(6, "big")  # next update before this update
+    with pytest.raises(errors.ValueOutOfRangeError, match="next_update_ms"):
+        p.parse_frame(with_crc(bytes(frame[:-2])))
+
+
+def test_the_signer_digest_is_the_ieee_1609_2_hashed_id8(signer: p.Signer) -> None:
+    """HashedId8: the low-order 8 bytes of SHA-256 over the whole encoded certificate."""
+    import hashlib
+
+    frame = signer.certificate_frame()
+    assert len(frame) == p.CERTIFICATE_BYTES
+    assert signer.digest == hashlib.sha256(frame).digest()[24:32]
+    assert p.parse_frame(p.encode_beacon(make_beacon(), signer)).signer_digest == signer.digest
+
+
+def test_the_digest_agrees_with_openssl(signer: p.Signer, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl command on this machine: the external reference was NOT run")
+    path = tmp_path / "cert.bin"
+    path.write_bytes(signer.certificate_frame())
+    out = subprocess.run(
+        ["openssl", "dgst", "-sha256", "-hex", str(path)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert out.strip().endswith(signer.digest.hex())
+
+
+def test_a_high_s_twin_of_a_certificate_is_refused(
+    root_key: p.PrivateKey, certificate: p.Certificate, signer: p.Signer
+) -> None:
+    """(r, n - s) verifies as well as (r, s); accepted, it would carry another digest than the
+    one the authority revokes. Only the low-s encoding is a certificate."""
+    from rfbump.protocol.crypto import P256_ORDER
+
+    r, s = certificate.signature[:32], int.from_bytes(certificate.signature[32:], "big")
+    assert p.is_low_s(certificate.signature)
+    twin_sig = r + (P256_ORDER - s).to_bytes(32, "big")
+    twin = p.Certificate(
+        certificate.issuer_id,
+        certificate.rsu_id,
+        certificate.public_key,
+        certificate.not_before_s,
+        certificate.not_after_s,
+        certificate.permissions,
+        twin_sig,
+    )
+    assert p.verify_signature(root_key.public_key(), twin.tbs, twin_sig)  # ECDSA accepts it
+    assert twin.digest != certificate.digest
+    v = p.Verifier([root_key.public_key()])
+    v.revoke(certificate.digest)
+    with pytest.raises(errors.BadSignatureError, match="low-s"):
+        v.process(twin.to_bytes(), T0_MS)
+    assert not p.check_certificate(twin, root_key.public_key())
+    assert v.certificate_count == 0
+
+
+def test_every_signature_is_made_low_s(root_key: p.PrivateKey) -> None:
+    for i in range(64):
+        assert p.is_low_s(p.sign(root_key, i.to_bytes(2, "big")))
+
+
+@pytest.mark.parametrize("now_ms", [-1, 2**48, 10**400, 1.5, True])
+def test_a_receiver_time_out_of_range_is_a_clear_error(
+    verifier: p.Verifier, signer: p.Signer, now_ms: object
+) -> None:
+    with pytest.raises(errors.ParameterError, match="now_ms") as info:
+        verifier.process(p.encode_beacon(make_beacon(), signer), now_ms)  # type: ignore[arg-type]
+    assert len(str(info.value)) < 200

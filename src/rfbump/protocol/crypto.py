@@ -5,6 +5,12 @@ ETSI TS 103 097 use), computed and checked by the ``cryptography`` package
 (OpenSSL), and carried on the wire as raw r || s: two 32-byte big-endian
 integers, 64 bytes. Public keys travel as 33-byte SEC 1 compressed points.
 
+Every signature made here is in low-s form (s <= n/2; of the two valid
+signatures (r, s) and (r, n - s) the smaller s), as Bitcoin's BIP 62 asks:
+a certificate's digest covers its signature, so a certificate must have one
+encoding only, and :meth:`rfbump.protocol.Verifier.add_certificate` refuses
+a high-s one (:func:`is_low_s`).
+
 ECDSA draws a fresh nonce per signature, so two signatures of the same bytes
 differ. ``deterministic=True`` asks for RFC 6979 deterministic nonces instead
 (``cryptography`` >= 43 on OpenSSL >= 3.2); the golden vectors use it.
@@ -50,6 +56,7 @@ CURVE: Final = ec.SECP256R1()
 _SCALAR_BYTES: Final = 32
 #: Order n of the P-256 group (FIPS 186-4, D.1.2.3).
 P256_ORDER: Final = 0xFFFFFFFF00000000FFFFFFFFFFFFFFFFBCE6FAADA7179E84F3B9CAC2FC632551
+_HALF_ORDER: Final = P256_ORDER // 2
 _ECDSA: Final = ec.ECDSA(hashes.SHA256())
 
 PrivateKey = ec.EllipticCurvePrivateKey
@@ -162,7 +169,16 @@ def sign(key: PrivateKey, data: bytes, *, deterministic: bool = False) -> bytes:
     """
     algorithm = ec.ECDSA(hashes.SHA256(), deterministic_signing=True) if deterministic else _ECDSA
     r, s = decode_dss_signature(key.sign(data, algorithm))
+    if s > _HALF_ORDER:  # the twin (r, n - s) verifies too: keep the canonical one
+        s = P256_ORDER - s
     return r.to_bytes(_SCALAR_BYTES, "big") + s.to_bytes(_SCALAR_BYTES, "big")
+
+
+def is_low_s(signature: bytes) -> bool:
+    """Whether a raw r || s signature is in low-s form (0 < s <= n/2), the only one accepted
+    on certificates."""
+    s = int.from_bytes(signature[_SCALAR_BYTES:], "big")
+    return len(signature) == 2 * _SCALAR_BYTES and 0 < s <= _HALF_ORDER
 
 
 def verify_signature(key: PublicKey, data: bytes, signature: bytes) -> bool:
@@ -221,16 +237,30 @@ def issue_revocation(
     root_key: PrivateKey,
     digests: tuple[bytes, ...],
     *,
-    time_ms: int,
+    this_update_ms: int,
+    next_update_ms: int,
     deterministic: bool = False,
 ) -> Revocation:
-    """Revoke up to five certificates (by digest) under the root key."""
+    """Revoke up to four certificates (by digest) under the root key.
+
+    Parameters
+    ----------
+    root_key
+        The road authority's root private key.
+    digests
+        HashedId8 digests of the certificates withdrawn (0 to 4; none: a
+        frame that only says the list is current until ``next_update_ms``).
+    this_update_ms, next_update_ms
+        Issue time and the time by which the next revocation frame will be
+        issued, Unix epoch [ms].
+    deterministic
+        RFC 6979 signing.
+    """
     issuer = key_id(root_key)
-    Revocation(issuer, time_ms, digests, bytes(64))  # validates before signing
-    signature = sign(
-        root_key, revocation_tbs(issuer, time_ms, digests), deterministic=deterministic
-    )
-    return Revocation(issuer, time_ms, digests, signature)
+    Revocation(issuer, this_update_ms, next_update_ms, digests, bytes(64))  # validates first
+    tbs = revocation_tbs(issuer, this_update_ms, next_update_ms, digests)
+    signature = sign(root_key, tbs, deterministic=deterministic)
+    return Revocation(issuer, this_update_ms, next_update_ms, digests, signature)
 
 
 def certificate_to_pem(cert: Certificate) -> bytes:
@@ -271,8 +301,12 @@ def load_certificate(data: bytes) -> Certificate:
 
 
 def check_certificate(cert: Certificate, root: PublicKey) -> bool:
-    """Whether ``cert`` carries a valid signature of ``root`` (validity times not checked)."""
-    return cert.issuer_id == key_id(root) and verify_signature(root, cert.tbs, cert.signature)
+    """Whether ``cert`` carries a valid low-s signature of ``root`` (validity times not checked)."""
+    return (
+        cert.issuer_id == key_id(root)
+        and is_low_s(cert.signature)
+        and verify_signature(root, cert.tbs, cert.signature)
+    )
 
 
 # ----------------------------------------------------------------- the RSU

@@ -8,13 +8,19 @@ Header (3 bytes)::
 
      byte   0        1        2
           +--------+--------+--------+
-          |  0x52  |  0x42  |VVVV|TTTT|   magic "RB"; version V (high nibble) = 1;
+          |  0x52  |  0x42  |VVVV|TTTT|   magic "RB"; version V (high nibble) = 2;
           +--------+--------+--------+   frame type T (low nibble)
 
     T = 0x1  beacon, compact profile (CRC only)       31 bytes
     T = 0x2  beacon, secured profile (ECDSA P-256)   103 bytes
     T = 0x3  certificate (RSU key, signed by root)   125 bytes
-    T = 0x4  revocation (signed by root)              84 + 8 n bytes, n = 1..5
+    T = 0x4  revocation (signed by root)              90 + 8 n bytes, n = 0..4
+
+Version 2 differs from version 1 in two things, both outside the beacon's
+payload layout: the certificate digest is the standard HashedId8 (below), and
+a revocation carries its next update. A version 1 frame is refused with
+:class:`~rfbump.errors.UnsupportedVersionError`: its digests name certificates
+by another hash, so no version 2 receiver could match them.
 
 Beacon body (26 bytes, both profiles)::
 
@@ -43,8 +49,15 @@ Secured beacon (103 bytes; fits a 127-byte IEEE 802.15.4 frame)::
     +--------+-----------+---------------+-------------------+--------+
      0      3          29              37                  101      103
 
-The digest is the first 8 bytes of SHA-256 over the signer certificate's
-to-be-signed bytes (so it does not depend on the malleable ECDSA signature).
+The digest is the signer certificate's HashedId8 as IEEE 1609.2 (clause
+6.3.6) and ETSI TS 103 097 define it: the last (low-order) 8 bytes of SHA-256
+over the whole encoded certificate, its 125-byte frame. Hashing the signature
+too makes the digest depend on it, and an ECDSA signature (r, s) has a twin
+(r, n - s) that verifies as well: a holder of a revoked certificate could
+re-encode it with the twin and get a digest no revocation lists. So a
+certificate's signature must be in low-s form (s <= n/2, the roots sign so):
+the verifier refuses any other (:func:`rfbump.protocol.crypto.is_low_s`), and
+each certificate has exactly one encoding, and one digest.
 The signature is ECDSA P-256 with SHA-256 over bytes 0..36, as raw r || s
 (32 bytes each, big-endian).
 
@@ -62,16 +75,24 @@ Certificate (125 bytes)::
      59  64    signature        root's ECDSA P-256/SHA-256 over bytes 0..58, r || s
     123   2    CRC
 
-Revocation (84 + 8 n bytes, n = 1..5)::
+Revocation (90 + 8 n bytes, n = 0..4: at most 122, within a 127-byte frame),
+shaped like an X.509 CRL (RFC 5280, 5.1.2.4-5: thisUpdate, nextUpdate)::
 
     off     size  field
       0      3    header (T = 0x4)
       3      8    issuer_id        the root that signs it
-     11      6    time_ms          issue time, Unix epoch [ms]
-     17      1    count n          1 .. 5
-     18     8 n   digests          certificate digests withdrawn
-     18+8n  64    signature        root's signature over bytes 0 .. 17+8n
-     82+8n   2    CRC
+     11      6    this_update_ms   issue time, Unix epoch [ms]
+     17      6    next_update_ms   the root issues its next revocation frame by then [ms],
+                                   >= this_update_ms
+     23      1    count n          0 .. 4 (0: nothing new withdrawn, the list is current)
+     24     8 n   digests          certificate digests (HashedId8) withdrawn
+     24+8n  64    signature        root's signature over bytes 0 .. 23+8n
+     88+8n   2    CRC
+
+Revocations add up: a receiver keeps every digest it has been told of. A
+receiver that has heard a root's revocations and is past the latest
+``next_update_ms`` knows it may have missed one (see
+:class:`rfbump.protocol.Verifier`).
 
 Decoding checks, in this order: length of the header, magic, version, type,
 length for the type (short -> :class:`~rfbump.errors.TruncatedFrameError`,
@@ -103,13 +124,18 @@ from rfbump.errors import (
 from rfbump.protocol.crc import CRC_BYTES, crc16_ccitt_false
 
 MAGIC: Final = b"RB"
-VERSION: Final = 1
+VERSION: Final = 2
 SUPPORTED_VERSIONS: Final = (VERSION,)
+#: Why a retired version is refused (said in the error).
+_RETIRED: Final = {
+    1: "version 1 named certificates by another digest than HashedId8 and had revocations "
+    "without a next update; re-issue certificates and revocations with this rfbump",
+}
 HEADER_BYTES: Final = 3
 DIGEST_BYTES: Final = 8
 SIGNATURE_BYTES: Final = 64
 PUBLIC_KEY_BYTES: Final = 33
-MAX_REVOKED_PER_FRAME: Final = 5
+MAX_REVOKED_PER_FRAME: Final = 4
 
 #: Radio payload limits the two profiles must fit [bytes].
 COMPACT_PAYLOAD_LIMIT: Final = 32
@@ -148,9 +174,10 @@ _CERT = struct.Struct(">8sI33sIIBH")
 CERT_TBS_BYTES: Final = HEADER_BYTES + _CERT.size  # 59
 CERTIFICATE_BYTES: Final = CERT_TBS_BYTES + SIGNATURE_BYTES + CRC_BYTES  # 125
 
-# Revocation after the header: issuer_id, time_ms (hi 16, lo 32), count.
-_REVOKE = struct.Struct(">8sHIB")
-REVOCATION_FIXED_BYTES: Final = HEADER_BYTES + _REVOKE.size  # 18
+# Revocation after the header: issuer_id, this_update_ms (hi 16, lo 32),
+# next_update_ms (hi 16, lo 32), count.
+_REVOKE = struct.Struct(">8sHIHIB")
+REVOCATION_FIXED_BYTES: Final = HEADER_BYTES + _REVOKE.size  # 24
 
 
 def revocation_bytes(count: int) -> int:
@@ -471,8 +498,8 @@ class Certificate:
 
     @property
     def digest(self) -> bytes:
-        """The 8-byte digest beacons carry: SHA-256 over :attr:`tbs`, first 8 bytes."""
-        return hashlib.sha256(self.tbs).digest()[:DIGEST_BYTES]
+        """The HashedId8 beacons carry: SHA-256 over the 125-byte frame, last 8 bytes."""
+        return hashed_id8(self.to_bytes())
 
     def valid_at(self, time_ms: int) -> bool:
         """Whether ``time_ms`` [ms] lies in the validity period."""
@@ -481,6 +508,11 @@ class Certificate:
     def to_bytes(self) -> bytes:
         """The certificate frame (125 bytes)."""
         return _with_crc(self.tbs + self.signature)
+
+
+def hashed_id8(encoded: bytes) -> bytes:
+    """IEEE 1609.2 HashedId8: the low-order (last) 8 bytes of SHA-256 over ``encoded``."""
+    return hashlib.sha256(encoded).digest()[-DIGEST_BYTES:]
 
 
 def cert_tbs(
@@ -505,38 +537,45 @@ def cert_tbs(
 
 @dataclass(frozen=True, slots=True)
 class Revocation:
-    """The road authority's withdrawal of certificates, by digest.
+    """The road authority's withdrawal of certificates, by digest (a CRL in one frame).
 
     Parameters
     ----------
     issuer_id
         8-byte id of the root key that signed it.
-    time_ms
+    this_update_ms
         Issue time, Unix epoch [ms].
+    next_update_ms
+        Time by which the root issues its next revocation frame, Unix epoch [ms],
+        at or after ``this_update_ms``. A receiver past it knows its list may be
+        out of date.
     digests
-        The withdrawn certificates' 8-byte digests (1 to 5 per frame).
+        The withdrawn certificates' HashedId8 digests (0 to 4 per frame; none
+        says "nothing new, the list is current until ``next_update_ms``").
     signature
         The root's signature over :attr:`tbs`, raw r || s.
     """
 
     issuer_id: bytes
-    time_ms: int
+    this_update_ms: int
+    next_update_ms: int
     digests: tuple[bytes, ...]
     signature: bytes
 
     def __post_init__(self) -> None:
         if not isinstance(self.issuer_id, bytes) or len(self.issuer_id) != DIGEST_BYTES:
             raise ParameterError("issuer_id", self.issuer_id, f"{DIGEST_BYTES} bytes")
-        _int_in("time_ms", self.time_ms, 0, U48_MAX)
+        _int_in("this_update_ms", self.this_update_ms, 0, U48_MAX)
+        _int_in("next_update_ms", self.next_update_ms, self.this_update_ms, U48_MAX)
         if (
             not isinstance(self.digests, tuple)
-            or not 1 <= len(self.digests) <= MAX_REVOKED_PER_FRAME
+            or not 0 <= len(self.digests) <= MAX_REVOKED_PER_FRAME
             or any(not isinstance(d, bytes) or len(d) != DIGEST_BYTES for d in self.digests)
         ):
             raise ParameterError(
                 "digests",
                 self.digests,
-                f"a tuple of 1 .. {MAX_REVOKED_PER_FRAME} digests of {DIGEST_BYTES} bytes",
+                f"a tuple of 0 .. {MAX_REVOKED_PER_FRAME} digests of {DIGEST_BYTES} bytes",
             )
         if not isinstance(self.signature, bytes) or len(self.signature) != SIGNATURE_BYTES:
             raise ParameterError("signature", self.signature, f"{SIGNATURE_BYTES} bytes (r || s)")
@@ -544,18 +583,29 @@ class Revocation:
     @property
     def tbs(self) -> bytes:
         """The to-be-signed bytes (header to the last digest)."""
-        return revocation_tbs(self.issuer_id, self.time_ms, self.digests)
+        return revocation_tbs(
+            self.issuer_id, self.this_update_ms, self.next_update_ms, self.digests
+        )
 
     def to_bytes(self) -> bytes:
         """The revocation frame."""
         return _with_crc(self.tbs + self.signature)
 
 
-def revocation_tbs(issuer_id: bytes, time_ms: int, digests: tuple[bytes, ...]) -> bytes:
+def revocation_tbs(
+    issuer_id: bytes, this_update_ms: int, next_update_ms: int, digests: tuple[bytes, ...]
+) -> bytes:
     """Pack a revocation's to-be-signed bytes."""
     return (
         _header(FrameType.REVOCATION)
-        + _REVOKE.pack(issuer_id, time_ms >> 32, time_ms & U32_MAX, len(digests))
+        + _REVOKE.pack(
+            issuer_id,
+            this_update_ms >> 32,
+            this_update_ms & U32_MAX,
+            next_update_ms >> 32,
+            next_update_ms & U32_MAX,
+            len(digests),
+        )
         + b"".join(digests)
     )
 
@@ -668,7 +718,7 @@ def parse_frame(data: bytes | bytearray | memoryview) -> ParsedFrame:
         In that order of checking; see the module docstring.
     """
     n = len(data)
-    head = bytes(data[:REVOCATION_FIXED_BYTES])  # never copies more than 18 bytes
+    head = bytes(data[:REVOCATION_FIXED_BYTES])  # never copies more than 24 bytes
     if n < HEADER_BYTES:
         if n >= 2 and head[:2] != MAGIC:
             raise BadMagicError(head[:2], MAGIC)
@@ -677,7 +727,7 @@ def parse_frame(data: bytes | bytearray | memoryview) -> ParsedFrame:
         raise BadMagicError(head[:2], MAGIC)
     version, code = head[2] >> 4, head[2] & 0x0F
     if version not in SUPPORTED_VERSIONS:
-        raise UnsupportedVersionError(version, SUPPORTED_VERSIONS)
+        raise UnsupportedVersionError(version, SUPPORTED_VERSIONS, _RETIRED.get(version, ""))
     try:
         frame_type = FrameType(code)
     except ValueError:
@@ -685,10 +735,10 @@ def parse_frame(data: bytes | bytearray | memoryview) -> ParsedFrame:
     name = _TYPE_NAME[frame_type]
     if frame_type is FrameType.REVOCATION:
         if n < REVOCATION_FIXED_BYTES:
-            raise TruncatedFrameError(revocation_bytes(1), n, name)
+            raise TruncatedFrameError(revocation_bytes(0), n, name)
         count = head[REVOCATION_FIXED_BYTES - 1]
-        if not 1 <= count <= MAX_REVOKED_PER_FRAME:
-            raise ValueOutOfRangeError("count", count, f"1 .. {MAX_REVOKED_PER_FRAME}")
+        if not 0 <= count <= MAX_REVOKED_PER_FRAME:
+            raise ValueOutOfRangeError("count", count, f"0 .. {MAX_REVOKED_PER_FRAME}")
         expected = revocation_bytes(count)
     else:
         expected = _FIXED_LENGTH[frame_type]
@@ -753,13 +803,18 @@ def _parse_certificate(data: bytes) -> ParsedFrame:
 
 
 def _parse_revocation(data: bytes, count: int) -> ParsedFrame:
-    issuer_id, t_hi, t_lo, _ = _REVOKE.unpack_from(data, HEADER_BYTES)
+    issuer_id, t_hi, t_lo, n_hi, n_lo, _ = _REVOKE.unpack_from(data, HEADER_BYTES)
+    this_update, next_update = (t_hi << 32) | t_lo, (n_hi << 32) | n_lo
+    if next_update < this_update:
+        raise ValueOutOfRangeError(
+            "next_update_ms", next_update, f">= this_update_ms ({this_update})"
+        )
     end = REVOCATION_FIXED_BYTES + DIGEST_BYTES * count
     digests = tuple(
         data[i : i + DIGEST_BYTES] for i in range(REVOCATION_FIXED_BYTES, end, DIGEST_BYTES)
     )
     signature = data[end : end + SIGNATURE_BYTES]
-    rev = Revocation(issuer_id, (t_hi << 32) | t_lo, digests, signature)
+    rev = Revocation(issuer_id, this_update, next_update, digests, signature)
     return ParsedFrame(FrameType.REVOCATION, rev, data[:end], signature, issuer_id)
 
 

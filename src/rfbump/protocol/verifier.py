@@ -11,9 +11,18 @@ first, so that a flood of junk costs no signature verification):
    (``max_future_ms``) and :math:`\\tau_a` = 2000 ms (``max_age_ms``) by default;
 4. its signer's certificate is not revoked and is in the cache of verified
    certificates (learned from certificate frames, or added up front);
+4a. ``now`` is not past the beacon's own ``valid_until_ms`` (the settings it
+   carries hold until then, and no longer);
 5. the certificate is valid at ``now``, is for the same RSU id, and permits what
    the beacon asks (zone speed not below, zone length not above its permissions;
    a disabled beacon asks for nothing);
+5a. the revocation list of the certificate's root is current: once a
+   revocation frame of that root has been heard, ``now`` must not be past the
+   latest ``next_update_ms`` heard (with ``require_revocation_status`` a root
+   whose revocations were never heard counts as overdue too). Past it the
+   receiver may have missed a revocation and cannot tell whether the signer is
+   still trusted, so it does not act (:class:`~rfbump.errors.RevocationOverdueError`):
+   the vehicle keeps the driver's speed, as on a road without the system;
 6. its sequence number is newer than the last one accepted from that RSU
    (see :class:`ReplayWindow`);
 7. the ECDSA P-256/SHA-256 signature verifies under the certificate's key.
@@ -38,10 +47,12 @@ from rfbump.errors import (
     BadSignatureError,
     CertificateExpiredError,
     CertificateNotYetValidError,
+    ExpiredBeaconError,
     FutureFrameError,
     ParameterError,
     PermissionExceededError,
     ReplayedFrameError,
+    RevocationOverdueError,
     RevokedError,
     StaleFrameError,
     UnexpectedFrameTypeError,
@@ -51,12 +62,14 @@ from rfbump.errors import (
 )
 from rfbump.protocol.crypto import (
     PublicKey,
+    is_low_s,
     key_id,
     load_certificate,
     public_key_from_bytes,
     verify_signature,
 )
 from rfbump.protocol.frame import (
+    U48_MAX,
     Beacon,
     Certificate,
     FrameType,
@@ -176,6 +189,10 @@ class Verifier:
         Size of the verified-certificate cache (least recently used dropped first).
     max_rsus
         Size of the per-RSU replay table.
+    require_revocation_status
+        Refuse beacons under a root whose revocation frames were never heard
+        (by default such a root is trusted until its first revocation frame,
+        and from then on only while that list is current).
 
     Examples
     --------
@@ -192,9 +209,13 @@ class Verifier:
         allow_compact: bool = False,
         max_certificates: int = 1024,
         max_rsus: int = 65_536,
+        require_revocation_status: bool = False,
     ) -> None:
         self.tolerances = Tolerances() if tolerances is None else tolerances
         self.allow_compact = allow_compact
+        self.require_revocation_status = require_revocation_status
+        #: Per root (issuer id): the latest ``next_update_ms`` of its revocation frames.
+        self._revocations_until: dict[bytes, int] = {}
         self._roots: dict[bytes, PublicKey] = {}
         for root in trust_roots:
             if not isinstance(root, ec.EllipticCurvePublicKey):
@@ -258,6 +279,13 @@ class Verifier:
         root = self._roots.get(cert.issuer_id)
         if root is None:
             raise UnknownSignerError(cert.issuer_id, "root key")
+        if not is_low_s(cert.signature):
+            # Its twin (r, n - s) is the one encoding of this certificate: a
+            # high-s copy would carry another digest than the one revoked.
+            raise BadSignatureError(
+                f"certificate {digest.hex()} (for RSU {cert.rsu_id}): signature not in "
+                "low-s form, the only encoding a certificate may have"
+            )
         if not verify_signature(root, cert.tbs, cert.signature):
             raise BadSignatureError(f"certificate {digest.hex()} (for RSU {cert.rsu_id})")
         try:
@@ -302,8 +330,18 @@ class Verifier:
         """Whether a certificate digest has been revoked."""
         return digest in self._revoked
 
+    def revocations_current_until(self, issuer_id: bytes) -> int | None:
+        """The latest ``next_update_ms`` heard from a root's revocations, or ``None``."""
+        return self._revocations_until.get(issuer_id)
+
     def apply_revocation(self, revocation: Revocation | bytes) -> Revocation:
-        """Check a revocation's root signature, then revoke the certificates it lists."""
+        """Check a revocation's root signature, revoke what it lists, note its next update.
+
+        Revocations add up (a digest once revoked stays revoked), and the list
+        of the root counts as current until the latest ``next_update_ms`` of
+        any of its revocation frames heard, so an old frame replayed neither
+        un-revokes anything nor shortens the list's life.
+        """
         if isinstance(revocation, Revocation):
             rev = revocation
         else:
@@ -318,11 +356,14 @@ class Verifier:
             raise BadSignatureError("revocation")
         for digest in rev.digests:
             self.revoke(digest)
+        until = self._revocations_until.get(rev.issuer_id, -1)
+        self._revocations_until[rev.issuer_id] = max(until, rev.next_update_ms)
         return rev
 
     # ---------------------------------------------------------------- beacons
     def process(self, frame: bytes, now_ms: int) -> Beacon | Certificate | Revocation:
         """Handle any received frame: verify a beacon, cache a certificate, apply a revocation."""
+        _check_now(now_ms)
         parsed = parse_frame(frame)
         if parsed.frame_type is FrameType.CERTIFICATE:
             assert isinstance(parsed.message, Certificate)
@@ -338,6 +379,7 @@ class Verifier:
         Raises a :class:`~rfbump.errors.FrameError` when it does not decode and
         a :class:`~rfbump.errors.VerificationError` when it must not be acted upon.
         """
+        _check_now(now_ms)
         parsed = parse_frame(frame)
         if parsed.frame_type is not FrameType.BEACON_SECURED and (
             parsed.frame_type is not FrameType.BEACON_COMPACT
@@ -356,6 +398,8 @@ class Verifier:
             raise FutureFrameError(int(lead_ms), self.tolerances.max_future_ms)
         if -lead_ms > self.tolerances.max_age_ms:
             raise StaleFrameError(int(-lead_ms), self.tolerances.max_age_ms)
+        if now_ms > beacon.valid_until_ms:
+            raise ExpiredBeaconError(beacon.valid_until_ms, now_ms)
         cached = None
         if secured:
             digest = parsed.signer_digest
@@ -372,6 +416,12 @@ class Verifier:
                 raise CertificateNotYetValidError(
                     digest, now_ms / 1000, c.not_before_s, c.not_after_s
                 )
+            issuer = cached.certificate.issuer_id
+            until = self._revocations_until.get(issuer)
+            if (until is None and self.require_revocation_status) or (
+                until is not None and now_ms > until
+            ):
+                raise RevocationOverdueError(issuer, until, now_ms)
             if beacon.rsu_id != cached.certificate.rsu_id:
                 raise PermissionExceededError(
                     "rsu_id", beacon.rsu_id, f"only RSU {cached.certificate.rsu_id}"
@@ -393,6 +443,12 @@ class Verifier:
             self._certs.move_to_end(parsed.signer_digest)
         window.accept(beacon.rsu_id, beacon.seq, beacon.time_ms)
         return beacon
+
+
+def _check_now(now_ms: int) -> None:
+    """The receiver's clock must be a time a frame can carry (Unix ms, 48 bits)."""
+    if isinstance(now_ms, bool) or not isinstance(now_ms, int) or not 0 <= now_ms <= U48_MAX:
+        raise ParameterError("now_ms", now_ms, f"integer Unix milliseconds in [0, {U48_MAX}]")
 
 
 def _kind(parsed: ParsedFrame) -> str:
