@@ -1,14 +1,17 @@
 """Coverage-guided fuzzing of the beacon decoder and verifier (atheris / libFuzzer).
 
-Run through ``scripts/fuzz.sh short|long``. Each input is tried two ways:
+Run through ``scripts/fuzz.sh short|long``. Each input is tried three ways:
 
 - as received: ``parse_frame`` and ``Verifier.process`` on the raw bytes;
 - behind the CRC wall: the same bytes with a correct CRC appended, so that the
   fuzzer reaches the range checks, the certificate and revocation paths and
-  the signature checks instead of stopping at the CRC almost every time.
+  the signature checks instead of stopping at the CRC almost every time;
+- as a file given to ``rfbump beacon decode --input``: ``parse_recording``
+  (hex lines, radio-log JSON records, a raw frame) and the command's own
+  ``decode_records`` with a verifier, at each record's time.
 
 A finding is any exception that is not an :class:`rfbump.errors.RfBumpError`
-(a crash), a frame that decodes but does not re-encode to the same bytes (the
+(a crash; for the file path also a JSON result that does not serialize), a frame that decodes but does not re-encode to the same bytes (the
 format must be canonical), or any frame the strict verifier accepts other than
 the genuine golden frames (anything else would mean a forged ECDSA signature). libFuzzer
 also reports hangs (``-timeout``) and memory blow-ups (``-rss_limit_mb``).
@@ -17,6 +20,7 @@ also reports hangs (``-timeout``) and memory blow-ups (``-rss_limit_mb``).
 from __future__ import annotations
 
 import contextlib
+import json
 import pathlib
 import sys
 
@@ -25,7 +29,9 @@ import atheris
 with atheris.instrument_imports():
     from rfbump import errors
     from rfbump import protocol as p
+    from rfbump.cli.beacon import decode_records
     from rfbump.protocol.frame import assemble_secured, secured_tbs
+    from rfbump.protocol.recording import parse_recording
 
 T0_MS = 1_800_000_000_000
 HERE = pathlib.Path(__file__).resolve().parent
@@ -99,10 +105,25 @@ def _one(data: bytes) -> None:
         LAX.process(data, T0_MS)
 
 
+def _file(data: bytes) -> None:
+    """The bytes as a ``decode --input`` file: parsed, decoded and verified, in order."""
+    try:
+        recorded = parse_recording(data)
+    except errors.RfBumpError:
+        return
+    try:
+        fresh = p.Verifier([ROOT.public_key()], allow_compact=True)  # learns certificate frames
+        results = decode_records(recorded[:16], fresh, None, T0_MS, "line")
+    except errors.RfBumpError:
+        return
+    json.dumps(results, allow_nan=False)  # what --json prints must be valid JSON
+
+
 def test_one_input(data: bytes) -> None:
-    """libFuzzer's entry point: one input, both ways."""
+    """libFuzzer's entry point: one input, three ways."""
     _one(data)
     _one(data + p.crc16_ccitt_false(data).to_bytes(2, "big"))
+    _file(data)
 
 
 def main() -> None:

@@ -30,11 +30,23 @@ mkdir -p "$corpus"
 for f in tests/golden/*.hex; do
   "$py" -c "import sys,pathlib; sys.stdout.buffer.write(bytes.fromhex(pathlib.Path(sys.argv[1]).read_text().strip()))" "$f" >"$corpus/golden-$(basename "$f" .hex)"
 done
+# Seeds for the `decode --input` path: a hex listing and a radio log of the golden frames.
+"$py" - "$corpus" <<'EOF'
+import json, pathlib, sys
+golden = pathlib.Path("tests/golden")
+v = json.loads((golden / "vectors.json").read_text())
+names = ("certificate", "beacon_secured", "revocation", "beacon_compact")
+out = pathlib.Path(sys.argv[1])
+(out / "golden-listing").write_text("# golden\n" + "\n".join(v[n]["hex"] for n in names) + "\n")
+at = v["beacon_secured"]["verify_at_ms"]
+log = [{"t_ms": at, "rssi_dbm": -60.0, "hex": v[n]["hex"]} for n in names]
+(out / "golden-radio-log").write_text("".join(json.dumps(r) + "\n" for r in log))
+EOF
 before=$(find "$out" -maxdepth 1 \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' -o -name 'oom-*' \) | wc -l)
 
 log="$out/fuzz-$mode.log"
 set +e
-"$py" fuzz/fuzz_protocol.py "$corpus" "${budget[@]}" -max_len=256 -timeout=5 -rss_limit_mb=1024 \
+"$py" fuzz/fuzz_protocol.py "$corpus" "${budget[@]}" -max_len=2048 -timeout=5 -rss_limit_mb=1024 \
   -artifact_prefix="$out/" -print_final_stats=1 >"$log" 2>&1
 rc=$?
 set -e

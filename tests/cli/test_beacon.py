@@ -200,3 +200,247 @@ def test_unwritable_key_path_is_one_line(
     code, _, err = run(capsys, "beacon", "decode", "00", "--trust", str(tmp_path / "none.pem"))
     assert code == 2
     assert "cannot read public key" in err
+
+
+# --- issue 23 ------------------------------------------------------------------------
+
+
+def _encode(capsys: pytest.CaptureFixture[str], pki: pathlib.Path, *extra: str) -> str:
+    code, out, err = run(
+        capsys, "beacon", "encode", "--rsu-id", "7", "--seq", "1", "--time-ms", str(T0_MS),
+        "--key", str(pki / "rsu.pem"), "--cert", str(pki / "rsu.cert"), *extra,
+    )  # fmt: skip
+    assert code == 0, err
+    return out.strip()
+
+
+def _trust(pki: pathlib.Path) -> list[str]:
+    return ["--trust", str(pki / "root.pub.pem"), "--cert", str(pki / "rsu.cert")]
+
+
+def test_a_beacon_valid_for_0_s_does_not_verify_after_its_instant(
+    pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frame_hex = _encode(capsys, pki, "--valid-for-s", "0")
+    code, out, err = run(
+        capsys, "beacon", "decode", frame_hex, *_trust(pki), "--now-ms", str(T0_MS)
+    )
+    assert code == 0, err
+    code, out, err = run(
+        capsys, "beacon", "decode", frame_hex, *_trust(pki), "--now-ms", str(T0_MS + 5)
+    )
+    assert code == 2
+    assert err.startswith("rfbump: error: expired beacon")
+
+
+def test_encode_refuses_a_zone_the_certificate_does_not_permit(
+    pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for option, value, words in (
+        ("--zone-speed-kmh", "5.5", ">= 6 km/h, the lowest this RSU's certificate permits"),
+        ("--zone-length-m", "20.1", "<= 20 m, the longest this RSU's certificate permits"),
+    ):
+        code, out, err = run(
+            capsys, "beacon", "encode", "--rsu-id", "7", "--seq", "1", option, value,
+            "--key", str(pki / "rsu.pem"), "--cert", str(pki / "rsu.cert"),
+        )  # fmt: skip
+        assert code == 2, out
+        assert option in err
+        assert words in err
+        assert out == ""
+    # A disabled beacon asks for nothing: it may carry any speed.
+    assert _encode(capsys, pki, "--zone-speed-kmh", "5.5", "--disabled")
+
+
+def test_decode_now_ms_out_of_range_is_one_line(
+    pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frame_hex = _encode(capsys, pki)
+    for now in ("9" * 400, "-1", str(2**48)):
+        code, _, err = run(capsys, "beacon", "decode", frame_hex, *_trust(pki), "--now-ms", now)
+        assert code == 2, err
+        assert err.startswith("rfbump: error: --now-ms")
+        assert len(err.strip().splitlines()) == 1
+        assert len(err) < 300
+
+
+def test_decode_reads_frames_from_a_file_and_from_stdin(
+    pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frame_hex = _encode(capsys, pki)
+    cert_hex = p.load_certificate((pki / "rsu.cert").read_bytes()).to_bytes().hex()
+    listing = pki / "frames.txt"
+    listing.write_text(f"# heard at the toll gate\n{cert_hex}\n\n0x{frame_hex}\n")
+    args = ["beacon", "decode", "--input", str(listing), "--trust", str(pki / "root.pub.pem")]
+    code, out, err = run(capsys, *args, "--now-ms", str(T0_MS + 5), "--json")
+    assert code == 0, err
+    assert [f["type"] for f in json.loads(out)] == ["certificate", "beacon"]
+    raw = pki / "frame.bin"
+    raw.write_bytes(bytes.fromhex(frame_hex))
+    code, out, err = run(capsys, "beacon", "decode", "--input", str(raw), "--json")
+    assert code == 0, err
+    assert json.loads(out)["fields"]["rsu_id"] == 7
+    result = subprocess.run(
+        [sys.executable, "-m", "rfbump", "beacon", "decode", "--input", "-", "--json"],
+        input=frame_hex + "\n", capture_output=True, text=True, check=False, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["fields"]["seq"] == 1
+
+
+def test_decode_of_a_frame_too_large_for_the_command_line_is_one_line_error(
+    tmp_path: pathlib.Path,
+) -> None:
+    """A 1 MiB frame exceeds the OS argument limit; from a file it is refused by its length."""
+    big = tmp_path / "big.bin"
+    frame = bytes.fromhex((pathlib.Path(__file__).parents[1] / "golden" / "beacon_secured.hex")
+                          .read_text().strip())  # fmt: skip
+    big.write_bytes(frame + bytes(1024 * 1024))
+    for path in (big, tmp_path / "big.hex"):
+        if path.suffix == ".hex":
+            path.write_text((frame + bytes(1024 * 1024)).hex() + "\n")
+        result = subprocess.run(
+            [sys.executable, "-m", "rfbump", "beacon", "decode", "--input", str(path)],
+            capture_output=True, text=True, check=False, timeout=60,
+        )  # fmt: skip
+        assert result.returncode == 2, result.stderr
+        assert "secured beacon: 1048679 bytes, expected exactly 103" in result.stderr
+        assert "Traceback" not in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        (b"\xff\xfe\x00junk", "neither UTF-8 text"),
+        (b"5242zz\n", "line 1: 'RBzz'"),
+        (b"# only a comment\n", "no frame in the input"),
+        (b'{"hex": "5242", "t_ms": 1e400}\n', "'t_ms' must be integer"),
+        (b'{"hex": "5242", "rssi_dbm": NaN}\n', "'rssi_dbm' must be a number"),
+        (b'{"hex": "5242", "extra": 1}\n', "unknown key(s) ['extra']"),
+        (b"[" * 100_000 + b"\n", "is not a frame in hex"),
+        (b"{" + b'"a":[' * 100_000 + b"\n", "not a radio-log record"),
+    ],
+)
+def test_decode_input_errors_name_the_line(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], content: bytes, words: str
+) -> None:
+    path = tmp_path / "frames.log"
+    path.write_bytes(content)
+    code, _, err = run(capsys, "beacon", "decode", "--input", str(path))
+    assert code == 2, err
+    assert words.replace("'RBzz'", "") in err or words in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_decode_input_that_is_a_directory_or_missing_is_one_line(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for path, words in ((tmp_path, "Is a directory"), (tmp_path / "none", "No such file")):
+        code, _, err = run(capsys, "beacon", "decode", "--input", str(path))
+        assert code == 2
+        assert words in err
+        assert len(err.strip().splitlines()) == 1
+
+
+def test_encode_settings_names_an_agent_config_for_what_it_is(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "rsu.toml"
+    config.write_text('[rsu]\nrsu_id = 7\nsettings_file = "settings.toml"\n')
+    code, _, err = run(capsys, "beacon", "encode", "--rsu-id", "7", "--seq", "1",
+                       "--settings", str(config))  # fmt: skip
+    assert code == 2
+    assert "this is an RSU agent config" in err
+    assert "settings_file is 'settings.toml'" in err
+
+
+@pytest.mark.integration
+def test_record_writes_a_radio_log_that_decode_verifies(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Real processes: ``beacon record`` on a loopback UDP port, frames sent by a radio."""
+    import signal
+    import time
+
+    from rfbump.backends.radio import open_radio
+    from rfbump.server.pgcluster import free_port
+
+    root, key = p.generate_private_key(), p.generate_private_key()
+    (tmp_path / "root.pub.pem").write_bytes(p.public_key_to_pem(root))
+    now_s = int(time.time())
+    cert = p.issue_certificate(root, rsu_id=7, rsu_public_key=key, not_before_s=now_s - 60,
+                               not_after_s=now_s + 3600, permissions=p.Permissions(6.0, 20.0))  # fmt: skip
+    signer = p.Signer(key, cert)
+    port = free_port()
+    log = tmp_path / "frames.log"
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "rfbump", "beacon", "record", "--port", str(port),
+         "--out", str(log), "--duration-s", "120"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    radio = open_radio("udp", address="127.0.0.1", port=port, listen=False)
+
+    def lines() -> list[dict[str, object]]:
+        return [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+
+    try:
+        for _ in range(600):  # until the recorder listens: frames sent before are lost
+            radio.send(signer.certificate_frame(), -60.0)
+            time.sleep(0.1)
+            if lines():
+                break
+        sent = []
+        for seq in (1, 2):
+            t = int(time.time() * 1000)
+            beacon = p.Beacon(
+                rsu_id=7,
+                seq=seq,
+                time_ms=t,
+                zone_speed_kmh=6.0,
+                zone_length_m=20.0,
+                zone_offset_m=80.0,
+                valid_until_ms=t + 60_000,
+            )
+            sent.append(p.encode_beacon(beacon, signer).hex())  # fmt: skip
+            radio.send(bytes.fromhex(sent[-1]), -55.5)
+        for _ in range(600):
+            if [x["hex"] for x in lines()][-2:] == sent:
+                break
+            time.sleep(0.1)
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(60) == 0, rec.stderr.read() if rec.stderr else ""
+    finally:
+        radio.close()
+        if rec.poll() is None:
+            rec.kill()
+    recorded = lines()
+    assert [x["hex"] for x in recorded][-2:] == sent
+    assert recorded[-1]["rssi_dbm"] == -55.5
+    # Verified at each frame's own reception time (no --now-ms), as the IVU would have.
+    code, out, err = run(capsys, "beacon", "decode", "--input", str(log),
+                         "--trust", str(tmp_path / "root.pub.pem"), "--json")  # fmt: skip
+    assert code == 0, err
+    frames = json.loads(out) if len(recorded) > 1 else [json.loads(out)]
+    assert [f["type"] for f in frames][-2:] == ["beacon", "beacon"]
+    assert all(f["verified"] is True for f in frames)
+    assert frames[-1]["received_ms"] == recorded[-1]["t_ms"]
+
+
+def test_the_readme_command_line_runs_as_written(tmp_path: pathlib.Path) -> None:
+    """The protocol section's shell block, run by bash in an empty folder, as a user would."""
+    import os
+
+    readme = (pathlib.Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("<!-- section: protocol (issue 3) -->")[1].split("<!-- end section")[0]
+    block = section.split("### Command line")[1].split("```sh\n")[1].split("```")[0]
+    (tmp_path / "settings.toml").write_text("zone_speed_kmh = 8.0\n")
+    env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
+    result = subprocess.run(
+        ["bash", "-euo", "pipefail", "-c", block],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert '"verified": true' in result.stdout
+    assert "verified             yes" in result.stdout
+    assert "COMPACT" in result.stderr

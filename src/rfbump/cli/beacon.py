@@ -6,6 +6,8 @@ Subcommands::
     rfbump beacon issue-cert --root root.pem --rsu-key rsu.pub.pem --rsu-id 7 --out rsu.cert
     rfbump beacon encode --rsu-id 7 --seq 1 --key rsu.pem --cert rsu.cert     # prints hex
     rfbump beacon decode HEX [HEX ...] [--trust root.pub.pem] [--cert rsu.cert] [--json]
+    rfbump beacon decode --input frames.log [--trust ...]     # a file of frames, or - for stdin
+    rfbump beacon record --port 47474 --out frames.log        # a radio log of received frames
 
 Private keys are written with mode 0600, never overwritten without
 ``--force``, and never printed.
@@ -23,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from rfbump.errors import ConfigError, ParameterError
+from rfbump.errors import ConfigError, ParameterError, RfBumpError
 
 if TYPE_CHECKING:
     from rfbump import protocol as p
@@ -281,6 +283,7 @@ def encode(
     if settings is not None:
         from rfbump.rsu.settings import load_settings
 
+        _refuse_agent_config(settings)
         s = load_settings(settings)
         values.update(
             enabled=s.enabled and not disabled,
@@ -322,12 +325,52 @@ def encode(
         profile = "compact"
     else:
         signer = p.Signer(load_private_key(key), p.load_certificate(read_file(cert, "certificate")))
+        _check_permissions(beacon, signer.certificate)
         frame = p.encode_beacon(beacon, signer)
         profile = "secured"
     if as_json:
         typer.echo(json.dumps({"profile": profile, "bytes": len(frame), "hex": frame.hex()}))
     else:
         typer.echo(frame.hex())
+
+
+def _check_permissions(beacon: p.Beacon, cert: p.Certificate) -> None:
+    """Refuse to sign what the certificate does not permit (every verifier would refuse it)."""
+    perms = cert.permissions
+    if not beacon.enabled:
+        return  # a disabled beacon asks for nothing
+    if beacon.zone_speed_kmh < perms.min_zone_speed_kmh:
+        raise ParameterError(
+            "--zone-speed-kmh",
+            beacon.zone_speed_kmh,
+            f">= {perms.min_zone_speed_kmh:g} km/h, the lowest this RSU's certificate permits",
+        )
+    if beacon.zone_length_m > perms.max_zone_length_m:
+        raise ParameterError(
+            "--zone-length-m",
+            beacon.zone_length_m,
+            f"<= {perms.max_zone_length_m:g} m, the longest this RSU's certificate permits",
+        )
+
+
+def _refuse_agent_config(path: pathlib.Path) -> None:
+    """An agent config (rsu.toml, with its [rsu] table) is not a settings file: say so."""
+    import tomllib
+
+    if path.suffix.lower() != ".toml":
+        return
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return  # load_settings reports it
+    if isinstance(data.get("rsu"), dict):
+        hint = data["rsu"].get("settings_file")
+        raise ConfigError(
+            "this is an RSU agent config (it has an [rsu] table); --settings takes a "
+            "settings file"
+            + (f": this config's settings_file is {hint!r}" if isinstance(hint, str) else ""),
+            file=str(path),
+        )
 
 
 # ------------------------------------------------------------------ decode
@@ -368,8 +411,10 @@ def _frame_dict(parsed: p.ParsedFrame, frame: bytes) -> dict[str, Any]:
             type="revocation",
             fields={
                 "issuer_id": msg.issuer_id.hex(),
-                "time_ms": msg.time_ms,
-                "time_utc": _iso_ms(msg.time_ms),
+                "this_update_ms": msg.this_update_ms,
+                "this_update_utc": _iso_ms(msg.this_update_ms),
+                "next_update_ms": msg.next_update_ms,
+                "next_update_utc": _iso_ms(msg.next_update_ms),
                 "digests": [d.hex() for d in msg.digests],
             },
             signature=msg.signature.hex(),
@@ -409,17 +454,82 @@ def _frame_lines(info: dict[str, Any]) -> list[str]:
 
 
 def _parse_hex(text: str) -> bytes:
-    cleaned = "".join(text.split()).removeprefix("0x")
+    from rfbump.protocol.recording import RecordingError, parse_hex
+
     try:
-        return bytes.fromhex(cleaned)
-    except ValueError:
+        return parse_hex(text)
+    except RecordingError:
         raise ParameterError("HEX", text[:40], "an even number of hex digits") from None
+
+
+def _read_input(path: str) -> bytes:
+    """The bytes of ``--input`` (``-``: standard input), at most MAX_INPUT_BYTES."""
+    from rfbump.protocol.recording import MAX_INPUT_BYTES, RecordingError
+
+    limit = MAX_INPUT_BYTES + 1
+    try:
+        if path == "-":
+            data = sys.stdin.buffer.read(limit)
+        else:
+            with open(path, "rb") as fh:
+                data = fh.read(limit)
+    except OSError as exc:  # missing, a directory, unreadable
+        raise ConfigError(f"cannot read frames: {exc.strerror}", file=path) from None
+    if len(data) > MAX_INPUT_BYTES:
+        raise RecordingError(f"{path}: larger than {MAX_INPUT_BYTES} bytes; split it")
+    return data
+
+
+def decode_records(
+    recorded: list[Any],
+    verifier: p.Verifier | None,
+    now_ms: int | None,
+    default_ms: int,
+    where: str = "frame",
+) -> list[dict[str, Any]]:
+    """Decode (and with a verifier, verify) frames read by ``parse_recording``, in order.
+
+    Each frame is verified at ``now_ms`` if given, else at its radio-log
+    record's own time, else at ``default_ms``. An error names the frame
+    (``where`` and its line) when there are several. The fuzz harness drives
+    this with arbitrary files.
+    """
+    from rfbump import protocol as p
+    from rfbump.protocol.recording import RecordingError
+
+    results = []
+    for rec in recorded:
+        frame = rec.data
+        at_ms = rec.t_ms if now_ms is None and rec.t_ms is not None else default_ms
+        try:
+            parsed = p.parse_frame(frame)
+            if verifier is not None:
+                verifier.process(frame, at_ms)
+        except RfBumpError as exc:
+            if len(recorded) == 1:
+                raise
+            raise RecordingError(f"{where} {rec.line}: {exc}") from exc
+        info = _frame_dict(parsed, frame)
+        if rec.t_ms is not None:
+            info["received_ms"] = rec.t_ms
+            info["rssi_dbm"] = rec.rssi_dbm
+        info["verified"] = verifier is not None
+        info["at_ms"] = at_ms
+        results.append(info)
+    return results
 
 
 @beacon_app.command()
 def decode(
-    frames: list[str] = typer.Argument(
-        ..., metavar="HEX", help="Frames as hex, in the order received."
+    frames: list[str] | None = typer.Argument(
+        None, metavar="[HEX]...", help="Frames as hex, in the order received."
+    ),
+    input_file: str | None = typer.Option(
+        None,
+        "--input",
+        "-i",
+        help="Read frames from this file (- for standard input): hex lines, a radio log of "
+        "`rfbump beacon record`, or one raw binary frame.",
     ),
     trust: list[pathlib.Path] = typer.Option(
         [], "--trust", help="Trusted root public key (PEM); repeatable. Enables verification."
@@ -428,7 +538,10 @@ def decode(
         [], "--cert", help="RSU certificate file to check and cache first; repeatable."
     ),
     now_ms: int | None = typer.Option(
-        None, "--now-ms", help="Receiver time for verification, Unix ms (default: now)."
+        None,
+        "--now-ms",
+        help="Receiver time for verification, Unix ms (default: a radio-log record's own "
+        "time, else now).",
     ),
     allow_compact: bool = typer.Option(
         False, "--allow-compact", help="Accept compact (unsigned) beacons when verifying."
@@ -437,8 +550,19 @@ def decode(
 ) -> None:
     """Decode frames; with --trust also verify them (certificate frames are cached)."""
     from rfbump import protocol as p
+    from rfbump.protocol.frame import U48_MAX
+    from rfbump.protocol.recording import RecordedFrame, parse_recording
 
-    data = [_parse_hex(text) for text in frames]
+    if now_ms is not None and not 0 <= now_ms <= U48_MAX:
+        raise ParameterError("--now-ms", now_ms, f"Unix milliseconds in [0, {U48_MAX}]")
+    if frames and input_file is not None:
+        raise ParameterError("--input", input_file, "either HEX arguments or --input, not both")
+    if input_file is not None:
+        recorded = parse_recording(_read_input(input_file))
+    elif frames:
+        recorded = [RecordedFrame(_parse_hex(text), i) for i, text in enumerate(frames, 1)]
+    else:
+        raise ParameterError("HEX", "none given", "frames as hex, or --input FILE (- for stdin)")
     verifier = None
     t_ms = int(time.time() * 1000) if now_ms is None else now_ms
     if trust:
@@ -449,20 +573,77 @@ def decode(
             verifier.add_certificate(read_file(path, "certificate"), t_ms)
     elif cert:
         raise ParameterError("--cert", str(cert[0]), "only together with --trust")
-    results = []
-    for frame in data:
-        parsed = p.parse_frame(frame)
-        if verifier is not None:
-            verifier.process(frame, t_ms)
-            verdict = f"yes (against {len(trust)} trusted root(s) at t = {t_ms} ms)"
-        else:
-            verdict = "NOT VERIFIED (no --trust given)"
-        info = _frame_dict(parsed, frame)
-        info["verified"] = verdict if not as_json else verifier is not None
-        results.append(info)
+    results = decode_records(
+        recorded, verifier, now_ms, t_ms, "line" if input_file is not None else "frame"
+    )
+    for info in results:
+        if info["verified"] and not as_json:
+            info["verified"] = (
+                f"yes (against {len(trust)} trusted root(s) at t = {info['at_ms']} ms)"
+            )
+        elif not as_json:
+            info["verified"] = "NOT VERIFIED (no --trust given)"
+        del info["at_ms"]
     if as_json:
         typer.echo(json.dumps(results[0] if len(results) == 1 else results, indent=2))
     else:
         for info in results:
             for line in _frame_lines(info):
                 typer.echo(line)
+
+
+# ------------------------------------------------------------------ record
+@beacon_app.command()
+def record(
+    out: str = typer.Option(
+        "-", "--out", "-o", help="Radio log to append to (- for standard output)."
+    ),
+    backend: str = typer.Option("udp", "--backend", help="Radio backend: udp or serial."),
+    address: str = typer.Option("127.0.0.1", "--address", help="udp: address to listen on."),
+    port: int = typer.Option(47474, "--port", help="udp: port."),
+    mode: str = typer.Option("unicast", "--mode", help="udp: unicast, broadcast or multicast."),
+    device: str | None = typer.Option(None, "--device", help="serial: port or pyserial URL."),
+    count: int | None = typer.Option(None, "--count", min=1, help="Stop after this many frames."),
+    duration_s: float | None = typer.Option(
+        None, "--duration-s", help="Stop after this many seconds (default: until Ctrl-C)."
+    ),
+) -> None:
+    """Record the frames a radio receives as a radio log (JSON lines), for `decode --input`."""
+    import math
+
+    from rfbump.backends.radio import open_radio
+    from rfbump.protocol.recording import log_record
+
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ParameterError("--duration-s", duration_s, "(0, inf) s")
+    options: dict[str, Any]
+    if backend == "serial":
+        options = {} if device is None else {"port": device}
+    else:
+        options = {"address": address, "port": port, "mode": mode, "listen": True}
+    radio = open_radio(backend, **options)
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    n = 0
+    try:
+        sink = sys.stdout if out == "-" else open(out, "a", encoding="utf-8")  # noqa: SIM115
+    except OSError as exc:
+        radio.close()
+        raise ConfigError(f"cannot write the radio log: {exc.strerror}", file=out) from None
+    try:
+        while count is None or n < count:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                break
+            msg = radio.recv(timeout_s=0.5 if left is None else min(0.5, left))
+            if msg is None:
+                continue
+            sink.write(log_record(msg.data, int(msg.timestamp_s * 1000), msg.rssi_dbm) + "\n")
+            sink.flush()
+            n += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        radio.close()
+        if sink is not sys.stdout:
+            sink.close()
+    print(f"rfbump: recorded {n} frame(s)", file=sys.stderr)
