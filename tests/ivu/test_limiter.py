@@ -202,3 +202,71 @@ def test_fuel_cut_alone_cannot_follow_the_paper_profile() -> None:
     sim = SimLimiter(brake_actuator=False)
     assert sim.achievable_decel_mps2(120 / 3.6) < 0.25 * sim.max_decel_mps2
     assert SimLimiter(brake_actuator=True).achievable_decel_mps2(30.0) == pytest.approx(7.0)
+
+
+def _dbc_counter_comments() -> dict[str, str]:
+    import cantools
+
+    from rfbump.backends.can_limiter import DBC_PATH
+
+    db = cantools.database.load_file(str(DBC_PATH))
+    return {m.name: str(m.get_signal_by_name("Counter").comment) for m in db.messages}
+
+
+@pytest.mark.parametrize("modulo", [16, 256])
+def test_only_a_step_of_one_is_accepted_as_the_dbc_says(modulo: int) -> None:
+    """The DBC: a repeated or skipped counter is a fault. So is a frame two counts old (+14)."""
+    from rfbump.backends.can_limiter import _counter_ok
+
+    for last in range(modulo):
+        good = [step for step in range(modulo) if _counter_ok(last, (last + step) % modulo, modulo)]
+        assert good == [1], (last, good)
+    assert _counter_ok(None, 7, modulo)  # the first frame heard
+    for comment in _dbc_counter_comments().values():
+        assert "+1 mod" in comment
+        assert "any other step" in comment
+
+
+def test_ecu_refuses_a_frame_two_counts_old_and_resumes_after_a_lost_one() -> None:
+    import can
+
+    from rfbump.backends.can_limiter import CMD_ID, LimiterEcu
+
+    channel = f"rfbump-test-{next(_channels)}"
+    ecu = LimiterEcu(interface="virtual", channel=channel)
+    lim = open_limiter("can", interface="virtual", channel=channel)
+    spy = _raw_bus(channel)
+    try:
+        sent = []
+        for k in range(3):
+            lim.set_limit(ZONE_MPS, 0.1 * k)
+            msg = spy.recv(timeout=1.0)
+            assert msg is not None
+            sent.append(bytes(msg.data))
+            ecu.poll(0.1 * k)
+        assert (ecu.accepted, ecu.rejected) == (3, 0)
+        # The frame of two commands ago, replayed (a step of +14 mod 16): refused.
+        spy.send(can.Message(arbitration_id=CMD_ID, data=sent[0], is_extended_id=False))
+        ecu.poll(0.3)
+        assert (ecu.accepted, ecu.rejected, ecu.fault) == (3, 1, "counter")
+        # The next genuine frame is a step of +3 from the replayed one: refused too ...
+        lim.set_limit(ZONE_MPS, 0.4)
+        ecu.poll(0.4)
+        assert (ecu.accepted, ecu.rejected) == (3, 2)
+        # ... and the one after is in step again.
+        lim.set_limit(ZONE_MPS, 0.5)
+        ecu.poll(0.5)
+        assert (ecu.accepted, ecu.rejected, ecu.fault) == (4, 2, None)
+        # A lost frame (a skip, +2) costs the frame after it and nothing more.
+        lim.set_limit(ZONE_MPS, 0.6)
+        assert spy.recv(timeout=1.0) is not None
+        while ecu._bus.recv(timeout=0.0) is not None:  # the ECU never sees this one
+            pass
+        for t in (0.7, 0.8):
+            lim.set_limit(ZONE_MPS, t)
+            ecu.poll(t)
+        assert (ecu.accepted, ecu.rejected) == (5, 3)
+    finally:
+        spy.shutdown()
+        lim.close()
+        ecu.close()

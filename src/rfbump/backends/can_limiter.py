@@ -25,8 +25,14 @@ Frame layout (little-endian bit numbering as in the DBC, 8 bytes each)::
 
 CRC: CRC-8 SAE J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the frame
 id's low byte followed by bytes 0-6, so a frame with a valid CRC under the
-wrong id is rejected too. Counters must advance by 1..14 from the last
-accepted frame (a repeat is a stale frame, a jump of 15 is a lost sequence).
+wrong id is rejected too. A counter must be exactly one more (mod 16, or 256
+for the heartbeat) than the previous frame's, as the DBC says: a repeated
+value is a stale or stuck sender, any other step a lost or replayed frame
+(a frame two counts old is a step of 14 mod 16). Such a frame is refused and
+flags the ``counter`` fault; the receiver then follows the sender from that
+value, so one lost frame costs the frame after it too and nothing more, and a
+replayed old frame costs the two genuine frames around it, never acceptance
+of the old one.
 
 :class:`LimiterEcu` is the other end: a limiter ECU on the same bus built on
 :class:`~rfbump.ivu.limiter.SimLimiter` (for tests and hardware-in-the-loop);
@@ -101,10 +107,8 @@ class _Codec:
 
 
 def _counter_ok(last: int | None, new: int, modulo: int) -> bool:
-    if last is None:
-        return True
-    step = (new - last) % modulo
-    return 1 <= step <= modulo - 2
+    """Whether a rolling counter advanced by exactly one (the first frame heard is taken)."""
+    return last is None or new == (last + 1) % modulo
 
 
 def _open_bus(interface: str, channel: str, bus: Any, **bus_kwargs: Any) -> Any:
@@ -210,11 +214,12 @@ class CanLimiter(SpeedLimiter):
                 self._rx_fault = "crc"
                 continue
             counter = int(sig["Counter"])
-            if not _counter_ok(self._last_status_counter, counter, 16):
+            ok = _counter_ok(self._last_status_counter, counter, 16)
+            self._last_status_counter = counter  # follow the sender from here
+            if not ok:
                 self.rejected += 1
                 self._rx_fault = "counter"
                 continue
-            self._last_status_counter = counter
             self._rx_fault = None
             self._last = LimiterStatus(
                 limit_mps=kmh_to_mps(float(sig["ActualLimit"])),
@@ -287,11 +292,12 @@ class LimiterEcu:
                 self.fault = "crc"
                 continue
             if fid == CMD_ID:
-                if not _counter_ok(self._last_cmd, int(sig["Counter"]), 16):
+                ok = _counter_ok(self._last_cmd, int(sig["Counter"]), 16)
+                self._last_cmd = int(sig["Counter"])  # follow the sender from here
+                if not ok:
                     self.rejected += 1
                     self.fault = "counter"
                     continue
-                self._last_cmd = int(sig["Counter"])
                 self.accepted += 1
                 self.fault = None
                 limit = min(kmh_to_mps(float(sig["SpeedLimit"])), self.model.release_limit_mps)
@@ -300,11 +306,12 @@ class LimiterEcu:
                 else:
                     self.model.release(time_s, state=int(sig["IvuState"]))
             else:
-                if not _counter_ok(self._last_hb, int(sig["Counter"]), 256):
+                ok = _counter_ok(self._last_hb, int(sig["Counter"]), 256)
+                self._last_hb = int(sig["Counter"])
+                if not ok:
                     self.rejected += 1
                     self.fault = "counter"
                     continue
-                self._last_hb = int(sig["Counter"])
                 self.accepted += 1
                 self.model.heartbeat(time_s)
         st = self.model.status(time_s)
