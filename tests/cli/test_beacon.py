@@ -222,11 +222,9 @@ def test_a_beacon_valid_for_0_s_does_not_verify_after_its_instant(
     pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     frame_hex = _encode(capsys, pki, "--valid-for-s", "0")
-    code, out, err = run(
-        capsys, "beacon", "decode", frame_hex, *_trust(pki), "--now-ms", str(T0_MS)
-    )
+    code, _, err = run(capsys, "beacon", "decode", frame_hex, *_trust(pki), "--now-ms", str(T0_MS))
     assert code == 0, err
-    code, out, err = run(
+    code, _, err = run(
         capsys, "beacon", "decode", frame_hex, *_trust(pki), "--now-ms", str(T0_MS + 5)
     )
     assert code == 2
@@ -369,8 +367,10 @@ def test_record_writes_a_radio_log_that_decode_verifies(
     root, key = p.generate_private_key(), p.generate_private_key()
     (tmp_path / "root.pub.pem").write_bytes(p.public_key_to_pem(root))
     now_s = int(time.time())
-    cert = p.issue_certificate(root, rsu_id=7, rsu_public_key=key, not_before_s=now_s - 60,
-                               not_after_s=now_s + 3600, permissions=p.Permissions(6.0, 20.0))  # fmt: skip
+    cert = p.issue_certificate(
+        root, rsu_id=7, rsu_public_key=key, not_before_s=now_s - 60, not_after_s=now_s + 3600,
+        permissions=p.Permissions(6.0, 20.0),
+    )  # fmt: skip
     signer = p.Signer(key, cert)
     port = free_port()
     log = tmp_path / "frames.log"

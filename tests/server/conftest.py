@@ -12,10 +12,13 @@ from __future__ import annotations
 import itertools
 import os
 import pathlib
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # web_support
 
 pytest.importorskip("fastapi", reason="the server extra is not installed (pip install .[server])")
 

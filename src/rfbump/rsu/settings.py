@@ -28,10 +28,12 @@ is refused (a typo must not silently fall back to a default).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import os
 import pathlib
+import re
 import tempfile
 import tomllib
 import zoneinfo
@@ -41,7 +43,7 @@ from datetime import time
 from typing import Any
 
 from rfbump import paper
-from rfbump.errors import ParameterError, SettingsError
+from rfbump.errors import ParameterError, SettingsError, short_repr
 
 WEEKDAYS: tuple[str, ...] = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 """Day names as files spell them; index = :meth:`datetime.date.weekday`."""
@@ -60,6 +62,36 @@ _MINUTES_PER_WEEK = 7 * _MINUTES_PER_DAY
 
 def _minutes(t: time) -> int:
     return t.hour * 60 + t.minute
+
+
+@functools.cache
+def iana_timezones() -> frozenset[str]:
+    """The IANA time-zone names an RSU accepts: the ``tzdata`` package's list of zones.
+
+    The operating system's zone folder also holds files that are not zones
+    (``localtime``, ``posixrules``, folders such as ``America``, the leap-second
+    ``right/`` copies); ``Factory`` is a zone whose abbreviation says "local time
+    zone must be set". None of these is a site's time zone, and a server and an
+    RSU must agree on the list whatever machine each runs on.
+    """
+    from importlib import resources
+
+    names = resources.files("tzdata").joinpath("zones").read_text(encoding="utf-8").split()
+    return frozenset(names) - {"Factory"}
+
+
+def timezone_problem(name: object) -> str | None:
+    """Why ``name`` is not a usable IANA time-zone name, or ``None`` if it is one."""
+    if not isinstance(name, str):
+        return "not a string"
+    if name not in iana_timezones():
+        shown = name if len(name) <= 40 and name.isprintable() else repr(name[:40])
+        return f"{shown} is not an IANA time zone (such as Africa/Lagos)"
+    try:
+        zoneinfo.ZoneInfo(name)
+    except (zoneinfo.ZoneInfoNotFoundError, ValueError, OSError):  # pragma: no cover - tzdata
+        return f"{name} is listed by tzdata but cannot be loaded on this machine"
+    return None
 
 
 @dataclass(frozen=True)
@@ -173,19 +205,20 @@ def _parse_days(value: Any, *, where: str) -> tuple[int, ...]:
     return tuple(sorted(days))
 
 
+#: ``HH:MM`` in ASCII digits (``int()`` would also take "٠٧" and " 7"), or 24:00.
+HHMM = re.compile(r"(?:[01][0-9]|2[0-3]):[0-5][0-9]|24:00")
+
+
 def _parse_time(value: Any, *, where: str) -> time:
     if isinstance(value, time):
         return value
-    if not isinstance(value, str):
-        raise SettingsError(f"{where}: expected a local time 'HH:MM', got {value!r}")
-    try:
-        hh, mm = value.strip().split(":")
-        t = time(int(hh), int(mm))
-    except ValueError:
-        if value.strip() == "24:00":
-            return time(0, 0)
-        raise SettingsError(f"{where}: expected a local time 'HH:MM', got {value!r}") from None
-    return t
+    if not isinstance(value, str) or not HHMM.fullmatch(value.strip()):
+        shown = short_repr(value)
+        raise SettingsError(f"{where}: expected a local time 'HH:MM' (00:00-24:00), got {shown}")
+    if value.strip() == "24:00":
+        return time(0, 0)
+    hh, mm = value.strip().split(":")
+    return time(int(hh), int(mm))
 
 
 def windows_overlap(windows: Sequence[ScheduleWindow]) -> tuple[int, int] | None:
@@ -282,10 +315,8 @@ class RsuSettings:
                 [w.to_dict() for w in self.schedule],
                 f"windows that do not overlap (windows {clash[0]} and {clash[1]} do)",
             )
-        try:
-            zoneinfo.ZoneInfo(self.timezone)
-        except (zoneinfo.ZoneInfoNotFoundError, ValueError, TypeError):
-            raise ParameterError("timezone", self.timezone, "an IANA time-zone name") from None
+        if timezone_problem(self.timezone) is not None:
+            raise ParameterError("timezone", self.timezone, "an IANA time-zone name")
 
     @property
     def tz(self) -> zoneinfo.ZoneInfo:
@@ -498,12 +529,15 @@ def save_settings(settings: RsuSettings, path: str | os.PathLike[str]) -> None:
 
 __all__ = [
     "DEFAULT_TIMEZONE",
+    "HHMM",
     "WEEKDAYS",
     "RsuSettings",
     "ScheduleWindow",
     "atomic_write_bytes",
+    "iana_timezones",
     "load_settings",
     "parse_settings_text",
     "save_settings",
+    "timezone_problem",
     "windows_overlap",
 ]

@@ -8,6 +8,7 @@ and only for that RSU.
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Any
 
 from fastapi import (
@@ -52,10 +53,12 @@ from rfbump.server.schemas import (
     TelemetryAck,
     TelemetryBatch,
     TelemetrySample,
+    Text,
     TokenOut,
     UserCreate,
     UserOut,
 )
+from rfbump.server.validation import check_report
 
 router = APIRouter(prefix="/api/v1")
 #: The devices' endpoints, on their own router that the app puts first: a
@@ -94,6 +97,16 @@ def _shadow(db: Db, rsu_id: int) -> Shadow:
 
 def _etag(version: int) -> str:
     return f'"v{version}"'
+
+
+#: An entity tag this server makes, ``"v<N>"`` (ASCII digits only; weak ``W/`` allowed).
+_ETAG = re.compile(r'(?:W/)?"?v([0-9]{1,10})"?')
+
+
+def _etag_version(tag: str) -> int | None:
+    """The version an ``If-Match`` / ``If-None-Match`` entity tag names, or None."""
+    m = _ETAG.fullmatch(tag.strip())
+    return int(m.group(1)) if m is not None else None
 
 
 # --- auth ---------------------------------------------------------------------
@@ -170,8 +183,8 @@ def list_rsus(
     _: Viewer,
     db: Db,
     cfg: Cfg,
-    state: Annotated[str | None, Query(max_length=32)] = None,
-    q: Annotated[str | None, Query(max_length=128, description="name or road contains")] = None,
+    state: Annotated[Text | None, Query(max_length=32)] = None,
+    q: Annotated[Text | None, Query(max_length=128, description="name or road contains")] = None,
 ) -> list[RsuOut]:
     """Every RSU with its state at a glance, optionally filtered."""
     t = now_ms()
@@ -191,9 +204,10 @@ def create_rsu(body: RsuCreate, principal: Admin, db: Db, cfg: Cfg) -> RsuCreate
         raise HTTPException(status.HTTP_409_CONFLICT, f"RSU {body.id} exists")
     try:
         perms = permissions_for(body, cfg.trust_root_pem())
+        credential = services.create_rsu(db, body, perms, principal.actor)
     except SettingsRejectedError as exc:
+        db.rollback()
         raise HTTPException(422, services.rejected_detail(exc)) from None
-    credential = services.create_rsu(db, body, perms, principal.actor)
     try:
         db.commit()
     except IntegrityError:
@@ -250,10 +264,9 @@ def put_desired(
     rsu = _rsu_or_404(db, rsu_id)
     expected = None
     if if_match is not None:
-        tag = if_match.strip().strip('"')
-        if not (tag.startswith("v") and tag[1:].isdigit()):
+        expected = _etag_version(if_match)
+        if expected is None:
             raise HTTPException(status.HTTP_412_PRECONDITION_FAILED, 'If-Match must be "v<N>"')
-        expected = int(tag[1:])
     try:
         sh = services.set_desired(db, rsu, body, principal.actor, expected)
     except SettingsRejectedError as exc:
@@ -341,7 +354,7 @@ def _alarm_event_out(e: AlarmEvent) -> AlarmEventOut:
 def list_audit(
     _: Viewer,
     db: Db,
-    target: Annotated[str | None, Query(max_length=80)] = None,
+    target: Annotated[Text | None, Query(max_length=80)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[AuditOut]:
     """The audit log, newest first."""
@@ -414,10 +427,18 @@ def _versions_in(if_none_match: str | None) -> frozenset[int]:
         return frozenset()
     out = set()
     for tag in if_none_match.split(","):
-        tag = tag.strip().removeprefix("W/").strip('"')
-        if tag.startswith("v") and tag[1:].isdigit() and len(tag) < 12:
-            out.add(int(tag[1:]))
+        version = _etag_version(tag)
+        if version is not None:
+            out.add(version)
     return frozenset(out)
+
+
+def _check_report(report: ReportIn) -> None:
+    """422 for a report of settings no RSU agent would apply (nothing is stored)."""
+    try:
+        check_report(report.model_dump())
+    except SettingsRejectedError as exc:
+        raise HTTPException(422, services.rejected_detail(exc)) from None
 
 
 _DEVICE_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -439,6 +460,8 @@ async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> 
     settings poll, a report and a telemetry upload.
     """
     rsu_id, digest = ident
+    if body.reported is not None:
+        _check_report(body.reported)
     have = frozenset() if body.desired_version is None else frozenset({body.desired_version})
     result = await _submit(
         request,
@@ -491,6 +514,7 @@ async def device_settings(
 def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     """Report the settings the device applies."""
     assert device.rsu_id is not None
+    _check_report(body)
     sh = services.record_report(db, device.rsu_id, body)
     db.commit()
     return services.shadow_out(sh)

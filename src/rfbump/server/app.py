@@ -18,7 +18,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import Depends, FastAPI, Request, Response
-from fastapi.exceptions import HTTPException
+from fastapi.exceptions import HTTPException, RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from sqlalchemy import text
@@ -83,7 +83,7 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
     app.state.device_sync = device_sync
 
     _install_error_handlers(app)
-    _install_security_headers(app)
+    _install_edge(app, cfg)
 
     from rfbump.server.api import device_router
 
@@ -102,7 +102,9 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
 
     @app.get("/docs", include_in_schema=False, dependencies=[Depends(get_any_user)])
     def docs() -> HTMLResponse:
-        return get_swagger_ui_html(openapi_url="/openapi.json", title="rfbump API")
+        page = get_swagger_ui_html(openapi_url="/openapi.json", title="rfbump API")
+        page.headers["content-security-policy"] = _docs_csp(bytes(page.body))
+        return page
 
     from rfbump.server.api import router as api_router
     from rfbump.server.web import make_router as make_web_router
@@ -151,10 +153,38 @@ def _install_error_handlers(app: FastAPI) -> None:
             raise exc
         return await db_down(request, exc)
 
+    async def invalid_request(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, RequestValidationError)
+        return JSONResponse({"detail": safe_errors(exc.errors())}, status_code=422)
+
     app.add_exception_handler(OperationalError, db_down)
     app.add_exception_handler(PoolTimeoutError, db_down)
     app.add_exception_handler(DBAPIError, db_error)
+    app.add_exception_handler(RequestValidationError, invalid_request)
     _ = HTTPException  # FastAPI's own handler answers HTTPException
+
+
+#: At most this many validation errors are listed in a 422 (the rest are counted).
+MAX_ERRORS_SHOWN = 20
+
+
+def safe_errors(errors: Any, limit: int = MAX_ERRORS_SHOWN) -> list[dict[str, Any]]:
+    """Validation errors as a 422 lists them: where, what, which kind; never the input.
+
+    FastAPI's own handler echoes each offending value back, and cannot: NaN
+    and infinities are not JSON (a 500), a 10 MB value comes back as 10 MB,
+    a deep one overflows the encoder. Here each error says where (its ``loc``,
+    each part cut to 64 characters) and what is wrong, and only the first
+    ``limit`` are listed.
+    """
+    out: list[dict[str, Any]] = []
+    errors = list(errors)
+    for err in errors[:limit]:
+        loc = [p if isinstance(p, int) else str(p)[:64] for p in err.get("loc", ())]
+        out.append({"loc": loc, "msg": str(err.get("msg", ""))[:300], "type": str(err.get("type"))})
+    if len(errors) > limit:
+        out.append({"loc": [], "msg": f"and {len(errors) - limit} more", "type": "more_errors"})
+    return out
 
 
 _SECURITY_HEADERS = [
@@ -162,20 +192,74 @@ _SECURITY_HEADERS = [
     (b"x-frame-options", b"DENY"),
     (b"referrer-policy", b"same-origin"),
     (b"cache-control", b"no-store"),
+    # The dashboard loads its script and style from /static only: no inline code runs,
+    # so markup injected into a page could not execute.
+    (
+        b"content-security-policy",
+        b"default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+        b"connect-src 'self'; form-action 'self'; frame-ancestors 'none'; base-uri 'none'",
+    ),
 ]
 
+#: Paths anyone may post to without logging in: their bodies are small.
+UNAUTHENTICATED_POSTS = frozenset({"/api/v1/auth/login", "/login"})
 
-def _install_security_headers(app: FastAPI) -> None:
-    """Add the security headers to every response (a plain ASGI wrapper: cheap)."""
+
+def _docs_csp(page: bytes) -> str:
+    """The policy of the Swagger UI page: its CDN, and its one inline script by hash."""
+    import base64
+    import hashlib
+    import re
+
+    hashes = [
+        "'sha256-" + base64.b64encode(hashlib.sha256(m).digest()).decode() + "'"
+        for m in re.findall(rb"<script>(.*?)</script>", page, re.S)
+    ]
+    cdn = "https://cdn.jsdelivr.net"
+    return (
+        f"default-src 'none'; script-src {cdn} {' '.join(hashes)}; style-src {cdn}; "
+        "img-src 'self' data: https://fastapi.tiangolo.com; connect-src 'self'; "
+        "frame-ancestors 'none'; base-uri 'none'"
+    )
+
+
+async def _too_large(send: Any, limit: int) -> None:
+    body = (
+        f'{{"detail": "request body larger than {limit} bytes: refused before reading it"}}'
+    ).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": 413,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                (b"connection", b"close"),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
+
+
+def _install_edge(app: FastAPI, cfg: ServerSettings) -> None:
+    """The outermost layer (a plain ASGI wrapper: cheap): body limits and security headers.
+
+    A request body larger than ``cfg.max_body_bytes`` (``cfg.max_login_body_bytes``
+    on the login endpoints, which anyone may call) is refused with 413: at
+    once when its ``Content-Length`` says so, else as soon as the bytes read
+    pass the limit (a chunked body). Nothing larger is ever buffered or parsed.
+    """
     inner = app.build_middleware_stack
 
     def build() -> Any:
         stack = inner()
 
-        async def with_headers(scope: Any, receive: Any, send: Any) -> None:
+        async def edge(scope: Any, receive: Any, send: Any) -> None:
             if scope["type"] != "http":
                 await stack(scope, receive, send)
                 return
+            small = scope["method"] == "POST" and scope["path"] in UNAUTHENTICATED_POSTS
+            limit = cfg.max_login_body_bytes if small else cfg.max_body_bytes
 
             async def send_with_headers(message: Any) -> None:
                 if message["type"] == "http.response.start":
@@ -184,8 +268,23 @@ def _install_security_headers(app: FastAPI) -> None:
                     message["headers"] = [*message.get("headers", []), *extra]
                 await send(message)
 
-            await stack(scope, receive, send_with_headers)
+            for name, value in scope.get("headers", ()):
+                if name == b"content-length" and (not value.isdigit() or int(value) > limit):
+                    await _too_large(send_with_headers, limit)
+                    return
+            seen = 0
 
-        return with_headers
+            async def counted() -> Any:
+                nonlocal seen
+                message = await receive()
+                if message["type"] == "http.request":
+                    seen += len(message.get("body", b""))
+                    if seen > limit:
+                        raise HTTPException(413, f"request body larger than {limit} bytes: refused")
+                return message
+
+            await stack(scope, counted, send_with_headers)
+
+        return edge
 
     app.build_middleware_stack = build  # type: ignore[method-assign]

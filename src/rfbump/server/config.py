@@ -61,6 +61,11 @@ class ServerSettings(BaseSettings):
     trust_root_file
         PEM file of the road authority's root public key; if set, an RSU's
         certificate must carry its signature.
+    max_body_bytes, max_login_body_bytes
+        Largest request body accepted [bytes], and on the login endpoints, which
+        answer without credentials; a larger one gets 413 before it is read.
+        The largest legitimate body, a sync with 1,000 telemetry samples, is
+        about 150 kB.
     argon2_time_cost, argon2_memory_kib
         Cost of new argon2id password hashes (default: RFC 9106's t=3, 64 MiB).
     """
@@ -82,6 +87,8 @@ class ServerSettings(BaseSettings):
     admin_password: str | None = Field(default=None, min_length=8)
     db_pool_size: int = Field(default=10, ge=1, le=200)
     trust_root_file: str | None = None
+    max_body_bytes: int = Field(default=1024 * 1024, ge=64 * 1024, le=64 * 1024 * 1024)
+    max_login_body_bytes: int = Field(default=16 * 1024, ge=1024, le=1024 * 1024)
     argon2_time_cost: int = Field(default=3, ge=1, le=20)
     argon2_memory_kib: int = Field(default=65536, ge=8192, le=4 * 1024 * 1024)
 

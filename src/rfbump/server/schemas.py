@@ -4,38 +4,68 @@ The settings document has the same keys as the RSU agent's settings file
 (:class:`rfbump.rsu.settings.RsuSettings`): the server stores what an agent
 applies. Field ranges here are the *format*; the physics and the RSU's
 certificate permissions are checked by :mod:`rfbump.server.validation`.
+
+Every body is validated strictly: a number must be a JSON number (not
+``"6"``, not ``true``), a switch a JSON boolean (not ``"yes"`` or ``1``), an
+integer an integer; NaN and infinities (which Python's JSON reader takes) are
+refused, and so is text with control characters (NUL, newlines) or lone
+surrogates, which no database column can hold faithfully. Settings drive
+vehicles: a value that is not exactly what the operator meant is refused.
 """
 
 from __future__ import annotations
 
-import re
+import unicodedata
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
+
+from rfbump.rsu.settings import HHMM
 
 Role = Literal["viewer", "operator", "admin"]
 Weekday = Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun"]
 WEEKDAYS: tuple[str, ...] = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
-_HHMM = re.compile(r"^([01]\d|2[0-3]):[0-5]\d$|^24:00$")
+#: What a user name may be made of (ASCII: one spelling per name).
+USERNAME_PATTERN = r"^[A-Za-z0-9_.@-]+$"
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
+def _no_control(value: str, allowed: str = "") -> str:
+    for ch in value:
+        if ch not in allowed and unicodedata.category(ch) in ("Cc", "Cs"):
+            raise ValueError(
+                f"contains the control character or lone surrogate U+{ord(ch):04X}, "
+                "which is not allowed here"
+            )
+    return value
+
+
+def _no_control_but_lines(value: str) -> str:
+    return _no_control(value, "\n\r\t")
+
+
+#: One line of text: no control characters (NUL, newline, ...), no lone surrogates.
+Text = Annotated[str, AfterValidator(_no_control)]
+#: Text that may span lines (a PEM certificate): tabs and line ends allowed.
+MultilineText = Annotated[str, AfterValidator(_no_control_but_lines)]
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class ScheduleWindowIn(_Strict):
     """A weekly window, local time of the site. ``end <= start`` runs past midnight."""
 
     days: list[Weekday] = Field(min_length=1, max_length=7)
-    start: str = Field(examples=["07:00"])
-    end: str = Field(examples=["19:00"])
+    start: str = Field(examples=["07:00"], max_length=5)
+    end: str = Field(examples=["19:00"], max_length=5)
 
     @field_validator("start", "end")
     @classmethod
     def _hhmm(cls, v: str) -> str:
-        if not _HHMM.match(v):
+        if not HHMM.fullmatch(v):  # fullmatch: "07:00\n" is not a time
             raise ValueError("expected a local time HH:MM (00:00 to 24:00)")
         return v
 
@@ -50,7 +80,7 @@ class SettingsIn(_Strict):
     carriageway: int | None = Field(
         None, ge=0, lt=360, description="bearing of the traffic served [deg]; null = both ways"
     )
-    timezone: str = Field("Africa/Lagos", max_length=64)
+    timezone: Text = Field("Africa/Lagos", max_length=64)
     schedule: list[ScheduleWindowIn] = Field(default_factory=list, max_length=64)
 
 
@@ -76,13 +106,13 @@ class RsuCreate(_Strict):
     """A new RSU (admin only). The answer carries its one-time device credential."""
 
     id: int = Field(ge=0, le=0xFFFF_FFFF, description="the beacon's rsu_id")
-    name: str = Field(min_length=1, max_length=128)
-    road: str = Field("", max_length=128)
-    carriageway: str = Field("", max_length=32)
+    name: Text = Field(min_length=1, max_length=128)
+    road: Text = Field("", max_length=128)
+    carriageway: Text = Field("", max_length=32)
     latitude_deg: Finite | None = Field(None, ge=-90, le=90)
     longitude_deg: Finite | None = Field(None, ge=-180, le=180)
-    timezone: str = Field("Africa/Lagos", max_length=64)
-    certificate: str | None = Field(
+    timezone: Text = Field("Africa/Lagos", max_length=64)
+    certificate: MultilineText | None = Field(
         None, max_length=8192, description="the RSU's certificate (PEM or hex)"
     )
     min_zone_speed_kmh: Finite | None = Field(
@@ -223,8 +253,8 @@ class AuditOut(_Strict):
 class LoginIn(_Strict):
     """User name and password."""
 
-    username: str = Field(min_length=1, max_length=64)
-    password: str = Field(min_length=1, max_length=1024)
+    username: str = Field(min_length=1, max_length=64, pattern=USERNAME_PATTERN)
+    password: Text = Field(min_length=1, max_length=1024)
 
 
 class TokenOut(_Strict):
@@ -239,8 +269,8 @@ class TokenOut(_Strict):
 class UserCreate(_Strict):
     """A new account (admin only)."""
 
-    username: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")
-    password: str = Field(min_length=8, max_length=1024)
+    username: str = Field(min_length=1, max_length=64, pattern=USERNAME_PATTERN)
+    password: Text = Field(min_length=8, max_length=1024)
     role: Role
 
 

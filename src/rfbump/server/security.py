@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import re
 import secrets
 
 from argon2 import PasswordHasher
@@ -73,14 +74,17 @@ def new_device_credential(rsu_id: int) -> tuple[str, str]:
     return f"{DEVICE_PREFIX}{rsu_id}.{secret}", token_digest(secret)
 
 
+#: ``rsu-<id>.<secret>``: the id in ASCII digits (``str.isdigit`` also takes "²", which
+#: ``int`` refuses), the secret URL-safe base64 as :func:`new_device_credential` makes it.
+_DEVICE_CREDENTIAL = re.compile(r"rsu-([0-9]{1,10})\.([A-Za-z0-9_-]{1,128})")
+
+
 def parse_device_credential(credential: str) -> tuple[int, str] | None:
     """Split ``rsu-<id>.<secret>`` into ``(id, secret)``; None if it is not one."""
-    if not credential.startswith(DEVICE_PREFIX) or "." not in credential:
+    m = _DEVICE_CREDENTIAL.fullmatch(credential)
+    if m is None:
         return None
-    head, secret = credential[len(DEVICE_PREFIX) :].split(".", 1)
-    if not head.isdigit() or not secret or len(head) > 10:
-        return None
-    return int(head), secret
+    return int(m.group(1)), m.group(2)
 
 
 def digest_matches(stored_digest: str, secret: str) -> bool:

@@ -36,7 +36,7 @@ from rfbump.server.schemas import (
     SettingsOut,
     ShadowOut,
 )
-from rfbump.server.validation import check_settings
+from rfbump.server.validation import check_settings, initial_settings
 
 
 @dataclass(frozen=True)
@@ -236,13 +236,18 @@ def revoke_token(db: Session, token_hash: str) -> None:
 # --- RSUs and shadows ---------------------------------------------------------
 
 
-def default_settings(timezone: str) -> dict[str, Any]:
-    """The paper's defaults, the settings an RSU holds where nobody adjusts them."""
-    return SettingsIn.model_validate({"timezone": timezone}).model_dump()
-
-
 def create_rsu(db: Session, body: RsuCreate, permissions: dict[str, float], actor: str) -> str:
-    """Create an RSU and its shadow; return its one-time device credential."""
+    """Create an RSU and its shadow; return its one-time device credential.
+
+    Its first desired settings are :func:`~rfbump.server.validation.initial_settings`:
+    the paper's, within the RSU's permissions.
+
+    Raises
+    ------
+    SettingsRejectedError
+        The time zone is not one, or the permissions leave no settings to desire.
+    """
+    first = initial_settings(body.timezone, permissions).model_dump()
     credential, digest = security.new_device_credential(body.id)
     t = now_ms()
     rsu = Rsu(
@@ -263,7 +268,7 @@ def create_rsu(db: Session, body: RsuCreate, permissions: dict[str, float], acto
     db.add(
         Shadow(
             rsu_id=body.id,
-            desired=default_settings(body.timezone),
+            desired=first,
             desired_version=1,
             desired_ms=t,
             desired_by=actor,

@@ -22,12 +22,12 @@ naming the field and the reason (the API answers it as 422):
 
 from __future__ import annotations
 
-import zoneinfo
+import math
 from typing import Any
 
 from rfbump import paper
 from rfbump.errors import ParameterError, SettingsError, SettingsRejectedError
-from rfbump.rsu.settings import RsuSettings, ScheduleWindow, windows_overlap
+from rfbump.rsu.settings import RsuSettings, ScheduleWindow, timezone_problem, windows_overlap
 from rfbump.server.schemas import WEEKDAYS, SettingsIn
 
 BUMP_SPEED_MAX_KMH = float(paper.BUMP_SPEED_MAX_KMH)
@@ -98,12 +98,7 @@ def check_settings(settings: SettingsIn, permissions: dict[str, Any]) -> None:
             f"{settings.zone_offset_m:g} m is too short: a vehicle at {MAX_SPEED_KMH:g} km/h "
             f"needs {need:.1f} m to brake to {v:g} km/h at {MU:g} g",
         )
-    try:
-        zoneinfo.ZoneInfo(settings.timezone)
-    except (zoneinfo.ZoneInfoNotFoundError, ValueError):
-        raise SettingsRejectedError(
-            "timezone", f"{settings.timezone!r} is not an IANA time zone"
-        ) from None
+    check_timezone(settings.timezone)
     for i, w in enumerate(settings.schedule):
         if _minutes(w.start) == _minutes(w.end):
             raise SettingsRejectedError(
@@ -133,6 +128,66 @@ def check_settings(settings: SettingsIn, permissions: dict[str, Any]) -> None:
         raise SettingsRejectedError(exc.key or "settings", _reason(exc)) from None
     except ParameterError as exc:
         raise SettingsRejectedError(exc.name, f"must be {exc.allowed}") from None
+
+
+def check_timezone(name: str, field: str = "timezone") -> None:
+    """Refuse a name that is not an IANA time zone an RSU accepts (the agent's own list)."""
+    problem = timezone_problem(name)
+    if problem is not None:
+        raise SettingsRejectedError(field, problem)
+
+
+def check_report(doc: dict[str, Any]) -> None:
+    """Refuse a device's report of settings that no RSU agent could be applying.
+
+    The agent applies only what :class:`~rfbump.rsu.settings.RsuSettings`
+    accepts; a report it would refuse is a bug or a lie, and is not stored.
+    """
+    try:
+        RsuSettings.from_dict(doc)
+    except SettingsError as exc:
+        raise SettingsRejectedError(f"reported.{exc.key or 'settings'}", _reason(exc)) from None
+
+
+def initial_settings(timezone: str, permissions: dict[str, Any]) -> SettingsIn:
+    """The first desired settings of a new RSU: the paper's, within its permissions.
+
+    The zone speed is the paper's 6 km/h or, if the RSU may not go that low,
+    the lowest it may (on the beacon's 0.5 km/h grid); the zone the paper's
+    20 m or the longest the RSU may have. Permissions that leave no setting at
+    all (a lowest speed above the near-zero 12 km/h, a longest zone under
+    0.1 m) are refused: such an RSU could never be given a zone.
+
+    Raises
+    ------
+    SettingsRejectedError
+        Naming the permission or the time zone at fault.
+    """
+    check_timezone(timezone)
+    speed = float(paper.BUMP_SPEED_KMH)
+    lo = permissions.get("min_zone_speed_kmh")
+    if lo is not None and float(lo) > speed:
+        speed = math.ceil(float(lo) * 2 - 1e-9) / 2
+    if speed > BUMP_SPEED_MAX_KMH:
+        raise SettingsRejectedError(
+            "min_zone_speed_kmh",
+            f"{speed:g} km/h is above the near-zero maximum of {BUMP_SPEED_MAX_KMH:g} km/h: "
+            "the lowest speed this RSU may announce; no zone speed could ever be set",
+        )
+    length = float(paper.ZONE_LENGTH_M)
+    hi = permissions.get("max_zone_length_m")
+    if hi is not None and float(hi) < length:
+        length = math.floor(float(hi) * 10 + 1e-9) / 10
+    if length <= 0:
+        raise SettingsRejectedError(
+            "max_zone_length_m",
+            f"{length:g} m leaves no zone length (at least 0.1 m) that could be set",
+        )
+    first = SettingsIn.model_validate(
+        {"zone_speed_kmh": speed, "zone_length_m": length, "timezone": timezone}
+    )
+    check_settings(first, permissions)  # what every later change must pass, this passes too
+    return first
 
 
 def _reason(exc: SettingsError) -> str:

@@ -13,6 +13,7 @@ random nonce cookie instead).
 from __future__ import annotations
 
 import pathlib
+import re
 import secrets
 from datetime import UTC, datetime
 from typing import Annotated, Any
@@ -30,7 +31,7 @@ from rfbump.server.config import ServerSettings
 from rfbump.server.db import now_ms
 from rfbump.server.deps import SESSION_COOKIE
 from rfbump.server.models import AlarmEvent, AuditEntry, Rsu, Shadow, Telemetry
-from rfbump.server.schemas import WEEKDAYS, SettingsIn
+from rfbump.server.schemas import USERNAME_PATTERN, WEEKDAYS, SettingsIn
 from rfbump.server.services import ROLE_RANK, Principal
 
 TEMPLATES_DIR = pathlib.Path(__file__).resolve().parent / "templates"
@@ -94,6 +95,23 @@ def make_router() -> APIRouter:
         if not security.csrf_ok(cfg_of(request).secret_key, token, presented):
             raise HTTPException(403, "CSRF check failed: reload the page and try again")
 
+    # --- the page's script and style (the CSP allows nothing inline) ---------------
+
+    static = {
+        "style.css": ("text/css; charset=utf-8", (TEMPLATES_DIR / "style.css").read_bytes()),
+        "dashboard.js": (
+            "text/javascript; charset=utf-8",
+            (TEMPLATES_DIR / "dashboard.js").read_bytes(),
+        ),
+    }
+
+    @router.get("/static/{name}")
+    def static_file(name: str) -> Response:
+        if name not in static:
+            raise HTTPException(404, "no such file")
+        media_type, body = static[name]
+        return Response(body, media_type=media_type, headers={"cache-control": "max-age=300"})
+
     # --- login / logout ---------------------------------------------------------
 
     def login_page(request: Request, error: str | None = None, status_code: int = 200) -> Response:
@@ -119,6 +137,10 @@ def make_router() -> APIRouter:
         nonce = request.cookies.get(NONCE_COOKIE, "")
         if not security.csrf_ok(cfg_of(request).secret_key, nonce, csrf):
             return login_page(request, "The form expired; please try again.", 403)
+        if not _USERNAME.fullmatch(username):
+            return login_page(
+                request, "A user name is letters, digits and . _ @ - only.", status_code=422
+            )
         client = request.client.host if request.client else "unknown"
         with request.app.state.sessionmaker() as db:
             try:
@@ -359,15 +381,19 @@ def make_router() -> APIRouter:
     return router
 
 
+#: A number as the form's inputs send it: ASCII digits only (``float`` would take "٦",
+#: "nan", "inf" and "1e400"); anything else goes to pydantic as text and is refused there.
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]{1,9}(?:\.[0-9]{0,9})?|\.[0-9]{1,9})")
+_VERSION = re.compile(r"[0-9]{1,10}")
+_USERNAME = re.compile(USERNAME_PATTERN.strip("^$"))
+
+
 def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
     """Turn the settings form into a settings document (types checked by pydantic)."""
 
     def num(name: str) -> Any:
         v = str(form.get(name, "")).strip()
-        try:
-            return float(v)
-        except ValueError:
-            return v
+        return float(v) if _DECIMAL.fullmatch(v) else v
 
     doc: dict[str, Any] = {
         "enabled": form.get("enabled") in ("on", "true", "1"),
@@ -385,7 +411,7 @@ def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
         doc["carriageway"] = int(cw)
     rows = sorted(
         {k.split("_", 2)[1] for k in form if k.startswith("w_") and k.count("_") >= 2},
-        key=lambda s: int(s) if s.isdigit() else 0,
+        key=lambda s: int(s) if _VERSION.fullmatch(s) else 0,
     )
     for r in rows:
         days = [d for d in WEEKDAYS if form.get(f"w_{r}_{d}") == "on"]
@@ -395,5 +421,5 @@ def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
             continue
         doc["schedule"].append({"days": days, "start": start, "end": end})
     raw_version = str(form.get("version", "")).strip()
-    version = int(raw_version) if raw_version.isdigit() else None
+    version = int(raw_version) if _VERSION.fullmatch(raw_version) else None
     return doc, version
