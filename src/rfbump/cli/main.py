@@ -36,6 +36,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "ivu",
     "hil",
     "serve",
+    "user",
     "sumo",
 )
 

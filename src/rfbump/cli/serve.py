@@ -70,9 +70,6 @@ def register(app: typer.Typer) -> None:
 
 def _redact(url: str) -> str:
     """Hide a password in a database URL."""
-    if "@" in url and "://" in url:
-        scheme, rest = url.split("://", 1)
-        creds, host = rest.rsplit("@", 1)
-        user = creds.split(":", 1)[0]
-        return f"{scheme}://{user}:***@{host}"
-    return url
+    from rfbump.server.services import redact_url
+
+    return redact_url(url)

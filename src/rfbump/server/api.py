@@ -41,6 +41,8 @@ from rfbump.server.schemas import (
     AuditOut,
     Credential,
     LoginIn,
+    PasswordChange,
+    PasswordSet,
     ReportIn,
     RsuCreate,
     RsuCreated,
@@ -57,6 +59,7 @@ from rfbump.server.schemas import (
     TokenOut,
     UserCreate,
     UserOut,
+    UserUpdate,
 )
 from rfbump.server.validation import check_report
 
@@ -117,7 +120,7 @@ def login(body: LoginIn, request: Request, db: Db, cfg: Cfg) -> TokenOut:
     """Exchange a user name and password for a bearer token (rate-limited)."""
     try:
         result = services.authenticate(
-            db, cfg, body.username, body.password, _client(request), "bearer"
+            db, cfg, body.username, body.password, _client(request), "bearer", body.device_token
         )
     except services.RateLimitedError as exc:
         raise HTTPException(
@@ -127,15 +130,19 @@ def login(body: LoginIn, request: Request, db: Db, cfg: Cfg) -> TokenOut:
         ) from None
     if result is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong user name or password")
-    user, token, expires = result
-    return TokenOut(access_token=token, expires_ms=expires, role=user.role)  # type: ignore[arg-type]
+    return TokenOut(
+        access_token=result.token,
+        expires_ms=result.expires_ms,
+        role=result.user.role,  # type: ignore[arg-type]
+        device_token=result.device_token,
+    )
 
 
 @router.post("/auth/logout", tags=["auth"], status_code=204)
 def logout(principal: Viewer, db: Db) -> Response:
     """Revoke the token used for this request."""
     if principal.token_hash:
-        services.revoke_token(db, principal.token_hash)
+        services.revoke_token(db, principal.token_hash, principal.actor)
     return Response(status_code=204)
 
 
@@ -156,11 +163,7 @@ def me(principal: Viewer) -> UserOut:
 @router.get("/users", tags=["users"])
 def list_users(_: Admin, db: Db) -> list[UserOut]:
     """Every account."""
-    users = db.scalars(select(User).order_by(User.id))
-    return [
-        UserOut(id=u.id, username=u.username, role=u.role, disabled=u.disabled)  # type: ignore[arg-type]
-        for u in users
-    ]
+    return [_user_out(u) for u in db.scalars(select(User).order_by(User.id))]
 
 
 @router.post("/users", tags=["users"], status_code=201, responses={409: {}})
@@ -173,6 +176,66 @@ def create_user(body: UserCreate, principal: Admin, db: Db, cfg: Cfg) -> UserOut
     )
     db.commit()
     return UserOut(id=user.id, username=user.username, role=body.role, disabled=False)
+
+
+#: An account's id in a path.
+UserId = Annotated[int, Path(ge=1, le=2**31 - 1, description="the account's id")]
+_ACCOUNT_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"description": "no such account"},
+    409: {"description": "refused: it would leave no enabled admin"},
+}
+
+
+def _account_call(db: Db, call: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run an account change; its refusal is answered with its status and reason."""
+    try:
+        result = call(db, *args, **kwargs)
+    except services.AccountError as exc:
+        db.rollback()
+        raise HTTPException(exc.status, str(exc)) from None
+    db.commit()
+    return result
+
+
+def _user_out(user: User) -> UserOut:
+    return UserOut(id=user.id, username=user.username, role=user.role, disabled=user.disabled)  # type: ignore[arg-type]
+
+
+@router.patch("/users/{user_id}", tags=["users"], responses=_ACCOUNT_ERRORS)
+def update_user(user_id: UserId, body: UserUpdate, principal: Admin, db: Db) -> UserOut:
+    """Change an account's role or disable it (its sessions end). The last admin stays."""
+    user = _account_call(db, services.user_by_id, user_id)
+    _account_call(db, services.update_user, user, principal.actor, body.role, body.disabled)
+    return _user_out(user)
+
+
+@router.put("/users/{user_id}/password", tags=["users"], status_code=204, responses=_ACCOUNT_ERRORS)
+def reset_password(
+    user_id: UserId, body: PasswordSet, principal: Admin, db: Db, cfg: Cfg
+) -> Response:
+    """Give an account a new password (its sessions end)."""
+    user = _account_call(db, services.user_by_id, user_id)
+    _account_call(db, services.set_password, user, body.password, principal.actor, cfg.argon2_cost)
+    return Response(status_code=204)
+
+
+@router.delete("/users/{user_id}", tags=["users"], status_code=204, responses=_ACCOUNT_ERRORS)
+def delete_user(user_id: UserId, principal: Admin, db: Db) -> Response:
+    """Delete an account (its audit entries stay). The last admin stays."""
+    user = _account_call(db, services.user_by_id, user_id)
+    _account_call(db, services.delete_user, user, principal.actor)
+    return Response(status_code=204)
+
+
+@router.put("/me/password", tags=["auth"], status_code=204, responses={403: {}})
+def change_password(body: PasswordChange, principal: Viewer, db: Db, cfg: Cfg) -> Response:
+    """Change your own password (your other sessions end)."""
+    user = _account_call(db, services.user_by_id, principal.user_id or 0)
+    _account_call(
+        db, services.change_own_password, user, body.current_password, body.new_password,
+        principal.token_hash, cfg.argon2_cost,
+    )  # fmt: skip
+    return Response(status_code=204)
 
 
 # --- RSUs -----------------------------------------------------------------------

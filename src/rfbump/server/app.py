@@ -13,23 +13,29 @@ import asyncio
 import contextlib
 import secrets
 import sys
+import threading
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import Depends, FastAPI, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import HTTPException, RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
-from sqlalchemy import text
+from sqlalchemy import func, select, text
 from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from rfbump.server import alarms, services
 from rfbump.server.config import ServerSettings, load_settings
 from rfbump.server.db import make_engine, make_sessionmaker, upgrade
 from rfbump.server.deps import AnyUser, Cfg, get_any_user
 from rfbump.server.devicesync import DeviceSyncBatcher
+from rfbump.server.models import User
 from rfbump.server.schemas import Health
 
 DB_DOWN_MESSAGE = (
@@ -82,7 +88,7 @@ def create_app(settings: ServerSettings | None = None, *, migrate: bool = True) 
     app.state.sessionmaker = sessionmaker
     app.state.device_sync = device_sync
 
-    _install_error_handlers(app)
+    _install_error_handlers(app, cfg)
     _install_edge(app, cfg)
 
     from rfbump.server.api import device_router
@@ -120,6 +126,9 @@ def _bootstrap_admin(app: FastAPI) -> None:
     generated = False
     if password is None:
         if cfg.mode != "development":
+            with app.state.sessionmaker() as db:
+                if not db.scalar(select(func.count()).select_from(User)):
+                    print(services.no_account_hint(cfg.database_url), file=sys.stderr, flush=True)
             return
         password = secrets.token_urlsafe(12)
         generated = True
@@ -134,7 +143,60 @@ def _bootstrap_admin(app: FastAPI) -> None:
         )
 
 
-def _install_error_handlers(app: FastAPI) -> None:
+class RefusalAudit:
+    """Which refused requests (401, 403, 413, 429) to write to the audit log.
+
+    Each refusal is an audit entry, up to ``per_min`` a minute in each worker
+    process: unauthenticated requests must not be able to grow the append-only
+    log without bound. Past that budget refusals are counted, and the next
+    entry says how many were not written (``not_logged_before``).
+    """
+
+    def __init__(self, per_min: int) -> None:
+        self.per_min = per_min
+        self._minute = -1
+        self._written = 0
+        self._skipped = 0
+        self._lock = threading.Lock()
+
+    def entry(self, request: Request, status_code: int, detail: str) -> dict[str, Any] | None:
+        """The audit entry for a refusal, or None if the budget of this minute is spent."""
+        with self._lock:
+            minute = int(time.monotonic() // 60)
+            if minute != self._minute:
+                self._minute, self._written = minute, 0
+            if self._written >= self.per_min:
+                self._skipped += 1
+                return None
+            self._written += 1
+            skipped, self._skipped = self._skipped, 0
+        after: dict[str, Any] = {
+            "status": status_code,
+            "reason": detail[:200],
+            "address": request.client.host if request.client else "unknown",
+        }
+        if skipped:
+            after["not_logged_before"] = skipped
+        return {
+            "actor": str(getattr(request.state, "actor", "anonymous"))[:80],
+            "action": "request.refused",
+            "target": f"{request.method} {request.url.path}"[:80],
+            "after": after,
+        }
+
+
+def _write_audit(app: FastAPI, entry: dict[str, Any]) -> None:
+    try:
+        with app.state.sessionmaker() as db:
+            services.audit(
+                db, entry["actor"], entry["action"], entry["target"], None, entry["after"]
+            )
+            db.commit()
+    except (DBAPIError, PoolTimeoutError) as exc:  # the refusal is answered all the same
+        print(f"rfbump serve: audit of a refusal not written: {exc}", file=sys.stderr, flush=True)
+
+
+def _install_error_handlers(app: FastAPI, cfg: ServerSettings) -> None:
     async def db_down(request: Request, exc: Exception) -> Response:
         if request.url.path.startswith("/api/") or request.url.path == "/health":
             return JSONResponse(
@@ -153,6 +215,16 @@ def _install_error_handlers(app: FastAPI) -> None:
             raise exc
         return await db_down(request, exc)
 
+    refusals = RefusalAudit(cfg.audit_refusals_per_min)
+
+    async def refused(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, StarletteHTTPException)
+        if exc.status_code in (401, 403, 413, 429):
+            entry = refusals.entry(request, exc.status_code, str(exc.detail))
+            if entry is not None:
+                await run_in_threadpool(_write_audit, app, entry)
+        return await http_exception_handler(request, exc)
+
     async def invalid_request(request: Request, exc: Exception) -> Response:
         assert isinstance(exc, RequestValidationError)
         return JSONResponse({"detail": safe_errors(exc.errors())}, status_code=422)
@@ -161,6 +233,7 @@ def _install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(PoolTimeoutError, db_down)
     app.add_exception_handler(DBAPIError, db_error)
     app.add_exception_handler(RequestValidationError, invalid_request)
+    app.add_exception_handler(StarletteHTTPException, refused)
     _ = HTTPException  # FastAPI's own handler answers HTTPException
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rfbump.errors import ServerConfigError
@@ -38,9 +38,19 @@ class ServerSettings(BaseSettings):
         Key for CSRF tokens. Must be changed outside development.
     token_ttl_s
         Lifetime of a bearer token or dashboard session [s].
-    login_max_failures, login_window_s
-        Login rate limit: at most this many failed attempts per user name and
-        per client address within the window [s].
+    login_max_failures, login_max_failures_per_address
+        Login throttling: after this many consecutive failures for one account
+        (from clients it does not know) or from one client address, further
+        attempts wait a backoff; a client that logged in to that account before
+        (its device token) is throttled on its own count only, so failures by
+        others cannot lock it out.
+    login_backoff_s, login_max_backoff_s
+        The first wait once a limit is reached [s]; it doubles with each further
+        failure, up to the maximum [s]. Attempts refused while waiting are not
+        checked and not counted.
+    login_window_s
+        Failures are forgotten once this long has passed after the last one
+        and its wait [s].
     login_retention_s
         Login attempts older than this are deleted (at each login), and expired
         tokens with them [s]; at least ``login_window_s``.
@@ -66,6 +76,9 @@ class ServerSettings(BaseSettings):
         answer without credentials; a larger one gets 413 before it is read.
         The largest legitimate body, a sync with 1,000 telemetry samples, is
         about 150 kB.
+    audit_refusals_per_min
+        Refused requests (401, 403, 413, 429) written to the audit log per minute
+        and worker process; past it they are counted and the next entry says how many.
     argon2_time_cost, argon2_memory_kib
         Cost of new argon2id password hashes (default: RFC 9106's t=3, 64 MiB).
     """
@@ -77,6 +90,9 @@ class ServerSettings(BaseSettings):
     secret_key: str = Field(default=DEV_SECRET_KEY, min_length=16)
     token_ttl_s: float = Field(default=8 * 3600.0, gt=0, le=30 * 86400.0)
     login_max_failures: int = Field(default=5, ge=1, le=1000)
+    login_max_failures_per_address: int = Field(default=20, ge=1, le=100_000)
+    login_backoff_s: float = Field(default=30.0, gt=0, le=86400)
+    login_max_backoff_s: float = Field(default=900.0, gt=0, le=7 * 86400)
     login_window_s: float = Field(default=300.0, gt=0)
     login_retention_s: float = Field(default=7 * 86400.0, gt=0)
     offline_after_s: float = Field(default=300.0, gt=0)
@@ -89,8 +105,15 @@ class ServerSettings(BaseSettings):
     trust_root_file: str | None = None
     max_body_bytes: int = Field(default=1024 * 1024, ge=64 * 1024, le=64 * 1024 * 1024)
     max_login_body_bytes: int = Field(default=16 * 1024, ge=1024, le=1024 * 1024)
+    audit_refusals_per_min: int = Field(default=60, ge=0, le=100_000)
     argon2_time_cost: int = Field(default=3, ge=1, le=20)
     argon2_memory_kib: int = Field(default=65536, ge=8192, le=4 * 1024 * 1024)
+
+    @field_validator("admin_password", "trust_root_file", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: Any) -> Any:
+        """``RFBUMP_ADMIN_PASSWORD=`` (set, but empty) means no password, as unset does."""
+        return None if value == "" else value
 
     @model_validator(mode="after")
     def _retention_covers_the_window(self) -> ServerSettings:

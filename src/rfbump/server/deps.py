@@ -46,10 +46,15 @@ def _unauthorized(message: str = "authentication required") -> HTTPException:
 
 
 def get_principal(
+    request: Request,
     db: Db,
     creds: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Principal:
-    """The user (bearer token) or RSU (device credential) making an API request."""
+    """The user (bearer token) or RSU (device credential) making an API request.
+
+    Its name is noted on the request (``request.state.actor``) for the audit
+    entry of a refusal.
+    """
     if creds is None or not creds.credentials:
         raise _unauthorized()
     token = creds.credentials
@@ -59,6 +64,7 @@ def get_principal(
         principal = services.principal_from_token(db, token, "bearer")
     if principal is None:
         raise _unauthorized("invalid or expired credentials")
+    request.state.actor = principal.actor
     return principal
 
 

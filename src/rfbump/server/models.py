@@ -9,7 +9,8 @@ Tables::
 
     users           accounts (viewer / operator / admin), argon2 password hashes
     auth_tokens     bearer tokens and dashboard sessions (SHA-256 of the token), expiring
-    login_attempts  failed and successful logins, for the rate limit (pruned at each login)
+    login_attempts  failed and successful logins, a history (pruned at each login)
+    login_throttle  consecutive failures per account, address and known device (backoff)
     rsus            the roadside units, with the device credential's hash
     shadows         desired and reported settings with their versions (device shadow)
     telemetry       one row per (rsu, sample time): idempotent backfill
@@ -82,6 +83,16 @@ class LoginAttempt(Base):
     client: Mapped[str] = mapped_column(String(64))
     at_ms: Mapped[int] = mapped_column(BigInteger)
     ok: Mapped[bool] = mapped_column(Boolean)
+
+
+class LoginThrottle(Base):
+    """Consecutive failed logins of one throttle key, and when the last one was."""
+
+    __tablename__ = "login_throttle"
+    __table_args__ = (Index("ix_login_throttle_last", "last_ms"),)
+    key: Mapped[str] = mapped_column(String(100), primary_key=True)
+    failures: Mapped[int] = mapped_column(Integer)
+    last_ms: Mapped[int] = mapped_column(BigInteger)
 
 
 class Rsu(Base):

@@ -255,6 +255,12 @@ class LoginIn(_Strict):
 
     username: str = Field(min_length=1, max_length=64, pattern=USERNAME_PATTERN)
     password: Text = Field(min_length=1, max_length=1024)
+    device_token: Text | None = Field(
+        None,
+        max_length=128,
+        description="the device_token of an earlier login to this account from this client: "
+        "its login is then throttled on its own failures only, not on others'",
+    )
 
 
 class TokenOut(_Strict):
@@ -264,6 +270,9 @@ class TokenOut(_Strict):
     token_type: Literal["bearer"] = "bearer"
     expires_ms: int
     role: Role
+    device_token: str = Field(
+        description="keep it and send it with later logins to this account (see LoginIn)"
+    )
 
 
 class UserCreate(_Strict):
@@ -272,6 +281,26 @@ class UserCreate(_Strict):
     username: str = Field(min_length=1, max_length=64, pattern=USERNAME_PATTERN)
     password: Text = Field(min_length=8, max_length=1024)
     role: Role
+
+
+class UserUpdate(_Strict):
+    """A change to an account (admin only): its role, or whether it may log in."""
+
+    role: Role | None = None
+    disabled: bool | None = None
+
+
+class PasswordSet(_Strict):
+    """A new password for an account (admin only); the account's sessions end."""
+
+    password: Text = Field(min_length=8, max_length=1024)
+
+
+class PasswordChange(_Strict):
+    """A user's change of their own password."""
+
+    current_password: Text = Field(min_length=1, max_length=1024)
+    new_password: Text = Field(min_length=8, max_length=1024)
 
 
 class UserOut(_Strict):

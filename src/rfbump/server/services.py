@@ -6,12 +6,15 @@ same transaction, so a change and its record land together or not at all.
 
 from __future__ import annotations
 
+import hmac
 import zoneinfo
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
 from sqlalchemy import delete, func, select
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -23,6 +26,7 @@ from rfbump.server.models import (
     AuditEntry,
     AuthToken,
     LoginAttempt,
+    LoginThrottle,
     Rsu,
     Shadow,
     User,
@@ -96,6 +100,119 @@ def create_user(
     return user
 
 
+def user_by_name(db: Session, username: str) -> User:
+    """The account called ``username``; :class:`AccountError` (404) if there is none."""
+    user = db.scalar(select(User).where(User.username == username))
+    if user is None:
+        raise AccountError(f"no user {username!r}", 404)
+    return user
+
+
+def user_by_id(db: Session, user_id: int) -> User:
+    """The account with this id; :class:`AccountError` (404) if there is none."""
+    user = db.get(User, user_id)
+    if user is None:
+        raise AccountError(f"no user with id {user_id}", 404)
+    return user
+
+
+def _end_sessions(db: Session, user: User, keep: str | None = None) -> None:
+    """Revoke every token and session of ``user`` (but ``keep``, a token digest)."""
+    stmt = delete(AuthToken).where(AuthToken.user_id == user.id)
+    if keep is not None:
+        stmt = stmt.where(AuthToken.token_hash != keep)
+    db.execute(stmt.execution_options(synchronize_session=False))
+
+
+def _keep_an_admin(db: Session, user: User, change: str) -> None:
+    """Refuse a change that would leave no enabled admin (nobody could manage accounts)."""
+    if user.role != "admin" or user.disabled:
+        return
+    others = db.scalar(
+        select(func.count())
+        .select_from(User)
+        .where(User.role == "admin", User.disabled.is_(False), User.id != user.id)
+    )
+    if not others:
+        raise AccountError(
+            f"cannot {change} {user.username!r}: it is the last enabled admin "
+            "(create or enable another admin first)"
+        )
+
+
+def update_user(
+    db: Session, user: User, actor: str, role: str | None = None, disabled: bool | None = None
+) -> User:
+    """Change an account's role or whether it may log in; its sessions end; audited.
+
+    Raises :class:`AccountError` if it would leave no enabled admin.
+    """
+    before = {"role": user.role, "disabled": user.disabled}
+    if (role is not None and role != "admin") or disabled:
+        _keep_an_admin(db, user, "demote" if disabled is None else "disable")
+    if role is not None:
+        user.role = role
+    if disabled is not None:
+        user.disabled = disabled
+    after = {"role": user.role, "disabled": user.disabled}
+    if after != before:
+        _end_sessions(db, user)
+        audit(db, actor, "user.update", f"user:{user.username}", before, after)
+    return user
+
+
+def set_password(
+    db: Session, user: User, password: str, actor: str, cost: tuple[int, int] | None = None
+) -> None:
+    """Give an account a new password (an admin's reset); its sessions end; audited."""
+    user.password_hash = security.hash_password(password, cost)
+    _end_sessions(db, user)
+    audit(db, actor, "user.password_reset", f"user:{user.username}")
+
+
+def change_own_password(
+    db: Session,
+    user: User,
+    current: str,
+    new: str,
+    keep_token: str | None,
+    cost: tuple[int, int] | None = None,
+) -> None:
+    """A user's change of their own password; other sessions end; audited."""
+    if not security.verify_password(user.password_hash, current):
+        raise AccountError("the current password is wrong", 403)
+    user.password_hash = security.hash_password(new, cost)
+    _end_sessions(db, user, keep=keep_token)
+    audit(db, user.username, "user.password_change", f"user:{user.username}")
+
+
+def delete_user(db: Session, user: User, actor: str) -> None:
+    """Delete an account (its sessions with it); its audit entries stay. Audited."""
+    _keep_an_admin(db, user, "delete")
+    _end_sessions(db, user)
+    audit(db, actor, "user.delete", f"user:{user.username}", {"role": user.role}, None)
+    db.delete(user)
+
+
+def no_account_hint(database_url: str) -> str:
+    """What to run when the server has no account (a production start without one)."""
+    return (
+        "rfbump serve: no account exists yet; create the first admin with "
+        f"`rfbump user add NAME --role admin --database-url {redact_url(database_url)}` "
+        "(or start once with RFBUMP_ADMIN_PASSWORD set)"
+    )
+
+
+def redact_url(url: str) -> str:
+    """A database URL with its password hidden."""
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        creds, host = rest.rsplit("@", 1)
+        user = creds.split(":", 1)[0]
+        return f"{scheme}://{user}:***@{host}"
+    return url
+
+
 def ensure_admin(db: Session, password: str, cost: tuple[int, int] | None = None) -> bool:
     """Create the ``admin`` account with ``password`` if no account exists yet."""
     if db.scalar(select(func.count()).select_from(User)):
@@ -117,50 +234,187 @@ class RateLimitedError(Exception):
         super().__init__(f"too many failed logins; retry in {retry_after_s} s")
 
 
-def authenticate(
-    db: Session, cfg: ServerSettings, username: str, password: str, client: str, kind: str
-) -> tuple[User, str, int] | None:
-    """Check a login; on success issue a token of ``kind`` ("bearer" or "session").
+class AccountError(Exception):
+    """An account change that is refused (answered 404, 409 or 422 with this message)."""
 
-    Returns ``(user, token, expires_ms)`` or None. Raises :class:`RateLimitedError`
-    when the user name or the client address had too many failures within the
-    window (counted in the database, so every server instance shares the limit).
+    def __init__(self, message: str, status: int = 409) -> None:
+        self.status = status
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class LoginResult:
+    """A successful login: the user, its new token and expiry, and its device token."""
+
+    user: User
+    token: str
+    expires_ms: int
+    device_token: str
+
+
+def backoff_s(failures: int, limit: int, cfg: ServerSettings) -> float:
+    """How long a key with ``failures`` consecutive failures must wait [s] (0: no wait).
+
+    .. math:: w(f) = \\min(w_{max},\\ w_0 \\, 2^{f - L}) \\ (f \\ge L), \\quad w(f) = 0 \\ (f < L)
+
+    with the limit :math:`L`, the first wait :math:`w_0` (``login_backoff_s``)
+    and the cap :math:`w_{max}` (``login_max_backoff_s``).
+    """
+    if failures < limit:
+        return 0.0
+    return min(cfg.login_max_backoff_s, cfg.login_backoff_s * 2.0 ** min(failures - limit, 40))
+
+
+def throttle_state(
+    failures: int, last_ms: int, at_ms: int, limit: int, cfg: ServerSettings
+) -> tuple[int, int]:
+    """``(failures still counted, ms to wait)`` of a throttle key at ``at_ms``.
+
+    Failures are forgotten once ``login_window_s`` has passed after the last
+    one and its wait; until the wait is over an attempt is refused.
+    """
+    wait_ms = int(backoff_s(failures, limit, cfg) * 1000)
+    if at_ms - last_ms > wait_ms + int(cfg.login_window_s * 1000):
+        return 0, 0
+    return failures, max(0, last_ms + wait_ms - at_ms)
+
+
+def _throttle_keys(
+    cfg: ServerSettings, username: str, client: str, device_id: str | None
+) -> list[tuple[str, int]]:
+    """The keys a login is throttled on, with their limits.
+
+    A client with a valid device token for the account (it logged in to it
+    before) is throttled on that token alone: the failures of others, on the
+    account or from the same address (a reverse proxy's), cannot lock it out.
+    Any other client is throttled per account and per address.
+    """
+    if device_id is not None:
+        return [(f"device:{device_id}", cfg.login_max_failures)]
+    return [
+        (f"addr:{client[:64]}", cfg.login_max_failures_per_address),
+        (f"user:{username[:64]}", cfg.login_max_failures),
+    ]
+
+
+def _locked_rows(db: Session, keys: list[str], at_ms: int) -> dict[str, LoginThrottle]:
+    """The throttle rows of ``keys``, created if missing, locked for this transaction.
+
+    The insert comes first: on SQLite it takes the write lock (so the rows read
+    next are the latest, and no one else changes them before the commit), on
+    PostgreSQL ``FOR UPDATE`` then locks them (in key order: no deadlock).
+    """
+    insert_ = pg_insert if db.get_bind().dialect.name == "postgresql" else sqlite_insert
+    db.execute(
+        insert_(LoginThrottle)
+        .values([{"key": k, "failures": 0, "last_ms": at_ms} for k in sorted(keys)])
+        .on_conflict_do_nothing(index_elements=["key"])
+    )
+    rows = db.scalars(
+        select(LoginThrottle)
+        .where(LoginThrottle.key.in_(keys))
+        .order_by(LoginThrottle.key)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    )
+    return {r.key: r for r in rows}
+
+
+def _reserve_attempt(db: Session, cfg: ServerSettings, keys: list[tuple[str, int]]) -> None:
+    """Count this attempt as a failure on every key before its password is checked.
+
+    Raises :class:`RateLimitedError` (and counts nothing) if any key must still
+    wait. The reservation is committed at once, so of simultaneous attempts at
+    most the limit get a password check; a success takes its reservation back.
     """
     t = now_ms()
-    window_start = t - int(cfg.login_window_s * 1000)
-    fails_user = db.scalar(
-        select(func.count())
-        .select_from(LoginAttempt)
-        .where(
-            LoginAttempt.username == username,
-            LoginAttempt.at_ms >= window_start,
-            LoginAttempt.ok.is_(False),
-        )
-    )
-    fails_client = db.scalar(
-        select(func.count())
-        .select_from(LoginAttempt)
-        .where(
-            LoginAttempt.client == client,
-            LoginAttempt.at_ms >= window_start,
-            LoginAttempt.ok.is_(False),
-        )
-    )
-    if max(fails_user or 0, fails_client or 0) >= cfg.login_max_failures:
-        raise RateLimitedError(int(cfg.login_window_s))
+    rows = _locked_rows(db, [k for k, _ in keys], t)
+    wait_ms = 0
+    counted = {}
+    for key, limit in keys:
+        row = rows[key]
+        failures, wait = throttle_state(row.failures, row.last_ms, t, limit, cfg)
+        counted[key] = failures
+        wait_ms = max(wait_ms, wait)
+    if wait_ms > 0:
+        db.commit()
+        raise RateLimitedError(max(1, -(-wait_ms // 1000)))
+    for key, _ in keys:
+        rows[key].failures = counted[key] + 1
+        rows[key].last_ms = t
+    db.commit()
+
+
+def _release_attempt(db: Session, keys: list[tuple[str, int]]) -> None:
+    """A login succeeded: its account's (or device's) failures are cleared, its reservation
+    on the address taken back (others' failures from that address still count)."""
+    rows = _locked_rows(db, [k for k, _ in keys], now_ms())
+    for key, _ in keys:
+        row = rows[key]
+        row.failures = max(0, row.failures - 1) if key.startswith("addr:") else 0
+
+
+def device_token(cfg: ServerSettings, username: str, nonce: str | None = None) -> str:
+    """A token telling a later login that this client logged in to ``username`` before."""
+    nonce = nonce or security.new_token()[:22]
+    return f"{nonce}.{security.csrf_token(cfg.secret_key, f'device:{username}:{nonce}')[:32]}"
+
+
+def device_id(cfg: ServerSettings, username: str, token: str | None) -> str | None:
+    """The nonce of a valid device token for ``username``, else None."""
+    if not token or token.count(".") != 1 or len(token) > 128:
+        return None
+    nonce = token.split(".", 1)[0]
+    if not nonce or not hmac.compare_digest(device_token(cfg, username, nonce), token):
+        return None
+    return nonce
+
+
+def authenticate(
+    db: Session,
+    cfg: ServerSettings,
+    username: str,
+    password: str,
+    client: str,
+    kind: str,
+    device: str | None = None,
+) -> LoginResult | None:
+    """Check a login; on success issue a token of ``kind`` ("bearer" or "session").
+
+    Throttled per account and per client address, or per device token when the
+    client presents a valid one for the account (see :func:`_throttle_keys`),
+    in the database, so every server instance shares the counts. Logins and
+    failed logins are written to the audit log.
+
+    Returns the :class:`LoginResult`, or None for a wrong user name or password.
+
+    Raises
+    ------
+    RateLimitedError
+        A throttle key must still wait; the password was not checked.
+    """
+    nonce = device_id(cfg, username, device)
+    keys = _throttle_keys(cfg, username, client, nonce)
+    _reserve_attempt(db, cfg, keys)
+    t = now_ms()
     user = db.scalar(select(User).where(User.username == username))
     if user is None:
         security.verify_password(security.dummy_hash(cfg.argon2_cost), password)  # same cost
-        ok = False
+        ok, reason = False, "no such user"
     else:
         ok = security.verify_password(user.password_hash, password)
-    if user is not None and user.disabled:
-        ok = False
+        reason = "wrong password"
+        if ok and user.disabled:
+            ok, reason = False, "account disabled"
     db.add(LoginAttempt(username=username[:64], client=client[:64], at_ms=t, ok=ok))
     prune_logins(db, t, cfg.login_retention_s)
+    where = {"address": client[:64], "via": "dashboard" if kind == "session" else "api"}
     if not ok or user is None:
+        audit(db, "anonymous", "auth.login_failed", f"user:{username[:64]}", None,
+              {**where, "reason": reason})  # fmt: skip
         db.commit()
         return None
+    _release_attempt(db, keys)
     token = security.new_token()
     expires = t + int(cfg.token_ttl_s * 1000)
     db.add(
@@ -172,22 +426,26 @@ def authenticate(
             expires_ms=expires,
         )
     )
+    audit(db, user.username, "auth.login", f"user:{user.username}", None, where)
     db.commit()
-    return user, token, expires
+    kept = device if nonce is not None and device is not None else device_token(cfg, username)
+    return LoginResult(user, token, expires, kept)
 
 
 def prune_logins(db: Session, at_ms: int, retention_s: float) -> None:
-    """Delete login attempts older than ``retention_s`` and tokens that have expired.
+    """Delete login attempts and throttle rows older than ``retention_s``, and expired tokens.
 
     Called at each login, in its transaction: the tables stay as large as a
     retention period of logins, not the server's whole life.
     """
     cutoff = at_ms - int(retention_s * 1000)
-    db.execute(
-        delete(LoginAttempt)
-        .where(LoginAttempt.at_ms < cutoff)
-        .execution_options(synchronize_session=False)
-    )
+    for table, column in (
+        (LoginAttempt, LoginAttempt.at_ms),
+        (LoginThrottle, LoginThrottle.last_ms),
+    ):
+        db.execute(
+            delete(table).where(column < cutoff).execution_options(synchronize_session=False)
+        )
     db.execute(
         delete(AuthToken)
         .where(AuthToken.expires_ms <= at_ms)
@@ -225,11 +483,12 @@ def principal_from_device(db: Session, credential: str) -> Principal | None:
     return Principal("device", f"rsu-{rsu_id}", rsu_id=rsu_id, last_seen_ms=row[1])
 
 
-def revoke_token(db: Session, token_hash: str) -> None:
-    """Delete a token (logout)."""
+def revoke_token(db: Session, token_hash: str, actor: str = "system") -> None:
+    """Delete a token (logout), and audit the logout."""
     tok = db.scalar(select(AuthToken).where(AuthToken.token_hash == token_hash))
     if tok is not None:
         db.delete(tok)
+        audit(db, actor, "auth.logout", f"user:{actor}", None, {"kind": tok.kind})
         db.commit()
 
 

@@ -30,13 +30,23 @@ from rfbump.server.charts import line_chart, week_grid
 from rfbump.server.config import ServerSettings
 from rfbump.server.db import now_ms
 from rfbump.server.deps import SESSION_COOKIE
-from rfbump.server.models import AlarmEvent, AuditEntry, Rsu, Shadow, Telemetry
-from rfbump.server.schemas import USERNAME_PATTERN, WEEKDAYS, SettingsIn
+from rfbump.server.models import ROLES, AlarmEvent, AuditEntry, Rsu, Shadow, Telemetry, User
+from rfbump.server.schemas import (
+    USERNAME_PATTERN,
+    WEEKDAYS,
+    PasswordSet,
+    SettingsIn,
+    UserCreate,
+)
 from rfbump.server.services import ROLE_RANK, Principal
 
 TEMPLATES_DIR = pathlib.Path(__file__).resolve().parent / "templates"
 NONCE_COOKIE = "rfbump_login_nonce"
+#: Set at a successful login: this browser may log in to that account again even while
+#: failures by others throttle the account or the address (see services.authenticate).
+DEVICE_COOKIE = "rfbump_device"
 WebRsuId = Annotated[int, Path(ge=0, le=0xFFFF_FFFF)]
+WebUserId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 STATE_LABELS = {
     "on": "On",
     "off": "Off",
@@ -142,17 +152,27 @@ def make_router() -> APIRouter:
                 request, "A user name is letters, digits and . _ @ - only.", status_code=422
             )
         client = request.client.host if request.client else "unknown"
+        known = request.cookies.get(DEVICE_COOKIE)
         with request.app.state.sessionmaker() as db:
             try:
                 result = services.authenticate(
-                    db, cfg_of(request), username, password, client, "session"
+                    db, cfg_of(request), username, password, client, "session", known
                 )
             except services.RateLimitedError as exc:
                 return login_page(request, f"Too many failed logins: {exc}.", 429)
         if result is None:
             return login_page(request, "Wrong user name or password.", 401)
-        _, token, _expires = result
+        token = result.token
         resp = RedirectResponse("/", status_code=303)
+        resp.set_cookie(  # this browser logged in to this account: failures of others spare it
+            DEVICE_COOKIE,
+            result.device_token,
+            max_age=400 * 86400,
+            httponly=True,
+            secure=True,
+            samesite="strict",
+            path="/login",
+        )
         resp.set_cookie(
             SESSION_COOKIE,
             token,
@@ -174,7 +194,7 @@ def make_router() -> APIRouter:
         check_csrf(request, token, csrf)
         if principal.token_hash:
             with request.app.state.sessionmaker() as db:
-                services.revoke_token(db, principal.token_hash)
+                services.revoke_token(db, principal.token_hash, principal.actor)
         resp = login_redirect()
         resp.delete_cookie(SESSION_COOKIE, path="/")
         return resp
@@ -377,6 +397,130 @@ def make_router() -> APIRouter:
                 )
             db.commit()
         return RedirectResponse(f"/rsus/{rsu_id}?saved=1", status_code=303)
+
+    # --- accounts (admins) -----------------------------------------------------------
+
+    def users_page(
+        request: Request,
+        principal: Principal,
+        token: str,
+        *,
+        message: str | None = None,
+        error: str | None = None,
+        status_code: int = 200,
+    ) -> Response:
+        with request.app.state.sessionmaker() as db:
+            users = list(db.scalars(select(User).order_by(User.id)))
+        return render(
+            request,
+            "users.html",
+            status_code,
+            user=principal,
+            csrf=security.csrf_token(cfg_of(request).secret_key, token),
+            users=users,
+            roles=ROLES,
+            message=message,
+            error=error,
+        )
+
+    def admin_form(request: Request, form: Any) -> tuple[Principal, str] | Response:
+        """The admin posting ``form`` (CSRF checked), or where to send anyone else."""
+        su = session_user(request)
+        if su is None:
+            return login_redirect()
+        principal, token = su
+        check_csrf(request, token, str(form.get("csrf", "")))
+        if principal.role != "admin":
+            raise HTTPException(403, "managing accounts needs the admin role")
+        return principal, token
+
+    @router.get("/users")
+    def users_get(request: Request) -> Response:
+        su = session_user(request)
+        if su is None:
+            return login_redirect()
+        if su[0].role != "admin":
+            raise HTTPException(403, "managing accounts needs the admin role")
+        return users_page(request, su[0], su[1])
+
+    @router.post("/users")
+    async def users_create(request: Request) -> Response:
+        form = await request.form()
+        who = admin_form(request, form)
+        if isinstance(who, Response):
+            return who
+        principal, token = who
+        try:
+            body = UserCreate(
+                username=str(form.get("username", "")),
+                password=str(form.get("password", "")),
+                role=str(form.get("role", "")),  # type: ignore[arg-type]
+            )
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            return users_page(
+                request, principal, token, error=f"{where}: {err['msg']}", status_code=422
+            )
+        cfg = cfg_of(request)
+        with request.app.state.sessionmaker() as db:
+            if db.scalar(select(User.id).where(User.username == body.username)) is not None:
+                return users_page(
+                    request, principal, token, error=f"user {body.username!r} exists",
+                    status_code=409,
+                )  # fmt: skip
+            services.create_user(
+                db, body.username, body.password, body.role, principal.actor, cfg.argon2_cost
+            )
+            db.commit()
+        return users_page(
+            request, principal, token, message=f"Created {body.role} {body.username}."
+        )
+
+    def apply_change(db: Any, cfg: ServerSettings, user: User, action: str, form: Any,
+                     actor: str) -> str:  # fmt: skip
+        """One change of the Users page to ``user``; its description."""
+        name = user.username
+        if action == "role":
+            role = str(form.get("role", ""))
+            if role not in ROLES:
+                raise services.AccountError(f"{role[:20]!r} is not a role", 422)
+            services.update_user(db, user, actor, role=role)
+            return f"{name} is now {role}."
+        if action in ("disable", "enable"):
+            services.update_user(db, user, actor, disabled=action == "disable")
+            return f"{name} is {action}d."
+        if action == "password":
+            new = PasswordSet(password=str(form.get("password", ""))).password
+            services.set_password(db, user, new, actor, cfg.argon2_cost)
+            return f"New password set for {name}; their sessions ended."
+        if action == "delete":
+            services.delete_user(db, user, actor)
+            return f"Deleted {name}."
+        raise services.AccountError(f"no such change: {action[:20]!r}", 404)
+
+    @router.post("/users/{user_id}/{action}")
+    async def users_change(request: Request, user_id: WebUserId, action: str) -> Response:
+        form = await request.form()
+        who = admin_form(request, form)
+        if isinstance(who, Response):
+            return who
+        principal, token = who
+        with request.app.state.sessionmaker() as db:
+            try:
+                user = services.user_by_id(db, user_id)
+                done = apply_change(db, cfg_of(request), user, action, form, principal.actor)
+            except services.AccountError as exc:
+                db.rollback()
+                return users_page(request, principal, token, error=str(exc), status_code=exc.status)
+            except ValidationError as exc:
+                db.rollback()
+                error = f"password: {exc.errors()[0]['msg']}"
+                return users_page(request, principal, token, error=error, status_code=422)
+            db.commit()
+        if session_user(request) is None:  # an admin who demoted or disabled themselves
+            return login_redirect()
+        return users_page(request, principal, token, message=done)
 
     return router
 
