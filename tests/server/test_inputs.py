@@ -271,3 +271,17 @@ def test_dashboard_pages_carry_a_content_security_policy(client, api) -> None:
     assert "style=" not in page.text
     assert client.get("/static/dashboard.js").status_code == 200
     assert client.get("/static/nothing.js").status_code == 404
+
+
+def test_a_non_ascii_csrf_or_device_token_is_refused_not_a_500(client, api) -> None:
+    """Found by the hostile form run: hmac.compare_digest raises TypeError on such a str."""
+    api.add_rsu(api.login(), 1)
+    _browser_login(client)
+    r = client.post("/rsus/1/settings", data={**SETTINGS_FORM, "csrf": "٣" * 64})
+    assert r.status_code == 403
+    client.get("/login")
+    r = client.post("/login", data={"username": "admin", "password": "x", "csrf": "é"})
+    assert r.status_code == 403
+    r = client.post("/api/v1/auth/login", json={"username": "admin",
+                    "password": "admin-password-for-tests", "device_token": "n٣.mac"})  # fmt: skip
+    assert r.status_code == 200  # an unknown client, but the right password

@@ -98,8 +98,17 @@ def csrf_token(secret_key: str, bound_to: str) -> str:
     return mac.hexdigest()
 
 
+def same_secret(expected: str, presented: str) -> bool:
+    """Constant-time comparison of a presented secret (any text a client sends).
+
+    ``hmac.compare_digest`` raises TypeError for a str with non-ASCII characters:
+    such a secret is simply not the expected (ASCII) one.
+    """
+    return presented.isascii() and hmac.compare_digest(expected, presented)
+
+
 def csrf_ok(secret_key: str, bound_to: str, presented: str | None) -> bool:
     """True if ``presented`` is the CSRF token for ``bound_to``."""
     if not presented or not bound_to:
         return False
-    return hmac.compare_digest(csrf_token(secret_key, bound_to), presented)
+    return same_secret(csrf_token(secret_key, bound_to), presented)

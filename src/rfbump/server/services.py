@@ -6,7 +6,6 @@ same transaction, so a change and its record land together or not at all.
 
 from __future__ import annotations
 
-import hmac
 import zoneinfo
 from dataclasses import dataclass
 from datetime import datetime
@@ -365,7 +364,7 @@ def device_id(cfg: ServerSettings, username: str, token: str | None) -> str | No
     if not token or token.count(".") != 1 or len(token) > 128:
         return None
     nonce = token.split(".", 1)[0]
-    if not nonce or not hmac.compare_digest(device_token(cfg, username, nonce), token):
+    if not nonce or not security.same_secret(device_token(cfg, username, nonce), token):
         return None
     return nonce
 
