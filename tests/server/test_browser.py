@@ -164,6 +164,13 @@ def test_change_in_the_browser_reaches_the_agents_beacons(
             cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         ))  # fmt: skip
     page = browser.new_page(viewport={"width": 1280, "height": 900})
+    # The Content-Security-Policy allows no inline script or style: any the pages still
+    # had would be refused, and Chromium says so on the console.
+    violations: list[str] = []
+    page.on(
+        "console",
+        lambda msg: violations.append(msg.text) if "Content Security Policy" in msg.text else None,
+    )
     try:
         assert wait_until(lambda: all(e.last is not None for e in listeners), 60)
         assert listeners[0].last.zone_speed_kmh == 6.0
@@ -227,6 +234,23 @@ def test_change_in_the_browser_reaches_the_agents_beacons(
         page.wait_for_selector("text=Saved")
         assert wait_until(lambda: listeners[1].last.enabled is False, 15)
         assert listeners[0].last.zone_speed_kmh == 8.0
+        # An admin creates a viewer on the Users page; the viewer logs in and cannot edit.
+        page.click("text=Users")
+        page.fill("#new-username", "vera")
+        page.fill("#new-password", "vera-password")
+        page.select_option("#new-role", "viewer")
+        page.click("#new-user button[type=submit]")
+        page.wait_for_selector("text=Created viewer vera.")
+        assert "vera" in page.inner_text("#users")
+        page.click("header form button[type=submit]")  # log out
+        page.wait_for_url(server.url + "/login")
+        page.fill("#username", "vera")
+        page.fill("#password", "vera-password")
+        page.click("button[type=submit]")
+        page.wait_for_url(server.url + "/")
+        page.goto(server.url + "/rsus/101")
+        assert "Viewers cannot change settings" in page.inner_text("#settings-form")
+        assert violations == []
     finally:
         page.close()
         for a in agents:
