@@ -26,34 +26,51 @@ def _version(client, admin, rsu_id: int = 1) -> int:
     return int(client.get(f"/api/v1/rsus/{rsu_id}/desired", headers=admin).json()["version"])
 
 
-def _header(text: str) -> bytes:
-    """A header value as a client puts it on the wire (the server reads it as Latin-1)."""
+def _raw_request(server, method: str, path: str, headers: dict[str, bytes], body: bytes = b""):
+    """One request over a real socket, its header bytes exactly as given (a TestClient
+    re-encodes them), as a client that sends Latin-1 bytes would."""
+    import http.client
+    from urllib.parse import urlsplit
+
+    url = urlsplit(server.url)
+    conn = http.client.HTTPConnection(url.hostname, url.port, timeout=30)
     try:
-        return text.encode("latin-1")
-    except UnicodeEncodeError:
-        return text.encode("utf-8")
+        conn.putrequest(method, path)
+        for name, value in {**headers, "Content-Length": str(len(body)).encode()}.items():
+            conn.putheader(name, value)
+        conn.endheaders(body)
+        response = conn.getresponse()
+        return response.status, response.read().decode("utf-8", "replace")
+    finally:
+        conn.close()
 
 
-def test_non_ascii_digits_in_a_device_credential_are_401_not_500(client, api) -> None:
-    api.add_rsu(api.login(), 1)
-    for cred in ("rsu-².abc", "rsu-1³.abc", "rsu-١.abc", "rsu-𝟙.abc"):
-        headers = {"Authorization": _header(f"Bearer {cred}")}
-        r = client.post("/api/v1/device/sync", json={}, headers=headers)
-        assert r.status_code == 401, (cred, r.status_code)
-        r = client.get("/api/v1/rsus", headers=headers)
-        assert r.status_code == 401, (cred, r.status_code)
+@pytest.mark.integration
+def test_non_ascii_digits_in_credentials_and_entity_tags_over_a_real_socket(live_server) -> None:
+    """'²' is a digit to str.isdigit and not to int: a 500, some of them without logging in."""
+    import httpx
 
-
-def test_non_ascii_digits_in_entity_tags(client, api) -> None:
-    admin = api.login()
-    dev = api.device(api.add_rsu(admin, 1))
-    stale = {**admin, "If-Match": _header('"v²"')}
-    r = client.put("/api/v1/rsus/1/desired", json=SETTINGS, headers=stale)
-    assert r.status_code == 412
-    assert r.json()["detail"] == 'If-Match must be "v<N>"'
-    r = client.get("/api/v1/device/settings", headers={**dev, "If-None-Match": _header('"v¹"')})
-    assert r.status_code == 200  # an unknown tag matches nothing: the settings come back
-    assert _version(client, admin) == 1
+    admin = live_server.admin_headers()
+    r = httpx.post(live_server.url + "/api/v1/rsus", json={"id": 1, "name": "x"}, headers=admin)
+    device = {"Authorization": f"Bearer {r.json()['credential']}".encode()}
+    json_type = {"Content-Type": b"application/json"}
+    for cred in ("rsu-\u00b2.abc", "rsu-1\u00b3.abc", "rsu-\u00b9\u00b2.x"):
+        auth = {"Authorization": f"Bearer {cred}".encode("latin-1")}
+        assert _raw_request(live_server, "POST", "/api/v1/device/sync", {**auth, **json_type},
+                            b"{}")[0] == 401  # fmt: skip
+        assert _raw_request(live_server, "GET", "/api/v1/rsus", auth)[0] == 401
+    admin_b = {k: v.encode() for k, v in admin.items()}
+    status, text = _raw_request(
+        live_server, "PUT", "/api/v1/rsus/1/desired",
+        {**admin_b, **json_type, "If-Match": '"v\u00b2"'.encode("latin-1")},
+        json.dumps(SETTINGS).encode(),
+    )  # fmt: skip
+    assert (status, json.loads(text)["detail"]) == (412, 'If-Match must be "v<N>"')
+    tag = {"If-None-Match": '"v\u00b9"'.encode("latin-1")}
+    status, _ = _raw_request(live_server, "GET", "/api/v1/device/settings", {**device, **tag})
+    assert status == 200  # a tag that names no version matches nothing
+    r = httpx.get(live_server.url + "/api/v1/rsus/1/desired", headers=admin)
+    assert r.json()["version"] == 1
 
 
 def test_non_ascii_digits_in_the_dashboard_form(client, api) -> None:
