@@ -235,8 +235,8 @@ def test_encode_refuses_a_zone_the_certificate_does_not_permit(
     pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     for option, value, words in (
-        ("--zone-speed-kmh", "5.5", ">= 6 km/h, the lowest this RSU's certificate permits"),
-        ("--zone-length-m", "20.1", "<= 20 m, the longest this RSU's certificate permits"),
+        ("--zone-speed-kmh", "5.5", ">= 6 km/h, what this RSU's certificate permits"),
+        ("--zone-length-m", "20.1", "<= 20 m, what this RSU's certificate permits"),
     ):
         code, out, err = run(
             capsys, "beacon", "encode", "--rsu-id", "7", "--seq", "1", option, value,

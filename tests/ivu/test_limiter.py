@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -143,16 +145,29 @@ def _raw_bus(channel: str):  # type: ignore[no-untyped-def]
     return can.Bus(interface="virtual", channel=channel)
 
 
-def test_ecu_rejects_bad_crc_and_replayed_counter() -> None:
-    import can
-
-    from rfbump.backends.can_limiter import CMD_ID, LimiterEcu
+@contextlib.contextmanager
+def _ecu_rig() -> Iterator[tuple[Any, SpeedLimiter, Any]]:
+    """A limiter ECU, the IVU's CAN limiter and a spy on one virtual bus."""
+    from rfbump.backends.can_limiter import LimiterEcu
 
     channel = f"rfbump-test-{next(_channels)}"
     ecu = LimiterEcu(interface="virtual", channel=channel)
     lim = open_limiter("can", interface="virtual", channel=channel)
     spy = _raw_bus(channel)
     try:
+        yield ecu, lim, spy
+    finally:
+        spy.shutdown()
+        lim.close()
+        ecu.close()
+
+
+def test_ecu_rejects_bad_crc_and_replayed_counter() -> None:
+    import can
+
+    from rfbump.backends.can_limiter import CMD_ID
+
+    with _ecu_rig() as (ecu, lim, spy):
         lim.set_limit(ZONE_MPS, 0.0)
         frame = spy.recv(timeout=1.0)
         assert frame is not None
@@ -173,10 +188,6 @@ def test_ecu_rejects_bad_crc_and_replayed_counter() -> None:
         assert ecu.fault == "crc"
         st = lim.status(0.2)
         assert st.fault == "crc"
-    finally:
-        spy.shutdown()
-        lim.close()
-        ecu.close()
 
 
 def test_can_limiter_reports_timeout_without_an_ecu() -> None:
@@ -230,13 +241,9 @@ def test_only_a_step_of_one_is_accepted_as_the_dbc_says(modulo: int) -> None:
 def test_ecu_refuses_a_frame_two_counts_old_and_resumes_after_a_lost_one() -> None:
     import can
 
-    from rfbump.backends.can_limiter import CMD_ID, LimiterEcu
+    from rfbump.backends.can_limiter import CMD_ID
 
-    channel = f"rfbump-test-{next(_channels)}"
-    ecu = LimiterEcu(interface="virtual", channel=channel)
-    lim = open_limiter("can", interface="virtual", channel=channel)
-    spy = _raw_bus(channel)
-    try:
+    with _ecu_rig() as (ecu, lim, spy):
         sent = []
         for k in range(3):
             lim.set_limit(ZONE_MPS, 0.1 * k)
@@ -266,7 +273,3 @@ def test_ecu_refuses_a_frame_two_counts_old_and_resumes_after_a_lost_one() -> No
             lim.set_limit(ZONE_MPS, t)
             ecu.poll(t)
         assert (ecu.accepted, ecu.rejected) == (5, 3)
-    finally:
-        spy.shutdown()
-        lim.close()
-        ecu.close()

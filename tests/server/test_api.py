@@ -6,16 +6,7 @@ import time
 
 import pytest
 from sqlalchemy import text
-
-SETTINGS = {
-    "enabled": True,
-    "zone_speed_kmh": 6.0,
-    "zone_length_m": 20.0,
-    "zone_offset_m": 80.0,
-    "carriageway": 90,
-    "timezone": "Africa/Lagos",
-    "schedule": [],
-}
+from web_support import SETTINGS
 
 
 def test_health_answers_without_auth_and_reports_the_database(client) -> None:

@@ -9,17 +9,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from web_support import SETTINGS_FORM, _browser_login, _csrf
-
-SETTINGS = {
-    "enabled": True,
-    "zone_speed_kmh": 6.0,
-    "zone_length_m": 20.0,
-    "zone_offset_m": 80.0,
-    "carriageway": 90,
-    "timezone": "Africa/Lagos",
-    "schedule": [],
-}
+from web_support import SETTINGS, SETTINGS_FORM, _browser_login, _csrf
 
 
 def _version(client, admin, rsu_id: int = 1) -> int:

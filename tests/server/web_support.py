@@ -1,8 +1,19 @@
-"""Helpers of the dashboard tests: a settings form as a browser posts it, and logging in."""
+"""Helpers of the server tests: settings as the API and the form take them, logging in."""
 
 from __future__ import annotations
 
 import re
+
+#: A valid settings document as the API takes it.
+SETTINGS = {
+    "enabled": True,
+    "zone_speed_kmh": 6.0,
+    "zone_length_m": 20.0,
+    "zone_offset_m": 80.0,
+    "carriageway": 90,
+    "timezone": "Africa/Lagos",
+    "schedule": [],
+}
 
 SETTINGS_FORM = {
     "enabled": "on",

@@ -336,21 +336,15 @@ def encode(
 
 def _check_permissions(beacon: p.Beacon, cert: p.Certificate) -> None:
     """Refuse to sign what the certificate does not permit (every verifier would refuse it)."""
-    perms = cert.permissions
-    if not beacon.enabled:
-        return  # a disabled beacon asks for nothing
-    if beacon.zone_speed_kmh < perms.min_zone_speed_kmh:
+    from rfbump.errors import PermissionExceededError
+
+    try:
+        cert.permissions.check(beacon)
+    except PermissionExceededError as exc:
+        option = "--" + exc.field.replace("_", "-")
         raise ParameterError(
-            "--zone-speed-kmh",
-            beacon.zone_speed_kmh,
-            f">= {perms.min_zone_speed_kmh:g} km/h, the lowest this RSU's certificate permits",
-        )
-    if beacon.zone_length_m > perms.max_zone_length_m:
-        raise ParameterError(
-            "--zone-length-m",
-            beacon.zone_length_m,
-            f"<= {perms.max_zone_length_m:g} m, the longest this RSU's certificate permits",
-        )
+            option, exc.requested, f"{exc.allowed}, what this RSU's certificate permits"
+        ) from None
 
 
 def _refuse_agent_config(path: pathlib.Path) -> None:

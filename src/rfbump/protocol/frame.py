@@ -116,6 +116,7 @@ from rfbump.errors import (
     CrcMismatchError,
     FrameLengthError,
     ParameterError,
+    PermissionExceededError,
     TruncatedFrameError,
     UnknownFrameTypeError,
     UnsupportedVersionError,
@@ -435,6 +436,23 @@ class Permissions:
     def permits(self, zone_speed_kmh: float, zone_length_m: float) -> bool:
         """Whether a beacon asking for this speed and zone length is within the permissions."""
         return zone_speed_kmh >= self.min_zone_speed_kmh and zone_length_m <= self.max_zone_length_m
+
+    def check(self, beacon: Beacon) -> None:
+        """Raise :class:`~rfbump.errors.PermissionExceededError` if ``beacon`` asks for more.
+
+        A disabled beacon asks for nothing. The verifier refuses such a beacon;
+        ``rfbump beacon encode`` refuses to sign one.
+        """
+        if not beacon.enabled:
+            return
+        if beacon.zone_speed_kmh < self.min_zone_speed_kmh:
+            raise PermissionExceededError(
+                "zone_speed_kmh", beacon.zone_speed_kmh, f">= {self.min_zone_speed_kmh:g} km/h"
+            )
+        if beacon.zone_length_m > self.max_zone_length_m:
+            raise PermissionExceededError(
+                "zone_length_m", beacon.zone_length_m, f"<= {self.max_zone_length_m:g} m"
+            )
 
 
 @dataclass(frozen=True, slots=True)

@@ -169,8 +169,6 @@ class _CachedCertificate:
     key: PublicKey
     not_before_ms: int
     not_after_ms: int
-    min_speed_kmh: float
-    max_length_m: float
 
 
 class Verifier:
@@ -300,8 +298,6 @@ class Verifier:
             key,
             cert.not_before_s * 1000,
             cert.not_after_s * 1000 + 999,
-            cert.permissions.min_zone_speed_kmh,
-            cert.permissions.max_zone_length_m,
         )
         self._certs.move_to_end(digest)
         if len(self._certs) > self._max_certificates:
@@ -426,15 +422,7 @@ class Verifier:
                 raise PermissionExceededError(
                     "rsu_id", beacon.rsu_id, f"only RSU {cached.certificate.rsu_id}"
                 )
-            if beacon.enabled:
-                if beacon.zone_speed_kmh < cached.min_speed_kmh:
-                    raise PermissionExceededError(
-                        "zone_speed_kmh", beacon.zone_speed_kmh, f">= {cached.min_speed_kmh:g} km/h"
-                    )
-                if beacon.zone_length_m > cached.max_length_m:
-                    raise PermissionExceededError(
-                        "zone_length_m", beacon.zone_length_m, f"<= {cached.max_length_m:g} m"
-                    )
+            cached.certificate.permissions.check(beacon)
         window = self.replay if secured else self.replay_compact
         window.check(beacon.rsu_id, beacon.seq, beacon.time_ms)
         if cached is not None:
