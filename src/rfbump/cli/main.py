@@ -38,6 +38,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "ivu",
     "hil",
     "serve",
+    "user",
     "sumo",
 )
 

@@ -8,6 +8,7 @@ and only for that RSU.
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Any
 
 from fastapi import (
@@ -40,6 +41,8 @@ from rfbump.server.schemas import (
     AuditOut,
     Credential,
     LoginIn,
+    PasswordChange,
+    PasswordSet,
     ReportIn,
     RsuCreate,
     RsuCreated,
@@ -52,10 +55,13 @@ from rfbump.server.schemas import (
     TelemetryAck,
     TelemetryBatch,
     TelemetrySample,
+    Text,
     TokenOut,
     UserCreate,
     UserOut,
+    UserUpdate,
 )
+from rfbump.server.validation import check_report
 
 router = APIRouter(prefix="/api/v1")
 #: The devices' endpoints, on their own router that the app puts first: a
@@ -96,6 +102,16 @@ def _etag(version: int) -> str:
     return f'"v{version}"'
 
 
+#: An entity tag this server makes, ``"v<N>"`` (ASCII digits only; weak ``W/`` allowed).
+_ETAG = re.compile(r'(?:W/)?"?v([0-9]{1,10})"?')
+
+
+def _etag_version(tag: str) -> int | None:
+    """The version an ``If-Match`` / ``If-None-Match`` entity tag names, or None."""
+    m = _ETAG.fullmatch(tag.strip())
+    return int(m.group(1)) if m is not None else None
+
+
 # --- auth ---------------------------------------------------------------------
 
 
@@ -104,7 +120,7 @@ def login(body: LoginIn, request: Request, db: Db, cfg: Cfg) -> TokenOut:
     """Exchange a user name and password for a bearer token (rate-limited)."""
     try:
         result = services.authenticate(
-            db, cfg, body.username, body.password, _client(request), "bearer"
+            db, cfg, body.username, body.password, _client(request), "bearer", body.device_token
         )
     except services.RateLimitedError as exc:
         raise HTTPException(
@@ -114,15 +130,19 @@ def login(body: LoginIn, request: Request, db: Db, cfg: Cfg) -> TokenOut:
         ) from None
     if result is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong user name or password")
-    user, token, expires = result
-    return TokenOut(access_token=token, expires_ms=expires, role=user.role)  # type: ignore[arg-type]
+    return TokenOut(
+        access_token=result.token,
+        expires_ms=result.expires_ms,
+        role=result.user.role,  # type: ignore[arg-type]
+        device_token=result.device_token,
+    )
 
 
 @router.post("/auth/logout", tags=["auth"], status_code=204)
 def logout(principal: Viewer, db: Db) -> Response:
     """Revoke the token used for this request."""
     if principal.token_hash:
-        services.revoke_token(db, principal.token_hash)
+        services.revoke_token(db, principal.token_hash, principal.actor)
     return Response(status_code=204)
 
 
@@ -143,11 +163,7 @@ def me(principal: Viewer) -> UserOut:
 @router.get("/users", tags=["users"])
 def list_users(_: Admin, db: Db) -> list[UserOut]:
     """Every account."""
-    users = db.scalars(select(User).order_by(User.id))
-    return [
-        UserOut(id=u.id, username=u.username, role=u.role, disabled=u.disabled)  # type: ignore[arg-type]
-        for u in users
-    ]
+    return [_user_out(u) for u in db.scalars(select(User).order_by(User.id))]
 
 
 @router.post("/users", tags=["users"], status_code=201, responses={409: {}})
@@ -162,6 +178,66 @@ def create_user(body: UserCreate, principal: Admin, db: Db, cfg: Cfg) -> UserOut
     return UserOut(id=user.id, username=user.username, role=body.role, disabled=False)
 
 
+#: An account's id in a path.
+UserId = Annotated[int, Path(ge=1, le=2**31 - 1, description="the account's id")]
+_ACCOUNT_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"description": "no such account"},
+    409: {"description": "refused: it would leave no enabled admin"},
+}
+
+
+def _account_call(db: Db, call: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run an account change; its refusal is answered with its status and reason."""
+    try:
+        result = call(db, *args, **kwargs)
+    except services.AccountError as exc:
+        db.rollback()
+        raise HTTPException(exc.status, str(exc)) from None
+    db.commit()
+    return result
+
+
+def _user_out(user: User) -> UserOut:
+    return UserOut(id=user.id, username=user.username, role=user.role, disabled=user.disabled)  # type: ignore[arg-type]
+
+
+@router.patch("/users/{user_id}", tags=["users"], responses=_ACCOUNT_ERRORS)
+def update_user(user_id: UserId, body: UserUpdate, principal: Admin, db: Db) -> UserOut:
+    """Change an account's role or disable it (its sessions end). The last admin stays."""
+    user = _account_call(db, services.user_by_id, user_id)
+    _account_call(db, services.update_user, user, principal.actor, body.role, body.disabled)
+    return _user_out(user)
+
+
+@router.put("/users/{user_id}/password", tags=["users"], status_code=204, responses=_ACCOUNT_ERRORS)
+def reset_password(
+    user_id: UserId, body: PasswordSet, principal: Admin, db: Db, cfg: Cfg
+) -> Response:
+    """Give an account a new password (its sessions end)."""
+    user = _account_call(db, services.user_by_id, user_id)
+    _account_call(db, services.set_password, user, body.password, principal.actor, cfg.argon2_cost)
+    return Response(status_code=204)
+
+
+@router.delete("/users/{user_id}", tags=["users"], status_code=204, responses=_ACCOUNT_ERRORS)
+def delete_user(user_id: UserId, principal: Admin, db: Db) -> Response:
+    """Delete an account (its audit entries stay). The last admin stays."""
+    user = _account_call(db, services.user_by_id, user_id)
+    _account_call(db, services.delete_user, user, principal.actor)
+    return Response(status_code=204)
+
+
+@router.put("/me/password", tags=["auth"], status_code=204, responses={403: {}})
+def change_password(body: PasswordChange, principal: Viewer, db: Db, cfg: Cfg) -> Response:
+    """Change your own password (your other sessions end)."""
+    user = _account_call(db, services.user_by_id, principal.user_id or 0)
+    _account_call(
+        db, services.change_own_password, user, body.current_password, body.new_password,
+        principal.token_hash, cfg.argon2_cost,
+    )  # fmt: skip
+    return Response(status_code=204)
+
+
 # --- RSUs -----------------------------------------------------------------------
 
 
@@ -170,8 +246,8 @@ def list_rsus(
     _: Viewer,
     db: Db,
     cfg: Cfg,
-    state: Annotated[str | None, Query(max_length=32)] = None,
-    q: Annotated[str | None, Query(max_length=128, description="name or road contains")] = None,
+    state: Annotated[Text | None, Query(max_length=32)] = None,
+    q: Annotated[Text | None, Query(max_length=128, description="name or road contains")] = None,
 ) -> list[RsuOut]:
     """Every RSU with its state at a glance, optionally filtered."""
     t = now_ms()
@@ -191,9 +267,10 @@ def create_rsu(body: RsuCreate, principal: Admin, db: Db, cfg: Cfg) -> RsuCreate
         raise HTTPException(status.HTTP_409_CONFLICT, f"RSU {body.id} exists")
     try:
         perms = permissions_for(body, cfg.trust_root_pem())
+        credential = services.create_rsu(db, body, perms, principal.actor)
     except SettingsRejectedError as exc:
+        db.rollback()
         raise HTTPException(422, services.rejected_detail(exc)) from None
-    credential = services.create_rsu(db, body, perms, principal.actor)
     try:
         db.commit()
     except IntegrityError:
@@ -250,10 +327,9 @@ def put_desired(
     rsu = _rsu_or_404(db, rsu_id)
     expected = None
     if if_match is not None:
-        tag = if_match.strip().strip('"')
-        if not (tag.startswith("v") and tag[1:].isdigit()):
+        expected = _etag_version(if_match)
+        if expected is None:
             raise HTTPException(status.HTTP_412_PRECONDITION_FAILED, 'If-Match must be "v<N>"')
-        expected = int(tag[1:])
     try:
         sh = services.set_desired(db, rsu, body, principal.actor, expected)
     except SettingsRejectedError as exc:
@@ -341,7 +417,7 @@ def _alarm_event_out(e: AlarmEvent) -> AlarmEventOut:
 def list_audit(
     _: Viewer,
     db: Db,
-    target: Annotated[str | None, Query(max_length=80)] = None,
+    target: Annotated[Text | None, Query(max_length=80)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[AuditOut]:
     """The audit log, newest first."""
@@ -414,10 +490,18 @@ def _versions_in(if_none_match: str | None) -> frozenset[int]:
         return frozenset()
     out = set()
     for tag in if_none_match.split(","):
-        tag = tag.strip().removeprefix("W/").strip('"')
-        if tag.startswith("v") and tag[1:].isdigit() and len(tag) < 12:
-            out.add(int(tag[1:]))
+        version = _etag_version(tag)
+        if version is not None:
+            out.add(version)
     return frozenset(out)
+
+
+def _check_report(report: ReportIn) -> None:
+    """422 for a report of settings no RSU agent would apply (nothing is stored)."""
+    try:
+        check_report(report.model_dump())
+    except SettingsRejectedError as exc:
+        raise HTTPException(422, services.rejected_detail(exc)) from None
 
 
 _DEVICE_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -439,6 +523,8 @@ async def device_sync(body: SyncIn, request: Request, ident: DeviceIdentity) -> 
     settings poll, a report and a telemetry upload.
     """
     rsu_id, digest = ident
+    if body.reported is not None:
+        _check_report(body.reported)
     have = frozenset() if body.desired_version is None else frozenset({body.desired_version})
     result = await _submit(
         request,
@@ -491,6 +577,7 @@ async def device_settings(
 def device_report(body: ReportIn, device: Device, db: Db) -> ShadowOut:
     """Report the settings the device applies."""
     assert device.rsu_id is not None
+    _check_report(body)
     sh = services.record_report(db, device.rsu_id, body)
     db.commit()
     return services.shadow_out(sh)
