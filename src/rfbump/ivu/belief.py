@@ -68,14 +68,19 @@ from rfbump.ivu import sitetable as st
 from rfbump.jit import jit_inline
 
 #: Cells of each belief's histogram.
-CELLS = 64
+CELLS = 32
 #: Student-t degrees of freedom of the RSSI and fix likelihoods.
 NU = 3.0
 #: Mass below which the tails are cut when the grid is narrowed.
 TAIL_MASS = 1e-10
 #: Smallest cell [m].
 MIN_CELL_M = 0.2
-#: A position fix's gross-error probability and the span it may then fall in [m].
+#: A position fix's tail (share and width against its deviation), its gross-error
+#: probability and the span it may then fall in [m]. The marker's pass detector
+#: in the simulator (100 Hz, 40 degrees), 2,000 passes at highway speeds: robust
+#: deviation 0.40 m, 99 % within 1.6 m, the worst 2.2 m.
+FIX_TAIL = 0.03
+FIX_TAIL_SCALE = 4.0
 FIX_GROSS = 1e-5
 FIX_GROSS_SPAN_M = 1000.0
 #: Least likelihood a silence gives a cell (an RSU unheard is never proof).
@@ -218,21 +223,28 @@ def fix_update(
     """Update with a position fix: the vehicle was at :math:`p + c` at odometer ``s_fix``.
 
     For a marker :math:`c` is the marker's offset from the pole along the
-    vehicle's travel under the hypothesis. The likelihood is a normal of
-    deviation ``sigma_m`` with a gross-error floor: with probability
-    :data:`FIX_GROSS` the fix is anywhere within :data:`FIX_GROSS_SPAN_M`
-    (a detector fooled by a fade), :math:`L = (1-g)\,N(e; 0, \sigma^2) + g / W`.
-    Returns the log evidence.
+    vehicle's travel under the hypothesis. The fix's error is a normal of
+    deviation ``sigma_m`` for most passes and of :data:`FIX_TAIL_SCALE` times
+    that for a share :data:`FIX_TAIL` of them (the pass detector's tail, as
+    measured), with a floor for gross errors (anywhere within
+    :data:`FIX_GROSS_SPAN_M`, :data:`FIX_GROSS` of the time). Returns the log
+    evidence.
     """
     g0 = HF[i, k, h, HF_G0]
     dg = HF[i, k, h, HF_DG]
-    inv = 1.0 / (2.0 * sigma_m * sigma_m)
-    norm = (1.0 - FIX_GROSS) / (sigma_m * math.sqrt(2.0 * math.pi))
+    wide = FIX_TAIL_SCALE * sigma_m
+    inv_c = 1.0 / (2.0 * sigma_m * sigma_m)
+    inv_w = 1.0 / (2.0 * wide * wide)
+    root = math.sqrt(2.0 * math.pi)
+    core = (1.0 - FIX_TAIL - FIX_GROSS) / (sigma_m * root)
+    tail = FIX_TAIL / (wide * root)
     floor = FIX_GROSS / FIX_GROSS_SPAN_M
     total = 0.0
     for j in range(CELLS):
         e = s_fix - (g0 + (j + 0.5) * dg + c)
-        b = GP[i, k, h, j] * (norm * math.exp(-e * e * inv) + floor)
+        e2 = e * e
+        lik = core * math.exp(-e2 * inv_c) + tail * math.exp(-e2 * inv_w) + floor
+        b = GP[i, k, h, j] * lik
         GP[i, k, h, j] = b
         total += b
     return math.log(total) if total > 0.0 else -745.0
@@ -316,13 +328,46 @@ def quantile(HF: Any, GP: Any, i: int, k: int, h: int, q: float) -> float:
 
 
 @jit_inline
+def _resample(
+    HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, tmp: Any
+) -> None:
+    """Move the belief onto ``CELLS`` cells over [lo, hi] (mass outside is dropped).
+
+    The new cells' masses are differences of the old cumulative distribution
+    at their edges (uniform within each old cell), so no mass is made or lost
+    within [lo, hi]; the shadowing means are interpolated. ``tmp``: scratch of
+    2 CELLS.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    ndg = max((hi - lo) / CELLS, MIN_CELL_M)
+    prev = cdf_at(HF, GP, i, k, h, lo)
+    for j in range(CELLS):
+        cur = cdf_at(HF, GP, i, k, h, lo + (j + 1) * ndg)
+        tmp[j] = cur - prev
+        prev = cur
+        x = (lo + (j + 0.5) * ndg - g0) / dg - 0.5
+        a = min(max(math.floor(x), 0), CELLS - 1)
+        b = min(a + 1, CELLS - 1)
+        f = min(max(x - a, 0.0), 1.0)
+        tmp[CELLS + j] = GM[i, k, h, a] * (1.0 - f) + GM[i, k, h, b] * f
+    total = 0.0
+    for j in range(CELLS):
+        GP[i, k, h, j] = max(tmp[j], 0.0)
+        GM[i, k, h, j] = tmp[CELLS + j]
+        total += GP[i, k, h, j]
+    if total > 0.0:
+        for j in range(CELLS):
+            GP[i, k, h, j] /= total
+    HF[i, k, h, HF_G0] = lo
+    HF[i, k, h, HF_DG] = ndg
+
+
+@jit_inline
 def regrid(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, tmp: Any) -> bool:
     """Narrow the grid to where the mass is, keeping the tails above :data:`TAIL_MASS`.
 
-    The new cells' masses are differences of the old cumulative distribution
-    at their edges (uniform within each old cell), so no mass is made or
-    lost but the cut tails; the shadowing means are interpolated. Only when
-    the mass occupies less than half the grid. ``tmp``: scratch of 2 CELLS.
+    Only when the mass occupies less than half the grid (:func:`_resample`).
     Returns whether it regridded.
     """
     g0 = HF[i, k, h, HF_G0]
@@ -344,32 +389,26 @@ def regrid(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, tmp: Any) -> bool:
     used = hi_j - lo_j + 1
     if used * 2 > CELLS or dg <= MIN_CELL_M * 1.001:
         return False
-    lo = g0 + (lo_j - 1) * dg
-    hi = g0 + (hi_j + 2) * dg
-    ndg = max((hi - lo) / CELLS, MIN_CELL_M)
-    # New masses: differences of the old CDF at the new edges.
-    prev = cdf_at(HF, GP, i, k, h, lo)
-    for j in range(CELLS):
-        cur = cdf_at(HF, GP, i, k, h, lo + (j + 1) * ndg)
-        tmp[j] = cur - prev
-        prev = cur
-        # The shadowing mean at the new centre, from the old cells around it.
-        x = (lo + (j + 0.5) * ndg - g0) / dg - 0.5
-        a = min(max(int(math.floor(x)), 0), CELLS - 1)
-        b = min(a + 1, CELLS - 1)
-        f = min(max(x - a, 0.0), 1.0)
-        tmp[CELLS + j] = GM[i, k, h, a] * (1.0 - f) + GM[i, k, h, b] * f
-    total = 0.0
-    for j in range(CELLS):
-        GP[i, k, h, j] = max(tmp[j], 0.0)
-        GM[i, k, h, j] = tmp[CELLS + j]
-        total += GP[i, k, h, j]
-    if total > 0.0:
-        for j in range(CELLS):
-            GP[i, k, h, j] /= total
-    HF[i, k, h, HF_G0] = lo
-    HF[i, k, h, HF_DG] = ndg
+    _resample(HF, GP, GM, i, k, h, g0 + (lo_j - 1) * dg, g0 + (hi_j + 2) * dg, tmp)
     return True
+
+
+@jit_inline
+def zoom(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, tmp: Any) -> None:
+    """Before a sharp likelihood over [lo, hi]: move the grid there, if it is coarser.
+
+    A fix of a metre applied to cells of ten would keep only a cell's
+    precision; the belief outside [lo, hi] (which the fix's floor would take
+    down to its gross-error level, below any risk the envelope weighs) is
+    dropped instead.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    a = max(lo, g0)
+    b = min(hi, g0 + CELLS * dg)
+    if b <= a or (b - a) / CELLS >= dg or mass_between(HF, GP, i, k, h, a, b) <= 0.0:
+        return
+    _resample(HF, GP, GM, i, k, h, a, b, tmp)
 
 
 # --- GNSS ---------------------------------------------------------------------------

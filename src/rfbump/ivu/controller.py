@@ -154,8 +154,8 @@ class IvuParams:
     plan_decel_mps2: float = paper.COMFORT_DECEL_MPS2
     max_decel_mps2: float = paper.MU * paper.G_MPS2
     limiter_lag_s: float = 0.6
-    odometer_scale_sd: float = 0.01
-    marker_sigma_m: float = 1.5
+    odometer_scale_sd: float = 0.005
+    marker_sigma_m: float = 0.5
     marker_confirm_m: float = 8.0
     marker_miss_prob: float = 1e-3
     gnss_bias_m: float = 2.0

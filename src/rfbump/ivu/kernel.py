@@ -86,8 +86,8 @@ P_COUNT = 24
  SF_SILENT_S, SF_CARRY) = range(20)  # fmt: skip
 SF_ROWS = 20
 # Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)).
-SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO = range(7)
-SI_ROWS = 7
+SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
+SI_ROWS = 8
 # Per-vehicle floats (VF) and ints (VI).
 VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER = range(4)
 VF_ROWS = 4
@@ -214,7 +214,10 @@ def _free_slot(SF: Any, SI: Any, i: int, s: float) -> int:
 
 @jit_inline
 def _reweigh(HF: Any, i: int, k: int, ev0: float, ev1: float) -> None:
-    """Add each hypothesis's log evidence to its log weight and normalize the two."""
+    """Add each hypothesis's log evidence to its log weight and normalize the two.
+
+    (Every update of a slot's belief ends here: its quantiles are then stale.)
+    """
     a = HF[i, k, 0, bf.HF_LOGW] + ev0 if HF[i, k, 0, bf.HF_ALIVE] > 0 else -math.inf
     b = HF[i, k, 1, bf.HF_LOGW] + ev1 if HF[i, k, 1, bf.HF_ALIVE] > 0 else -math.inf
     top = max(a, b)
@@ -255,6 +258,7 @@ def _rssi(
         else:
             e1 = ev_h
     _reweigh(HF, i, k, e0, e1)
+    SI[i, k, SI_DIRTY] = 1
     SF[i, k, SF_HEARD_T] = t
     SF[i, k, SF_HEARD_S] = s
     SF[i, k, SF_SILENT_S] = s
@@ -288,6 +292,7 @@ def _silence(
         else:
             e1 = ev
     _reweigh(HF, i, k, e0, e1)
+    SI[i, k, SI_DIRTY] = 1
 
 
 @jit_inline
@@ -310,6 +315,9 @@ def _marker(
         if math.isnan(fix_s):
             ev = bf.miss_update(HF, GP, i, k, h, s, ch, P[P_MK_CONFIRM], P[P_MK_MISS])
         else:
+            # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
+            w = 10.0 * P[P_MK_SIGMA] + 2.0
+            bf.zoom(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, tmp)
             ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, P[P_MK_SIGMA])
         if ev != 0.0 or not math.isnan(fix_s):
             changed = True
@@ -324,6 +332,7 @@ def _marker(
         SF[i, k, SF_CARRY] = abs(mark)  # ... now from the marker
     if changed:
         _reweigh(HF, i, k, e0, e1)
+        SI[i, k, SI_DIRTY] = 1
 
 
 @jit_inline
@@ -337,9 +346,11 @@ def _gnss(
         if diff <= P[P_HEAD_TOL] and HF[i, k, 1, bf.HF_ALIVE] > 0:
             _kill(HF, i, k, 1)
             HF[i, k, 0, bf.HF_LOGW] = 0.0
+            SI[i, k, SI_DIRTY] = 1
         elif diff >= 180.0 - P[P_HEAD_TOL] and HF[i, k, 0, bf.HF_ALIVE] > 0:
             _kill(HF, i, k, 0)
             HF[i, k, 1, bf.HF_LOGW] = 0.0
+            SI[i, k, SI_DIRTY] = 1
     if SI[i, k, SI_GEO] == 0 or SI[i, k, SI_BEARING] == 0 or math.isnan(lat):
         return
     along, _cross = along_cross(
@@ -347,6 +358,7 @@ def _gnss(
         SF[i, k, SF_SINB], SF[i, k, SF_COSB],
     )  # fmt: skip
     # The zone start on the odometer, as this fix puts it: z = s - along.
+    SI[i, k, SI_DIRTY] = 1
     bf.gnss_update(
         GF, i, k, t, s - along, max(sigma, P[P_G_FLOOR]), P[P_G_BIAS], P[P_G_TAU], P[P_G_GATE]
     )
@@ -518,7 +530,9 @@ def step_rows(
                 ):
                     _free(SI, i, k)
                     continue
-                _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live)
+                if SI[i, k, SI_DIRTY] == 1:
+                    _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live)
+                    SI[i, k, SI_DIRTY] = 0
                 cand = _slot_limit(SF, SI, P, i, k, s, v)
                 tracking = True
                 if SF[i, k, SF_W] > P[P_EPS]:

@@ -150,18 +150,32 @@ def tick(MK: Any, i: int, odo_m: float) -> tuple[int, float]:
 
 
 @jit_inline
-def _vertex(MK: Any, i: int, q: int) -> float:
-    """The parabola's vertex through the frames near the maximum (the module docstring)."""
-    x0 = MK[i, q, MK_MAX_ODO]
-    level = MK[i, q, MK_MAX] - FIT_DB
+def _fit(
+    MK: Any,
+    i: int,
+    q: int,
+    x0: float,
+    level: float,
+    c0: float,
+    c1: float,
+    c2: float,
+    cut_db: float,
+) -> tuple[float, float, float, int]:
+    """Least-squares parabola :math:`r = c_0 + c_1 x + c_2 x^2` through the frames near x0.
+
+    Frames within :data:`FIT_M` of ``x0`` and above ``level``, less those more
+    than ``cut_db`` under the previous fit (``c0, c1, c2``: deep fades, whose
+    dB values would pull the vertex; no cut when ``cut_db`` is infinite).
+    """
     n = min(int(MK[i, q, MK_FRAMES]), RING)
-    # Normal equations of r = c0 + c1 x + c2 x^2, x = odo - x0.
     s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
     used = 0
     for j in range(n):
         x = MK[i, q, MK_ROWS + j] - x0
         r = MK[i, q, MK_ROWS + RING + j]
         if abs(x) > FIT_M or r < level:
+            continue
+        if r < c0 + c1 * x + c2 * x * x - cut_db:
             continue
         x2 = x * x
         s0 += 1.0
@@ -173,15 +187,23 @@ def _vertex(MK: Any, i: int, q: int) -> float:
         t1 += r * x
         t2 += r * x2
         used += 1
-    if used < 6:
-        return x0
-    # Solve the 3x3 system by Cramer's rule.
     det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
-    if abs(det) < 1e-12:
-        return x0
-    c1 = (s0 * (t1 * s4 - s3 * t2) - t0 * (s1 * s4 - s3 * s2) + s2 * (s1 * t2 - t1 * s2)) / det
-    c2 = (s0 * (s2 * t2 - t1 * s3) - s1 * (s1 * t2 - t1 * s2) + t0 * (s1 * s3 - s2 * s2)) / det
-    if c2 >= 0.0:
+    if used < 6 or abs(det) < 1e-12:
+        return math.nan, math.nan, math.nan, used
+    # Cramer's rule.
+    a0 = (t0 * (s2 * s4 - s3 * s3) - s1 * (t1 * s4 - s3 * t2) + s2 * (t1 * s3 - s2 * t2)) / det
+    a1 = (s0 * (t1 * s4 - s3 * t2) - t0 * (s1 * s4 - s3 * s2) + s2 * (s1 * t2 - t1 * s2)) / det
+    a2 = (s0 * (s2 * t2 - t1 * s3) - s1 * (s1 * t2 - t1 * s2) + t0 * (s1 * s3 - s2 * s2)) / det
+    return a0, a1, a2, used
+
+
+@jit_inline
+def _vertex(MK: Any, i: int, q: int) -> float:
+    """The parabola's vertex through the frames near the maximum (the module docstring)."""
+    x0 = MK[i, q, MK_MAX_ODO]
+    level = MK[i, q, MK_MAX] - FIT_DB
+    _c0, c1, c2, _used = _fit(MK, i, q, x0, level, 0.0, 0.0, 0.0, math.inf)
+    if math.isnan(c2) or c2 >= 0.0:
         return x0
     v = -c1 / (2.0 * c2)
     if abs(v) > FIT_M / 2.0:

@@ -12,8 +12,10 @@ direction, the mean RSSI [dBm] and the standard deviation of that mean
 and per RSU the noise about it:
 
 - ``shadow_db``, ``decorrelation_m``: the part of a vehicle's deviation from
-  the profile that is correlated along the road (its own shadowing,
-  Gudmundson's exponential model);
+  the profile that is correlated along the road (Gudmundson's exponential
+  model): its own shadowing, and the profile's own error (the spread of the
+  survey's drives and lanes near the pole), which persists along the road
+  just as shadowing does;
 - ``fade_db``: the white part (fading), frame to frame;
 - ``range_m``: how far before the pole the survey first heard the RSU,
   which bounds where a vehicle can be when it first hears it.
@@ -31,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -136,17 +139,28 @@ def _fill(
     return m, np.maximum(s, SD_FLOOR_DB)
 
 
-def model_from_survey(rsu: object) -> tuple[FloatArray, FloatArray]:
-    """One RSU's ``(tab (2, 2, points), noise (N_COLS,))`` from a survey's :class:`RsuSurvey`."""
+def model_from_survey(rsu: Any) -> tuple[FloatArray, FloatArray]:
+    """One RSU's ``(tab (2, 2, points), noise (N_COLS,))`` from a survey's :class:`RsuSurvey`.
+
+    Within what was surveyed, the profile's own error (the spread of the
+    survey's drives and lanes) is correlated along the road, like shadowing:
+    it goes into ``shadow_db`` (its RMS 300 m before to 100 m past the pole)
+    and the table keeps the floor deviation there; beyond the survey, the
+    extrapolation's wide deviation.
+    """
     grid = u_grid()
     r = rsu
     h = math.hypot(r.lateral_m, r.geometry.height_m - 1.5)
     n = float(np.clip(r.exponent, 1.5, 4.5))
     tab = np.zeros((2, 2, grid.size))
+    prof_err = []
     for d, prof in enumerate((r.served, r.opposite)):
-        sd = np.sqrt(
+        err = np.sqrt(
             np.nan_to_num(prof.se_db, nan=SD_EXTRAPOLATED_DB / 2) ** 2 + prof.lane_sd_db**2
         )
+        near = np.isfinite(prof.rssi_dbm) & (prof.u_m > -300.0) & (prof.u_m < 100.0)
+        if near.any():
+            prof_err.append(float(np.sqrt(np.mean(err[near] ** 2))))
         if np.isfinite(prof.rssi_dbm).sum() < 2:
             if d == 0:
                 raise ParameterError("survey", "empty", "a served profile")
@@ -155,10 +169,12 @@ def model_from_survey(rsu: object) -> tuple[FloatArray, FloatArray]:
             tab[1, 0] = tab[0, 0] - 3.0
             tab[1, 1] = 2.0 * SD_EXTRAPOLATED_DB
             continue
-        mean, s = _fill(prof.u_m, prof.rssi_dbm, sd, grid, -1.0 if d == 0 else 1.0, n, h)
-        tab[d, 0], tab[d, 1] = mean, s
+        floor = np.full(prof.u_m.size, SD_FLOOR_DB)
+        mean, sd = _fill(prof.u_m, prof.rssi_dbm, floor, grid, -1.0 if d == 0 else 1.0, n, h)
+        tab[d, 0], tab[d, 1] = mean, sd
     noise = np.zeros(N_COLS)
-    noise[N_SHADOW] = max(float(r.shadow_db), 0.5)
+    perr = max(prof_err) if prof_err else 0.0
+    noise[N_SHADOW] = max(math.hypot(float(r.shadow_db), perr), 0.5)
     noise[N_FADE] = max(float(r.fade_db), 0.5)
     noise[N_DECORR] = float(np.clip(r.decorrelation_m, 2.0, 300.0))
     noise[N_RANGE] = max(float(r.range_m), 50.0)
@@ -211,10 +227,16 @@ def build(models: Sequence[tuple[int, FloatArray, FloatArray]]) -> SiteTables:
 def from_survey(survey: object) -> SiteTables:
     """The site tables of every RSU of a survey (:class:`rfbump.sim.survey.SiteSurvey`)."""
     models = []
+    import os
+
+    _k = float(os.environ.get("RFB_SD_SCALE", "1"))
+    _kf = float(os.environ.get("RFB_SHADOW_SCALE", "1"))
     for r in survey.rsus:
         if r.frames <= 0:
             continue
         tab, noise = model_from_survey(r)
+        tab[:, 1] *= _k
+        noise[N_SHADOW] *= _kf
         models.append((int(r.geometry.rsu_id), tab, noise))
     return build(models)
 

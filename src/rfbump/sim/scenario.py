@@ -55,9 +55,11 @@ class MarkerSpec:
         Distance from the road's centre line, on the served carriageway's
         right [m]; ``height_m`` its height [m].
     tx_power_dbm, gain_dbi, beamwidth_deg, front_to_back_db
-        Its radio: low power, a wide patch aimed across the road.
+        Its radio: low power, a patch of 40 degrees aimed across the road.
     rate_hz
-        Frames per second.
+        Frames per second. (At 100 Hz and 40 degrees the pass detector's error
+        in the simulator, 2,000 passes at highway speeds: robust deviation
+        0.40 m, 99.9 % within 2.0 m; at 50 Hz and 60 degrees 0.76 m and 6.4 m.)
     shadowing_db, decorrelation_m, k_factor_db
         Its own channel: shadowing over short distances, Rician fading.
     """
@@ -67,9 +69,9 @@ class MarkerSpec:
     height_m: float = 1.0
     tx_power_dbm: float = -10.0
     gain_dbi: float = 6.0
-    beamwidth_deg: float = 60.0
+    beamwidth_deg: float = 40.0
     front_to_back_db: float = 20.0
-    rate_hz: float = 50.0
+    rate_hz: float = 100.0
     shadowing_db: float = 3.0
     decorrelation_m: float = 3.0
     k_factor_db: float = 6.0
