@@ -17,20 +17,23 @@ sensor is a likelihood over the cells:
 RSSI (:func:`rssi_update`)
     The frame's RSSI against the site's surveyed profile :math:`\\mu_h(u)`
     (:mod:`rfbump.ivu.sitetable`). The deviation :math:`r = y - \\mu_h(u)`
-    is a shadowing term correlated along the road plus white fading,
-    :math:`r_t = a_t + w_t`, :math:`a_t = \\rho a_{t-1} + \\sqrt{1-\\rho^2}\\,\\sigma_s z`,
-    :math:`\\rho = e^{-\\Delta s/d_c}`. Each cell runs the scalar Kalman filter
-    of :math:`a` on its own residuals (the gain and variance are the same for
-    every cell, only the mean :math:`m_j` differs), so correlated shadowing
-    counts once, not once per frame:
+    is the receiver's own offset (its antenna, mounting and calibration
+    against the survey's: constant over a pass), a shadowing term correlated
+    along the road and white fading, :math:`r_t = b + a_t + w_t`,
+    :math:`a_t = \\rho a_{t-1} + \\sqrt{1-\\rho^2}\\,\\sigma_s z`,
+    :math:`\\rho = e^{-\\Delta s/d_c}`, :math:`b \\sim N(0, \\sigma_b^2)`. Each cell
+    runs the Kalman filter of :math:`(a, b)` on its own residuals (the gain
+    and covariance are the same for every cell, only the means
+    :math:`(m_j, n_j)` differ), so neither correlated shadowing nor an offset
+    counts once per frame:
 
     .. math::
-        e_j = r_j - \\rho m_j, \\quad S_j = \\rho^2 P + \\sigma_s^2 (1-\\rho^2)
-              + \\sigma_f^2 + \\sigma_\\mu^2(u_j), \\quad
+        e_j = r_j - \\rho m_j - n_j, \\quad S_j = \\rho^2 P_{aa} + \\sigma_s^2 (1-\\rho^2)
+              + 2\\rho P_{ab} + P_{bb} + \\sigma_f^2 + \\sigma_\\mu^2(u_j), \\quad
         L_j \\propto S_j^{-1/2} \\left(1 + \\frac{e_j^2}{\\nu S_j}\\right)^{-(\\nu+1)/2}
 
     a Student-t of :data:`NU` degrees of freedom, robust to a blocked or
-    deeply faded frame.
+    deeply faded frame, raised to a power :math:`\\beta \\le 1` (tempered).
 Silence (:func:`silence_update`)
     No frame from the RSU although a cell's profile says it would be heard:
     that cell's probability falls with the chance of missing the frame.
@@ -43,8 +46,9 @@ Marker not seen (:func:`miss_update`)
     No fix yet although a cell puts the marker ``confirm`` metres behind:
     that cell's probability times :math:`p_{miss}`, once.
 
-GNSS is a separate two-state Kalman filter per RSU (:func:`gnss_update`,
-the zone start on the odometer and the receiver's wandering bias), fused
+GNSS is a separate Kalman filter per RSU (:func:`gnss_update`: the zone
+start on the odometer, the odometer's scale error and the receiver's
+wandering bias), fused
 with the grid where they agree (:func:`product_quantile`).
 
 Every function works on one (vehicle, slot, hypothesis) of arrays laid out
@@ -87,8 +91,10 @@ FIX_GROSS_SPAN_M = 1000.0
 SILENCE_FLOOR = 1e-4
 
 # Per-hypothesis scalars (array HF, shape (n, K, 2, HF_ROWS)).
-HF_ALIVE, HF_LOGW, HF_G0, HF_DG, HF_P, HF_LAST_ODO, HF_MISS_UPTO = range(7)
-HF_ROWS = 7
+HF_ALIVE, HF_LOGW, HF_G0, HF_DG, HF_P, HF_LAST_ODO, HF_MISS_UPTO, HF_PAB, HF_PBB = range(9)
+HF_ROWS = 9
+# The cells' means (array GM, shape (n, K, 2, 2 CELLS)): the shadowing's in cells
+# 0..CELLS-1, the receiver offset's in CELLS..2 CELLS-1 [dB].
 
 _TAB_N = int(round((st.U_LAST_M - st.U_FIRST_M) / st.U_STEP_M)) + 1
 
@@ -110,20 +116,27 @@ def profile_at(tab: Any, row: int, h: int, u: float) -> tuple[float, float]:
 
 @jit_inline
 def init_grid(
-    HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, logw: float
-) -> None:
-    """A uniform belief over :math:`p \\in [lo, hi]` with log-weight ``logw``."""
+    HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, logw: float,
+    offset_sd_db: float,
+) -> None:  # fmt: skip
+    """A uniform belief over :math:`p \\in [lo, hi]` with log-weight ``logw``.
+
+    The receiver's offset starts at its prior, :math:`N(0, \\sigma_b^2)`.
+    """
     dg = max((hi - lo) / CELLS, MIN_CELL_M)
     HF[i, k, h, HF_ALIVE] = 1.0
     HF[i, k, h, HF_LOGW] = logw
     HF[i, k, h, HF_G0] = lo
     HF[i, k, h, HF_DG] = dg
     HF[i, k, h, HF_P] = 0.0
+    HF[i, k, h, HF_PAB] = 0.0
+    HF[i, k, h, HF_PBB] = offset_sd_db * offset_sd_db
     HF[i, k, h, HF_LAST_ODO] = math.nan
     HF[i, k, h, HF_MISS_UPTO] = -math.inf
     for j in range(CELLS):
         GP[i, k, h, j] = 1.0 / CELLS
         GM[i, k, h, j] = 0.0
+        GM[i, k, h, CELLS + j] = 0.0
 
 
 @jit_inline
@@ -141,9 +154,15 @@ def rssi_update(
     shadow_db: float,
     fade_db: float,
     decorr_m: float,
+    beta: float,
 ) -> float:
     """Update with one frame's RSSI ``y`` [dBm] at odometer ``s``; returns the log evidence.
 
+    The likelihood is tempered, :math:`L_j^\\beta` (:math:`0 < \\beta \\le 1`):
+    what the profile and noise model leave out (the lanes' differences near
+    the pole, the survey's own error, correlation beyond the exponential's)
+    makes each frame worth less than the model says; a power posterior is
+    the standard guard against a likelihood known to be too sharp.
     The grid is left unnormalized by the constant factor the log evidence
     (log of the sum of the updated cells, the prior summing to 1) carries;
     :func:`normalize` divides it out.
@@ -151,10 +170,13 @@ def rssi_update(
     last = HF[i, k, h, HF_LAST_ODO]
     # rho = exp(-|ds| / d_c): the shadowing's correlation since the last frame.
     rho = 0.0 if math.isnan(last) else math.exp(-abs(s - last) / decorr_m)
-    q = shadow_db * shadow_db * (1.0 - rho * rho)
-    p_pred = rho * rho * HF[i, k, h, HF_P] + q  # P- = rho^2 P + sigma_s^2 (1 - rho^2)
-    s_base = p_pred + fade_db * fade_db
-    gain = p_pred / s_base  # K = P- / (P- + sigma_f^2)
+    # Predict: P_aa- = rho^2 P_aa + sigma_s^2 (1 - rho^2), P_ab- = rho P_ab, P_bb- = P_bb.
+    paa = rho * rho * HF[i, k, h, HF_P] + shadow_db * shadow_db * (1.0 - rho * rho)
+    pab = rho * HF[i, k, h, HF_PAB]
+    pbb = HF[i, k, h, HF_PBB]
+    s_base = paa + 2.0 * pab + pbb + fade_db * fade_db  # H P- H' + sigma_f^2, H = [1, 1]
+    ka = (paa + pab) / s_base  # K = P- H' / S
+    kb = (pab + pbb) / s_base
     g0 = HF[i, k, h, HF_G0]
     dg = HF[i, k, h, HF_DG]
     sign = 1.0 if h == 0 else -1.0
@@ -163,17 +185,24 @@ def rssi_update(
         p = g0 + (j + 0.5) * dg
         mu, sd = profile_at(tab, row, h, sign * (s - p))  # u = s - p (h = 0), p - s (h = 1)
         m = GM[i, k, h, j]
-        e = (y - mu) - rho * m  # innovation e_j = r_j - rho m_j
+        nb = GM[i, k, h, CELLS + j]
+        e = (y - mu) - rho * m - nb  # innovation e_j = r_j - rho m_j - n_j
         var = s_base + sd * sd  # S_j
         t = e * e / (NU * var)
-        lik = 1.0 / ((1.0 + t) * (1.0 + t) * math.sqrt(var))  # Student-t, nu = 3
+        # Student-t (nu = 3), tempered: L^beta
+        lik = ((1.0 + t) * (1.0 + t) * math.sqrt(var)) ** -beta
         b = GP[i, k, h, j] * lik
         GP[i, k, h, j] = b
         total += b
-        # m_j <- rho m_j + w K e_j, with the Student-t's weight w = 1 / (1 + t) of the
-        # frame: an outlier (a blocked frame) moves the shadowing estimate little.
-        GM[i, k, h, j] = rho * m + gain * e / (1.0 + t)
-    HF[i, k, h, HF_P] = (1.0 - gain) * p_pred
+        # (m_j, n_j) <- (rho m_j, n_j) + w K e_j, with the Student-t's weight
+        # w = 1 / (1 + t) of the frame: an outlier (a blocked frame) moves them little.
+        wk = e / (1.0 + t)
+        GM[i, k, h, j] = rho * m + ka * wk
+        GM[i, k, h, CELLS + j] = nb + kb * wk
+    # P <- (I - K H) P-
+    HF[i, k, h, HF_P] = paa - ka * (paa + pab)
+    HF[i, k, h, HF_PAB] = pab - ka * (pab + pbb)
+    HF[i, k, h, HF_PBB] = pbb - kb * (pab + pbb)
     HF[i, k, h, HF_LAST_ODO] = s
     return math.log(total) if total > 0.0 else -745.0
 
@@ -182,6 +211,7 @@ def rssi_update(
 def silence_update(
     HF: Any,
     GP: Any,
+    GM: Any,
     i: int,
     k: int,
     h: int,
@@ -192,22 +222,24 @@ def silence_update(
     fade_db: float,
     detect_dbm: float,
 ) -> float:
-    """Update with the RSU's silence: no frame heard from it at odometer ``s``.
+    r"""Update with the RSU's silence: no frame heard from it at odometer ``s``.
 
     A cell whose profile puts the RSSI well above what the receiver detects
     is unlikely to go unheard: :math:`L_j = 1 - \Phi((\mu_h(u_j) - d)/\sigma_j)`,
-    :math:`\sigma_j^2 = \sigma_s^2 + \sigma_f^2 + \sigma_\mu^2(u_j)`, floored at
+    :math:`\sigma_j^2 = \sigma_s^2 + \sigma_f^2 + P_{bb} + \sigma_\mu^2(u_j)` (the
+    profile raised by the cell's offset estimate), floored at
     :data:`SILENCE_FLOOR` (a truck in the way, a fault: silence is never
     proof). The caller spaces these updates by the shadowing's decorrelation,
     since silences close together are one event. Returns the log evidence.
     """
     g0 = HF[i, k, h, HF_G0]
     dg = HF[i, k, h, HF_DG]
-    base = shadow_db * shadow_db + fade_db * fade_db
+    base = shadow_db * shadow_db + fade_db * fade_db + HF[i, k, h, HF_PBB]
     sign = 1.0 if h == 0 else -1.0
     total = 0.0
     for j in range(CELLS):
         mu, sd = profile_at(tab, row, h, sign * (s - (g0 + (j + 0.5) * dg)))
+        mu += GM[i, k, h, CELLS + j]  # the offset as this cell has learnt it
         z = (mu - detect_dbm) / math.sqrt(2.0 * (base + sd * sd))
         miss = max(0.5 * math.erfc(z), SILENCE_FLOOR)  # 1 - Phi
         b = GP[i, k, h, j] * miss
@@ -335,8 +367,8 @@ def _resample(
 
     The new cells' masses are differences of the old cumulative distribution
     at their edges (uniform within each old cell), so no mass is made or lost
-    within [lo, hi]; the shadowing means are interpolated. ``tmp``: scratch of
-    2 CELLS.
+    within [lo, hi]; the shadowing and offset means are interpolated. ``tmp``: scratch of
+    3 CELLS.
     """
     g0 = HF[i, k, h, HF_G0]
     dg = HF[i, k, h, HF_DG]
@@ -351,10 +383,12 @@ def _resample(
         b = min(a + 1, CELLS - 1)
         f = min(max(x - a, 0.0), 1.0)
         tmp[CELLS + j] = GM[i, k, h, a] * (1.0 - f) + GM[i, k, h, b] * f
+        tmp[2 * CELLS + j] = GM[i, k, h, CELLS + a] * (1.0 - f) + GM[i, k, h, CELLS + b] * f
     total = 0.0
     for j in range(CELLS):
         GP[i, k, h, j] = max(tmp[j], 0.0)
         GM[i, k, h, j] = tmp[CELLS + j]
+        GM[i, k, h, CELLS + j] = tmp[2 * CELLS + j]
         total += GP[i, k, h, j]
     if total > 0.0:
         for j in range(CELLS):
@@ -412,10 +446,14 @@ def zoom(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float
 
 
 # --- GNSS ---------------------------------------------------------------------------
-# Per slot (array GF, shape (n, K, GF_ROWS)): the zone start on the odometer (z) and
-# the receiver's bias (b) with their covariance, the last epoch's time, rejections.
-GF_Z, GF_B, GF_PZZ, GF_PZB, GF_PBB, GF_T, GF_REJECTED, GF_ACCEPTED = range(8)
-GF_ROWS = 8
+# Per slot (array GF, shape (n, K, GF_ROWS)): the state (z, d, b) -- the zone start on
+# the odometer, the odometer's scale error, the receiver's bias along the axis -- and its
+# covariance (upper triangle), the last epoch's time, epochs rejected and used, the time
+# the filter last began to agree with its epochs, and since when epochs have been
+# rejected in a row (NaN: none).
+(GF_Z, GF_D, GF_B, GF_PZZ, GF_PZD, GF_PZB, GF_PDD, GF_PDB, GF_PBB, GF_T, GF_REJECTED,
+ GF_ACCEPTED, GF_SINCE, GF_REJ_SINCE) = range(14)  # fmt: skip
+GF_ROWS = 14
 #: The zone start's prior deviation before the first GNSS epoch [m].
 GNSS_PRIOR_M = 1e4
 
@@ -423,14 +461,36 @@ GNSS_PRIOR_M = 1e4
 @jit_inline
 def gnss_reset(GF: Any, i: int, k: int) -> None:
     """No GNSS information for this slot yet."""
+    for r in range(GF_ROWS):
+        GF[i, k, r] = 0.0
     GF[i, k, GF_Z] = math.nan
-    GF[i, k, GF_B] = 0.0
     GF[i, k, GF_PZZ] = GNSS_PRIOR_M * GNSS_PRIOR_M
-    GF[i, k, GF_PZB] = 0.0
-    GF[i, k, GF_PBB] = 0.0
     GF[i, k, GF_T] = math.nan
-    GF[i, k, GF_REJECTED] = 0.0
-    GF[i, k, GF_ACCEPTED] = 0.0
+    GF[i, k, GF_SINCE] = math.nan
+    GF[i, k, GF_REJ_SINCE] = math.nan
+
+
+@jit_inline
+def _gnss_start(
+    GF: Any, i: int, k: int, t: float, z_meas: float, along: float, sigma_w: float,
+    sigma_b: float, sigma_d: float,
+) -> None:  # fmt: skip
+    """The filter from one epoch: z = y - d a - b with d, b at their priors (and correlated)."""
+    vd = sigma_d * sigma_d
+    vb = sigma_b * sigma_b
+    GF[i, k, GF_Z] = z_meas
+    GF[i, k, GF_D] = 0.0
+    GF[i, k, GF_B] = 0.0
+    GF[i, k, GF_PZZ] = along * along * vd + vb + sigma_w * sigma_w
+    GF[i, k, GF_PZD] = -along * vd
+    GF[i, k, GF_PZB] = -vb
+    GF[i, k, GF_PDD] = vd
+    GF[i, k, GF_PDB] = 0.0
+    GF[i, k, GF_PBB] = vb
+    GF[i, k, GF_T] = t
+    GF[i, k, GF_ACCEPTED] = 1.0
+    GF[i, k, GF_SINCE] = t
+    GF[i, k, GF_REJ_SINCE] = math.nan
 
 
 @jit_inline
@@ -440,56 +500,98 @@ def gnss_update(
     k: int,
     t: float,
     z_meas: float,
+    along: float,
     sigma_w: float,
     sigma_b: float,
     tau_b: float,
+    sigma_d: float,
     gate: float,
+    fault_s: float,
 ) -> bool:
-    """One GNSS epoch: ``z_meas`` = odometer now less the distance past the zone start.
+    """One GNSS epoch at time ``t``: ``z_meas`` = odometer at the fix less ``along``.
 
-    State :math:`(z, b)`: the zone start on the odometer (static) and the
-    receiver's bias along the axis, a first-order Gauss-Markov process
-    (:math:`\\phi = e^{-\\Delta t/\\tau}`, stationary deviation :math:`\\sigma_b`);
-    measurement :math:`y = z + b + w`, :math:`w \\sim N(0, \\sigma_w^2)`.
-    An epoch whose innovation is beyond ``gate`` standard deviations is not
-    used (a multipath jump; counted in ``GF_REJECTED``). Returns whether used.
+    ``along`` is how far past the zone start the fix puts the vehicle [m]
+    (negative before it). State :math:`(z, d, b)`: the zone start on the
+    odometer (static), the odometer's scale error :math:`d` (the odometer
+    advances :math:`1 + d` metres a metre; prior deviation ``sigma_d``) and
+    the receiver's bias along the axis, a first-order Gauss-Markov process
+    (:math:`\\phi = e^{-\\Delta t/\\tau}`, stationary deviation :math:`\\sigma_b`).
+    The odometer will read :math:`s - a(1 + d)` at the zone start, so
+
+    .. math::
+        y = s - a = z + a\\,d + b + w, \\qquad H = [1,\\ a,\\ 1],
+        \\quad w \\sim N(0, \\sigma_w^2):
+
+    far from the zone the odometer's scale error is a drift of the
+    GNSS-less-odometer difference, not a bias; the filter learns it.
+
+    Integrity (a receiver's multipath jumps, a spoofer's step): an epoch
+    whose innovation is beyond ``gate`` standard deviations is not used
+    (counted in ``GF_REJECTED``), so a jump moves nothing while it lasts;
+    the filter counts as settled (:func:`gnss_settled`) only once it has
+    agreed with every epoch for ``fault_s``, longer than a jump lasts, so
+    that it was not started on one; and epochs rejected for longer than
+    ``fault_s`` in a row mean the filter itself is wrong: it starts again
+    from the epoch. An epoch already seen (the same time) is skipped.
+    Returns whether the epoch was used.
     """
+    if not math.isnan(GF[i, k, GF_T]) and t <= GF[i, k, GF_T]:
+        return False
     if math.isnan(GF[i, k, GF_Z]):
-        # First epoch: z from it, b from its prior.
-        GF[i, k, GF_Z] = z_meas
-        GF[i, k, GF_B] = 0.0
-        GF[i, k, GF_PZZ] = sigma_b * sigma_b + sigma_w * sigma_w
-        GF[i, k, GF_PZB] = -sigma_b * sigma_b
-        GF[i, k, GF_PBB] = sigma_b * sigma_b
-        GF[i, k, GF_T] = t
-        GF[i, k, GF_ACCEPTED] += 1.0
+        _gnss_start(GF, i, k, t, z_meas, along, sigma_w, sigma_b, sigma_d)
         return True
-    dt = max(t - GF[i, k, GF_T], 0.0)
+    dt = t - GF[i, k, GF_T]
     phi = math.exp(-dt / tau_b)
+    # Predict: z, d static; b <- phi b (its variance back towards sigma_b^2).
     b = phi * GF[i, k, GF_B]
-    pzz = GF[i, k, GF_PZZ]
+    pzz, pzd, pdd = GF[i, k, GF_PZZ], GF[i, k, GF_PZD], GF[i, k, GF_PDD]
     pzb = phi * GF[i, k, GF_PZB]
+    pdb = phi * GF[i, k, GF_PDB]
     pbb = phi * phi * GF[i, k, GF_PBB] + sigma_b * sigma_b * (1.0 - phi * phi)
-    z = GF[i, k, GF_Z]
-    innov = z_meas - (z + b)  # y - H x, H = [1, 1]
-    s_var = pzz + 2.0 * pzb + pbb + sigma_w * sigma_w  # H P H' + R
+    z, d = GF[i, k, GF_Z], GF[i, k, GF_D]
+    a = along
+    innov = z_meas - (z + a * d + b)  # y - H x
+    # P H' and S = H P H' + R
+    hz = pzz + a * pzd + pzb
+    hd = pzd + a * pdd + pdb
+    hb = pzb + a * pdb + pbb
+    s_var = hz + a * hd + hb + sigma_w * sigma_w
     GF[i, k, GF_T] = t
     if innov * innov > gate * gate * s_var:
         GF[i, k, GF_B] = b
         GF[i, k, GF_PZB] = pzb
+        GF[i, k, GF_PDB] = pdb
         GF[i, k, GF_PBB] = pbb
         GF[i, k, GF_REJECTED] += 1.0
+        GF[i, k, GF_SINCE] = math.nan
+        if math.isnan(GF[i, k, GF_REJ_SINCE]):
+            GF[i, k, GF_REJ_SINCE] = t
+        elif t - GF[i, k, GF_REJ_SINCE] > fault_s:
+            _gnss_start(GF, i, k, t, z_meas, along, sigma_w, sigma_b, sigma_d)  # it was wrong
         return False
-    kz = (pzz + pzb) / s_var  # K = P H' / S
-    kb = (pzb + pbb) / s_var
-    GF[i, k, GF_Z] = z + kz * innov
-    GF[i, k, GF_B] = b + kb * innov
-    # P <- (I - K H) P
-    GF[i, k, GF_PZZ] = pzz - kz * (pzz + pzb)
-    GF[i, k, GF_PZB] = pzb - kz * (pzb + pbb)
-    GF[i, k, GF_PBB] = pbb - kb * (pzb + pbb)
+    GF[i, k, GF_REJ_SINCE] = math.nan
+    if math.isnan(GF[i, k, GF_SINCE]):
+        GF[i, k, GF_SINCE] = t
+    # K = P H' / S; x <- x + K e; P <- P - K (H P) = P - (P H')(P H')' / S
+    inv = 1.0 / s_var
+    GF[i, k, GF_Z] = z + hz * inv * innov
+    GF[i, k, GF_D] = d + hd * inv * innov
+    GF[i, k, GF_B] = b + hb * inv * innov
+    GF[i, k, GF_PZZ] = pzz - hz * hz * inv
+    GF[i, k, GF_PZD] = pzd - hz * hd * inv
+    GF[i, k, GF_PZB] = pzb - hz * hb * inv
+    GF[i, k, GF_PDD] = pdd - hd * hd * inv
+    GF[i, k, GF_PDB] = pdb - hd * hb * inv
+    GF[i, k, GF_PBB] = pbb - hb * hb * inv
     GF[i, k, GF_ACCEPTED] += 1.0
     return True
+
+
+@jit_inline
+def gnss_settled(GF: Any, i: int, k: int, t: float, fault_s: float) -> bool:
+    """Whether the slot's GNSS filter has agreed with every epoch for ``fault_s`` up to ``t``."""
+    since = GF[i, k, GF_SINCE]
+    return not math.isnan(since) and t - since >= fault_s and not math.isnan(GF[i, k, GF_Z])
 
 
 # Coefficients of Acklam's rational approximation of the normal quantile

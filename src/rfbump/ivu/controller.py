@@ -95,6 +95,12 @@ class IvuParams:
         envelope assumes, or still in it when released [-]. The design
         choice that trades time for safety (1e-4: a zone met too fast once in
         ten thousand approaches if the models were exact).
+    zone_speed_risk
+        Risk allowed that the vehicle is above the zone speed (but within
+        ``max_zone_speed_mps``, the bump's 12 km/h, less the limiter's
+        overshoot) where the zone starts, or once it is left [-]. The zone speed is the target, held where the
+        belief puts the zone but for this risk; the bump's bound holds at
+        ``eps`` (2e-2: the zone speed held from about two deviations out).
     plan_decel_mps2
         Deceleration the envelope plans with [m/s^2]: the comfortable 3.4 of
         the paper (AASHTO), within a wet road's 0.4 g.
@@ -104,13 +110,36 @@ class IvuParams:
     limiter_lag_s
         The limiter's and brakes' response time the envelope allows for [s]
         (the fleet's slowest actuator, a truck's 0.5 s, plus the limiter's 0.1 s).
+    limiter_overshoot_mps
+        How far above a steady limit the vehicle's speed may go [m/s]: the
+        bump's bound is planned this much under ``max_zone_speed_mps``. (In
+        the simulator's vehicle model a limit stepped up overshoots by up to
+        0.4 km/h; 1 km/h allowed.)
     odometer_scale_sd
-        Wheel odometry's scale error [-] (tyre wear and pressure: about 1 %);
-        distances carried by odometry keep three of these as margin.
+        Wheel odometry's scale error [-] (tyre wear and pressure: about 1 %).
+        Over the distance odometry carries a fix it adds, in quadrature, a
+        normal error to where the zone is; a distance left to brake in is
+        taken three of these short.
+    rssi_offset_sd_db
+        A receiver's RSSI offset against the survey's, constant over a pass
+        [dB]: its antenna, mounting, cable and calibration, and the survey
+        vehicle's own (a few dB each way between installations).
+    rssi_tempering
+        The power :math:`\\beta` the RSSI likelihood is raised to [-]: what the
+        survey's profile and noise model leave out makes a frame worth less
+        than they say. 0.7: on development sites (the shipped highway and
+        drawn sites of development seeds) the belief's probability integral
+        transform at the zone start is then near uniform in its lower tail
+        (1 % and 0.1 % quantiles met by 0.7-0.9 % and 0.05-0.1 % of
+        vehicles), where 1.0 gave 2-5 % and 0.5-1 %.
     marker_sigma_m
         A marker pass's position error [m] (the detector's, surveyed: 1-2 m).
     marker_confirm_m
-        How far past a marker its detector confirms the pass [m].
+        How far past a marker its detector has confirmed the pass, at the
+        latest [m]: the detector's confirmation distance and smoothing lag
+        (:mod:`rfbump.ivu.marker`, 12 m), a tick at 120 km/h (3.3 m) and the
+        fix's tail (2 m). Nearer, a fix still on its way would be taken for
+        a miss, and the belief pushed past the true place.
     marker_miss_prob
         Probability that a vehicle passes a marker without its detector
         confirming it [-] (a design figure of the marker: its frames at 50-100
@@ -123,6 +152,13 @@ class IvuParams:
     gnss_gate
         A fix beyond this many standard deviations of the filter's prediction
         is not used (a multipath jump) [-].
+    gnss_fault_s
+        Longer than a multipath jump lasts [s]: the filter is trusted once it
+        has agreed with every fix for this long, and restarted when it has
+        disagreed with every fix for this long.
+    gnss_undetected_m
+        The deviation a fault under the gate (a small jump, a slow drag) adds
+        to the filter's zone start [m], in quadrature with its own.
     gnss_max_sigma_m
         A fix claiming worse accuracy than this counts as no fix [m].
     heading_tolerance_deg
@@ -151,17 +187,23 @@ class IvuParams:
     """
 
     eps: float = 1e-4
+    zone_speed_risk: float = 0.02
     plan_decel_mps2: float = paper.COMFORT_DECEL_MPS2
     max_decel_mps2: float = paper.MU * paper.G_MPS2
     limiter_lag_s: float = 0.6
+    limiter_overshoot_mps: float = kmh_to_mps(1.0)
     odometer_scale_sd: float = 0.005
+    rssi_offset_sd_db: float = 3.0
+    rssi_tempering: float = 0.7
     marker_sigma_m: float = 0.5
-    marker_confirm_m: float = 8.0
+    marker_confirm_m: float = 20.0
     marker_miss_prob: float = 1e-3
     gnss_bias_m: float = 2.0
     gnss_bias_tau_s: float = 60.0
     gnss_floor_m: float = 1.0
-    gnss_gate: float = 5.0
+    gnss_gate: float = 3.0
+    gnss_fault_s: float = 8.0
+    gnss_undetected_m: float = 1.5
     gnss_max_sigma_m: float = 10.0
     heading_tolerance_deg: float = 60.0
     release_limit_mps: float = kmh_to_mps(paper.MAX_SPEED_KMH)
@@ -175,10 +217,14 @@ class IvuParams:
 
     def __post_init__(self) -> None:
         _in("eps", self.eps, 1e-12, 0.1)
+        _in("zone_speed_risk", self.zone_speed_risk, self.eps, 0.5)
         _in("plan_decel_mps2", self.plan_decel_mps2, 0.3, 10.0, "m/s^2")
         _in("max_decel_mps2", self.max_decel_mps2, 0.5, 15.0, "m/s^2")
         _in("limiter_lag_s", self.limiter_lag_s, 0.0, 5.0, "s")
+        _in("limiter_overshoot_mps", self.limiter_overshoot_mps, 0.0, 5.0, "m/s")
         _in("odometer_scale_sd", self.odometer_scale_sd, 0.0, 0.1)
+        _in("rssi_offset_sd_db", self.rssi_offset_sd_db, 0.0, 20.0, "dB")
+        _in("rssi_tempering", self.rssi_tempering, 0.05, 1.0)
         _in("marker_sigma_m", self.marker_sigma_m, 0.05, 50.0, "m")
         _in("marker_confirm_m", self.marker_confirm_m, 0.0, 100.0, "m")
         _in("marker_miss_prob", self.marker_miss_prob, 1e-9, 1.0)
@@ -186,6 +232,8 @@ class IvuParams:
         _in("gnss_bias_tau_s", self.gnss_bias_tau_s, 0.1, 1e5, "s")
         _in("gnss_floor_m", self.gnss_floor_m, 0.01, 100.0, "m")
         _in("gnss_gate", self.gnss_gate, 1.0, 100.0)
+        _in("gnss_fault_s", self.gnss_fault_s, 0.0, 600.0, "s")
+        _in("gnss_undetected_m", self.gnss_undetected_m, 0.0, 100.0, "m")
         _in("gnss_max_sigma_m", self.gnss_max_sigma_m, 0.1, 1000.0, "m")
         _in("heading_tolerance_deg", self.heading_tolerance_deg, 1.0, 89.0, "deg")
         _in("release_limit_mps", self.release_limit_mps, 1.0, 100.0, "m/s")
@@ -213,7 +261,13 @@ def packed(params: IvuParams) -> FloatArray:
     p[loop.P_PLAN] = params.plan_decel_mps2
     p[loop.P_MAXDEC] = params.max_decel_mps2
     p[loop.P_LAG] = params.limiter_lag_s
-    p[loop.P_ODO] = 3.0 * params.odometer_scale_sd
+    p[loop.P_ODO] = params.odometer_scale_sd
+    p[loop.P_TARGET] = params.zone_speed_risk
+    p[loop.P_OVERSHOOT] = params.limiter_overshoot_mps
+    p[loop.P_RX_SD] = params.rssi_offset_sd_db
+    p[loop.P_TEMPER] = params.rssi_tempering
+    p[loop.P_G_FAULT_S] = params.gnss_fault_s
+    p[loop.P_G_UNDETECTED] = params.gnss_undetected_m
     p[loop.P_MK_SIGMA] = params.marker_sigma_m
     p[loop.P_MK_CONFIRM] = params.marker_confirm_m
     p[loop.P_MK_MISS] = params.marker_miss_prob
@@ -244,7 +298,7 @@ class IvuState:
     SI: IntArray  # (n, SLOTS, SI_ROWS)
     HF: FloatArray  # (n, SLOTS, 2, HF_ROWS)
     GP: FloatArray  # (n, SLOTS, 2, CELLS): the beliefs' cell masses
-    GM: FloatArray  # (n, SLOTS, 2, CELLS): the cells' shadowing means [dB]
+    GM: FloatArray  # (n, SLOTS, 2, 2 CELLS): the cells' shadowing and offset means [dB]
     GF: FloatArray  # (n, SLOTS, GF_ROWS): GNSS filters
     VF: FloatArray  # (n, VF_ROWS)
     VI: IntArray  # (n, VI_ROWS)
@@ -316,7 +370,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         SI=si,
         HF=np.zeros((n, K, 2, bf.HF_ROWS)),
         GP=np.zeros((n, K, 2, C)),
-        GM=np.zeros((n, K, 2, C)),
+        GM=np.zeros((n, K, 2, 2 * C)),
         GF=np.zeros((n, K, bf.GF_ROWS)),
         VF=vf,
         VI=np.zeros((n, loop.VI_ROWS), dtype=np.int64),
@@ -560,7 +614,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
 
 
 _PACKED: dict[int, tuple[IvuParams, FloatArray]] = {}
-_SCRATCH = np.zeros(2 * bf.CELLS)
+_SCRATCH = np.zeros(3 * bf.CELLS)
 
 
 def _scratch() -> FloatArray:

@@ -77,14 +77,15 @@ M_LISTENING, M_RANGING, M_BRAKING, M_ZONE, M_RELEASED, M_IGNORING, M_EXEMPT = (
 (P_EPS, P_PLAN, P_MAXDEC, P_LAG, P_ODO, P_MK_SIGMA, P_MK_CONFIRM, P_MK_MISS, P_G_BIAS,
  P_G_TAU, P_G_FLOOR, P_G_GATE, P_G_MAXSIG, P_HEAD_TOL, P_RELEASE, P_SECURED, P_FALLBACK,
  P_SLOT_TIMEOUT, P_VZ_MAX, P_FB_SPEED, P_FB_LENGTH, P_FB_OFFSET, P_DETECT,
- P_BEACON_HZ) = range(24)  # fmt: skip
-P_COUNT = 24
+ P_BEACON_HZ, P_TARGET, P_OVERSHOOT, P_RX_SD, P_TEMPER, P_G_FAULT_S,
+ P_G_UNDETECTED) = range(30)  # fmt: skip
+P_COUNT = 30
 
 # Per-slot floats (SF, shape (n, SLOTS, SF_ROWS)).
 (SF_OFF, SF_LEN, SF_VZ, SF_MARK, SF_LAT0, SF_LON0, SF_COSLAT, SF_SINB, SF_COSB, SF_FIRST,
  SF_HEARD_T, SF_HEARD_S, SF_ZLO, SF_ZEND, SF_ZMED, SF_ZSD, SF_W, SF_RANGE,
- SF_SILENT_S, SF_CARRY) = range(20)  # fmt: skip
-SF_ROWS = 20
+ SF_SILENT_S, SF_CARRY, SF_ZLO_T, SF_ZEND_T) = range(22)  # fmt: skip
+SF_ROWS = 22
 # Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)).
 SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
 SI_ROWS = 8
@@ -116,7 +117,7 @@ def _open_slot(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, i: int, k: int, rsu_id: int,
     s: float, t: float, noise: Any, row: int, off: float, length: float, vz: float,
     mark: float, bearing: float, lat0: float, lon0: float, start: float, after: float,
-    tab: Any, detect: float, tmp: Any,
+    tab: Any, detect: float, offset_sd: float, tmp: Any,
 ) -> None:  # fmt: skip
     """Start tracking RSU ``rsu_id`` in slot ``k``: its zone, and a belief on both carriageways.
 
@@ -160,8 +161,8 @@ def _open_slot(
     lo1 = min(max(s - 50.0 if start > s - 50.0 else s, after), s)
     # h = 0: pole ahead within range (or the zone not yet left); h = 1: the other
     # carriageway, approaching the pole from the zone's side.
-    bf.init_grid(HF, GP, GM, i, k, 0, lo0, s + rng, math.log(0.5))
-    bf.init_grid(HF, GP, GM, i, k, 1, lo1, s + back, math.log(0.5))
+    bf.init_grid(HF, GP, GM, i, k, 0, lo0, s + rng, math.log(0.5), offset_sd)
+    bf.init_grid(HF, GP, GM, i, k, 1, lo1, s + back, math.log(0.5), offset_sd)
     bf.gnss_reset(GF, i, k)
     # Heard only now: the road behind, driven while listening, was silent.
     step = min(max(0.5 * noise[row, st.N_DECORR], 10.0), 50.0)
@@ -172,7 +173,7 @@ def _open_slot(
     while m * step <= reach and m <= 60:
         for h in range(2):
             ev = bf.silence_update(
-                HF, GP, i, k, h, s - m * step, tab, row, noise[row, st.N_SHADOW],
+                HF, GP, GM, i, k, h, s - m * step, tab, row, noise[row, st.N_SHADOW],
                 noise[row, st.N_FADE], detect,
             )  # fmt: skip
             bf.normalize(GP, i, k, h)
@@ -237,7 +238,7 @@ def _reweigh(HF: Any, i: int, k: int, ev0: float, ev1: float) -> None:
 
 @jit_inline
 def _rssi(
-    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, tab: Any, noise: Any,
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, tab: Any, noise: Any, P: Any,
     i: int, k: int, s: float, t: float, rssi: float,
 ) -> None:  # fmt: skip
     row = SI[i, k, SI_ROW]
@@ -249,7 +250,7 @@ def _rssi(
         # The log evidence of the frame under h (the prior summing to 1).
         ev_h = bf.rssi_update(
             HF, GP, GM, i, k, h, s, rssi, tab, row,
-            noise[row, st.N_SHADOW], noise[row, st.N_FADE], noise[row, st.N_DECORR],
+            noise[row, st.N_SHADOW], noise[row, st.N_FADE], noise[row, st.N_DECORR], P[P_TEMPER],
         )  # fmt: skip
         bf.normalize(GP, i, k, h)
         bf.regrid(HF, GP, GM, i, k, h, tmp)
@@ -282,7 +283,7 @@ def _silence(
         if HF[i, k, h, bf.HF_ALIVE] <= 0:
             continue
         ev = bf.silence_update(
-            HF, GP, i, k, h, s, tab, row, noise[row, st.N_SHADOW], noise[row, st.N_FADE],
+            HF, GP, GM, i, k, h, s, tab, row, noise[row, st.N_SHADOW], noise[row, st.N_FADE],
             P[P_DETECT],
         )  # fmt: skip
         bf.normalize(GP, i, k, h)
@@ -357,58 +358,110 @@ def _gnss(
         lat, lon, SF[i, k, SF_LAT0], SF[i, k, SF_LON0], SF[i, k, SF_COSLAT],
         SF[i, k, SF_SINB], SF[i, k, SF_COSB],
     )  # fmt: skip
-    # The zone start on the odometer, as this fix puts it: z = s - along.
+    # The zone start on the odometer, as this fix puts it: z = s - along (s at the fix).
     SI[i, k, SI_DIRTY] = 1
     bf.gnss_update(
-        GF, i, k, t, s - along, max(sigma, P[P_G_FLOOR]), P[P_G_BIAS], P[P_G_TAU], P[P_G_GATE]
-    )
+        GF, i, k, t, s - along, along, max(sigma, P[P_G_FLOOR]), P[P_G_BIAS], P[P_G_TAU],
+        P[P_ODO], P[P_G_GATE], P[P_G_FAULT_S],
+    )  # fmt: skip
+
+
+@jit_inline
+def _spread(med: float, q: float, zq: float, odo_sd: float) -> float:
+    """The distance from the median to a quantile, the odometer's error added in quadrature.
+
+    ``med - q`` is the belief's own spread there; the odometer's scale error
+    over the distance it carries adds a normal term of deviation ``odo_sd``
+    (``zq`` its standard-normal quantile). Exact for two normals; for a
+    belief with heavier tails (a fix's), larger than the exact convolution's.
+    """
+    d = med - q
+    o = zq * odo_sd
+    return math.copysign(math.sqrt(d * d + o * o), d if d != 0.0 else zq)
 
 
 @jit_inline
 def _quantiles(
-    SF: Any, SI: Any, HF: Any, GP: Any, GF: Any, P: Any, i: int, k: int, gnss_live: bool
+    SF: Any,
+    SI: Any,
+    HF: Any,
+    GP: Any,
+    GF: Any,
+    P: Any,
+    i: int,
+    k: int,
+    gnss_live: bool,
+    t: float,
 ) -> None:
-    """The slot's zone start (risk quantile and median) and zone end, GNSS fused or not."""
+    """The slot's zone start and end at both risks (the envelope's and the target's).
+
+    GNSS fused or not; the odometer's error added in quadrature (:func:`_spread`).
+    """
     w = math.exp(HF[i, k, 0, bf.HF_LOGW]) if HF[i, k, 0, bf.HF_ALIVE] > 0 else 0.0
     SF[i, k, SF_W] = w
     if w <= P[P_EPS]:
         SF[i, k, SF_ZLO] = math.inf
+        SF[i, k, SF_ZLO_T] = math.inf
         SF[i, k, SF_ZEND] = -math.inf
+        SF[i, k, SF_ZEND_T] = -math.inf
         SF[i, k, SF_ZMED] = math.nan
         return
     q = P[P_EPS] / w
+    qt = min(P[P_TARGET] / w, 0.5)
     off = SF[i, k, SF_OFF]
     length = SF[i, k, SF_LEN]
     p_lo = bf.quantile(HF, GP, i, k, 0, q)
     p_hi = bf.quantile(HF, GP, i, k, 0, 1.0 - q)
+    t_lo = bf.quantile(HF, GP, i, k, 0, qt)
+    t_hi = bf.quantile(HF, GP, i, k, 0, 1.0 - qt)
     p_med = bf.quantile(HF, GP, i, k, 0, 0.5)
     SI[i, k, SI_ALARM] = 0
-    if gnss_live and not math.isnan(GF[i, k, bf.GF_Z]) and GF[i, k, bf.GF_ACCEPTED] >= 3:
-        sd = math.sqrt(max(GF[i, k, bf.GF_PZZ], 1e-6))
+    fused = False
+    if gnss_live and bf.gnss_settled(GF, i, k, t, P[P_G_FAULT_S]):
+        # Its own deviation, and what a fault under the gate could move it (in quadrature).
+        sd = math.sqrt(max(GF[i, k, bf.GF_PZZ], 1e-6) + P[P_G_UNDETECTED] ** 2)
         pg = GF[i, k, bf.GF_Z] - off  # the pole, as GNSS puts it
         # Agreement: the grid gives the GNSS's 5-sigma interval a fair share of its mass.
         agree = bf.mass_between(HF, GP, i, k, 0, pg - 5.0 * sd - 2.0, pg + 5.0 * sd + 2.0)
         if agree > 1e-6:
             lo = bf.product_quantile(HF, GP, i, k, 0, q, pg, sd)
             hi = bf.product_quantile(HF, GP, i, k, 0, 1.0 - q, pg, sd)
-            md = bf.product_quantile(HF, GP, i, k, 0, 0.5, pg, sd)
             if not (math.isnan(lo) or math.isnan(hi)):
-                p_lo, p_hi, p_med = lo, hi, md
+                p_lo, p_hi = lo, hi
+                t_lo = bf.product_quantile(HF, GP, i, k, 0, qt, pg, sd)
+                t_hi = bf.product_quantile(HF, GP, i, k, 0, 1.0 - qt, pg, sd)
+                p_med = bf.product_quantile(HF, GP, i, k, 0, 0.5, pg, sd)
+                fused = True
         else:
             # They disagree: the nearer zone start and the later end of the two, and say so.
             z = bf.norm_ppf(q)
+            zt = bf.norm_ppf(qt)
             p_lo = min(p_lo, pg + z * sd)
             p_hi = max(p_hi, pg - z * sd)
+            t_lo = min(t_lo, pg + zt * sd)
+            t_hi = max(t_hi, pg - zt * sd)
             SI[i, k, SI_ALARM] = 1
     # The odometer's scale error over the distance odometry carries the belief
-    # (from the pole, or from the marker once passed) moves the zone that much.
-    carry = P[P_ODO] * SF[i, k, SF_CARRY]
-    if SI[i, k, SI_ALARM] == 0 and gnss_live and GF[i, k, bf.GF_ACCEPTED] >= 3:
-        carry = 0.0  # GNSS places the zone directly, odometry carries nothing far
-    SF[i, k, SF_ZLO] = p_lo + off - carry
-    SF[i, k, SF_ZEND] = p_hi + off + length + carry + P[P_ODO] * length
+    # (from the pole, or from the marker once passed) moves the zone as much;
+    # GNSS in agreement places the zone directly, and odometry carries nothing far.
+    carry = 0.0 if fused else P[P_ODO] * SF[i, k, SF_CARRY]
+    end_carry = carry + P[P_ODO] * length
+    ze = -bf.norm_ppf(q)
+    zt = -bf.norm_ppf(qt)
     SF[i, k, SF_ZMED] = p_med + off
+    SF[i, k, SF_ZLO] = p_med + off - _spread(p_med, p_lo, ze, carry)
+    SF[i, k, SF_ZLO_T] = p_med + off - _spread(p_med, t_lo, zt, carry)
+    SF[i, k, SF_ZEND] = p_med + off + length + _spread(p_hi, p_med, ze, end_carry)
+    SF[i, k, SF_ZEND_T] = p_med + off + length + _spread(t_hi, p_med, zt, end_carry)
     SF[i, k, SF_ZSD] = (p_hi - p_lo) / 2.0
+
+
+@jit_inline
+def _curve(vz: float, plan: float, room: float) -> float:
+    """The braking curve: :math:`\\sqrt{v_z^2 + 2 a_{plan} room}` (``vz`` where no room is left)."""
+    if room <= 0.0:
+        return vz
+    return math.sqrt(vz * vz + 2.0 * plan * room)
 
 
 @jit_inline
@@ -416,16 +469,19 @@ def _slot_limit(SF: Any, SI: Any, P: Any, i: int, k: int, s: float, v: float) ->
     """The envelope of one slot (module docstring); marks the slot done once past its zone."""
     if SF[i, k, SF_W] <= P[P_EPS]:
         return math.inf
-    vz = SF[i, k, SF_VZ]
-    z_lo = SF[i, k, SF_ZLO]
     if s > SF[i, k, SF_ZEND]:
         SI[i, k, SI_DONE] = 1
         return math.inf
+    vz = SF[i, k, SF_VZ]
+    vmax = max(P[P_VZ_MAX] - P[P_OVERSHOOT], vz)
+    if s > SF[i, k, SF_ZEND_T]:
+        return vmax  # past the end but for the envelope's risk: the bump's bound still holds
     # The distance left is measured by the odometer: at worst its scale error short.
-    room = (z_lo - s) * (1.0 - P[P_ODO]) - v * P[P_LAG]
-    if room <= 0.0:
-        return vz
-    return math.sqrt(vz * vz + 2.0 * P[P_PLAN] * room)
+    shrink = 1.0 - 3.0 * P[P_ODO]
+    lag = v * P[P_LAG]
+    bound = _curve(vmax, P[P_PLAN], (SF[i, k, SF_ZLO] - s) * shrink - lag)
+    target = _curve(vz, P[P_PLAN], (SF[i, k, SF_ZLO_T] - s) * shrink - lag)
+    return min(bound, target)
 
 
 @jit_nrt_free
@@ -487,17 +543,18 @@ def step_rows(
                     _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, generic,
                                P[P_FB_OFFSET], P[P_FB_LENGTH], P[P_FB_SPEED], math.nan,
                                math.nan, math.nan, math.nan, VF[i, VF_START],
-                               VF[i, VF_POLES_AFTER], tab, P[P_DETECT], tmp)  # fmt: skip
+                               VF[i, VF_POLES_AFTER], tab, P[P_DETECT], P[P_RX_SD],
+                               tmp)  # fmt: skip
                 else:
                     vz = min(max(f_vz[f], 0.0), P[P_VZ_MAX])
                     _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, row,
                                f_off[f], f_len[f], vz, f_mark[f], f_bear[f], f_lat[f],
                                f_lon[f], VF[i, VF_START], VF[i, VF_POLES_AFTER], tab,
-                               P[P_DETECT], tmp)  # fmt: skip
+                               P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
             if SI[i, k, SI_DONE] == 1:
                 SF[i, k, SF_HEARD_T] = t
                 continue
-            _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, i, k, s, t, f_rssi[f])
+            _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t, f_rssi[f])
         # 2-3. silences, markers and GNSS
         gnss_live = g_valid[i] and g_sigma[i] <= P[P_G_MAXSIG] and not math.isnan(g_lat[i])
         for k in range(SLOTS):
@@ -508,7 +565,9 @@ def step_rows(
             fix = mk_odo[i] if mk_rsu[i] == SI[i, k, SI_ID] else math.nan
             _marker(SF, SI, HF, GP, GM, tmp, P, i, k, s, fix)
             if gnss_live:
-                _gnss(SF, SI, HF, GF, P, i, k, s, g_t[i], g_lat[i], g_lon[i], g_sigma[i],
+                # The odometer when the fix was taken (it is up to an epoch old).
+                s_fix = s - v * min(max(t - g_t[i], 0.0), 2.0)
+                _gnss(SF, SI, HF, GF, P, i, k, s_fix, g_t[i], g_lat[i], g_lon[i], g_sigma[i],
                       g_course[i])  # fmt: skip
             elif not math.isnan(heading[i]):
                 _gnss(SF, SI, HF, GF, P, i, k, s, t, math.nan, math.nan, math.nan, heading[i])
@@ -531,7 +590,7 @@ def step_rows(
                     _free(SI, i, k)
                     continue
                 if SI[i, k, SI_DIRTY] == 1:
-                    _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live)
+                    _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live, g_t[i])
                     SI[i, k, SI_DIRTY] = 0
                 cand = _slot_limit(SF, SI, P, i, k, s, v)
                 tracking = True

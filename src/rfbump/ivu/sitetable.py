@@ -227,16 +227,10 @@ def build(models: Sequence[tuple[int, FloatArray, FloatArray]]) -> SiteTables:
 def from_survey(survey: object) -> SiteTables:
     """The site tables of every RSU of a survey (:class:`rfbump.sim.survey.SiteSurvey`)."""
     models = []
-    import os
-
-    _k = float(os.environ.get("RFB_SD_SCALE", "1"))
-    _kf = float(os.environ.get("RFB_SHADOW_SCALE", "1"))
     for r in survey.rsus:
         if r.frames <= 0:
             continue
         tab, noise = model_from_survey(r)
-        tab[:, 1] *= _k
-        noise[N_SHADOW] *= _kf
         models.append((int(r.geometry.rsu_id), tab, noise))
     return build(models)
 

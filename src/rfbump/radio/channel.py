@@ -82,6 +82,10 @@ class ChannelParams:
         (paper Table II).
     rx_height_m
         IVU antenna height above the road [m].
+    receiver_sd_db
+        Spread of the receivers' own RSSI offsets [dB]: each vehicle's
+        antenna, its mounting and cable, its chipset's calibration, constant
+        for that vehicle (a draw per vehicle). 0: every receiver the same.
     freq_hz
         Carrier frequency [Hz] (paper: 2.4 GHz).
     """
@@ -102,6 +106,7 @@ class ChannelParams:
     rx_loss_db: float = paper.RX_CABLE_LOSS_DB
     other_losses_db: float = paper.OTHER_LOSSES_DB
     rx_height_m: float = 1.5
+    receiver_sd_db: float = 0.0
     freq_hz: float = paper.FREQ_HZ
 
     def __post_init__(self) -> None:
@@ -121,6 +126,8 @@ class ChannelParams:
             raise ParameterError("channel.beacon_rate_hz", self.beacon_rate_hz, "[0.1, 1000] Hz")
         if not (1e8 <= self.freq_hz <= 1e11):
             raise ParameterError("channel.freq_hz", self.freq_hz, "[1e8, 1e11] Hz")
+        if not (0.0 <= self.receiver_sd_db <= 10.0):
+            raise ParameterError("channel.receiver_sd_db", self.receiver_sd_db, "[0, 10] dB")
         if not (0.1 <= self.rx_height_m <= 10.0):
             raise ParameterError("channel.rx_height_m", self.rx_height_m, "[0.1, 10] m")
 

@@ -302,7 +302,7 @@ class Chunk:
             k, sh.base_seed, sh.tab_u0, sh.tab_du, sh.tab_scale, sh.tab_xtx, sh.tab_vals,
             sh.tab_npts, sh.site_field, sh.site_x0_m, sh.site_step_m, self.R,
             float(ch.shadowing_db), float(ch.decorrelation_m), sh.node_m, sh.fade_db_table,
-            sh.block_std_db, float(ch.detect_dbm), sh.per_lo_dbm, sh.per_step_db, sh.per_tab,
+            sh.block_std_db, float(ch.receiver_sd_db), float(ch.detect_dbm), sh.per_lo_dbm, sh.per_step_db, sh.per_tab,
             self.pair_rssi, self.pair_dec,
         )  # fmt: skip
         if self.record is not None and n_pairs:
@@ -362,8 +362,8 @@ class Chunk:
         if self.sc.positioning == "gnss":
             g, gs = self.g_out, self.sc.gnss
             self.k_gnss(
-                lo, hi, t, self.sc.dt_s, sh.base_seed, I[K.I_GID], F[K.F_X], self.lane_y,
-                F[K.F_V], F[K.F_DIR], I[K.I_DONE], self.G, gs.rate_hz, gs.white_m, gs.bias_m,
+                lo, hi, t, self.sc.dt_s, sh.base_seed, I[K.I_GID], F[K.F_XOLD], F[K.F_X],
+                self.lane_y, F[K.F_V], F[K.F_DIR], I[K.I_DONE], self.G, gs.rate_hz, gs.white_m, gs.bias_m,
                 gs.bias_tau_s, gs.multipath_per_min, gs.multipath_m, gs.multipath_s,
                 gs.outage_share, sh.outage_lo, sh.outage_hi, gs.spoof_offset_m,
                 gs.spoof_from_m, gs.spoof_drag_mps, gs.course_sd_deg,

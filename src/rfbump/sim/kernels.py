@@ -341,6 +341,7 @@ def links(
     node_m: float,
     fade_db_table: Any,
     block_std_db: float,
+    receiver_sd_db: float,
     detect_dbm: float,
     per_lo_dbm: float,
     per_step_db: float,
@@ -354,7 +355,7 @@ def links(
     :mod:`rfbump.radio.channel`:
 
     .. math::
-        P = \\bar P_r(x_i, \\mathrm{lane}_i) + S_{site}(x_i) + S_i(x_i) + F - B
+        P = \\bar P_r(x_i, \\mathrm{lane}_i) + S_{site}(x_i) + S_i(x_i) + F - B + O_i
 
     with :math:`\\bar P` interpolated in the RSU's :class:`~rfbump.radio.channel.LinkTable`;
     :math:`S_{site}` the site's fixed shadowing along the lane (``site_field``,
@@ -368,8 +369,9 @@ def links(
     inverse CDF from ``fade_db_table``, a :func:`rfbump.sim.draws.quantile_table`;
     one entry: no fading) and
     :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)` when the link is drawn NLOSv
-    (TR 37.885 6.2.1). Every draw is keyed (:mod:`rfbump.sim.draws`): the
-    shadowing by (vehicle, RSU, node), the rest by (vehicle, RSU, tick), so a
+    (TR 37.885 6.2.1), and :math:`O_i \\sim N(0, \\sigma_O^2)` the vehicle's
+    receiver offset (``receiver_sd_db``, drawn once per vehicle). Every draw
+    is keyed (:mod:`rfbump.sim.draws`): the shadowing by (vehicle, RSU, node), the rest by (vehicle, RSU, tick), so a
     vehicle meets the same channel whatever its speed. Outputs per link:
     ``out_rssi`` (NaN: not detected, below ``detect_dbm``) and ``out_dec``.
     """
@@ -432,6 +434,8 @@ def links(
             rx += a + (R[R_SH_B, r, i] - a) * (qv - kk)
         if fade_db_table.shape[0] > 1:
             rx += dr.from_table(fade_db_table, dr.uniform(dr.key(seed, g, b + dr.P_FADE, tick)))
+        if receiver_sd_db > 0.0:
+            rx += receiver_sd_db * dr.normal(dr.key(seed, g, dr.P_RECEIVER, 0))
         if block_std_db > 0.0:
             p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
             if dr.uniform(dr.key(seed, g, b + dr.P_BLOCK_LOS, tick)) >= p_los:

@@ -426,6 +426,7 @@ def _parse_channel(data: Mapping[str, Any], source: str) -> ChannelParams:
         "rx_loss_db",
         "other_losses_db",
         "rx_height_m",
+        "receiver_sd_db",
         "freq_hz",
     }
     allowed = {"pathloss", "fading"} | pl_keys | fade_keys | frame_keys | top

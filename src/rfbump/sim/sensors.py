@@ -45,8 +45,8 @@ def odometer_scale(gid: Any, seed: int, sd: float, out: Any) -> None:
 
 @jit
 def gnss_tick(
-    lo: int, hi: int, t: float, dt: float, seed: int, gid: Any, x: Any, y: Any, v: Any,
-    direction: Any, done: Any, G: Any,
+    lo: int, hi: int, t: float, dt: float, seed: int, gid: Any, x_old: Any, x_now: Any, y: Any,
+    v: Any, direction: Any, done: Any, G: Any,
     rate_hz: float, white_m: float, bias_m: float, tau_s: float, mp_per_min: float,
     mp_m: float, mp_s: float, outage_share: float, outage_lo: Any, outage_hi: Any,
     spoof_m: float, spoof_from: float, spoof_drag: float, course_sd: float,
@@ -88,6 +88,9 @@ def gnss_tick(
                 G[G_BIAS_C, i] = phi * G[G_BIAS_C, i] + innov * dr.normal(dr.h32(ka + 7))
         G[G_EPOCH, i] = epoch
         e = int(epoch)
+        # Where the vehicle was at the epoch (between the last tick's position and this one's).
+        frac = min(max((epoch * period - (t - dt)) / dt, 0.0), 1.0) if dt > 0.0 else 1.0
+        xe = x_old[i] + (x_now[i] - x_old[i]) * frac
         if G[G_JUMP_END, i] < t and dr.uniform(dr.key(seed, g, dr.P_GNSS + 32, e)) < p_jump:
             G[G_JUMP_A, i] = mp_m * dr.normal(dr.key(seed, g, dr.P_GNSS + 48, e))
             G[G_JUMP_C, i] = mp_m * dr.normal(dr.key(seed, g, dr.P_GNSS + 64, e))
@@ -95,7 +98,7 @@ def gnss_tick(
         jump = G[G_JUMP_END, i] >= t
         blocked = G[G_OUT, i] > 0
         for j in range(n_out):
-            if outage_lo[j] <= x[i] <= outage_hi[j]:
+            if outage_lo[j] <= xe <= outage_hi[j]:
                 blocked = True
         if blocked:
             out_valid[i] = False
@@ -106,7 +109,7 @@ def gnss_tick(
         ec = G[G_BIAS_C, i] + wc + (G[G_JUMP_C, i] if jump else 0.0)
         # A spoofer's offset along the vehicle's travel, built up from where it takes over.
         if spoof_m != 0.0:
-            gone = (x[i] - spoof_from) * direction[i]
+            gone = (xe - spoof_from) * direction[i]
             if gone >= 0.0:
                 if spoof_drag > 0.0:
                     mag = min(abs(spoof_m), spoof_drag * gone / max(v[i], 0.5))
@@ -114,13 +117,12 @@ def gnss_tick(
                 else:
                     ea += spoof_m * direction[i]
         out_valid[i] = True
-        out_along[i] = x[i] + ea
+        out_along[i] = xe + ea
         out_cross[i] = y[i] + ec
         out_sigma[i] = math.sqrt(white_m * white_m + bias_m * bias_m)
         cz = course_sd * dr.normal(dr.key(seed, g, dr.P_GNSS + 112, e))
         out_course[i] = (0.0 if direction[i] > 0 else 180.0) + cz if v[i] > 2.0 else math.nan
         out_t[i] = epoch * period
-        _ = dt
 
 
 @jit
