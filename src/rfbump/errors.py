@@ -13,7 +13,8 @@ Tree::
     ├── DataError                          a data file (measurements, traces)
     ├── BackendError                       a backend could not be loaded or used
     │   ├── BackendNotFoundError
-    │   └── BackendUnavailableError        its optional dependency is missing
+    │   ├── BackendUnavailableError        its optional dependency is missing
+    │   └── GnssError                      a GNSS source cannot be opened or read
     ├── FrameError                         a beacon frame that does not decode
     │   └── ... (see the protocol section below)
     └── VerificationError                  a frame that decodes but is not trusted
@@ -406,6 +407,20 @@ class SerialFrameError(RadioError):
 
 
 # --- end of rsu section --------------------------------------------------------
+
+
+# --- gnss (rfbump.backends.gnss) ---------------------------------------------------
+
+
+class GnssError(BackendError):
+    """A GNSS source that cannot be opened or read (gpsd unreachable, a serial port, closed).
+
+    A malformed report from the receiver is never raised: it is counted and
+    skipped (see the backends' counters).
+    """
+
+
+# --- end of gnss section ----------------------------------------------------------
 
 
 # --- server ------------------------------------------------------------------------
