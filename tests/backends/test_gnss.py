@@ -264,6 +264,9 @@ def test_unknown_backend_and_bad_options() -> None:
     with pytest.raises(GnssError, match="bad options"):
         open_gnss("replay", colour="blue")
     assert issubclass(GnssError, RfBumpError)
+    pytest.importorskip("pynmea2", reason="the gnss extra (pynmea2) is not installed")
+    with pytest.raises(GnssError, match=r"bad options.*port"):
+        open_gnss("nmea")
 
 
 def test_missing_dependency_fails_only_when_chosen(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -275,7 +278,7 @@ def test_missing_dependency_fails_only_when_chosen(monkeypatch: pytest.MonkeyPat
 
 def test_importing_the_interface_imports_no_optional_dependency() -> None:
     code = (
-        "import sys, rfbump.backends.gnss; "
+        "import sys, rfbump.backends.gnss, rfbump.backends.nmea_out; "
         "print(sorted(m for m in ('pynmea2', 'serial') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
