@@ -256,6 +256,7 @@ def test_default_now_is_the_sources_clock() -> None:
 def test_backends_are_registered_by_name() -> None:
     assert gnss_class("replay") is ReplaySource
     assert gnss_class("fixed") is FixedSource
+    assert gnss_class("gpsd").__name__ == "GpsdSource"
 
 
 def test_unknown_backend_and_bad_options() -> None:
