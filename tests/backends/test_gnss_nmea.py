@@ -20,19 +20,9 @@ from rfbump.errors import GnssError, ParameterError
 pytest.importorskip("pynmea2", reason="the gnss extra (pynmea2) is not installed")
 pytest.importorskip("serial", reason="the gnss extra (pyserial) is not installed")
 
-from rfbump.backends.gnss_nmea import NmeaDecoder
+from rfbump.backends.gnss_nmea import LINE_OUTCOMES, NmeaDecoder
 
 NOW = 500.0
-CATEGORIES = (
-    "sentences",
-    "ignored",
-    "bad_checksum",
-    "no_checksum",
-    "malformed",
-    "bad_values",
-    "non_ascii",
-    "too_long",
-)
 GGA = "$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47"
 
 
@@ -47,7 +37,7 @@ def feed(dec: NmeaDecoder, lines: list[str], now_s: float = NOW) -> list[GnssFix
 def assert_partition(dec: NmeaDecoder) -> None:
     """Every line fell into exactly one category."""
     c = dec.counters()
-    assert sum(c[k] for k in CATEGORIES) == c["lines"], c
+    assert sum(c[k] for k in LINE_OUTCOMES) == c["lines"], c
 
 
 # --- real sentences ---------------------------------------------------------------------

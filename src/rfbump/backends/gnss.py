@@ -63,17 +63,16 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
-import importlib
 import math
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any
 
-from rfbump.errors import BackendNotFoundError, BackendUnavailableError, GnssError, ParameterError
+from rfbump.backends.registry import load_backend
+from rfbump.errors import GnssError, ParameterError
 
 UERE_M = 5.0
 """One-sigma user-equivalent range error [m] that turns an HDOP into ``sigma_m``."""
@@ -310,12 +309,7 @@ class GnssSource(ABC):
     def __enter__(self) -> GnssSource:
         return self.open()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.close()
 
     # -- hooks for backends ------------------------------------------------------------
@@ -376,15 +370,72 @@ class LineSplitter:
         return out
 
 
+class LineDecoder(ABC):
+    """Bytes in, fixes out: the decoder of a line-oriented stream (gpsd's JSON, NMEA).
+
+    The base cuts the stream into lines (:class:`LineSplitter`) and counts
+    them (``lines``, ``too_long``); a decoder names its other counters in
+    ``COUNTERS`` and decodes one line in :meth:`_decode`.
+
+    Parameters
+    ----------
+    max_line_bytes
+        Longest line kept [bytes], in the decoder's ``LINE_BYTES`` range.
+    """
+
+    COUNTERS: tuple[str, ...] = ()
+    LINE_BYTES: tuple[int, int] = (16, 1 << 24)
+
+    def __init__(self, max_line_bytes: int) -> None:
+        lo, hi = self.LINE_BYTES
+        if not (isinstance(max_line_bytes, int) and lo <= max_line_bytes <= hi):
+            raise ParameterError(
+                "gnss.max_line_bytes", max_line_bytes, f"an integer in [{lo}, {hi}]"
+            )
+        self._lines = LineSplitter(max_line_bytes)
+        self._counts = dict.fromkeys(("lines", *self.COUNTERS), 0)
+
+    def counters(self) -> dict[str, int]:
+        """``lines`` read, ``too_long`` dropped, and the decoder's ``COUNTERS``."""
+        return {**self._counts, "too_long": self._lines.too_long}
+
+    def reset(self) -> None:
+        """Forget a partial line and any state of the stream (it was lost)."""
+        self._lines.reset()
+        self._reset()
+
+    def feed(self, data: bytes, now_s: float) -> list[GnssFix]:
+        """Decode received bytes (arrived at ``now_s``); the fixes they give, in order."""
+        before = self._lines.too_long
+        lines = self._lines.feed(data)
+        self._counts["lines"] += self._lines.too_long - before
+        fixes = [self.feed_line(line, now_s) for line in lines]
+        return [f for f in fixes if f is not None]
+
+    def feed_line(self, line: bytes, now_s: float) -> GnssFix | None:
+        """Decode one line (without its end); the fix it gives, if any."""
+        self._counts["lines"] += 1
+        return self._decode(line, now_s)
+
+    @abstractmethod
+    def _decode(self, line: bytes, now_s: float) -> GnssFix | None:
+        """One line's fix, or ``None``; count what it was in ``self._counts``."""
+
+    def _reset(self) -> None:  # noqa: B027 - optional hook
+        """Forget the stream's state beyond the partial line."""
+
+
 class StreamSource(GnssSource):
     """A backend fed by a background thread reading a byte stream (a socket, a port).
 
-    The thread connects, reads, feeds the bytes to :meth:`_feed` and
-    publishes the fixes it returns; when the stream is lost it reconnects
+    The thread connects, reads, feeds the bytes to the backend's
+    :class:`LineDecoder` and publishes the fixes it returns; when the stream is lost it reconnects
     every ``reconnect_s`` seconds. :meth:`read` only takes a lock.
 
     Parameters
     ----------
+    decoder
+        What turns the stream's bytes into fixes.
     reconnect_s
         Time between attempts to reconnect a lost stream [s].
     history
@@ -395,11 +446,14 @@ class StreamSource(GnssSource):
 
     Counters (:meth:`counters`): ``fixes`` published, ``connects``,
     ``disconnects``, ``internal_errors`` (a bug in a decoder: counted, the
-    thread goes on), plus the backend's own.
+    thread goes on), plus the decoder's.
     """
 
-    def __init__(self, *, reconnect_s: float = 1.0, history: int = 0, **rules: Any) -> None:
+    def __init__(
+        self, decoder: LineDecoder, *, reconnect_s: float = 1.0, history: int = 0, **rules: Any
+    ) -> None:
         super().__init__(**rules)
+        self.decoder = decoder
         _in("reconnect_s", reconnect_s, 0.01, 3600.0, "s")
         if not (isinstance(history, int) and 0 <= history <= 1_000_000):
             raise ParameterError("gnss.history", history, "an integer in [0, 1000000]")
@@ -426,7 +480,7 @@ class StreamSource(GnssSource):
 
     def counters(self) -> dict[str, int]:
         with self._lock:
-            return {**self._counts, **self._decoder_counters()}
+            return {**self._counts, **self.decoder.counters()}
 
     def _latest(self, now_s: float) -> GnssFix | None:
         with self._lock:
@@ -480,7 +534,7 @@ class StreamSource(GnssSource):
             now = self.clock()
             with self._lock:  # decoding a chunk takes well under a few milliseconds
                 try:
-                    fixes = self._feed(data, now)
+                    fixes = self.decoder.feed(data, now)
                 except Exception as exc:  # a decoder bug must not stop the receiver
                     self._counts["internal_errors"] += 1
                     self.last_error = f"decoder error: {type(exc).__name__}: {exc}"
@@ -497,7 +551,7 @@ class StreamSource(GnssSource):
             self._disconnect()
         with self._lock:
             self._counts["disconnects"] += 1
-            self._reset_decoder()
+            self.decoder.reset()
 
     # -- hooks for stream backends -----------------------------------------------------
     @abstractmethod
@@ -514,18 +568,6 @@ class StreamSource(GnssSource):
     @abstractmethod
     def _read_chunk(self) -> bytes | None:
         """Bytes read within a short timeout: ``b""`` none yet, ``None`` the stream ended."""
-
-    @abstractmethod
-    def _feed(self, data: bytes, now_s: float) -> list[GnssFix]:
-        """Decode received bytes; return the fixes they complete, oldest first (under the lock)."""
-
-    @abstractmethod
-    def _reset_decoder(self) -> None:
-        """Forget partial input, the stream was lost (under the lock)."""
-
-    @abstractmethod
-    def _decoder_counters(self) -> dict[str, int]:
-        """The decoder's counters (called under the lock)."""
 
 
 # --- replay and fixed sources ---------------------------------------------------------
@@ -650,19 +692,7 @@ def gnss_class(name: str) -> type[GnssSource]:
     BackendUnavailableError
         Its optional dependency is not installed (the message names the extra).
     """
-    try:
-        module_name, class_name, extra = BACKENDS[name]
-    except (KeyError, TypeError):
-        raise BackendNotFoundError(
-            f"no GNSS backend {name!r}; available: {', '.join(sorted(BACKENDS))}"
-        ) from None
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise BackendUnavailableError(
-            f"GNSS backend {name!r} needs {exc.name!r}: pip install 'rfbump[{extra}]'"
-        ) from exc
-    cls: type[GnssSource] = getattr(module, class_name)
+    cls: type[GnssSource] = load_backend("GNSS", BACKENDS, name)
     return cls
 
 

@@ -72,7 +72,7 @@ from datetime import datetime
 from statistics import NormalDist
 from typing import Any
 
-from rfbump.backends.gnss import UERE_M, GnssFix, LineSplitter, StreamSource
+from rfbump.backends.gnss import UERE_M, GnssFix, LineDecoder, StreamSource
 from rfbump.errors import GnssError, ParameterError
 
 DEFAULT_PORT = 2947
@@ -82,17 +82,6 @@ SKY_CARRY_S = 10.0
 """How long a SKY report's HDOP applies to later TPV reports [s]."""
 
 _NO_GNSS_STATUS = {5: "dead reckoning only", 7: "surveyed time only", 8: "simulated"}
-_COUNTERS = (
-    "lines",
-    "tpv",
-    "sky",
-    "errors",
-    "ignored",
-    "other_device",
-    "bad_json",
-    "bad_values",
-    "too_long",
-)
 
 
 class _BadValueError(Exception):
@@ -128,7 +117,7 @@ def _utc(text: Any) -> float:
         raise _BadValueError("time") from None
 
 
-class GpsdDecoder:
+class GpsdDecoder(LineDecoder):
     """Incremental decoder of gpsd's JSON reports: feed bytes, get fixes.
 
     Parameters
@@ -142,6 +131,17 @@ class GpsdDecoder:
         Longest report kept [bytes] (a SKY with 60 satellites is ~8 kB).
     """
 
+    COUNTERS = (
+        "tpv",
+        "sky",
+        "errors",
+        "ignored",
+        "other_device",
+        "bad_json",
+        "bad_values",
+    )
+    LINE_BYTES = (256, 1 << 24)
+
     def __init__(
         self,
         *,
@@ -149,12 +149,9 @@ class GpsdDecoder:
         confidence: float = 0.95,
         max_line_bytes: int = 65536,
     ) -> None:
+        super().__init__(max_line_bytes)
         if not (isinstance(confidence, float | int) and 0.3 <= confidence <= 0.9999):
             raise ParameterError("gnss.confidence", confidence, "[0.3, 0.9999]")
-        if not (isinstance(max_line_bytes, int) and 256 <= max_line_bytes <= 1 << 24):
-            raise ParameterError(
-                "gnss.max_line_bytes", max_line_bytes, "an integer in [256, 2**24]"
-            )
         if device is not None and not (isinstance(device, str) and device):
             raise ParameterError("gnss.device", device, "a device path or None")
         self.device = device
@@ -162,30 +159,13 @@ class GpsdDecoder:
         self.last_error = ""
         self._z1 = NormalDist().inv_cdf(0.5 + confidence / 2.0)
         self._z2 = math.sqrt(-2.0 * math.log(1.0 - confidence))
-        self._lines = LineSplitter(max_line_bytes)
-        self._counts = dict.fromkeys(_COUNTERS, 0)
         self._hdop = (math.nan, -math.inf)  # (value, received_s)
 
-    def counters(self) -> dict[str, int]:
-        """The counters of the module docstring."""
-        return {**self._counts, "too_long": self._lines.too_long}
+    def _reset(self) -> None:
+        self._hdop = (math.nan, -math.inf)  # the connection was lost: so is the SKY
 
-    def reset(self) -> None:
-        """Forget a partial line and the HDOP (the connection was lost)."""
-        self._lines.reset()
-        self._hdop = (math.nan, -math.inf)
-
-    def feed(self, data: bytes, now_s: float) -> list[GnssFix]:
-        """Decode received bytes (arrived at ``now_s``); the fixes they give, in order."""
-        before = self._lines.too_long
-        lines = self._lines.feed(data)
-        self._counts["lines"] += self._lines.too_long - before
-        fixes = [self.feed_line(line, now_s) for line in lines]
-        return [f for f in fixes if f is not None]
-
-    def feed_line(self, line: bytes, now_s: float) -> GnssFix | None:
-        """Decode one report (without its line end); its fix if it is a TPV."""
-        self._counts["lines"] += 1
+    def _decode(self, line: bytes, now_s: float) -> GnssFix | None:
+        """One report's fix if it is a TPV (counters in the module docstring)."""
         try:
             report = json.loads(line.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError):
@@ -305,7 +285,10 @@ class GpsdSource(StreamSource):
         connect_timeout_s: float = 2.0,
         **options: Any,
     ) -> None:
-        super().__init__(**options)
+        super().__init__(
+            GpsdDecoder(device=device, confidence=confidence, max_line_bytes=max_line_bytes),
+            **options,
+        )
         if not (isinstance(host, str) and host):
             raise ParameterError("gnss.host", host, "a host name or address")
         if isinstance(port, bool) or not (isinstance(port, int) and 1 <= port <= 65535):
@@ -315,9 +298,7 @@ class GpsdSource(StreamSource):
         self.host = host
         self.port = port
         self.connect_timeout_s = float(connect_timeout_s)
-        self.decoder = GpsdDecoder(
-            device=device, confidence=confidence, max_line_bytes=max_line_bytes
-        )
+        self.decoder: GpsdDecoder
         watch: dict[str, Any] = {"enable": True, "json": True}
         if device is not None:
             watch["device"] = device
@@ -364,12 +345,3 @@ class GpsdSource(StreamSource):
         except TimeoutError:
             return b""
         return data or None  # b"": gpsd closed the connection
-
-    def _feed(self, data: bytes, now_s: float) -> list[GnssFix]:
-        return self.decoder.feed(data, now_s)
-
-    def _reset_decoder(self) -> None:
-        self.decoder.reset()
-
-    def _decoder_counters(self) -> dict[str, int]:
-        return self.decoder.counters()

@@ -74,7 +74,7 @@ from typing import Any
 import pynmea2  # the "gnss" extra
 import serial  # pyserial: the "gnss" (and "serial") extra
 
-from rfbump.backends.gnss import UERE_M, GnssFix, LineSplitter, StreamSource
+from rfbump.backends.gnss import UERE_M, GnssFix, LineDecoder, StreamSource
 from rfbump.backends.nmea_out import KNOT_MPS
 from rfbump.errors import GnssError, ParameterError
 
@@ -82,8 +82,7 @@ CARRY_S = 5.0
 """How long an HDOP or a GSA fix type carries over into later epochs [s]."""
 
 _USED = ("GGA", "RMC", "VTG", "GSA")
-_COUNTERS = (
-    "lines",
+LINE_OUTCOMES = (
     "sentences",
     "ignored",
     "bad_checksum",
@@ -92,8 +91,8 @@ _COUNTERS = (
     "bad_values",
     "non_ascii",
     "too_long",
-    "garbage_bytes",
 )
+"""The counters one of which every line ends up in (module docstring)."""
 _FRAME = re.compile(rb"\$[^*]*\*[0-9A-Fa-f]{2}\Z")
 _NUM = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)\Z")
 _LAT = re.compile(r"(\d{1,2})(\d{2}(?:\.\d*)?)\Z")
@@ -146,13 +145,21 @@ def _angle(text: str, hemi: str, pattern: re.Pattern[str], limit: float, signs: 
     return -value if hemi == signs[1] else value
 
 
-def _time_of_day(text: str) -> float | None:
-    """``hhmmss(.ss)`` as seconds since midnight (UTC); ``None`` if empty."""
+def _match(pattern: re.Pattern[str], text: str, what: str) -> re.Match[str] | None:
+    """``pattern`` matched against a field; ``None`` for an empty field."""
     if not text:
         return None
-    m = _TOD.match(text)
+    m = pattern.match(text)
     if m is None:
-        raise _BadValueError(f"time {text!r}")
+        raise _BadValueError(f"{what} {text!r}")
+    return m
+
+
+def _time_of_day(text: str) -> float | None:
+    """``hhmmss(.ss)`` as seconds since midnight (UTC); ``None`` if empty."""
+    m = _match(_TOD, text, "time")
+    if m is None:
+        return None
     h, mi, s = int(m.group(1)), int(m.group(2)), float(m.group(3))
     if h > 23 or mi > 59 or s >= 61.0:
         raise _BadValueError(f"time {text!r} out of range")
@@ -161,11 +168,9 @@ def _time_of_day(text: str) -> float | None:
 
 def _date(text: str) -> date | None:
     """``ddmmyy`` (years 80-99: 19xx, else 20xx); ``None`` if empty."""
-    if not text:
-        return None
-    m = _DATE.match(text)
+    m = _match(_DATE, text, "date")
     if m is None:
-        raise _BadValueError(f"date {text!r}")
+        return None
     d, mo, y = (int(g) for g in m.groups())
     try:
         return date(1900 + y if y >= 80 else 2000 + y, mo, d)
@@ -188,7 +193,7 @@ class _Epoch:
     no_fix: list[str] = field(default_factory=list)
 
 
-class NmeaDecoder:
+class NmeaDecoder(LineDecoder):
     """Incremental NMEA 0183 decoder: feed bytes, get fixes (module docstring).
 
     Parameters
@@ -203,44 +208,25 @@ class NmeaDecoder:
         checksum mandatory for GGA, RMC, VTG and GSA).
     """
 
+    COUNTERS = (*LINE_OUTCOMES[:-1], "garbage_bytes")
+    LINE_BYTES = (16, 65536)
+
     def __init__(
         self, source: str = "nmea", *, max_line_bytes: int = 128, require_checksum: bool = True
     ) -> None:
-        if not (isinstance(max_line_bytes, int) and 16 <= max_line_bytes <= 65536):
-            raise ParameterError("gnss.max_line_bytes", max_line_bytes, "an integer in [16, 65536]")
+        super().__init__(max_line_bytes)
         self.source = source
         self.require_checksum = bool(require_checksum)
-        self._lines = LineSplitter(max_line_bytes)
-        self._counts = dict.fromkeys(_COUNTERS, 0)
         self._epoch: _Epoch | None = None
         self._hdop = (math.nan, -math.inf)  # (value, received_s)
         self._gsa_mode = (-1, -math.inf)  # (0/2/3, received_s); -1: none yet
         self._date: tuple[date, float] | None = None  # (date, time of day it was given at)
 
-    def counters(self) -> dict[str, int]:
-        """The counters of the module docstring."""
-        return {**self._counts, "too_long": self._lines.too_long}
+    def _reset(self) -> None:
+        self._epoch = None  # the port was lost: the epoch under way with it
 
-    def reset(self) -> None:
-        """Forget a partial line and the epoch under way (the port was lost)."""
-        self._lines.reset()
-        self._epoch = None
-
-    def feed(self, data: bytes, now_s: float) -> list[GnssFix]:
-        """Decode received bytes (arrived at ``now_s``); the fixes they give, in order."""
-        before = self._lines.too_long
-        lines = self._lines.feed(data)
-        self._counts["lines"] += self._lines.too_long - before
-        out = []
-        for line in lines:
-            fix = self.feed_line(line, now_s)
-            if fix is not None:
-                out.append(fix)
-        return out
-
-    def feed_line(self, line: bytes, now_s: float) -> GnssFix | None:
-        """Decode one line (without its end); the epoch's fix if the line updated one."""
-        self._counts["lines"] += 1
+    def _decode(self, line: bytes, now_s: float) -> GnssFix | None:
+        """The epoch's fix if the line updated one (counters in the module docstring)."""
         start = line.rfind(b"$")
         if start < 0:
             self._counts["malformed"] += 1
@@ -451,16 +437,17 @@ class NmeaSource(StreamSource):
         require_checksum: bool = True,
         **options: Any,
     ) -> None:
-        super().__init__(**options)
         if not (isinstance(port, str) and port):
             raise ParameterError("gnss.port", port, "a device path or a pyserial URL")
         if not (isinstance(baudrate, int) and 300 <= baudrate <= 4_000_000):
             raise ParameterError("gnss.baudrate", baudrate, "an integer in [300, 4000000]")
-        self.port = port
-        self.baudrate = baudrate
-        self.decoder = NmeaDecoder(
+        decoder = NmeaDecoder(
             f"nmea:{port}", max_line_bytes=max_line_bytes, require_checksum=require_checksum
         )
+        super().__init__(decoder, **options)
+        self.decoder: NmeaDecoder
+        self.port = port
+        self.baudrate = baudrate
         self._ser: Any = None
 
     def send(self, data: bytes) -> None:
@@ -506,12 +493,3 @@ class NmeaSource(StreamSource):
             # TypeError/AttributeError: pyserial on a vanished pty or USB device
             raise OSError(f"{self.port}: {exc}") from exc
         return data
-
-    def _feed(self, data: bytes, now_s: float) -> list[GnssFix]:
-        return self.decoder.feed(data, now_s)
-
-    def _reset_decoder(self) -> None:
-        self.decoder.reset()
-
-    def _decoder_counters(self) -> dict[str, int]:
-        return self.decoder.counters()

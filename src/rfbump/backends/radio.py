@@ -30,7 +30,6 @@ Backends
 
 from __future__ import annotations
 
-import importlib
 import math
 import struct
 import time
@@ -40,7 +39,8 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
-from rfbump.errors import BackendNotFoundError, BackendUnavailableError, RadioError
+from rfbump.backends.registry import load_backend
+from rfbump.errors import RadioError
 
 MAX_FRAME_BYTES = 1024
 """Largest frame any backend carries (a certificate frame is ~200 bytes)."""
@@ -195,28 +195,16 @@ class RadioBus(ABC):
         """Release resources."""
 
 
-BACKENDS: dict[str, tuple[str, str]] = {
-    "udp": ("rfbump.backends.udp_radio", "UdpRadio"),
-    "serial": ("rfbump.backends.serial_radio", "SerialRadio"),
+BACKENDS: dict[str, tuple[str, str, str]] = {
+    "udp": ("rfbump.backends.udp_radio", "UdpRadio", "udp"),
+    "serial": ("rfbump.backends.serial_radio", "SerialRadio", "serial"),
 }
-"""Backend name -> (module, class), imported only when chosen."""
+"""Backend name -> (module, class, extra), imported only when chosen."""
 
 
 def radio_class(name: str) -> type[RadioBus]:
-    """The backend class registered under ``name`` (imported lazily)."""
-    try:
-        module_name, class_name = BACKENDS[name]
-    except KeyError:
-        raise BackendNotFoundError(
-            f"no radio backend {name!r}; available: {', '.join(sorted(BACKENDS))}"
-        ) from None
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise BackendUnavailableError(
-            f"radio backend {name!r} needs {exc.name!r}: pip install 'rfbump[{name}]'"
-        ) from exc
-    cls: type[RadioBus] = getattr(module, class_name)
+    """The backend class registered under ``name`` (imported lazily, :mod:`.registry`)."""
+    cls: type[RadioBus] = load_backend("radio", BACKENDS, name)
     return cls
 
 
