@@ -195,6 +195,20 @@ def test_rmc_first_then_gga_is_one_epoch_and_hdop_carries_over() -> None:
     assert math.isnan(late.hdop)
 
 
+def test_a_bad_sentence_leaves_the_epoch_as_it_was() -> None:
+    dec = NmeaDecoder()
+    (good,) = feed(dec, [GGA])
+    # an RMC of the next second with a latitude but no longitude is refused whole ...
+    bad = nmea_sentence("GPRMC,123520,V,4807.038,N,,,022.4,084.4,230394,,")
+    assert feed(dec, [bad]) == []
+    assert dec.counters()["bad_values"] == 1
+    # ... so the VTG that follows still belongs to the good epoch
+    (after,) = feed(dec, [nmea_sentence("GPVTG,054.7,T,,M,005.5,N,010.2,K,A")])
+    assert after.valid
+    assert (after.lat_deg, after.lon_deg) == (good.lat_deg, good.lon_deg)
+    assert after.course_deg == pytest.approx(54.7)
+
+
 def test_gga_after_midnight_takes_the_next_day() -> None:
     dec = NmeaDecoder()
     before = utc(2025, 12, 31, 23, 59, 59)

@@ -145,6 +145,18 @@ def _angle(text: str, hemi: str, pattern: re.Pattern[str], limit: float, signs: 
     return -value if hemi == signs[1] else value
 
 
+def _position(msg: Any) -> tuple[float, float]:
+    """A GGA's or RMC's latitude and longitude [deg]; NaN, NaN when both are empty.
+
+    Checked before the sentence touches the epoch, so that a bad one leaves it as it was.
+    """
+    lat = _angle(_raw(msg, "lat"), _raw(msg, "lat_dir"), _LAT, 90.0, "NS")
+    lon = _angle(_raw(msg, "lon"), _raw(msg, "lon_dir"), _LON, 180.0, "EW")
+    if math.isnan(lat) != math.isnan(lon):
+        raise _BadValueError("a latitude without a longitude, or the other way round")
+    return lat, lon
+
+
 def _match(pattern: re.Pattern[str], text: str, what: str) -> re.Match[str] | None:
     """``pattern`` matched against a field; ``None`` for an empty field."""
     if not text:
@@ -288,8 +300,7 @@ class NmeaDecoder(LineDecoder):
         if not quality.isdigit() or len(quality) > 1:
             raise _BadValueError(f"GGA quality {quality!r}")
         tod = _time_of_day(_raw(msg, "timestamp"))
-        lat = _angle(_raw(msg, "lat"), _raw(msg, "lat_dir"), _LAT, 90.0, "NS")
-        lon = _angle(_raw(msg, "lon"), _raw(msg, "lon_dir"), _LON, 180.0, "EW")
+        lat, lon = _position(msg)
         _num(_raw(msg, "num_sats"), 0, 99, "satellites")
         hdop = _num(_raw(msg, "horizontal_dil"), 0.0, 99.99, "HDOP")
         altitude = _num(_raw(msg, "altitude"), -1e4, 1e6, "altitude")
@@ -298,7 +309,8 @@ class NmeaDecoder(LineDecoder):
             ep.altitude = not math.isnan(altitude)
         else:
             ep.no_fix.append(f"GGA quality {quality} ({_GGA_WORDS.get(quality, 'no fix')})")
-        self._position(ep, lat, lon)
+        if not math.isnan(lat):
+            ep.lat_deg, ep.lon_deg = lat, lon
         if not math.isnan(hdop):
             self._hdop = (hdop, now_s)
         return self._fix(ep, now_s)
@@ -310,8 +322,7 @@ class NmeaDecoder(LineDecoder):
         if status not in ("A", "V"):
             raise _BadValueError(f"RMC status {status!r}")
         tod = _time_of_day(_raw(msg, "timestamp"))
-        lat = _angle(_raw(msg, "lat"), _raw(msg, "lat_dir"), _LAT, 90.0, "NS")
-        lon = _angle(_raw(msg, "lon"), _raw(msg, "lon_dir"), _LON, 180.0, "EW")
+        lat, lon = _position(msg)
         knots = _num(_raw(msg, "spd_over_grnd"), 0.0, 1000.0 / KNOT_MPS, "RMC speed")
         course = _num(_raw(msg, "true_course"), 0.0, 360.0, "RMC course")
         day = _date(_raw(msg, "datestamp"))
@@ -323,7 +334,8 @@ class NmeaDecoder(LineDecoder):
             ep.no_fix.append(f"RMC mode {mode} ({_MODE_NO_FIX[mode]})")
         if day is not None and tod is not None:
             self._date = (day, tod)
-        self._position(ep, lat, lon)
+        if not math.isnan(lat):
+            ep.lat_deg, ep.lon_deg = lat, lon
         self._motion(ep, course, knots * KNOT_MPS)
         return self._fix(ep, now_s)
 
@@ -357,13 +369,6 @@ class NmeaDecoder(LineDecoder):
         return self._fix(ep, now_s) if ep is not None and ep.positioned else None
 
     # -- composing the fix ---------------------------------------------------------------
-    @staticmethod
-    def _position(ep: _Epoch, lat: float, lon: float) -> None:
-        if math.isnan(lat) != math.isnan(lon):
-            raise _BadValueError("a latitude without a longitude, or the other way round")
-        if not math.isnan(lat):
-            ep.lat_deg, ep.lon_deg = lat, lon
-
     @staticmethod
     def _motion(ep: _Epoch, course: float, speed: float) -> None:
         if not math.isnan(course):
