@@ -249,3 +249,98 @@ def plan_site(
         warnings=tuple(warn),
         comfortable_plan=comfortable,
     )
+
+
+@dataclass(frozen=True)
+class MarkerPlan:
+    """Where a position marker (or the RSU, for its pass to be a fix) must stand.
+
+    The IVU begins its braking curve to the zone only once it knows where the
+    zone is to within metres: after the marker's pass is confirmed. So the
+    marker stands, before the zone start, at least
+
+    .. math::
+        d = \\frac{v^2 - v_z^2}{2 a_{plan}} + v\\,t_{lag} + (c + v\\,\\Delta t) + m
+
+    the braking distance at the envelope's planning deceleration, the
+    limiter's lag, the detector's confirmation (``c``, its confirmation
+    distance and smoothing lag, plus one controller tick) and a margin ``m``
+    for the fix's own spread and the odometer's over that distance.
+
+    Attributes
+    ----------
+    speed_kmh, zone_speed_kmh
+        Highest approach speed and the zone speed [km/h].
+    plan_decel_mps2, lag_s
+        The envelope's planning deceleration [m/s^2] and the limiter's lag [s].
+    braking_m, lag_m, confirm_m, margin_m
+        The terms of :math:`d` [m].
+    marker_before_zone_m
+        :math:`d`, rounded up to the next 5 m [m].
+    """
+
+    speed_kmh: float
+    zone_speed_kmh: float
+    plan_decel_mps2: float
+    lag_s: float
+    braking_m: float
+    lag_m: float
+    confirm_m: float
+    margin_m: float
+    marker_before_zone_m: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+#: The fix's spread and the odometer's over the marker's distance, allowed for [m].
+MARKER_MARGIN_M = 10.0
+
+
+def plan_marker(
+    speed_mps: float,
+    *,
+    zone_speed_mps: float = kmh_to_mps(paper.BUMP_SPEED_KMH),
+    plan_decel_mps2: float = paper.COMFORT_DECEL_MPS2,
+    lag_s: float = 0.6,
+    tick_s: float = 0.1,
+    margin_m: float = MARKER_MARGIN_M,
+) -> MarkerPlan:
+    """Plan a marker for vehicles approaching at up to ``speed_mps`` (see :class:`MarkerPlan`).
+
+    Raises
+    ------
+    ParameterError
+        For a non-finite or out-of-range input.
+    """
+    from rfbump.ivu import marker
+
+    for name, value, lo in (
+        ("speed_mps", speed_mps, 0.0),
+        ("zone_speed_mps", zone_speed_mps, 0.0),
+        ("plan_decel_mps2", plan_decel_mps2, 0.0),
+    ):
+        if not math.isfinite(value) or value <= lo:
+            raise ParameterError(name, value, f"a finite number > {lo:g}")
+    for name, value in (("lag_s", lag_s), ("tick_s", tick_s), ("margin_m", margin_m)):
+        if not math.isfinite(value) or value < 0.0:
+            raise ParameterError(name, value, "a finite number >= 0")
+    if zone_speed_mps > speed_mps:
+        raise ParameterError(
+            "zone_speed_mps", zone_speed_mps, f"at most the approach speed ({speed_mps:g} m/s)"
+        )
+    braking = kinematics.braking_distance_m(speed_mps, plan_decel_mps2, zone_speed_mps)
+    lag = speed_mps * lag_s
+    confirm = marker.CONFIRM_M + marker.SMOOTH_M + speed_mps * tick_s
+    total = braking + lag + confirm + margin_m
+    return MarkerPlan(
+        speed_kmh=mps_to_kmh(speed_mps),
+        zone_speed_kmh=mps_to_kmh(zone_speed_mps),
+        plan_decel_mps2=plan_decel_mps2,
+        lag_s=lag_s,
+        braking_m=braking,
+        lag_m=lag,
+        confirm_m=confirm,
+        margin_m=margin_m,
+        marker_before_zone_m=5.0 * math.ceil(total / 5.0 - 1e-9),
+    )

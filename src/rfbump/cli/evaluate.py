@@ -11,9 +11,17 @@ import typer
 from rfbump.cli._common import check_range, print_json
 
 
-def rerun_command(row: dict[str, Any], spec: pathlib.Path | None, approaches: int, out: str) -> str:
+def rerun_command(
+    row: dict[str, Any],
+    spec: pathlib.Path | None,
+    approaches: int,
+    out: str,
+    positioning: str | None = None,
+) -> str:
     """The commands that rerun one site of an evaluation (write it, then simulate it)."""
     spec_arg = f"{shlex.quote(str(spec))} " if spec is not None else ""
+    if positioning is not None:
+        spec_arg += f"--positioning {positioning} "
     sites_dir = f"{out}/sites"
     name = row["site"]
     return (
@@ -50,10 +58,18 @@ def register(app: typer.Typer) -> None:
             typer.Option("--out", help="Write rows.parquet, report.html and plots here."),
         ] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+        positioning: Annotated[
+            str | None,
+            typer.Option(
+                "--positioning",
+                help="How the IVUs place zones: rssi (the paper's), marker, gnss; "
+                "default: the spec's.",
+            ),
+        ] = None,
     ) -> None:
         """Survey, then drive, each drawn site: safety, time lost against a bump and an oracle."""
         from rfbump.sim.evaluate import pooled, spec_mapping
-        from rfbump.sim.sites import load_site_spec
+        from rfbump.sim.sites import load_site_spec, with_positioning
 
         check_range("--sites", sites, 1, 100_000, low_open=False)
         check_range("--approaches", approaches, 1, 10_000_000, low_open=False)
@@ -65,7 +81,7 @@ def register(app: typer.Typer) -> None:
             from rfbump.errors import ParameterError
 
             raise ParameterError("--out", str(out), "a directory (this is a file)")
-        sp = load_site_spec(spec)
+        sp = with_positioning(load_site_spec(spec), positioning)
         data = spec_mapping(sp)
         tasks = [
             (data, seed, i, approaches, survey_drives, None, sp.source)
@@ -76,9 +92,10 @@ def register(app: typer.Typer) -> None:
         summary = pooled(outcomes)
         summary["seed"] = seed
         summary["spec"] = sp.source
+        summary["positioning"] = sp.positioning
         out_s = str(out) if out is not None else "out/eval"
         for w in summary["worst"]:
-            w["rerun"] = rerun_command({**w, "seed": seed}, spec, approaches, out_s)
+            w["rerun"] = rerun_command({**w, "seed": seed}, spec, approaches, out_s, positioning)
         if out is not None:
             from rfbump.report.evaluation import write_evaluation
 
@@ -96,7 +113,10 @@ def register(app: typer.Typer) -> None:
         from rfbump.report.evaluation import headline_rows
 
         console = Console()
-        table = Table(title=f"rfbump evaluate: {sites} sites x {approaches} vehicles, seed {seed}")
+        table = Table(
+            title=f"rfbump evaluate: {sites} sites x {approaches} vehicles, seed {seed}, "
+            f"positioning {summary.get('positioning', 'rssi')}"
+        )
         table.add_column("figure")
         table.add_column("value", justify="right")
         for label, value in headline_rows(summary):

@@ -23,7 +23,7 @@ from rfbump.cli.link_budget import (
 )
 
 if TYPE_CHECKING:
-    from rfbump.planner import SitePlan
+    from rfbump.planner import MarkerPlan, SitePlan
 
 MAX_PLAN_SPEED_KMH = 300.0
 
@@ -77,6 +77,24 @@ def _print_plan(plan: SitePlan) -> None:
             console.print(f"[bold yellow]warning (comfortable plan):[/] {w}", highlight=False)
 
 
+def _print_marker(plan: MarkerPlan) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="Position marker (or the RSU, for its pass to be a fix)")
+    table.add_column("quantity")
+    table.add_column(f"at {plan.plan_decel_mps2:.1f} m/s^2", justify="right")
+    for name, value in (
+        (f"braking {plan.speed_kmh:.0f} -> {plan.zone_speed_kmh:g} km/h", plan.braking_m),
+        (f"limiter lag {plan.lag_s:g} s", plan.lag_m),
+        ("pass confirmed after it", plan.confirm_m),
+        ("margin (the fix's and the odometer's spread)", plan.margin_m),
+    ):
+        table.add_row(name, f"{value:.1f} m")
+    table.add_row("=> marker stands before the zone, at least", f"{plan.marker_before_zone_m:.0f} m")
+    Console().print(table)
+
+
 def register(app: typer.Typer) -> None:
     """Add ``plan`` to the ``rfbump`` command."""
 
@@ -114,13 +132,13 @@ def register(app: typer.Typer) -> None:
         rx_sensitivity_dbm: SensOpt = paper.RX_SENSITIVITY_DBM,
         as_json: JsonOpt = False,
     ) -> None:
-        """Plan an RSU site: braking distance, trigger point, RSU position, warnings.
+        """Plan an RSU site: braking distance, trigger point, RSU and marker positions, warnings.
 
         Warns when the link is too short, the RSSI acquisition time does not fit,
         the deceleration exceeds the tyre-road friction or a comfortable 3.4 m/s^2
         (then the plan at the comfortable deceleration is shown beside it).
         """
-        from rfbump.planner import plan_site
+        from rfbump.planner import plan_marker, plan_site
         from rfbump.units import kmh_to_mps
 
         check_range("--speed-kmh", speed_kmh, 0.0, MAX_PLAN_SPEED_KMH, unit="km/h")
@@ -156,8 +174,15 @@ def register(app: typer.Typer) -> None:
             acquisition_s=acquisition_s,
             params=params,
         )
+        marker = plan_marker(
+            kmh_to_mps(speed_kmh),
+            zone_speed_mps=kmh_to_mps(bump_speed_kmh),
+            plan_decel_mps2=min(paper.COMFORT_DECEL_MPS2, plan.friction_decel_mps2),
+        )
         if as_json:
             data: dict[str, Any] = plan.to_dict()
+            data["marker"] = marker.to_dict()
             print_json(data)
             return
         _print_plan(plan)
+        _print_marker(marker)

@@ -88,8 +88,12 @@ def register(app: typer.Typer) -> None:
         ] = None,
         vehicles: Annotated[int | None, typer.Option("--vehicles", help="Vehicles.")] = None,
         seed: Annotated[int | None, typer.Option("--seed", help="Random seed.")] = None,
-        estimator: Annotated[
-            str | None, typer.Option("--estimator", help="IVU ranging: fit, inversion, threshold.")
+        positioning: Annotated[
+            str | None,
+            typer.Option(
+                "--positioning",
+                help="How the IVU places zones: rssi (the paper's), marker, gnss.",
+            ),
         ] = None,
         replicas: Annotated[
             int, typer.Option("--replicas", help="Copies of the road stepped together.")
@@ -133,7 +137,7 @@ def register(app: typer.Typer) -> None:
             ("shadowing_db", shadowing_db),
             ("vehicles", vehicles),
             ("seed", seed),
-            ("estimator", estimator),
+            ("positioning", positioning),
         ):
             if value is not None:
                 sc = override(sc, key, value)

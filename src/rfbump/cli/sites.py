@@ -71,16 +71,20 @@ def register(app: typer.Typer) -> None:
         ] = False,
         drives: Annotated[int, typer.Option("--drives", help="Survey drives.")] = 3,
         as_json: Annotated[bool, typer.Option("--json", help="Print as JSON.")] = False,
+        positioning: Annotated[
+            str | None,
+            typer.Option("--positioning", help="The sites' positioning: rssi, marker, gnss."),
+        ] = None,
     ) -> None:
         """Draw sites from a site spec: what each is like and how it drifted since its survey."""
         from rfbump.cli._common import check_range
-        from rfbump.sim.sites import draw_sites, load_site_spec
+        from rfbump.sim.sites import draw_sites, load_site_spec, with_positioning
 
         check_range("--sites", sites, 0, 100_000, low_open=False)
         check_range("--first", first, 0, 1e9, low_open=False)
         check_range("--seed", seed, 0, 2**63 - 1, low_open=False)
         check_range("--drives", drives, 1, 50, low_open=False)
-        sp = load_site_spec(spec)
+        sp = with_positioning(load_site_spec(spec), positioning)
         drawn = draw_sites(sp, sites, seed, first=first)
         rows = []
         for s in drawn:

@@ -117,7 +117,7 @@ def write_sweep(
     plt = matplotlib_agg()
     speed_key = "param_speed_kmh"
     if any(speed_key in r for r in rows):
-        est_key = "param_estimator"
+        est_key = "param_positioning"
         shadow_key = "param_shadowing_db"
         ests = sorted({str(r.get(est_key, "default")) for r in rows})
         fig, axes = plt.subplots(1, len(ests), figsize=(5.5 * len(ests), 4.6), squeeze=False)
@@ -134,7 +134,7 @@ def write_sweep(
                 xs = sorted(pts)
                 ys = [100.0 * pts[x][0] / pts[x][1] if pts[x][1] else np.nan for x in xs]
                 ax.plot(xs, ys, "o-", label=f"shadowing {sh:g} dB")
-            ax.set_title(f"estimator: {est}")
+            ax.set_title(f"positioning: {est}")
             ax.set_xlabel("initial speed [km/h]")
             ax.set_ylabel("approaches at or below 12 km/h at the zone [%]")
             ax.set_ylim(-2, 102)
@@ -195,6 +195,13 @@ def register(app: typer.Typer) -> None:
             typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786."),
         ] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the totals as JSON.")] = False,
+        positioning: Annotated[
+            str | None,
+            typer.Option(
+                "--positioning",
+                help="Every point with this positioning: rssi (the paper's), marker, gnss.",
+            ),
+        ] = None,
     ) -> None:
         """Run a grid or random sample of scenario parameters as many Monte Carlo runs."""
         from rich.console import Console
@@ -207,8 +214,11 @@ def register(app: typer.Typer) -> None:
         )
 
         from rfbump.sim.sweep import totals as sweep_totals
+        from rfbump.sim.sweep import with_positioning
 
         sweep = load_sweep(sweep_file)
+        if positioning is not None:
+            sweep = with_positioning(sweep, positioning)
         n_workers = workers or (os.cpu_count() or 1)
         with Progress(
             TextColumn(f"sweep {sweep.name}"),

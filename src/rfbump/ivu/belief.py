@@ -34,17 +34,15 @@ RSSI (:func:`rssi_update`)
 
     a Student-t of :data:`NU` degrees of freedom, robust to a blocked or
     deeply faded frame, raised to a power :math:`\\beta \\le 1` (tempered).
-Silence (:func:`silence_update`)
+Silence (:func:`silence_update`, :func:`never_heard_update`)
     No frame from the RSU although a cell's profile says it would be heard:
-    that cell's probability falls with the chance of missing the frame.
+    that cell's probability falls with the chance of missing the frame (the
+    road before first hearing counts once, at its strongest point).
 Marker fix (:func:`fix_update`)
     The marker's pass detector says the vehicle was level with the marker
     at odometer :math:`s_f`, within :math:`\\sigma_f`: a Student-t
     likelihood of :math:`s_f - p - c_h` (:math:`c_h` the marker's offset
     from the pole under hypothesis :math:`h`).
-Marker not seen (:func:`miss_update`)
-    No fix yet although a cell puts the marker ``confirm`` metres behind:
-    that cell's probability times :math:`p_{miss}`, once.
 
 GNSS is a separate Kalman filter per RSU (:func:`gnss_update`: the zone
 start on the odometer, the odometer's scale error and the receiver's
@@ -91,8 +89,8 @@ FIX_GROSS_SPAN_M = 1000.0
 SILENCE_FLOOR = 1e-4
 
 # Per-hypothesis scalars (array HF, shape (n, K, 2, HF_ROWS)).
-HF_ALIVE, HF_LOGW, HF_G0, HF_DG, HF_P, HF_LAST_ODO, HF_MISS_UPTO, HF_PAB, HF_PBB = range(9)
-HF_ROWS = 9
+HF_ALIVE, HF_LOGW, HF_G0, HF_DG, HF_P, HF_LAST_ODO, HF_PAB, HF_PBB = range(8)
+HF_ROWS = 8
 # The cells' means (array GM, shape (n, K, 2, 2 CELLS)): the shadowing's in cells
 # 0..CELLS-1, the receiver offset's in CELLS..2 CELLS-1 [dB].
 
@@ -132,7 +130,6 @@ def init_grid(
     HF[i, k, h, HF_PAB] = 0.0
     HF[i, k, h, HF_PBB] = offset_sd_db * offset_sd_db
     HF[i, k, h, HF_LAST_ODO] = math.nan
-    HF[i, k, h, HF_MISS_UPTO] = -math.inf
     for j in range(CELLS):
         GP[i, k, h, j] = 1.0 / CELLS
         GM[i, k, h, j] = 0.0
@@ -249,6 +246,57 @@ def silence_update(
 
 
 @jit_inline
+def never_heard_update(
+    HF: Any,
+    GP: Any,
+    i: int,
+    k: int,
+    h: int,
+    s_now: float,
+    reach_m: float,
+    step_m: float,
+    tab: Any,
+    row: int,
+    shadow_db: float,
+    fade_db: float,
+    detect_dbm: float,
+) -> float:
+    r"""Update with the road before first hearing: the RSU unheard over ``reach_m`` behind ``s_now``.
+
+    Those silences are not independent: a receiver weaker than the survey's,
+    an RSU that has lost power, a shadow that lasts, hold all along. So the
+    whole silent stretch counts once, as the miss at its point where the
+    cell's profile was strongest (the least a fully correlated offset can
+    explain away): :math:`L_j = 1 - \Phi((\max_m \mu_h(u_{jm}) - d)/\sigma_j)`,
+    :math:`\sigma_j^2 = \sigma_s^2 + \sigma_f^2 + P_{bb} + \sigma_\mu^2`, floored at
+    :data:`SILENCE_FLOOR`, over points ``step_m`` apart. Returns the log evidence.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    base = shadow_db * shadow_db + fade_db * fade_db + HF[i, k, h, HF_PBB]
+    sign = 1.0 if h == 0 else -1.0
+    n = int(reach_m / step_m)
+    total = 0.0
+    for j in range(CELLS):
+        p = g0 + (j + 0.5) * dg
+        best = -math.inf
+        best_sd = 0.0
+        for m in range(1, n + 1):
+            mu, sd = profile_at(tab, row, h, sign * (s_now - m * step_m - p))
+            if mu > best:
+                best = mu
+                best_sd = sd
+        if best == -math.inf:
+            continue
+        z = (best - detect_dbm) / math.sqrt(2.0 * (base + best_sd * best_sd))
+        miss = max(0.5 * math.erfc(z), SILENCE_FLOOR)  # 1 - Phi
+        b = GP[i, k, h, j] * miss
+        GP[i, k, h, j] = b
+        total += b
+    return math.log(total) if total > 0.0 else -745.0
+
+
+@jit_inline
 def fix_update(
     HF: Any, GP: Any, i: int, k: int, h: int, s_fix: float, c: float, sigma_m: float
 ) -> float:
@@ -280,36 +328,6 @@ def fix_update(
         GP[i, k, h, j] = b
         total += b
     return math.log(total) if total > 0.0 else -745.0
-
-
-@jit_inline
-def miss_update(
-    HF: Any, GP: Any, i: int, k: int, h: int, s: float, c: float, confirm_m: float, p_miss: float
-) -> float:
-    r"""No marker fix yet: cells that put the marker ``confirm_m`` or more behind, times p_miss.
-
-    The marker is passed at odometer :math:`p + c`; a cell's factor is
-    applied once (``HF_MISS_UPTO`` keeps how far in :math:`p` it has been),
-    so a tick costs only the cells newly passed. Returns the log evidence,
-    :math:`\log(1 - (1 - p_{miss}) m)` with :math:`m` the mass of those cells.
-    """
-    upto = s - confirm_m - c  # cells with p <= upto have the marker confirm_m behind
-    done = HF[i, k, h, HF_MISS_UPTO]
-    g0 = HF[i, k, h, HF_G0]
-    dg = HF[i, k, h, HF_DG]
-    j_hi = int(math.floor((upto - g0) / dg - 0.5))  # last cell centre <= upto
-    if j_hi < 0 or upto <= done:
-        return 0.0
-    j_lo = 0 if done == -math.inf else max(int(math.floor((done - g0) / dg - 0.5)) + 1, 0)
-    j_hi = min(j_hi, CELLS - 1)
-    if j_lo > j_hi:
-        return 0.0
-    hit = 0.0
-    for j in range(j_lo, j_hi + 1):
-        hit += GP[i, k, h, j]
-        GP[i, k, h, j] *= p_miss
-    HF[i, k, h, HF_MISS_UPTO] = g0 + (j_hi + 0.5) * dg
-    return math.log(max(1.0 - (1.0 - p_miss) * hit, 1e-300))
 
 
 @jit_inline

@@ -134,16 +134,6 @@ class IvuParams:
         vehicles), where 1.0 gave 2-5 % and 0.5-1 %.
     marker_sigma_m
         A marker pass's position error [m] (the detector's, surveyed: 1-2 m).
-    marker_confirm_m
-        How far past a marker its detector has confirmed the pass, at the
-        latest [m]: the detector's confirmation distance and smoothing lag
-        (:mod:`rfbump.ivu.marker`, 12 m), a tick at 120 km/h (3.3 m) and the
-        fix's tail (2 m). Nearer, a fix still on its way would be taken for
-        a miss, and the belief pushed past the true place.
-    marker_miss_prob
-        Probability that a vehicle passes a marker without its detector
-        confirming it [-] (a design figure of the marker: its frames at 50-100
-        Hz, about 20-40 of them in the beam at 120 km/h).
     gnss_bias_m, gnss_bias_tau_s
         A consumer receiver's slowly wandering bias: its deviation [m] and
         correlation time [s] (multipath and atmosphere; 2 m, 60 s).
@@ -196,8 +186,6 @@ class IvuParams:
     rssi_offset_sd_db: float = 3.0
     rssi_tempering: float = 0.7
     marker_sigma_m: float = 0.5
-    marker_confirm_m: float = 20.0
-    marker_miss_prob: float = 1e-3
     gnss_bias_m: float = 2.0
     gnss_bias_tau_s: float = 60.0
     gnss_floor_m: float = 1.0
@@ -226,8 +214,6 @@ class IvuParams:
         _in("rssi_offset_sd_db", self.rssi_offset_sd_db, 0.0, 20.0, "dB")
         _in("rssi_tempering", self.rssi_tempering, 0.05, 1.0)
         _in("marker_sigma_m", self.marker_sigma_m, 0.05, 50.0, "m")
-        _in("marker_confirm_m", self.marker_confirm_m, 0.0, 100.0, "m")
-        _in("marker_miss_prob", self.marker_miss_prob, 1e-9, 1.0)
         _in("gnss_bias_m", self.gnss_bias_m, 0.01, 100.0, "m")
         _in("gnss_bias_tau_s", self.gnss_bias_tau_s, 0.1, 1e5, "s")
         _in("gnss_floor_m", self.gnss_floor_m, 0.01, 100.0, "m")
@@ -269,8 +255,6 @@ def packed(params: IvuParams) -> FloatArray:
     p[loop.P_G_FAULT_S] = params.gnss_fault_s
     p[loop.P_G_UNDETECTED] = params.gnss_undetected_m
     p[loop.P_MK_SIGMA] = params.marker_sigma_m
-    p[loop.P_MK_CONFIRM] = params.marker_confirm_m
-    p[loop.P_MK_MISS] = params.marker_miss_prob
     p[loop.P_G_BIAS] = params.gnss_bias_m
     p[loop.P_G_TAU] = params.gnss_bias_tau_s
     p[loop.P_G_FLOOR] = params.gnss_floor_m
@@ -302,6 +286,7 @@ class IvuState:
     GF: FloatArray  # (n, SLOTS, GF_ROWS): GNSS filters
     VF: FloatArray  # (n, VF_ROWS)
     VI: IntArray  # (n, VI_ROWS)
+    IG: FloatArray  # (n, IGNORED, IG_ROWS): RSUs set aside
 
     @property
     def n(self) -> int:
@@ -374,6 +359,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         GF=np.zeros((n, K, bf.GF_ROWS)),
         VF=vf,
         VI=np.zeros((n, loop.VI_ROWS), dtype=np.int64),
+        IG=np.tile(np.array([-1.0, -math.inf, 0.0]), (n, loop.IGNORED, 1)),
     )
 
 
@@ -595,7 +581,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         inputs.gnss_course_deg, inputs.gnss_time_s,
         _packed_cached(params), tb.tab, tb.noise, tb.ids,
         state.SF, state.SI, state.HF, state.GP, state.GM, state.GF, state.VF, state.VI,
-        _scratch(),
+        state.IG, _scratch(),
         o_limit, o_mode, o_prev, o_dist, o_sd, o_dir, o_rsu, o_alarm, o_fb,
     )  # fmt: skip
     cmd = Commands(

@@ -17,9 +17,7 @@ tick:
    down the cells that say it would be heard
    (:func:`rfbump.ivu.belief.silence_update`). A marker's pass (from the marker detector,
    :mod:`rfbump.ivu.marker`) updates its RSU's slot
-   (:func:`rfbump.ivu.belief.fix_update`); a marker not yet passed where a
-   cell says it should have been takes that cell down
-   (:func:`rfbump.ivu.belief.miss_update`).
+   (:func:`rfbump.ivu.belief.fix_update`).
 3. **GNSS.** A usable fix (valid, accurate enough) is projected onto each
    slot's zone axis and feeds that slot's two-state filter
    (:func:`rfbump.ivu.belief.gnss_update`); its course, against the zone's
@@ -58,7 +56,14 @@ from rfbump.ivu.geometry import along_cross, angle_diff_deg
 from rfbump.jit import jit_inline, jit_nrt_free
 
 #: Slots (RSUs tracked at once) per vehicle.
-SLOTS = 4
+SLOTS = 6
+#: RSUs set aside per vehicle (passed, or the other carriageway's), and the rows of
+#: IG (shape (n, IGNORED, IG_ROWS)): the RSU's id, the odometer until which its
+#: frames are ignored (out of its earshot), and why (IG_PASSED, IG_OTHER).
+IGNORED = 8
+IG_ID, IG_UNTIL, IG_KIND = range(3)
+IG_ROWS = 3
+IG_PASSED, IG_OTHER = 0.0, 1.0
 #: The fallback slot's RSU id (frames whose payload did not decode).
 FALLBACK_ID = -2
 
@@ -74,12 +79,12 @@ M_LISTENING, M_RANGING, M_BRAKING, M_ZONE, M_RELEASED, M_IGNORING, M_EXEMPT = (
 )
 
 # Parameters packed in order (rfbump.ivu.controller._packed).
-(P_EPS, P_PLAN, P_MAXDEC, P_LAG, P_ODO, P_MK_SIGMA, P_MK_CONFIRM, P_MK_MISS, P_G_BIAS,
+(P_EPS, P_PLAN, P_MAXDEC, P_LAG, P_ODO, P_MK_SIGMA, P_G_BIAS,
  P_G_TAU, P_G_FLOOR, P_G_GATE, P_G_MAXSIG, P_HEAD_TOL, P_RELEASE, P_SECURED, P_FALLBACK,
  P_SLOT_TIMEOUT, P_VZ_MAX, P_FB_SPEED, P_FB_LENGTH, P_FB_OFFSET, P_DETECT,
  P_BEACON_HZ, P_TARGET, P_OVERSHOOT, P_RX_SD, P_TEMPER, P_G_FAULT_S,
- P_G_UNDETECTED) = range(30)  # fmt: skip
-P_COUNT = 30
+ P_G_UNDETECTED) = range(28)  # fmt: skip
+P_COUNT = 28
 
 # Per-slot floats (SF, shape (n, SLOTS, SF_ROWS)).
 (SF_OFF, SF_LEN, SF_VZ, SF_MARK, SF_LAT0, SF_LON0, SF_COSLAT, SF_SINB, SF_COSB, SF_FIRST,
@@ -164,24 +169,22 @@ def _open_slot(
     bf.init_grid(HF, GP, GM, i, k, 0, lo0, s + rng, math.log(0.5), offset_sd)
     bf.init_grid(HF, GP, GM, i, k, 1, lo1, s + back, math.log(0.5), offset_sd)
     bf.gnss_reset(GF, i, k)
-    # Heard only now: the road behind, driven while listening, was silent.
+    # Heard only now: the road behind, driven while listening, was silent (once).
     step = min(max(0.5 * noise[row, st.N_DECORR], 10.0), 50.0)
-    reach = min(s - start, rng)
+    reach = min(s - start, rng, 60.0 * step)
     e0 = 0.0
     e1 = 0.0
-    m = 1
-    while m * step <= reach and m <= 60:
-        for h in range(2):
-            ev = bf.silence_update(
-                HF, GP, GM, i, k, h, s - m * step, tab, row, noise[row, st.N_SHADOW],
-                noise[row, st.N_FADE], detect,
-            )  # fmt: skip
-            bf.normalize(GP, i, k, h)
-            if h == 0:
-                e0 += ev
-            else:
-                e1 += ev
-        m += 1
+    if reach >= step:
+        e0 = bf.never_heard_update(
+            HF, GP, i, k, 0, s, reach, step, tab, row, noise[row, st.N_SHADOW],
+            noise[row, st.N_FADE], detect,
+        )  # fmt: skip
+        e1 = bf.never_heard_update(
+            HF, GP, i, k, 1, s, reach, step, tab, row, noise[row, st.N_SHADOW],
+            noise[row, st.N_FADE], detect,
+        )  # fmt: skip
+        bf.normalize(GP, i, k, 0)
+        bf.normalize(GP, i, k, 1)
     for h in range(2):
         bf.regrid(HF, GP, GM, i, k, h, tmp)
     _reweigh(HF, i, k, e0, e1)
@@ -199,18 +202,46 @@ def _slot_of(SI: Any, i: int, rsu_id: int) -> int:
 
 @jit_inline
 def _free_slot(SF: Any, SI: Any, i: int, s: float) -> int:
-    """A free slot, else a done one, else the one heard longest ago."""
+    """A free slot, else the one least likely to be this carriageway's (then heard longest ago)."""
     for k in range(SLOTS):
         if SI[i, k, SI_ID] == -1:
             return k
+    best, w_best, when = 0, math.inf, math.inf
     for k in range(SLOTS):
-        if SI[i, k, SI_DONE] == 1:
-            return k
-    best, when = 0, math.inf
-    for k in range(SLOTS):
-        if SF[i, k, SF_HEARD_T] < when:
-            best, when = k, SF[i, k, SF_HEARD_T]
+        w = SF[i, k, SF_W] if not math.isnan(SF[i, k, SF_W]) else 0.5
+        if w < w_best or (w == w_best and SF[i, k, SF_HEARD_T] < when):
+            best, w_best, when = k, w, SF[i, k, SF_HEARD_T]
     return best
+
+
+@jit_inline
+def _ignored(IG: Any, i: int, rsu_id: int, s: float) -> bool:
+    """Whether ``rsu_id`` is set aside at odometer ``s``."""
+    for q in range(IGNORED):
+        if IG[i, q, IG_ID] == rsu_id and s < IG[i, q, IG_UNTIL]:
+            return True
+    return False
+
+
+@jit_inline
+def _set_aside(SF: Any, SI: Any, IG: Any, i: int, k: int, s: float, kind: float) -> None:
+    """Free slot ``k``; its RSU's frames are ignored until the vehicle is out of its earshot.
+
+    (Passed: its zone is behind. The other carriageway's: this belief's
+    hypothesis "served" is dead and could never come back.)
+    """
+    rid = SI[i, k, SI_ID]
+    q_use, until = 0, math.inf
+    for q in range(IGNORED):
+        if IG[i, q, IG_ID] == rid:
+            q_use = q
+            break
+        if IG[i, q, IG_UNTIL] < until:
+            q_use, until = q, IG[i, q, IG_UNTIL]
+    IG[i, q_use, IG_ID] = rid
+    IG[i, q_use, IG_UNTIL] = s + SF[i, k, SF_RANGE]
+    IG[i, q_use, IG_KIND] = kind
+    _free(SI, i, k)
 
 
 @jit_inline
@@ -298,42 +329,37 @@ def _silence(
 
 @jit_inline
 def _marker(
-    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, P: Any,
-    i: int, k: int, s: float, fix_s: float,
-) -> None:  # fmt: skip
-    """A marker's fix (``fix_s`` finite) or, while none came, what its absence says."""
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, P: Any, i: int, k: int, fix_s: float
+) -> None:
+    """A marker's fix: the vehicle was level with the slot's marker at odometer ``fix_s``.
+
+    (No fix says nothing: a marker missed, or not yet passed, is not taken
+    for evidence of where the vehicle is.)
+    """
     mark = SF[i, k, SF_MARK]
-    if math.isnan(mark) or SI[i, k, SI_MARKED] == 1:
+    if math.isnan(mark) or math.isnan(fix_s) or SI[i, k, SI_MARKED] == 1:
         return
     c = SF[i, k, SF_OFF] - mark  # the marker, from the pole along the served direction
     e0 = 0.0
     e1 = 0.0
-    changed = False
     for h in range(2):
         if HF[i, k, h, bf.HF_ALIVE] <= 0:
             continue
         ch = c if h == 0 else -c
-        if math.isnan(fix_s):
-            ev = bf.miss_update(HF, GP, i, k, h, s, ch, P[P_MK_CONFIRM], P[P_MK_MISS])
-        else:
-            # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
-            w = 10.0 * P[P_MK_SIGMA] + 2.0
-            bf.zoom(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, tmp)
-            ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, P[P_MK_SIGMA])
-        if ev != 0.0 or not math.isnan(fix_s):
-            changed = True
-            bf.normalize(GP, i, k, h)
-            bf.regrid(HF, GP, GM, i, k, h, tmp)
+        # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
+        w = 10.0 * P[P_MK_SIGMA] + 2.0
+        bf.zoom(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, tmp)
+        ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, P[P_MK_SIGMA])
+        bf.normalize(GP, i, k, h)
+        bf.regrid(HF, GP, GM, i, k, h, tmp)
         if h == 0:
             e0 = ev
         else:
             e1 = ev
-    if not math.isnan(fix_s):
-        SI[i, k, SI_MARKED] = 1
-        SF[i, k, SF_CARRY] = abs(mark)  # ... now from the marker
-    if changed:
-        _reweigh(HF, i, k, e0, e1)
-        SI[i, k, SI_DIRTY] = 1
+    SI[i, k, SI_MARKED] = 1
+    SF[i, k, SF_CARRY] = abs(mark)  # odometry now carries the belief from the marker
+    _reweigh(HF, i, k, e0, e1)
+    SI[i, k, SI_DIRTY] = 1
 
 
 @jit_inline
@@ -492,7 +518,7 @@ def step_rows(
     mk_rsu: Any, mk_odo: Any,
     g_valid: Any, g_lat: Any, g_lon: Any, g_sigma: Any, g_course: Any, g_t: Any,
     P: Any, tab: Any, noise: Any, ids: Any,
-    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, VI: Any, tmp: Any,
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, VI: Any, IG: Any, tmp: Any,
     o_limit: Any, o_mode: Any, o_prev: Any, o_dist: Any, o_sd: Any, o_dir: Any, o_rsu: Any,
     o_alarm: Any, o_fallback: Any,
 ) -> None:  # fmt: skip
@@ -531,6 +557,8 @@ def step_rows(
                 kf = _slot_of(SI, i, FALLBACK_ID)
                 if kf >= 0:
                     _free(SI, i, kf)  # a payload decodes after all: its own slot takes over
+            if rid != FALLBACK_ID and _ignored(IG, i, rid, s):
+                continue
             k = _slot_of(SI, i, rid)
             if k < 0:
                 k = _free_slot(SF, SI, i, s)
@@ -551,19 +579,16 @@ def step_rows(
                                f_off[f], f_len[f], vz, f_mark[f], f_bear[f], f_lat[f],
                                f_lon[f], VF[i, VF_START], VF[i, VF_POLES_AFTER], tab,
                                P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
-            if SI[i, k, SI_DONE] == 1:
-                SF[i, k, SF_HEARD_T] = t
-                continue
             _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t, f_rssi[f])
         # 2-3. silences, markers and GNSS
         gnss_live = g_valid[i] and g_sigma[i] <= P[P_G_MAXSIG] and not math.isnan(g_lat[i])
         for k in range(SLOTS):
-            if SI[i, k, SI_ID] == -1 or SI[i, k, SI_DONE] == 1:
+            if SI[i, k, SI_ID] == -1:
                 continue
             if SI[i, k, SI_ID] != FALLBACK_ID:
                 _silence(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t)
-            fix = mk_odo[i] if mk_rsu[i] == SI[i, k, SI_ID] else math.nan
-            _marker(SF, SI, HF, GP, GM, tmp, P, i, k, s, fix)
+            if mk_rsu[i] == SI[i, k, SI_ID]:
+                _marker(SF, SI, HF, GP, GM, tmp, P, i, k, mk_odo[i])
             if gnss_live:
                 # The odometer when the fix was taken (it is up to an epoch old).
                 s_fix = s - v * min(max(t - g_t[i], 0.0), 2.0)
@@ -580,28 +605,34 @@ def step_rows(
         for k in range(SLOTS):
             if SI[i, k, SI_ID] == -1:
                 continue
-            if SI[i, k, SI_DONE] == 0:
-                # Freed when unheard long and driven past anywhere its zone could be.
-                if (
-                    t - SF[i, k, SF_HEARD_T] > P[P_SLOT_TIMEOUT]
-                    and s - SF[i, k, SF_FIRST]
-                    > SF[i, k, SF_RANGE] + abs(SF[i, k, SF_OFF]) + SF[i, k, SF_LEN]
-                ):
-                    _free(SI, i, k)
-                    continue
-                if SI[i, k, SI_DIRTY] == 1:
-                    _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live, g_t[i])
-                    SI[i, k, SI_DIRTY] = 0
-                cand = _slot_limit(SF, SI, P, i, k, s, v)
-                tracking = True
-                if SF[i, k, SF_W] > P[P_EPS]:
-                    ignoring = False
-                alarm = alarm or SI[i, k, SI_ALARM] == 1
-                if cand < lim:
-                    lim = cand
-                    bind = k
-            elif s - SF[i, k, SF_HEARD_S] > SF[i, k, SF_RANGE] and t - SF[i, k, SF_HEARD_T] > 5.0:
-                _free(SI, i, k)  # a done RSU, out of earshot: forgotten
+            if SI[i, k, SI_ID] != FALLBACK_ID and HF[i, k, 0, bf.HF_ALIVE] <= 0:
+                _set_aside(SF, SI, IG, i, k, s, IG_OTHER)
+                continue
+            # Freed when unheard long and driven past anywhere its zone could be.
+            if (
+                t - SF[i, k, SF_HEARD_T] > P[P_SLOT_TIMEOUT]
+                and s - SF[i, k, SF_FIRST]
+                > SF[i, k, SF_RANGE] + abs(SF[i, k, SF_OFF]) + SF[i, k, SF_LEN]
+            ):
+                _free(SI, i, k)
+                continue
+            if SI[i, k, SI_DIRTY] == 1:
+                _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live, g_t[i])
+                SI[i, k, SI_DIRTY] = 0
+            cand = _slot_limit(SF, SI, P, i, k, s, v)
+            if SI[i, k, SI_DONE] == 1:
+                _set_aside(SF, SI, IG, i, k, s, IG_PASSED)
+                continue
+            tracking = True
+            if SF[i, k, SF_W] > P[P_EPS]:
+                ignoring = False
+            alarm = alarm or SI[i, k, SI_ALARM] == 1
+            if cand < lim:
+                lim = cand
+                bind = k
+        for q in range(IGNORED):
+            if IG[i, q, IG_KIND] == IG_OTHER and s < IG[i, q, IG_UNTIL]:
+                tracking = True  # an RSU heard, known to be the other carriageway's
         # Rule 1: never more than max_decel below what the vehicle does now.
         floor = min(VF[i, VF_LIMIT], v) - P[P_MAXDEC] * 0.1
         if lim < floor:

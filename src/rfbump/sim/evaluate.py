@@ -292,7 +292,7 @@ def worst_sites(rows: Sequence[Mapping[str, Any]], n: int = 10) -> list[dict[str
 
 def spec_mapping(spec: SiteSpec) -> dict[str, Any]:
     """A spec as the mapping :func:`parse_site_spec` reads (to send it to workers)."""
-    out: dict[str, Any] = {"name": spec.name}
+    out: dict[str, Any] = {"name": spec.name, "positioning": spec.positioning}
     for table, entries in spec.draws.items():
         t: dict[str, Any] = {}
         for k, d in entries.items():

@@ -788,7 +788,6 @@ OVERRIDE_KEYS = (
     "fading",
     "k_factor_db",
     "beacon_rate_hz",
-    "estimator",
     "vehicles",
     "seed",
     "positioning",
@@ -835,8 +834,6 @@ def override(scenario: Scenario, key: str, value: Any) -> Scenario:
         return replace(
             scenario, channel=replace(ch, fading=replace(ch.fading, k_factor_db=float(value)))
         )
-    if key == "estimator":
-        return replace(scenario, ivu={**dict(scenario.ivu), "estimator": str(value)})
     if key.startswith("ivu."):
         return replace(scenario, ivu={**dict(scenario.ivu), key[4:]: value})
     if key == "vehicles":
@@ -844,5 +841,10 @@ def override(scenario: Scenario, key: str, value: Any) -> Scenario:
     if key == "seed":
         return replace(scenario, seed=int(value))
     if key == "positioning":
-        return replace(scenario, positioning=str(value))
+        mode = str(value)
+        if mode == "marker" and not any(r.marker is not None for r in scenario.rsus):
+            raise ParameterError(
+                "positioning", mode, "rssi or gnss here: no RSU of this scenario has a marker"
+            )
+        return replace(scenario, positioning=mode)
     raise ParameterError("parameter", key, ", ".join(OVERRIDE_KEYS))

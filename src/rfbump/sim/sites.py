@@ -45,7 +45,7 @@ from rfbump.radio.antenna import YagiPattern
 from rfbump.radio.channel import ChannelParams, Transmitter
 from rfbump.radio.fading import FADING_MODELS, FadingParams
 from rfbump.radio.pathloss import BLOCKAGE_CASES, PATHLOSS_MODELS, PathlossParams
-from rfbump.sim.scenario import FlowSpec, RsuSpec, Scenario
+from rfbump.sim.scenario import POSITIONING, FlowSpec, GnssSpec, MarkerSpec, RsuSpec, Scenario
 
 DEFAULT_SPEC_PATH = pathlib.Path(__file__).with_name("sites.toml")
 
@@ -138,12 +138,40 @@ SPEC_KEYS: dict[str, dict[str, tuple[str, Any, str]]] = {
         "motorcycle": (_FLOAT, (0.0, 1.0), "weight of motorcycles"),
         "emergency": (_FLOAT, (0.0, 1.0), "weight of emergency vehicles (exempt)"),
     },
+    "marker": {
+        "share": (_FLOAT, (0.0, 1.0), "probability that an RSU has a position marker"),
+        "extra_m": (_FLOAT, (0.0, 500.0), "placed this much beyond what rfbump plan asks [m]"),
+        "setback_m": (_FLOAT, (0.0, 30.0), "beyond the outer lane's edge [m]"),
+        "height_m": (_FLOAT, (0.1, 10.0), "antenna height [m]"),
+        "tx_power_dbm": (_FLOAT, (-40.0, 20.0), "transmit power [dBm]"),
+        "gain_dbi": (_FLOAT, (-5.0, 20.0), "antenna gain [dBi]"),
+        "beamwidth_deg": (_FLOAT, (10.0, 120.0), "half-power beamwidth, aimed across [deg]"),
+        "rate_hz": (_FLOAT, (5.0, 500.0), "frames per second"),
+        "shadowing_db": (_FLOAT, (0.0, 10.0), "its own shadowing [dB]"),
+        "decorrelation_m": (_FLOAT, (0.5, 50.0), "its shadowing's decorrelation [m]"),
+        "k_factor_db": (_FLOAT, (-10.0, 30.0), "its Rician K factor [dB]"),
+    },
+    "gnss": {
+        "white_m": (_FLOAT, (0.0, 20.0), "white error per fix [m]"),
+        "bias_m": (_FLOAT, (0.0, 20.0), "wandering bias [m]"),
+        "bias_tau_s": (_FLOAT, (1.0, 1000.0), "its correlation time [s]"),
+        "multipath_per_min": (_FLOAT, (0.0, 30.0), "multipath jumps a minute"),
+        "multipath_m": (_FLOAT, (0.0, 100.0), "a jump's deviation [m]"),
+        "multipath_s": (_FLOAT, (0.1, 60.0), "how long a jump lasts [s]"),
+        "outage_share": (_FLOAT, (0.0, 1.0), "vehicles without a fix on the whole approach"),
+        "outages": (_INT, (0, 5), "cuttings and bridges on each approach (no fix)"),
+        "outage_m": (_FLOAT, (10.0, 2000.0), "the length of each [m]"),
+    },
     "drift": {
         "tx_power_lost_db": (_FLOAT, (0.0, 20.0), "transmit power lost since the survey [dB]"),
         "aim_moved_deg": (_FLOAT, (0.0, 30.0), "|change of the yagi's aim| [deg]"),
         "rain": (_FLOAT, (0.0, 1.0), "probability that a dry-surveyed road is wet today"),
         "shadowing_changed": (_FLOAT, (0.0, 1.0), "share of the fixed shadowing redrawn"),
         "shadowing_scale": (_FLOAT, (0.1, 5.0), "today's traffic shadowing over the survey's"),
+    },
+    "fleet": {
+        "receiver_sd_db": (_FLOAT, (0.0, 10.0), "spread of the receivers' own RSSI offsets [dB]"),
+        "odometer_scale_sd": (_FLOAT, (0.0, 0.1), "spread of the odometers' scale errors [-]"),
     },
 }
 
@@ -155,6 +183,7 @@ class SiteSpec:
     name: str
     draws: Mapping[str, Mapping[str, Uniform | Choice]]
     source: str = "<sites>"
+    positioning: str = "rssi"
 
     def get(self, table: str, key: str) -> Uniform | Choice:
         return self.draws[table][key]
@@ -212,13 +241,16 @@ def parse_site_spec(data: Mapping[str, Any], source: str = "<sites>") -> SiteSpe
     :class:`~rfbump.errors.ScenarioError` naming the file and the key.
     """
     default = _default_data() if source != str(DEFAULT_SPEC_PATH) else {}
-    allowed_top = {"name", "description", *SPEC_KEYS}
+    allowed_top = {"name", "description", "positioning", *SPEC_KEYS}
     for k in data:
         if k not in allowed_top:
             raise _fail(source, k, f"unknown key; allowed: {', '.join(sorted(allowed_top))}")
     name = data.get("name", default.get("name", "sites"))
     if not isinstance(name, str):
         raise _fail(source, "name", f"expected a string, got {name!r}")
+    positioning = data.get("positioning", default.get("positioning", "rssi"))
+    if positioning not in POSITIONING:
+        raise _fail(source, "positioning", f"{positioning!r}; allowed: {', '.join(POSITIONING)}")
     draws: dict[str, dict[str, Uniform | Choice]] = {}
     for table, keys in SPEC_KEYS.items():
         given = data.get(table, {})
@@ -245,7 +277,16 @@ def parse_site_spec(data: Mapping[str, Any], source: str = "<sites>") -> SiteSpe
         mix += d.hi if isinstance(d, Uniform) else 0.0
     if mix <= 0:
         raise _fail(source, "traffic", "the class weights must allow some traffic")
-    return SiteSpec(name=name, draws=draws, source=source)
+    return SiteSpec(name=name, draws=draws, source=source, positioning=str(positioning))
+
+
+def with_positioning(spec: SiteSpec, mode: str | None) -> SiteSpec:
+    """The spec with its sites' positioning set to ``mode`` (None: as the spec says)."""
+    if mode is None:
+        return spec
+    if mode not in POSITIONING:
+        raise ScenarioError(f"{mode!r}; allowed: {', '.join(POSITIONING)}", key="positioning")
+    return replace(spec, positioning=mode)
 
 
 def _default_data() -> dict[str, Any]:
@@ -473,6 +514,17 @@ def draw_site(spec: SiteSpec, seed: int, index: int) -> Site:
         classes=classes,
     )
     today, drift = _drift(spec, rng, surveyed, surface)
+    # Drawn last, so that adding them left every site drawn before the same.
+    extras = _equipment(spec, rng, surveyed, classes, fwd_lanes, rev_lanes, width)
+    surveyed = replace(surveyed, **extras)
+    today = replace(
+        today,
+        **{
+            **extras,
+            "rsus": _with_markers(today.rsus, extras["rsus"]),
+            "channel": replace(today.channel, receiver_sd_db=extras["channel"].receiver_sd_db),
+        },
+    )
     traits = {
         "surface": surface,
         "pathloss": channel.pathloss.model,
@@ -528,6 +580,74 @@ def _drift(
         "shadowing_scale": scale,
     }
     return today, drift
+
+
+def _equipment(
+    spec: SiteSpec,
+    rng: np.random.Generator,
+    sc: Scenario,
+    classes: Mapping[str, VehicleClass],
+    fwd: tuple[float, ...],
+    rev: tuple[float, ...],
+    width: float,
+) -> dict[str, Any]:
+    """The site's markers, the fleet's receivers and GNSS, and the positioning mode.
+
+    A marker stands where ``rfbump plan`` asks for the fastest class's top
+    speed (:func:`rfbump.planner.plan_marker`), and ``extra_m`` more.
+    """
+    from rfbump.planner import plan_marker
+
+    top = max(c.speed_max_kmh for c in classes.values() if not c.exempt) / 3.6
+    rsus = []
+    for r in sc.rsus:
+        lanes = fwd if r.carriageway > 0 else rev
+        outer = max(abs(y) for y in lanes) + width / 2.0
+        has = bool(rng.random() < float(_g(spec, rng, "marker", "share")))
+        vz = min(r.zone_speed_kmh, top * 3.6) / 3.6
+        need = plan_marker(top, zone_speed_mps=vz).marker_before_zone_m
+        m = MarkerSpec(
+            distance_m=need + float(_g(spec, rng, "marker", "extra_m")),
+            lateral_m=outer + float(_g(spec, rng, "marker", "setback_m")),
+            height_m=float(_g(spec, rng, "marker", "height_m")),
+            tx_power_dbm=float(_g(spec, rng, "marker", "tx_power_dbm")),
+            gain_dbi=float(_g(spec, rng, "marker", "gain_dbi")),
+            beamwidth_deg=float(_g(spec, rng, "marker", "beamwidth_deg")),
+            rate_hz=float(_g(spec, rng, "marker", "rate_hz")),
+            shadowing_db=float(_g(spec, rng, "marker", "shadowing_db")),
+            decorrelation_m=float(_g(spec, rng, "marker", "decorrelation_m")),
+            k_factor_db=float(_g(spec, rng, "marker", "k_factor_db")),
+        )
+        rsus.append(replace(r, marker=m if has else None))
+    n_out = int(_g(spec, rng, "gnss", "outages"))
+    outages = []
+    for _ in range(n_out):
+        length = float(_g(spec, rng, "gnss", "outage_m"))
+        start = float(rng.uniform(0.0, max(sc.road_length_m - length, 1.0)))
+        outages.append((start, start + length))
+    gnss = GnssSpec(
+        white_m=float(_g(spec, rng, "gnss", "white_m")),
+        bias_m=float(_g(spec, rng, "gnss", "bias_m")),
+        bias_tau_s=float(_g(spec, rng, "gnss", "bias_tau_s")),
+        multipath_per_min=float(_g(spec, rng, "gnss", "multipath_per_min")),
+        multipath_m=float(_g(spec, rng, "gnss", "multipath_m")),
+        multipath_s=float(_g(spec, rng, "gnss", "multipath_s")),
+        outage_share=float(_g(spec, rng, "gnss", "outage_share")),
+        outages=tuple(sorted(outages)),
+    )
+    channel = replace(sc.channel, receiver_sd_db=float(_g(spec, rng, "fleet", "receiver_sd_db")))
+    return {
+        "rsus": tuple(rsus),
+        "gnss": gnss,
+        "positioning": spec.positioning,
+        "channel": channel,
+        "odometer_scale_sd": float(_g(spec, rng, "fleet", "odometer_scale_sd")),
+    }
+
+
+def _with_markers(today: tuple[RsuSpec, ...], surveyed: tuple[RsuSpec, ...]) -> tuple[RsuSpec, ...]:
+    """Today's RSUs (their drift kept) with the markers drawn for the surveyed ones."""
+    return tuple(replace(t, marker=s.marker) for t, s in zip(today, surveyed, strict=True))
 
 
 def draw_sites(spec: SiteSpec, n: int, seed: int, first: int = 0) -> list[Site]:

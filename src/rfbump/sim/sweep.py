@@ -14,7 +14,7 @@ A sweep file (TOML)::
     [grid]                           # mode = "grid": lists of values
     speed_kmh = [60, 90, 120]
     shadowing_db = [0, 3, 6]
-    estimator = ["fit", "threshold"]
+    positioning = ["rssi", "gnss"]
     [random]                         # mode = "random": [low, high] or a list
     speed_kmh = [40, 120]
 
@@ -328,3 +328,23 @@ def _totals(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         ),
         "vehicle_rsu_steps": s("vehicle_rsu_steps"),
     }
+
+
+def with_positioning(sweep: Sweep, mode: str) -> Sweep:
+    """The sweep with every point's positioning set to ``mode`` (``rfbump sweep --positioning``).
+
+    Raises
+    ------
+    ParameterError
+        If the sweep already varies the positioning, or for an unknown mode.
+    """
+    from dataclasses import replace
+
+    from rfbump.sim.scenario import POSITIONING
+
+    if mode not in POSITIONING:
+        raise ParameterError("positioning", mode, ", ".join(POSITIONING))
+    if "positioning" in sweep.axes:
+        raise ParameterError("positioning", mode, "not given: the sweep itself varies it")
+    points = tuple((*p, ("positioning", mode)) for p in sweep.points)
+    return replace(sweep, points=points)
