@@ -29,6 +29,10 @@ Method
    estimators (``threshold``, ``inversion``, as in the paper) call
    :math:`\\mathrm{sign}(\\bar r_t - \\bar r_{t-L})`; ``fit`` gives its
    likelihood-ratio call. "Undecided" counts as wrong.
+
+The estimators themselves live in :mod:`rfbump.ivu.filters` (eq. (6) and its
+trend) and :mod:`rfbump.ivu.ranging` (the paper's -48 dBm threshold, the
+inversion, the ``fit`` bank); this module only cuts, calibrates and scores.
 """
 
 from __future__ import annotations
@@ -41,9 +45,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from rfbump import paper
 from rfbump.errors import DataError, ParameterError
-from rfbump.ivu.filters import moving_average
-from rfbump.ivu.ranging import ESTIMATOR_NAMES, FitParams, PathLossModel, RangeBank, calibrate
+from rfbump.ivu.filters import moving_average, trend_direction
+from rfbump.ivu.ranging import (
+    ESTIMATOR_NAMES,
+    FitParams,
+    PathLossModel,
+    RangeBank,
+    calibrate,
+    inversion_distance_m,
+    threshold_distance_m,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -54,7 +67,11 @@ BANDS_M: tuple[tuple[float, float], ...] = (
     (60.0, 100.0),
     (100.0, 200.0),
 )
-REFERENCE_RSSI_DBM_DEFAULT = -48.0
+#: The ``threshold`` estimator's level [dBm]: the paper's.
+REFERENCE_RSSI_DBM_DEFAULT = paper.REFERENCE_RSSI_DBM
+#: Order of the moving average over the client's position that finds its
+#: turnarounds (not the paper's RSSI filter; the same three taps).
+_TURN_SMOOTHING_ORDER = 2
 _REQUIRED = (
     "senderId",
     "receiverId",
@@ -219,7 +236,8 @@ def extract_passes(
         odo = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(rt))])
         track = _Track(rt, log.dist_m[idx][run], odo)
         # Turnarounds: the velocity along the principal axis changes sign.
-        vel = np.gradient(moving_average(u[run], 2), rt) if run.size > 2 else np.zeros(run.size)
+        smooth_u = moving_average(u[run], _TURN_SMOOTHING_ORDER)
+        vel = np.gradient(smooth_u, rt) if run.size > 2 else np.zeros(run.size)
         sign = np.sign(vel)
         sign[sign == 0] = 1
         cuts = np.flatnonzero(np.diff(sign) != 0) + 1
@@ -334,26 +352,26 @@ class Track:
     direction_3s: npt.NDArray[np.int8]
 
 
-def _trend(fir: FloatArray, lag: int) -> npt.NDArray[np.int8]:
-    out = np.zeros(fir.shape, dtype=np.int8)
-    if fir.size > lag:
-        out[lag:] = np.sign(fir[lag:] - fir[:-lag]).astype(np.int8)
-    return out
-
-
 def run_estimator(
     name: str,
     passes: list[Pass],
     cal: Calibration,
     *,
     reference_rssi_dbm: float = REFERENCE_RSSI_DBM_DEFAULT,
-    fir_order: int = 2,
+    fir_order: int = paper.FIR_ORDER,
     direction_llr: float = 0.0,
 ) -> list[Track]:
     """Run one estimator over passes (each from a cold start).
 
-    ``direction_llr`` is the ``fit`` estimator's threshold for a call; the
-    default 0 makes it a hard (maximum-likelihood) call like the FIR trend's.
+    ``threshold`` (:func:`rfbump.ivu.ranging.threshold_distance_m`) and
+    ``inversion`` (:func:`rfbump.ivu.ranging.inversion_distance_m`) read the
+    eq. (6) filtered RSSI (order ``fir_order``) and call the direction from
+    its trend (:func:`rfbump.ivu.filters.trend_direction`, 1 and 3 samples:
+    1 s and 3 s at the logs' one row a second); ``threshold`` gives
+    :math:`d_{ref}` at or above ``reference_rssi_dbm`` [dBm] and no distance
+    below. ``fit`` (:class:`rfbump.ivu.ranging.RangeBank`) runs all passes
+    side by side as a batch; ``direction_llr`` is its threshold for a call,
+    the default 0 a hard (maximum-likelihood) call like the FIR trend's.
     """
     if name not in ESTIMATOR_NAMES:
         raise ParameterError("estimator", name, " | ".join(ESTIMATOR_NAMES))
@@ -363,11 +381,10 @@ def run_estimator(
         for p in passes:
             fir = moving_average(p.rssi_dbm, fir_order)
             if name == "inversion":
-                dist = m.distance_m(fir)
+                dist = inversion_distance_m(fir, m)
             else:
-                d_ref = float(m.distance_m(reference_rssi_dbm))
-                dist = np.where(fir >= reference_rssi_dbm, d_ref, np.nan)
-            out.append(Track(np.asarray(dist), _trend(fir, 1), _trend(fir, 3)))
+                dist = threshold_distance_m(fir, m, reference_rssi_dbm)
+            out.append(Track(dist, trend_direction(fir, 1), trend_direction(fir, 3)))
         return out
     # fit: all passes side by side as a batch of "vehicles".
     n = len(passes)
