@@ -1,8 +1,12 @@
-"""``rfbump replay``: measured RSSI logs through the IVU's ranging estimators.
+"""``rfbump replay``: measured RSSI logs through the ranging estimators.
 
-The FEUP 2019 data ship with rfbump (``rfbump/data/feup-2019``; A. Rodrigues
-et al., University of Porto, CC BY 4.0). See :mod:`rfbump.ivu.replay` for the
-method (passes, two-fold calibration, error bands, direction at 1 s and 3 s).
+The estimators (:mod:`rfbump.ivu.ranging`): ``threshold``, the paper's -48 dBm
+rule on its eq. (6) filter, kept as the reference; ``inversion``, the
+log-distance model inverted per sample; ``fit``, this project's EKF. The FEUP
+2019 data ship with rfbump (``rfbump/data/feup-2019``; A. Rodrigues et al.,
+University of Porto, CC BY 4.0). See :mod:`rfbump.ivu.replay` for the method
+(passes, two-fold calibration, error bands, direction at 1 s and 3 s) and
+``docs/replay.md`` for the figures.
 """
 
 from __future__ import annotations
@@ -68,7 +72,11 @@ def register(app: typer.Typer) -> None:
             str, typer.Option("--pair", help="sender:receiver pair in the file.")
         ] = "ap1:w2",
         estimator: Annotated[
-            str, typer.Option("--estimator", help="Estimator name, or 'all'.")
+            str,
+            typer.Option(
+                "--estimator",
+                help="threshold (the paper's -48 dBm reference), inversion, fit, or 'all'.",
+            ),
         ] = "fit",
         align: Annotated[
             bool,
