@@ -69,8 +69,8 @@ def run_demo(out: pathlib.Path) -> pathlib.Path:
     doc.para(
         "The paper's scenario: one car at 120 km/h toward one RSU 80 m before the zone, "
         "free-space propagation with the full 15 dBi toward the car, no noise, and "
-        "rfbump's IVU (the paper's own -48 dBm trigger, with no braking margin, reaches "
-        "the zone at 41 km/h: scenarios/variants/paper_threshold.toml). The realistic "
+        "rfbump's IVU (the paper's own -48 dBm trigger is kept as a reference estimator, "
+        "scored on measured RSSI by `rfbump replay --estimator threshold`). The realistic "
         "highway: two lanes each way, one RSU per carriageway with the yagi's 20-degree "
         "pattern, the 3GPP TR 37.885 highway channel with shadowing, blockage and Rician "
         "fading, mixed traffic with car-following, and the default IVU (odometry-aided "
