@@ -115,6 +115,9 @@ class BackendUnavailableError(BackendError):
 #     │   ├── CertificateExpiredError
 #     │   └── CertificateNotYetValidError
 #     ├── PermissionExceededError
+#     │   └── ZoneOutsideRegionError     a position outside the certificate's region
+#     ├── ZoneTooFarError                a zone far from the receiver (relay, replay)
+#     ├── UnannouncedMarkerError         a marker frame no beacon of its RSU announced
 #     ├── StaleFrameError, FutureFrameError
 #     ├── ExpiredBeaconError             past the beacon's own valid_until
 #     ├── RevocationOverdueError         the root's revocation list is past its next update
@@ -291,6 +294,93 @@ class PermissionExceededError(VerificationError):
         self.allowed = allowed
         super().__init__(
             f"permission exceeded: {field} = {requested!r}, certificate allows {allowed}"
+        )
+
+
+def _position_text(position: tuple[float, float]) -> str:
+    return f"({position[0]:.7f}, {position[1]:.7f})"
+
+
+class ZoneOutsideRegionError(PermissionExceededError):
+    """A beacon naming a position outside its certificate's region (or no zone at all).
+
+    Parameters
+    ----------
+    field
+        The beacon's fields at fault, e.g. ``"zone_lat_deg/zone_lon_deg"``.
+    position
+        The position the beacon names (``None``: it names no zone position).
+    distance_m
+        Its distance from the region's centre [m] (``None`` with no position).
+    centre, radius_m
+        The certificate's region: its centre (lat, lon) [deg] and radius [m].
+    """
+
+    def __init__(
+        self,
+        field: str,
+        position: tuple[float, float] | None,
+        distance_m: float | None,
+        centre: tuple[float, float],
+        radius_m: float,
+    ) -> None:
+        self.field = field
+        self.requested = position
+        self.distance_m = distance_m
+        self.allowed = f"within {radius_m:g} m of {_position_text(centre)}"
+        if position is None or distance_m is None:
+            what = "the beacon names no zone position"
+        else:
+            what = (
+                f"{field} = {_position_text(position)} lies {distance_m:.0f} m from the "
+                "centre of its certificate's region"
+            )
+        VerificationError.__init__(
+            self, f"zone outside the certificate's region: {what}; allowed {self.allowed}"
+        )
+
+
+class ZoneTooFarError(VerificationError):
+    """A beacon naming a position farther from the receiver than it can hear an RSU.
+
+    A genuine beacon recorded at one site and relayed or replayed at another
+    names the first site's zone: far from the vehicle that receives it.
+    """
+
+    def __init__(
+        self,
+        field: str,
+        position: tuple[float, float],
+        receiver: tuple[float, float],
+        distance_m: float,
+        max_distance_m: float,
+    ) -> None:
+        self.field = field
+        self.position = position
+        self.receiver = receiver
+        self.distance_m = distance_m
+        self.max_distance_m = max_distance_m
+        super().__init__(
+            f"zone too far from the receiver: {field} = {_position_text(position)} lies "
+            f"{distance_m:.0f} m from the receiver at {_position_text(receiver)}, at most "
+            f"{max_distance_m:g} m allowed (a relayed or replayed beacon)"
+        )
+
+
+class UnannouncedMarkerError(VerificationError):
+    """A marker frame whose RSU has not announced a marker at that distance (lately)."""
+
+    def __init__(self, rsu_id: int, distance_m: float, announced_m: float | None) -> None:
+        self.rsu_id = rsu_id
+        self.distance_m = distance_m
+        self.announced_m = announced_m
+        said = (
+            "no fresh beacon of it announces a marker"
+            if announced_m is None
+            else f"its beacons announce a marker {announced_m:g} m before the zone"
+        )
+        super().__init__(
+            f"unannounced marker: RSU {rsu_id} marker frame says {distance_m:g} m, but {said}"
         )
 
 

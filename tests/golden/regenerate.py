@@ -9,6 +9,7 @@ used anywhere real), fixed times and settings, and RFC 6979 deterministic ECDSA
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 
@@ -32,10 +33,16 @@ def vectors() -> dict[str, dict[str, object]]:
         rsu_public_key=rsu,
         not_before_s=NOT_BEFORE_S,
         not_after_s=NOT_AFTER_S,
-        permissions=p.Permissions(min_zone_speed_kmh=6.0, max_zone_length_m=20.0),
+        permissions=p.Permissions(
+            min_zone_speed_kmh=6.0,
+            max_zone_length_m=20.0,
+            region=p.Region(lat_deg=6.6547, lon_deg=3.4036, radius_m=2000),
+        ),
         deterministic=True,
     )
     signer = p.Signer(rsu, cert, deterministic=True)
+    region = cert.permissions.region
+    assert region is not None
     beacon = p.Beacon(
         rsu_id=7,
         seq=1,
@@ -45,6 +52,11 @@ def vectors() -> dict[str, dict[str, object]]:
         zone_offset_m=80.0,
         valid_until_ms=T0_MS + 60_000,
         bearing_deg=92.5,
+        zone_lat_deg=6.6546686,  # 80 m along the bearing from the RSU
+        zone_lon_deg=3.4043228,
+        rsu_lat_deg=6.6547,
+        rsu_lon_deg=3.4036,
+        marker_distance_m=150.0,
     )
     compact = p.Beacon(
         rsu_id=0xDEADBEEF,
@@ -58,6 +70,17 @@ def vectors() -> dict[str, dict[str, object]]:
         enabled=False,
         test_mode=True,
     )
+    # Every extreme of the geometry frame's ranges (no place on a road).
+    geometry = p.GeometryFrame(
+        rsu_id=0xDEADBEEF,
+        time_mod_ms=(T0_MS + 123) % 65536,
+        zone_lat_deg=-90.0,
+        zone_lon_deg=180.0,
+        rsu_lat_deg=90.0,
+        rsu_lon_deg=-179.9999999,
+        marker_distance_m=6553.4,
+    )
+    marker = p.MarkerFrame(rsu_id=7, distance_m=150.0, seq=65535)
     rev = p.issue_revocation(
         root,
         (cert.digest, bytes.fromhex("0123456789abcdef")),
@@ -78,6 +101,7 @@ def vectors() -> dict[str, dict[str, object]]:
             "bearing_deg": b.bearing_deg,
             "enabled": b.enabled,
             "test_mode": b.test_mode,
+            **{k: getattr(b, k) for k in p.GEOMETRY_FIELDS},
         }
 
     return {
@@ -94,15 +118,25 @@ def vectors() -> dict[str, dict[str, object]]:
         "certificate": {
             "hex": cert.to_bytes().hex(),
             "fields": {
-                "issuer_id": cert.issuer_id.hex(),
                 "rsu_id": cert.rsu_id,
                 "public_key": cert.public_key.hex(),
                 "not_before_s": cert.not_before_s,
                 "not_after_s": cert.not_after_s,
                 "min_zone_speed_kmh": cert.permissions.min_zone_speed_kmh,
                 "max_zone_length_m": cert.permissions.max_zone_length_m,
+                "region": dataclasses.asdict(region),
                 "digest": cert.digest.hex(),
+                "root_key_id": p.key_id(root).hex(),
             },
+        },
+        "geometry": {
+            "hex": geometry.to_bytes().hex(),
+            "fields": dataclasses.asdict(geometry),
+            "verify_at_ms": T0_MS + 123 + 10,
+        },
+        "marker": {
+            "hex": marker.to_bytes().hex(),
+            "fields": dataclasses.asdict(marker),
         },
         "revocation": {
             "hex": rev.to_bytes().hex(),

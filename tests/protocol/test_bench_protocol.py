@@ -25,8 +25,8 @@ def test_bench_json_has_the_named_keys() -> None:
         assert data[key] > 0
     assert data["frame_bytes"] == {
         "beacon_compact": 31,
-        "beacon_secured": 103,
-        "certificate": 125,
+        "beacon_secured": 121,
+        "certificate": 127,
         "revocation_1": 98,
         "revocation_4": 122,
     }

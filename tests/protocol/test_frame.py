@@ -31,6 +31,27 @@ OLD_V1_FRAMES = {
         "57c5837df7cd9be1cb2c5c65637e2ecbfaa6cedd"
     ),
 }
+#: The golden vectors of protocol version 2 (no geometry, certificates with an issuer id
+#: and no region), kept to check that they are refused clearly.
+OLD_V2_FRAMES = {
+    "beacon_secured": (
+        "524222000000070000000101a3185c50000c00c8032024220000ea600151f42ca7450c3610d6ee26"
+        "96fc121c9e7dbe97c6b607eec487cd4fd5f7306bd13ee908105398ca497f6bb2a33f0c5b7dced7be"
+        "0e70acb50c482b47dc406ab83b1f346400a3a47c3b4c69"
+    ),
+    "certificate": (
+        "524223c790e7a37fcbfd1d0000000702b20fbdbf9ecb73d8149dee2c5940a1ea3e43c6b104f56427"
+        "caf163436005cabd6ab13b806be268800c00c8c8632957f2aa9b9da6ac114c1fb4043eb2dd3b9472"
+        "2c3d3ad88ec08fa205b2d13994477b458601577a1a77d33744f40df78a86c2d44e5ec9f2fd8644d3"
+        "9fd4b331ab"
+    ),
+    "revocation": (
+        "524224c790e7a37fcbfd1d01a3185c500001a33c68d4000251f42ca7450c36100123456789abcdef"
+        "fc55d10b50b9dc64ca0daf7cd9b799f3ac5e34727f5e9c3629a22c190c33bb0e4def5818dab48959"
+        "527a42e951a585dd4986080632e51a326ee082f5a7e7ac6f9555"
+    ),
+    "beacon_compact": "524221deadbeefee6b280001a3185c507b18ffff8000ffffffffffff0204a0",
+}
 
 
 def test_crc_is_ccitt_false_with_its_check_value() -> None:
@@ -42,8 +63,10 @@ def test_profiles_fit_their_radio_limits(signer: p.Signer, root_key: p.PrivateKe
     b = make_beacon()
     assert len(p.encode_beacon(b)) == p.COMPACT_BEACON_BYTES == 31
     assert p.COMPACT_BEACON_BYTES <= p.COMPACT_PAYLOAD_LIMIT == 32
-    assert len(p.encode_beacon(b, signer)) == p.SECURED_BEACON_BYTES == 103
-    assert len(signer.certificate_frame()) == p.CERTIFICATE_BYTES == 125
+    assert len(p.encode_beacon(b, signer)) == p.SECURED_BEACON_BYTES == 121
+    assert len(signer.certificate_frame()) == p.CERTIFICATE_BYTES == 127
+    assert p.GEOMETRY_FRAME_BYTES == 29 <= p.COMPACT_PAYLOAD_LIMIT
+    assert p.MARKER_FRAME_BYTES == 13
     rev = p.issue_revocation(
         root_key, (b"\x01" * 8,) * 4, this_update_ms=T0_MS, next_update_ms=T0_MS + 3_600_000
     )
@@ -55,7 +78,7 @@ def test_profiles_fit_their_radio_limits(signer: p.Signer, root_key: p.PrivateKe
 def test_compact_layout_byte_by_byte() -> None:
     b = make_beacon(bearing_deg=None, test_mode=True)
     frame = p.encode_compact(b)
-    assert frame[:3] == b"RB\x21"
+    assert frame[:3] == b"RB\x31"
     body = struct.unpack(">IIHIBHhHIB", frame[3:29])
     assert body == (7, 100, T0_MS >> 32, T0_MS & 0xFFFFFFFF, 12, 200, 800, 0xFFFF, 60_000, 0b11)
     assert int.from_bytes(frame[29:], "big") == p.crc16_ccitt_false(frame[:29])
@@ -108,7 +131,7 @@ def test_near_grid_values_are_normalized_to_the_wire_value() -> None:
 @pytest.mark.parametrize("n", [0, 1, 2])
 def test_header_truncation(n: int) -> None:
     with pytest.raises(errors.TruncatedFrameError):
-        p.parse_frame(b"RB\x21"[:n])
+        p.parse_frame(b"RB\x31"[:n])
 
 
 def test_bad_magic() -> None:
@@ -120,10 +143,10 @@ def test_bad_magic() -> None:
 
 def test_unsupported_version() -> None:
     frame = bytearray(p.encode_compact(make_beacon()))
-    frame[2] = 0x31
+    frame[2] = 0x41
     with pytest.raises(errors.UnsupportedVersionError) as info:
         p.parse_frame(with_crc(bytes(frame[:-2])))
-    assert info.value.version == 3
+    assert info.value.version == 4
 
 
 @pytest.mark.parametrize("name", ["beacon_secured", "certificate", "revocation"])
@@ -137,9 +160,20 @@ def test_a_version_1_frame_is_refused_with_a_clear_error(name: str) -> None:
     assert "HashedId8" in str(info.value)
 
 
+@pytest.mark.parametrize("name", sorted(OLD_V2_FRAMES))
+def test_a_version_2_frame_is_refused_with_a_clear_error(name: str) -> None:
+    """Frames of the format before the geometry (the version 2 golden vectors) are
+    refused in one line that says why, not misread."""
+    old = bytes.fromhex(OLD_V2_FRAMES[name])
+    with pytest.raises(errors.UnsupportedVersionError) as info:
+        p.parse_frame(old)
+    assert info.value.version == 2
+    assert "where their zone is" in str(info.value)
+
+
 def test_unknown_frame_type() -> None:
     frame = bytearray(p.encode_compact(make_beacon()))
-    frame[2] = 0x2F
+    frame[2] = 0x3F
     with pytest.raises(errors.UnknownFrameTypeError):
         p.parse_frame(bytes(frame))
 
@@ -178,11 +212,11 @@ def test_value_out_of_range(offset: int, fmt: str, value: int, field: str) -> No
 
 def test_certificate_range_checks(certificate: p.Certificate) -> None:
     frame = bytearray(certificate.to_bytes())
-    frame[15] = 4  # an uncompressed-point tag where a compressed point is required
+    frame[7] = 4  # an uncompressed-point tag where a compressed point is required
     with pytest.raises(errors.ValueOutOfRangeError):
         p.parse_frame(with_crc(bytes(frame[:-2])))
     frame = bytearray(certificate.to_bytes())
-    struct.pack_into(">I", frame, 52, 0)  # not_after before not_before
+    struct.pack_into(">I", frame, 44, 0)  # not_after before not_before
     with pytest.raises(errors.ValueOutOfRangeError):
         p.parse_frame(with_crc(bytes(frame[:-2])))
 
@@ -222,9 +256,10 @@ def test_every_frame_type_round_trips(
 
 def test_layout_constants_match_the_docstring() -> None:
     assert f.BEACON_TBS_COMPACT_BYTES == 29
-    assert f.BEACON_TBS_SECURED_BYTES == 37
-    assert f.CERT_TBS_BYTES == 59
-    for line in ("31 bytes", "103 bytes", "125 bytes", "90 + 8 n bytes"):
+    assert f.BEACON_TBS_SECURED_BYTES == 55
+    assert f.CERT_TBS_BYTES == 61
+    assert f.GEOMETRY_BLOCK_BYTES == 18
+    for line in ("31 bytes", "121 bytes", "127 bytes", "90 + 8 n bytes", "29 bytes", "13 bytes"):
         assert line in (f.__doc__ or "")
 
 

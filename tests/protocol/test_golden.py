@@ -67,7 +67,7 @@ def test_compact_beacon_byte_for_byte() -> None:
 def test_certificate(cert: p.Certificate) -> None:
     fields = VECTORS["certificate"]["fields"]
     root, rsu = load_key("root"), load_key("rsu")
-    assert cert.issuer_id.hex() == fields["issuer_id"] == p.key_id(root).hex()
+    assert fields["root_key_id"] == p.key_id(root).hex()
     assert cert.public_key.hex() == fields["public_key"] == p.public_key_bytes(rsu).hex()
     assert (cert.rsu_id, cert.not_before_s, cert.not_after_s) == (
         fields["rsu_id"],
@@ -75,7 +75,7 @@ def test_certificate(cert: p.Certificate) -> None:
         fields["not_after_s"],
     )
     assert cert.permissions == p.Permissions(
-        fields["min_zone_speed_kmh"], fields["max_zone_length_m"]
+        fields["min_zone_speed_kmh"], fields["max_zone_length_m"], p.Region(**fields["region"])
     )
     assert cert.digest.hex() == fields["digest"]
     assert p.check_certificate(cert, root.public_key())
@@ -101,7 +101,7 @@ def test_secured_beacon(cert: p.Certificate) -> None:
     assert parsed.signer_digest.hex() == vector["signer_digest"] == cert.digest.hex()
     signer = p.Signer(load_key("rsu"), cert, deterministic=DETERMINISTIC)
     fresh = signer.sign_beacon(beacon_of(vector["fields"]))
-    assert fresh[:37] == frame[:37]  # header, body and certificate digest
+    assert fresh[:55] == frame[:55]  # header, body, geometry and certificate digest
     if DETERMINISTIC:
         assert fresh == frame
     v = p.Verifier([load_key("root").public_key()])
@@ -109,6 +109,42 @@ def test_secured_beacon(cert: p.Certificate) -> None:
     assert v.verify(frame, vector["verify_at_ms"]) == beacon_of(vector["fields"])
     with pytest.raises(errors.ReplayedFrameError):
         v.verify(frame, vector["verify_at_ms"])
+
+
+def test_geometry_frame_byte_for_byte() -> None:
+    """Every extreme of the geometry block, in a frame a compact RSU sends."""
+    vector = VECTORS["geometry"]
+    frame = golden("geometry")
+    g = p.GeometryFrame(**vector["fields"])
+    assert p.decode_frame(frame) == g
+    assert g.to_bytes() == frame
+    assert frame[:3] == b"RB\x35"
+    assert frame[9:13] == (-900_000_000).to_bytes(4, "big", signed=True)
+    assert frame[13:17] == (1_800_000_000).to_bytes(4, "big", signed=True)
+    assert frame[25:27] == (65534).to_bytes(2, "big")
+    v = p.Verifier([load_key("root").public_key()], allow_compact=True)
+    assert v.process(frame, vector["verify_at_ms"]) == g
+    compact = p.decode_frame(golden("beacon_compact"))
+    assert isinstance(compact, p.Beacon)
+    at = VECTORS["beacon_compact"]["fields"]["time_ms"] + 10
+    assert v.verify(golden("beacon_compact"), at) == compact.with_geometry(g)
+
+
+def test_marker_frame_byte_for_byte() -> None:
+    vector = VECTORS["marker"]
+    frame = golden("marker")
+    m = p.MarkerFrame(**vector["fields"])
+    assert p.decode_frame(frame) == m
+    assert m.to_bytes() == frame
+    assert frame[:9].hex() == "5242360000000705dc"  # RSU 7, 150.0 m
+    # the golden secured beacon announces that marker: once it is verified, the marker counts
+    v = p.Verifier([load_key("root").public_key()])
+    at = VECTORS["beacon_secured"]["verify_at_ms"]
+    with pytest.raises(errors.UnannouncedMarkerError):
+        v.process(frame, at)
+    v.process(golden("certificate"), at)
+    v.process(golden("beacon_secured"), at)
+    assert v.process(frame, at) == m
 
 
 def test_revocation(cert: p.Certificate) -> None:
@@ -158,5 +194,5 @@ def test_readme_example_is_the_golden_secured_beacon() -> None:
     section = readme.split("<!-- section: protocol (issue 3) -->")[1].split("<!-- end section")[0]
     block = section.split("```\n")[1]
     assert bytes.fromhex("".join(block.split())) == golden("beacon_secured")
-    for offset, size in ((0, 2), (3, 4), (11, 6), (17, 1), (22, 2), (29, 8), (101, 2)):
+    for offset, size in ((0, 2), (3, 4), (11, 6), (17, 1), (22, 2), (29, 4), (47, 8), (119, 2)):
         assert f"`{golden('beacon_secured')[offset : offset + size].hex()}`" in section

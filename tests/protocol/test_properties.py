@@ -47,7 +47,6 @@ def test_compact_round_trip(b: p.Beacon) -> None:
 @given(b=beacons())
 def test_secured_round_trip(b: p.Beacon, rsu_key: p.PrivateKey, certificate: p.Certificate) -> None:
     cert = p.Certificate(
-        certificate.issuer_id,
         b.rsu_id,
         certificate.public_key,
         certificate.not_before_s,
@@ -71,7 +70,6 @@ def test_certificate_round_trip(
     speed: float, length: float, rsu_id: int, certificate: p.Certificate
 ) -> None:
     cert = p.Certificate(
-        certificate.issuer_id,
         rsu_id,
         certificate.public_key,
         0,
@@ -148,9 +146,9 @@ def test_forged_bit_flips_with_a_recomputed_crc_are_never_accepted(
         for bit in range(8):
             mutated = bytearray(frame[:-2])
             mutated[byte] ^= 1 << bit
-            if 29 <= byte < 37:
+            if 47 <= byte < 55:
                 want: tuple[type[Exception], ...] = (errors.UnknownSignerError,)
-            elif byte >= 37:
+            elif byte >= 55:
                 want = (errors.BadSignatureError,)
             else:
                 want = (errors.FrameError, errors.VerificationError)
@@ -195,7 +193,7 @@ def test_random_bytes_never_crash(
     body=st.one_of(
         st.binary(max_size=130),
         # the exact body lengths of each type, to get past the length check
-        *(st.binary(min_size=n - 5, max_size=n - 5) for n in (31, 103, 125, 92, 100)),
+        *(st.binary(min_size=n - 5, max_size=n - 5) for n in (31, 121, 127, 92, 100, 29, 13)),
     ),
 )
 def test_random_bodies_behind_a_valid_header_and_crc(

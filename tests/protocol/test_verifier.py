@@ -199,9 +199,8 @@ def test_certificate_from_an_untrusted_root(signer: p.Signer, rsu_key: p.Private
     v = p.Verifier([load_key("root").public_key()])
     with pytest.raises(errors.UnknownSignerError):
         v.process(rogue.to_bytes(), T0_MS)
-    # a forged certificate claiming the trusted root's id fails on the signature
+    # a certificate names no root: one the trusted root did not sign is unknown to it
     forged = p.Certificate(
-        signer.certificate.issuer_id,
         7,
         rogue.public_key,
         NOT_BEFORE_S,
@@ -209,9 +208,13 @@ def test_certificate_from_an_untrusted_root(signer: p.Signer, rsu_key: p.Private
         p.Permissions(0.0, 6553.5),
         rogue.signature,
     )
-    with pytest.raises(errors.BadSignatureError):
+    with pytest.raises(errors.UnknownSignerError, match="trusted root's signature"):
         v.process(forged.to_bytes(), T0_MS)
     assert v.certificate_count == 0
+    # a verifier trusting both finds the root that signed it among them
+    both = p.Verifier([load_key("root").public_key(), other.public_key()])
+    both.process(rogue.to_bytes(), T0_MS)
+    assert both.certificate_issuer(rogue.digest) == p.key_id(other)
 
 
 def test_revocation_frame_withdraws_a_certificate(
@@ -396,7 +399,6 @@ def test_a_high_s_twin_of_a_certificate_is_refused(
     assert p.is_low_s(certificate.signature)
     twin_sig = r + (P256_ORDER - s).to_bytes(32, "big")
     twin = p.Certificate(
-        certificate.issuer_id,
         certificate.rsu_id,
         certificate.public_key,
         certificate.not_before_s,

@@ -9,19 +9,23 @@ Typical use::
 
     from rfbump import protocol as p
 
-    # road authority, once
+    # road authority, once (the region is optional: where the RSU may name zones)
     root = p.generate_private_key()
     cert = p.issue_certificate(root, rsu_id=7, rsu_public_key=rsu_key,
                                not_before_s=t0, not_after_s=t1,
-                               permissions=p.Permissions(6.0, 20.0))
+                               permissions=p.Permissions(6.0, 20.0,
+                                                         p.Region(6.4541, 3.3947, 2000)))
     # RSU, 10 times a second (and cert.to_bytes() about once a second)
     signer = p.Signer(rsu_key, cert)
     frame = p.encode_beacon(p.Beacon(rsu_id=7, seq=n, time_ms=now_ms, zone_speed_kmh=6.0,
                                      zone_length_m=20.0, zone_offset_m=80.0,
-                                     valid_until_ms=now_ms + 60_000), signer)
-    # IVU, for every frame heard
+                                     valid_until_ms=now_ms + 60_000, bearing_deg=92.5,
+                                     zone_lat_deg=6.4540312, zone_lon_deg=3.3954877,
+                                     rsu_lat_deg=6.4540591, rsu_lon_deg=3.3947683), signer)
+    # IVU, for every frame heard (position: its own GNSS fix, when it has one)
     verifier = p.Verifier([root.public_key()])
-    message = verifier.process(frame, now_ms)   # Beacon | Certificate | Revocation
+    message = verifier.process(frame, now_ms, position=(lat, lon))
+    # Beacon | Certificate | Revocation | GeometryFrame | MarkerFrame
 """
 
 from rfbump.protocol.crc import CRC_CHECK_VALUE, CRC_NAME, crc16_ccitt_false
@@ -52,22 +56,34 @@ from rfbump.protocol.frame import (
     CERTIFICATE_BYTES,
     COMPACT_BEACON_BYTES,
     COMPACT_PAYLOAD_LIMIT,
+    GEOMETRY_FIELDS,
+    GEOMETRY_FRAME_BYTES,
+    MARKER_FRAME_BYTES,
     SECURED_BEACON_BYTES,
     SECURED_FRAME_LIMIT,
     Beacon,
     BeaconRaw,
     Certificate,
     FrameType,
+    GeometryFrame,
+    MarkerFrame,
     ParsedFrame,
     Permissions,
     Profile,
+    Region,
     Revocation,
     decode_frame,
     encode_compact,
     parse_frame,
     revocation_bytes,
 )
-from rfbump.protocol.verifier import ReplayWindow, Tolerances, Verifier
+from rfbump.protocol.position import distance_m
+from rfbump.protocol.verifier import (
+    DEFAULT_MAX_ZONE_DISTANCE_M,
+    ReplayWindow,
+    Tolerances,
+    Verifier,
+)
 
 __all__ = [
     "CERTIFICATE_BYTES",
@@ -75,17 +91,24 @@ __all__ = [
     "COMPACT_PAYLOAD_LIMIT",
     "CRC_CHECK_VALUE",
     "CRC_NAME",
+    "DEFAULT_MAX_ZONE_DISTANCE_M",
+    "GEOMETRY_FIELDS",
+    "GEOMETRY_FRAME_BYTES",
+    "MARKER_FRAME_BYTES",
     "SECURED_BEACON_BYTES",
     "SECURED_FRAME_LIMIT",
     "Beacon",
     "BeaconRaw",
     "Certificate",
     "FrameType",
+    "GeometryFrame",
+    "MarkerFrame",
     "ParsedFrame",
     "Permissions",
     "PrivateKey",
     "Profile",
     "PublicKey",
+    "Region",
     "ReplayWindow",
     "Revocation",
     "Signer",
@@ -95,6 +118,7 @@ __all__ = [
     "check_certificate",
     "crc16_ccitt_false",
     "decode_frame",
+    "distance_m",
     "encode_beacon",
     "encode_compact",
     "generate_private_key",

@@ -16,7 +16,7 @@ differ. ``deterministic=True`` asks for RFC 6979 deterministic nonces instead
 (``cryptography`` >= 43 on OpenSSL >= 3.2); the golden vectors use it.
 
 Keys are exchanged as PEM (PKCS #8 for private keys, SubjectPublicKeyInfo for
-public keys); certificates as an rfbump PEM armour around the 125-byte frame.
+public keys); certificates as an rfbump PEM armour around the 127-byte frame.
 These functions take and return bytes: writing files (with mode 0600 for
 private keys) is the caller's job (see :mod:`rfbump.cli.beacon`).
 """
@@ -220,17 +220,17 @@ def issue_certificate(
     not_before_s, not_after_s
         Validity period, Unix time [s], inclusive.
     permissions
-        The lowest zone speed and the longest zone the RSU may announce.
+        The lowest zone speed and the longest zone the RSU may announce, and
+        the region it may name positions in (``Permissions(..., region=Region(...))``).
     deterministic
         RFC 6979 signing (reproducible bytes, e.g. for golden vectors).
     """
-    issuer = key_id(root_key)
     point = public_key_bytes(rsu_public_key)
     # Validate the fields (the dataclass does) before signing anything.
-    draft = Certificate(issuer, rsu_id, point, not_before_s, not_after_s, permissions, bytes(64))
-    tbs = cert_tbs(issuer, draft.rsu_id, point, not_before_s, not_after_s, draft.permissions)
+    draft = Certificate(rsu_id, point, not_before_s, not_after_s, permissions, bytes(64))
+    tbs = cert_tbs(draft.rsu_id, point, not_before_s, not_after_s, draft.permissions)
     signature = sign(root_key, tbs, deterministic=deterministic)
-    return Certificate(issuer, rsu_id, point, not_before_s, not_after_s, permissions, signature)
+    return Certificate(rsu_id, point, not_before_s, not_after_s, permissions, signature)
 
 
 def issue_revocation(
@@ -275,7 +275,7 @@ def certificate_to_pem(cert: Certificate) -> bytes:
 
 
 def load_certificate(data: bytes) -> Certificate:
-    """Load a certificate from its PEM armour, its hex, or its raw 125-byte frame.
+    """Load a certificate from its PEM armour, its hex, or its raw 127-byte frame.
 
     This decodes and checks the format only; the root's signature is checked by
     :meth:`rfbump.protocol.Verifier.add_certificate` (or :func:`check_certificate`).
@@ -302,11 +302,7 @@ def load_certificate(data: bytes) -> Certificate:
 
 def check_certificate(cert: Certificate, root: PublicKey) -> bool:
     """Whether ``cert`` carries a valid low-s signature of ``root`` (validity times not checked)."""
-    return (
-        cert.issuer_id == key_id(root)
-        and is_low_s(cert.signature)
-        and verify_signature(root, cert.tbs, cert.signature)
-    )
+    return is_low_s(cert.signature) and verify_signature(root, cert.tbs, cert.signature)
 
 
 # ----------------------------------------------------------------- the RSU
@@ -344,7 +340,7 @@ class Signer:
         return digest
 
     def sign_beacon(self, beacon: Beacon) -> bytes:
-        """Encode ``beacon`` as a secured frame (103 bytes) signed with this key."""
+        """Encode ``beacon`` as a secured frame (121 bytes, with its geometry), signed."""
         if beacon.rsu_id != self.certificate.rsu_id:
             raise ParameterError(
                 "rsu_id", beacon.rsu_id, f"{self.certificate.rsu_id} (the certificate's RSU)"
@@ -358,7 +354,7 @@ class Signer:
 
 
 def encode_beacon(beacon: Beacon, signer: Signer | None = None) -> bytes:
-    """Encode a beacon: secured (103 bytes, signed) with a signer, else compact (31 bytes).
+    """Encode a beacon: secured (121 bytes, signed) with a signer, else compact (31 bytes).
 
     Parameters
     ----------
@@ -366,7 +362,8 @@ def encode_beacon(beacon: Beacon, signer: Signer | None = None) -> bytes:
         The settings to announce.
     signer
         The RSU's key and certificate. Without one the frame is the compact
-        profile, CRC only: forgeable by anyone, for closed test sites only.
+        profile, CRC only: forgeable by anyone, for closed test sites only; it
+        has no room for the geometry (see :func:`rfbump.protocol.frame.encode_compact`).
     """
     if signer is None:
         return encode_compact(beacon)

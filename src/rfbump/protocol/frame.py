@@ -8,19 +8,23 @@ Header (3 bytes)::
 
      byte   0        1        2
           +--------+--------+--------+
-          |  0x52  |  0x42  |VVVV|TTTT|   magic "RB"; version V (high nibble) = 2;
+          |  0x52  |  0x42  |VVVV|TTTT|   magic "RB"; version V (high nibble) = 3;
           +--------+--------+--------+   frame type T (low nibble)
 
     T = 0x1  beacon, compact profile (CRC only)       31 bytes
-    T = 0x2  beacon, secured profile (ECDSA P-256)   103 bytes
-    T = 0x3  certificate (RSU key, signed by root)   125 bytes
+    T = 0x2  beacon, secured profile (ECDSA P-256)   121 bytes
+    T = 0x3  certificate (RSU key, signed by root)   127 bytes
     T = 0x4  revocation (signed by root)              90 + 8 n bytes, n = 0..4
+    T = 0x5  geometry, compact profile (CRC only)     29 bytes
+    T = 0x6  marker (CRC only)                        13 bytes
 
-Version 2 differs from version 1 in two things, both outside the beacon's
-payload layout: the certificate digest is the standard HashedId8 (below), and
-a revocation carries its next update. A version 1 frame is refused with
-:class:`~rfbump.errors.UnsupportedVersionError`: its digests name certificates
-by another hash, so no version 2 receiver could match them.
+Version 3 differs from version 2 in that the secured beacon says where its
+zone is (the geometry block, below) and the certificate may bound where
+(its region; the certificate no longer names its issuer, to make room), and
+in the two new frame types. Version 2 differed from version 1 in its
+digests (HashedId8) and its revocations (with a next update). Frames of a
+retired version are refused with
+:class:`~rfbump.errors.UnsupportedVersionError` saying why.
 
 Beacon body (26 bytes, both profiles)::
 
@@ -35,52 +39,115 @@ Beacon body (26 bytes, both profiles)::
      24   4    valid_for_ms       valid_until_ms  = time_ms + valid_for_ms
      28   1    flags              bit 0 enabled, bit 1 test_mode        bits 2..7 must be 0
 
-Compact beacon (31 bytes; fits a 32-byte radio payload)::
+Geometry block (18 bytes: in the secured beacon after the body, and in the
+geometry frame); positions as IEEE 1609.2 ``TwoDLocation`` (see
+:mod:`rfbump.protocol.position`)::
+
+    off  size  raw field             physical value                        range (raw)
+      0   4    zone_lat_raw (i32)    zone_lat_deg = raw / 1e7 [deg]        -900000000 .. 900000000
+      4   4    zone_lon_raw (i32)    zone_lon_deg = raw / 1e7 [deg]        -1799999999 .. 1800000000
+      8   4    rsu_lat_raw (i32)     rsu_lat_deg                           as zone_lat_raw
+     12   4    rsu_lon_raw (i32)     rsu_lon_deg                           as zone_lon_raw
+     16   2    marker_raw            marker_distance_m = raw / 10 [m]      0 .. 65534 (6553.4 m)
+
+The zone position is where the zone starts, on the served carriageway; the
+RSU position is its antenna's; ``marker_distance_m`` is how far the zone
+start lies beyond the RSU's marker along the served direction of travel.
+"Unknown" is expressible for each, and is what an RSU that was never
+surveyed sends (the IVU then places the zone by ``zone_offset_m``): a
+latitude of 900000001 with a longitude of 1800000001 (IEEE 1609.2's
+"unknown"; one without the other is refused) and a marker_raw of 0xFFFF
+(no marker).
+
+Compact beacon (31 bytes; fits a 32-byte radio payload; carries no geometry)::
 
     +--------+---------------------------+--------+
     | header |       body (26)           | CRC(2) |
     +--------+---------------------------+--------+
      0      3                           29       31
 
-Secured beacon (103 bytes; fits a 127-byte IEEE 802.15.4 frame)::
+Secured beacon (121 bytes; fits a 127-byte IEEE 802.15.4 frame)::
 
-    +--------+-----------+---------------+-------------------+--------+
-    | header | body (26) | cert digest 8 | signature r||s 64 | CRC(2) |
-    +--------+-----------+---------------+-------------------+--------+
-     0      3          29              37                  101      103
+    +--------+-----------+---------------+---------------+-------------------+--------+
+    | header | body (26) | geometry (18) | cert digest 8 | signature r||s 64 | CRC(2) |
+    +--------+-----------+---------------+---------------+-------------------+--------+
+     0      3          29              47              55                  119      121
 
 The digest is the signer certificate's HashedId8 as IEEE 1609.2 (clause
 6.3.6) and ETSI TS 103 097 define it: the last (low-order) 8 bytes of SHA-256
-over the whole encoded certificate, its 125-byte frame. Hashing the signature
+over the whole encoded certificate, its 127-byte frame. Hashing the signature
 too makes the digest depend on it, and an ECDSA signature (r, s) has a twin
 (r, n - s) that verifies as well: a holder of a revoked certificate could
 re-encode it with the twin and get a digest no revocation lists. So a
 certificate's signature must be in low-s form (s <= n/2, the roots sign so):
 the verifier refuses any other (:func:`rfbump.protocol.crypto.is_low_s`), and
 each certificate has exactly one encoding, and one digest.
-The signature is ECDSA P-256 with SHA-256 over bytes 0..36, as raw r || s
+The signature is ECDSA P-256 with SHA-256 over bytes 0..54, as raw r || s
 (32 bytes each, big-endian).
 
-Certificate (125 bytes)::
+Geometry frame (29 bytes, compact profile: fits a 32-byte payload). A
+compact RSU sends it about once a second, since its beacons have no room
+for the geometry::
+
+    off  size  field
+      0   3    header (T = 0x5)
+      3   4    rsu_id
+      7   2    time_mod_ms       generation time mod 65536 [ms] (as ETSI EN 302 637-2's
+                                 generationDeltaTime: the receiver's clock, within
+                                 32.768 s, gives the rest)
+      9  18    geometry block
+     27   2    CRC
+
+A receiver pairs it with compact beacons by RSU id and freshness: the
+geometry frame must be fresh by the beacon tolerances when it arrives, and
+it holds for the compact beacons of that RSU received within
+``max_geometry_age_ms`` (3 s: two lost in a row) after it; a newer one
+replaces it. It never changes a secured beacon, which carries its own,
+signed, geometry (:class:`rfbump.protocol.Verifier`).
+
+Marker frame (13 bytes), sent by the RSU's marker (a low-power transmitter
+beside the road a known distance before the zone) about 100 times a second::
+
+    off  size  field
+      0   3    header (T = 0x6)
+      3   4    rsu_id            the RSU whose zone the marker leads to
+      7   2    distance_raw      distance_m = raw / 10: the zone start lies this far beyond
+                                 the marker [m], 0 .. 65534
+      9   2    seq               per-marker counter, wraps (a receiver counts losses with it)
+     11   2    CRC
+
+A marker frame is not signed (at 100 Hz from a coin-cell-sized transmitter a
+signature costs too much); a receiver acts on it only while a beacon of its
+RSU, verified and fresh, announces a marker at the same distance.
+
+Certificate (127 bytes)::
 
     off  size  field
       0   3    header (T = 0x3)
-      3   8    issuer_id        first 8 bytes of SHA-256 of the root's compressed public key
-     11   4    rsu_id
-     15  33    public_key       the RSU's P-256 key, SEC 1 compressed point
-     48   4    not_before_s     Unix time [s]
-     52   4    not_after_s      Unix time [s], >= not_before_s
-     56   1    min_speed_raw    lowest zone speed the RSU may ask for = raw / 2 [km/h], <= 240
-     57   2    max_length_raw   longest zone the RSU may ask for = raw / 10 [m]
-     59  64    signature        root's ECDSA P-256/SHA-256 over bytes 0..58, r || s
-    123   2    CRC
+      3   4    rsu_id
+      7  33    public_key       the RSU's P-256 key, SEC 1 compressed point
+     40   4    not_before_s     Unix time [s]
+     44   4    not_after_s      Unix time [s], >= not_before_s
+     48   1    min_speed_raw    lowest zone speed the RSU may ask for = raw / 2 [km/h], <= 240
+     49   2    max_length_raw   longest zone the RSU may ask for = raw / 10 [m]
+     51   4    region_lat_raw   centre of the region the RSU may name positions in,
+     55   4    region_lon_raw     as the geometry block's (1e-7 degree); both unknown: no region
+     59   2    region_radius_m  its radius [m] (IEEE 1609.2 CircularRegion), 1 .. 65535;
+                                0 exactly when there is no region
+     61  64    signature        root's ECDSA P-256/SHA-256 over bytes 0..60, r || s
+    125   2    CRC
+
+The certificate names no issuer: the 8 bytes an issuer id took are the
+region's. A verifier tries its trusted roots in turn (an authority has one
+or two), so an unknown root costs it one signature check per trusted root.
 
 Revocation (90 + 8 n bytes, n = 0..4: at most 122, within a 127-byte frame),
 shaped like an X.509 CRL (RFC 5280, 5.1.2.4-5: thisUpdate, nextUpdate)::
 
     off     size  field
       0      3    header (T = 0x4)
-      3      8    issuer_id        the root that signs it
+      3      8    issuer_id        the root that signs it (first 8 bytes of SHA-256 of its
+                                   compressed public key)
      11      6    this_update_ms   issue time, Unix epoch [ms]
      17      6    next_update_ms   the root issues its next revocation frame by then [ms],
                                    >= this_update_ms
@@ -109,7 +176,7 @@ import hashlib
 import math
 import struct
 from dataclasses import dataclass
-from typing import Final, NamedTuple
+from typing import Any, Final, NamedTuple
 
 from rfbump.errors import (
     BadMagicError,
@@ -121,16 +188,27 @@ from rfbump.errors import (
     UnknownFrameTypeError,
     UnsupportedVersionError,
     ValueOutOfRangeError,
+    ZoneOutsideRegionError,
 )
 from rfbump.protocol.crc import CRC_BYTES, crc16_ccitt_false
+from rfbump.protocol.position import (
+    LAT_RAW_UNKNOWN,
+    LON_RAW_UNKNOWN,
+    distance_m,
+    position_deg,
+    position_problem,
+    position_raw,
+)
 
 MAGIC: Final = b"RB"
-VERSION: Final = 2
+VERSION: Final = 3
 SUPPORTED_VERSIONS: Final = (VERSION,)
 #: Why a retired version is refused (said in the error).
 _RETIRED: Final = {
     1: "version 1 named certificates by another digest than HashedId8 and had revocations "
     "without a next update; re-issue certificates and revocations with this rfbump",
+    2: "version 2 beacons did not say where their zone is and its certificates had no "
+    "region (another layout); re-issue certificates and update the RSU with this rfbump",
 }
 HEADER_BYTES: Final = 3
 DIGEST_BYTES: Final = 8
@@ -150,6 +228,8 @@ class FrameType(enum.IntEnum):
     BEACON_SECURED = 0x2
     CERTIFICATE = 0x3
     REVOCATION = 0x4
+    GEOMETRY = 0x5
+    MARKER = 0x6
 
 
 class Profile(enum.Enum):
@@ -164,16 +244,30 @@ class Profile(enum.Enum):
 # length_raw, offset_raw, bearing_raw, valid_for_ms, flags.
 _BODY = struct.Struct(">IIHIBHhHIB")
 BODY_BYTES: Final = _BODY.size  # 26
+# Geometry block: zone_lat_raw, zone_lon_raw, rsu_lat_raw, rsu_lon_raw, marker_raw.
+_GEOMETRY = struct.Struct(">iiiiH")
+GEOMETRY_BLOCK_BYTES: Final = _GEOMETRY.size  # 18
 BEACON_TBS_COMPACT_BYTES: Final = HEADER_BYTES + BODY_BYTES  # 29
 COMPACT_BEACON_BYTES: Final = BEACON_TBS_COMPACT_BYTES + CRC_BYTES  # 31
-BEACON_TBS_SECURED_BYTES: Final = BEACON_TBS_COMPACT_BYTES + DIGEST_BYTES  # 37
-SECURED_BEACON_BYTES: Final = BEACON_TBS_SECURED_BYTES + SIGNATURE_BYTES + CRC_BYTES  # 103
+_SECURED_GEOMETRY_AT: Final = BEACON_TBS_COMPACT_BYTES  # 29
+_SECURED_DIGEST_AT: Final = _SECURED_GEOMETRY_AT + GEOMETRY_BLOCK_BYTES  # 47
+BEACON_TBS_SECURED_BYTES: Final = _SECURED_DIGEST_AT + DIGEST_BYTES  # 55
+SECURED_BEACON_BYTES: Final = BEACON_TBS_SECURED_BYTES + SIGNATURE_BYTES + CRC_BYTES  # 121
 
-# Certificate after the header: issuer_id, rsu_id, public key, not_before_s,
-# not_after_s, min_speed_raw, max_length_raw.
-_CERT = struct.Struct(">8sI33sIIBH")
-CERT_TBS_BYTES: Final = HEADER_BYTES + _CERT.size  # 59
-CERTIFICATE_BYTES: Final = CERT_TBS_BYTES + SIGNATURE_BYTES + CRC_BYTES  # 125
+# Geometry frame after the header: rsu_id, time_mod_ms; then the geometry block.
+_GEOMETRY_HEAD = struct.Struct(">IH")
+GEOMETRY_FRAME_BYTES: Final = (
+    HEADER_BYTES + _GEOMETRY_HEAD.size + GEOMETRY_BLOCK_BYTES + CRC_BYTES
+)  # 29
+# Marker frame after the header: rsu_id, distance_raw, seq.
+_MARKER = struct.Struct(">IHH")
+MARKER_FRAME_BYTES: Final = HEADER_BYTES + _MARKER.size + CRC_BYTES  # 13
+
+# Certificate after the header: rsu_id, public key, not_before_s, not_after_s,
+# min_speed_raw, max_length_raw, region_lat_raw, region_lon_raw, region_radius_m.
+_CERT = struct.Struct(">I33sIIBHiiH")
+CERT_TBS_BYTES: Final = HEADER_BYTES + _CERT.size  # 61
+CERTIFICATE_BYTES: Final = CERT_TBS_BYTES + SIGNATURE_BYTES + CRC_BYTES  # 127
 
 # Revocation after the header: issuer_id, this_update_ms (hi 16, lo 32),
 # next_update_ms (hi 16, lo 32), count.
@@ -190,12 +284,16 @@ _FIXED_LENGTH: Final = {
     FrameType.BEACON_COMPACT: COMPACT_BEACON_BYTES,
     FrameType.BEACON_SECURED: SECURED_BEACON_BYTES,
     FrameType.CERTIFICATE: CERTIFICATE_BYTES,
+    FrameType.GEOMETRY: GEOMETRY_FRAME_BYTES,
+    FrameType.MARKER: MARKER_FRAME_BYTES,
 }
-_TYPE_NAME: Final = {
+TYPE_NAME: Final = {
     FrameType.BEACON_COMPACT: "compact beacon",
     FrameType.BEACON_SECURED: "secured beacon",
     FrameType.CERTIFICATE: "certificate",
     FrameType.REVOCATION: "revocation",
+    FrameType.GEOMETRY: "geometry",
+    FrameType.MARKER: "marker",
 }
 
 # Scales between raw integers and physical values.
@@ -205,6 +303,9 @@ BEARING_RAW_PER_DEG: Final = 100  # 0.01 degree resolution
 SPEED_RAW_MAX: Final = 240  # 120 km/h
 BEARING_RAW_MAX: Final = 35999
 BEARING_RAW_BOTH: Final = 0xFFFF
+MARKER_RAW_NONE: Final = 0xFFFF
+MARKER_RAW_MAX: Final = 0xFFFE  # 6553.4 m
+TIME_MOD_MS: Final = 1 << 16  # a geometry frame's time, modulo this [ms]
 U16_MAX: Final = 0xFFFF
 U32_MAX: Final = 0xFFFF_FFFF
 U48_MAX: Final = (1 << 48) - 1
@@ -218,6 +319,24 @@ FLAGS_KNOWN: Final = FLAG_ENABLED | FLAG_TEST_MODE
 _ALLOWED_SPEED = f"0 .. {SPEED_RAW_MAX} (0 .. {SPEED_RAW_MAX / SPEED_RAW_PER_KMH:g} km/h)"
 _ALLOWED_BEARING = f"0 .. {BEARING_RAW_MAX} (0.01 degree) or {BEARING_RAW_BOTH:#x} (both)"
 
+#: The geometry fields, as Beacon and GeometryFrame name them.
+GEOMETRY_FIELDS: Final = (
+    "zone_lat_deg",
+    "zone_lon_deg",
+    "rsu_lat_deg",
+    "rsu_lon_deg",
+    "marker_distance_m",
+)
+#: Geometry unknown: no position, no marker.
+NO_GEOMETRY: Final[dict[str, Any]] = dict.fromkeys(GEOMETRY_FIELDS)
+_RAW_NO_GEOMETRY: Final = (
+    LAT_RAW_UNKNOWN,
+    LON_RAW_UNKNOWN,
+    LAT_RAW_UNKNOWN,
+    LON_RAW_UNKNOWN,
+    MARKER_RAW_NONE,
+)
+
 
 # ------------------------------------------------------------ physical values
 def _on_grid(name: str, value: float, per_unit: int, lo_raw: int, hi_raw: int, unit: str) -> int:
@@ -228,6 +347,8 @@ def _on_grid(name: str, value: float, per_unit: int, lo_raw: int, hi_raw: int, u
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ParameterError(name, value, allowed)
     scaled = value * per_unit
+    if not lo_raw - 1 <= scaled <= hi_raw + 1:  # before round(): no huge integer is made
+        raise ParameterError(name, value, allowed)
     raw = round(scaled)
     if abs(scaled - raw) > 1e-6 or not lo_raw <= raw <= hi_raw:
         raise ParameterError(name, value, allowed)
@@ -238,6 +359,53 @@ def _int_in(name: str, value: object, lo: int, hi: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
         raise ParameterError(name, value, f"integer in [{lo}, {hi}]")
     return value
+
+
+def _geometry_to_raw(g: Any) -> tuple[int, int, int, int, int]:
+    """The raw geometry block of a :class:`Beacon` or :class:`GeometryFrame`, or raise."""
+    zone = position_raw("zone_lat_deg", g.zone_lat_deg, "zone_lon_deg", g.zone_lon_deg)
+    rsu = position_raw("rsu_lat_deg", g.rsu_lat_deg, "rsu_lon_deg", g.rsu_lon_deg)
+    if g.marker_distance_m is None:
+        marker = MARKER_RAW_NONE
+    else:
+        marker = _on_grid("marker_distance_m", g.marker_distance_m, 10, 0, MARKER_RAW_MAX, "m")
+    return (*zone, *rsu, marker)
+
+
+def _check_geometry_raw(raw: tuple[int, int, int, int, int]) -> None:
+    """Raise :class:`ValueOutOfRangeError` for a geometry block the format does not allow."""
+    for prefix, lat, lon in (("zone_", raw[0], raw[1]), ("rsu_", raw[2], raw[3])):
+        problem = position_problem(lat, lon)
+        if problem is not None:
+            field, value, allowed = problem
+            raise ValueOutOfRangeError(prefix + field, value, allowed)
+    if not 0 <= raw[4] <= U16_MAX:
+        raise ValueOutOfRangeError("marker_raw", raw[4], f"0 .. {MARKER_RAW_MAX}, 0xffff = none")
+
+
+def _set_geometry(obj: object, raw: tuple[int, int, int, int, int]) -> None:
+    """Set the physical geometry fields of a frozen dataclass from a checked raw block."""
+    setattr_ = object.__setattr__
+    setattr_(obj, "zone_lat_deg", position_deg(raw[0], raw[1])[0])
+    setattr_(obj, "zone_lon_deg", position_deg(raw[0], raw[1])[1])
+    setattr_(obj, "rsu_lat_deg", position_deg(raw[2], raw[3])[0])
+    setattr_(obj, "rsu_lon_deg", position_deg(raw[2], raw[3])[1])
+    marker = None if raw[4] == MARKER_RAW_NONE else raw[4] / LENGTH_RAW_PER_M
+    setattr_(obj, "marker_distance_m", marker)
+
+
+def _has_geometry(g: Any) -> bool:
+    return any(getattr(g, name) is not None for name in GEOMETRY_FIELDS)
+
+
+def named_positions(g: Any) -> list[tuple[str, tuple[float, float]]]:
+    """The positions a beacon or geometry frame names, as ``(fields, (lat, lon))``."""
+    out = []
+    for prefix in ("zone", "rsu"):
+        lat, lon = getattr(g, f"{prefix}_lat_deg"), getattr(g, f"{prefix}_lon_deg")
+        if lat is not None and lon is not None:
+            out.append((f"{prefix}_lat_deg/{prefix}_lon_deg", (lat, lon)))
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,6 +441,16 @@ class Beacon:
     test_mode
         Whether the RSU is in test mode (commissioning; what an IVU does with
         such a beacon is the IVU's policy).
+    zone_lat_deg, zone_lon_deg
+        Where the zone starts, WGS84 [deg], at most 7 decimals (1e-7 degree),
+        latitude in [-90, 90], longitude in (-180, 180]; both ``None``: unknown
+        (the IVU places the zone by ``zone_offset_m``). Only the secured
+        profile carries them (a compact RSU sends a :class:`GeometryFrame`).
+    rsu_lat_deg, rsu_lon_deg
+        Where the RSU's antenna stands, likewise.
+    marker_distance_m
+        How far the zone start lies beyond the RSU's marker along the served
+        direction [m], multiple of 0.1 in [0, 6553.4]; ``None``: no marker.
     """
 
     rsu_id: int
@@ -285,6 +463,11 @@ class Beacon:
     bearing_deg: float | None = None
     enabled: bool = True
     test_mode: bool = False
+    zone_lat_deg: float | None = None
+    zone_lon_deg: float | None = None
+    rsu_lat_deg: float | None = None
+    rsu_lon_deg: float | None = None
+    marker_distance_m: float | None = None
 
     def __post_init__(self) -> None:
         raw = _beacon_to_raw(self)
@@ -295,13 +478,29 @@ class Beacon:
         object.__setattr__(self, "zone_offset_m", raw.offset_raw / LENGTH_RAW_PER_M)
         if self.bearing_deg is not None:
             object.__setattr__(self, "bearing_deg", raw.bearing_raw / BEARING_RAW_PER_DEG)
+        _set_geometry(self, raw[-5:])
+
+    @property
+    def has_geometry(self) -> bool:
+        """Whether the beacon names any position or a marker."""
+        return _has_geometry(self)
+
+    def without_geometry(self) -> Beacon:
+        """This beacon with its geometry unknown (what a compact beacon can carry)."""
+        return replace_beacon(self, **NO_GEOMETRY)
+
+    def with_geometry(self, geometry: GeometryFrame) -> Beacon:
+        """This beacon with the geometry of a :class:`GeometryFrame` (same RSU)."""
+        if geometry.rsu_id != self.rsu_id:
+            raise ParameterError("geometry.rsu_id", geometry.rsu_id, f"{self.rsu_id}")
+        return replace_beacon(self, **{k: getattr(geometry, k) for k in GEOMETRY_FIELDS})
 
     def serves_heading(self, heading_deg: float, tolerance_deg: float = 45.0) -> bool:
         """Whether a vehicle heading ``heading_deg`` travels the carriageway this beacon serves.
 
         True when the beacon serves both carriageways (``bearing_deg is None``)
         or when the smallest angle between the heading and the bearing,
-        :math:`|((h - b + 180) \bmod 360) - 180|`, is at most ``tolerance_deg``.
+        :math:`|((h - b + 180) \\bmod 360) - 180|`, is at most ``tolerance_deg``.
 
         Parameters
         ----------
@@ -329,7 +528,7 @@ class Beacon:
 
 
 class BeaconRaw(NamedTuple):
-    """A beacon body as the raw integers on the wire (see the module's layout)."""
+    """A beacon as the raw integers on the wire (body, then the geometry block)."""
 
     rsu_id: int
     seq: int
@@ -340,6 +539,11 @@ class BeaconRaw(NamedTuple):
     bearing_raw: int
     valid_for_ms: int
     flags: int
+    zone_lat_raw: int = LAT_RAW_UNKNOWN
+    zone_lon_raw: int = LON_RAW_UNKNOWN
+    rsu_lat_raw: int = LAT_RAW_UNKNOWN
+    rsu_lon_raw: int = LON_RAW_UNKNOWN
+    marker_raw: int = MARKER_RAW_NONE
 
 
 def _beacon_to_raw(b: Beacon) -> BeaconRaw:
@@ -368,6 +572,7 @@ def _beacon_to_raw(b: Beacon) -> BeaconRaw:
         bearing_raw,
         valid_until - time_ms,
         flags,
+        *_geometry_to_raw(b),
     )
 
 
@@ -391,6 +596,7 @@ def _check_beacon_raw(raw: BeaconRaw) -> None:
         raise ValueOutOfRangeError("valid_for_ms", raw.valid_for_ms, f"0 .. {U32_MAX}")
     if raw.flags & ~FLAGS_KNOWN or not 0 <= raw.flags <= 0xFF:
         raise ValueOutOfRangeError("flags", raw.flags, "bits 0 (enabled) and 1 (test mode) only")
+    _check_geometry_raw(raw[-5:])
 
 
 def _beacon_from_checked_raw(raw: BeaconRaw) -> Beacon:
@@ -408,10 +614,147 @@ def _beacon_from_checked_raw(raw: BeaconRaw) -> Beacon:
     setattr_(b, "bearing_deg", bearing)
     setattr_(b, "enabled", bool(raw.flags & FLAG_ENABLED))
     setattr_(b, "test_mode", bool(raw.flags & FLAG_TEST_MODE))
+    _set_geometry(b, raw[-5:])
     return b
 
 
+# ------------------------------------------------------- geometry and marker
+@dataclass(frozen=True, slots=True)
+class GeometryFrame:
+    """Where a compact RSU's zone is: the geometry its compact beacons have no room for.
+
+    Parameters
+    ----------
+    rsu_id
+        The RSU, integer in [0, 2**32 - 1].
+    time_mod_ms
+        Generation time modulo 65536 [ms] (Unix epoch ms mod 2**16), integer.
+    zone_lat_deg, zone_lon_deg, rsu_lat_deg, rsu_lon_deg, marker_distance_m
+        As :class:`Beacon`'s.
+    """
+
+    rsu_id: int
+    time_mod_ms: int
+    zone_lat_deg: float | None = None
+    zone_lon_deg: float | None = None
+    rsu_lat_deg: float | None = None
+    rsu_lon_deg: float | None = None
+    marker_distance_m: float | None = None
+
+    def __post_init__(self) -> None:
+        _int_in("rsu_id", self.rsu_id, 0, U32_MAX)
+        _int_in("time_mod_ms", self.time_mod_ms, 0, TIME_MOD_MS - 1)
+        _set_geometry(self, _geometry_to_raw(self))
+
+    @classmethod
+    def of(cls, beacon: Beacon) -> GeometryFrame:
+        """The geometry frame of a beacon's RSU, generated at the beacon's time."""
+        return cls(
+            beacon.rsu_id,
+            beacon.time_ms % TIME_MOD_MS,
+            **{k: getattr(beacon, k) for k in GEOMETRY_FIELDS},
+        )
+
+    def age_ms(self, now_ms: int) -> int:
+        """Age at the receiver's ``now_ms`` [ms], in [-32768, 32767] (negative: ahead)."""
+        return (now_ms - self.time_mod_ms + TIME_MOD_MS // 2) % TIME_MOD_MS - TIME_MOD_MS // 2
+
+    def to_bytes(self) -> bytes:
+        """The geometry frame (29 bytes)."""
+        return _with_crc(
+            _header(FrameType.GEOMETRY)
+            + _GEOMETRY_HEAD.pack(self.rsu_id, self.time_mod_ms)
+            + _GEOMETRY.pack(*_geometry_to_raw(self))
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class MarkerFrame:
+    """What an RSU's marker says: how far beyond it the zone of its RSU starts.
+
+    Parameters
+    ----------
+    rsu_id
+        The RSU whose zone the marker leads to.
+    distance_m
+        Distance from the marker to the zone start along the served direction
+        [m], multiple of 0.1 in [0, 6553.4].
+    seq
+        Counter, integer in [0, 65535], incremented per frame and wrapping.
+    """
+
+    rsu_id: int
+    distance_m: float
+    seq: int
+
+    def __post_init__(self) -> None:
+        _int_in("rsu_id", self.rsu_id, 0, U32_MAX)
+        raw = _on_grid("distance_m", self.distance_m, 10, 0, MARKER_RAW_MAX, "m")
+        object.__setattr__(self, "distance_m", raw / LENGTH_RAW_PER_M)
+        _int_in("seq", self.seq, 0, U16_MAX)
+
+    def to_bytes(self) -> bytes:
+        """The marker frame (13 bytes)."""
+        raw = round(self.distance_m * LENGTH_RAW_PER_M)
+        return _with_crc(_header(FrameType.MARKER) + _MARKER.pack(self.rsu_id, raw, self.seq))
+
+
 # --------------------------------------------------------------- certificates
+@dataclass(frozen=True, slots=True)
+class Region:
+    """A circle on the ground where a certificate lets its RSU name positions.
+
+    IEEE 1609.2's ``CircularRegion`` (clause 6.4.17): a centre as a
+    ``TwoDLocation`` and a radius in whole metres.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg
+        The centre, WGS84 [deg], at most 7 decimals; latitude in [-90, 90],
+        longitude in (-180, 180].
+    radius_m
+        The radius [m], a whole number in [1, 65535].
+    """
+
+    lat_deg: float
+    lon_deg: float
+    radius_m: float
+
+    def __post_init__(self) -> None:
+        lat, lon = position_raw("region.lat_deg", self.lat_deg, "region.lon_deg", self.lon_deg)
+        radius = _on_grid("region.radius_m", self.radius_m, 1, 1, U16_MAX, "m")
+        object.__setattr__(self, "lat_deg", position_deg(lat, lon)[0])
+        object.__setattr__(self, "lon_deg", position_deg(lat, lon)[1])
+        object.__setattr__(self, "radius_m", float(radius))
+
+    def distance_m(self, lat_deg: float, lon_deg: float) -> float:
+        """Distance [m] of a position from the centre (:mod:`rfbump.protocol.position`)."""
+        return distance_m(self.lat_deg, self.lon_deg, lat_deg, lon_deg)
+
+    def contains(self, lat_deg: float, lon_deg: float) -> bool:
+        """Whether the position lies within the radius of the centre."""
+        return self.distance_m(lat_deg, lon_deg) <= self.radius_m
+
+    def check(self, positions: Any) -> None:
+        """Raise :class:`~rfbump.errors.ZoneOutsideRegionError` unless every position
+        a :class:`Beacon` (or :class:`GeometryFrame`) names lies in the region, and it
+        names its zone's."""
+        centre = (self.lat_deg, self.lon_deg)
+        if positions.zone_lat_deg is None:
+            raise ZoneOutsideRegionError("zone_lat_deg", None, None, centre, self.radius_m)
+        for field, (lat, lon) in named_positions(positions):
+            d = self.distance_m(lat, lon)
+            if d > self.radius_m:
+                raise ZoneOutsideRegionError(field, (lat, lon), d, centre, self.radius_m)
+
+
+def _region_raw(region: Region | None) -> tuple[int, int, int]:
+    if region is None:
+        return LAT_RAW_UNKNOWN, LON_RAW_UNKNOWN, 0
+    lat, lon = position_raw("region.lat_deg", region.lat_deg, "region.lon_deg", region.lon_deg)
+    return lat, lon, round(region.radius_m)
+
+
 @dataclass(frozen=True, slots=True)
 class Permissions:
     """What a certificate lets its RSU ask for.
@@ -422,16 +765,23 @@ class Permissions:
         Lowest zone speed the RSU may announce [km/h], multiple of 0.5 in [0, 120].
     max_zone_length_m
         Longest zone the RSU may announce [m], multiple of 0.1 in [0, 6553.5].
+    region
+        Where the RSU may name positions (its zone start and its own), or
+        ``None`` for anywhere. A beacon under a certificate with a region must
+        name its zone's position.
     """
 
     min_zone_speed_kmh: float
     max_zone_length_m: float
+    region: Region | None = None
 
     def __post_init__(self) -> None:
         s = _on_grid("min_zone_speed_kmh", self.min_zone_speed_kmh, 2, 0, SPEED_RAW_MAX, "km/h")
         n = _on_grid("max_zone_length_m", self.max_zone_length_m, 10, 0, U16_MAX, "m")
         object.__setattr__(self, "min_zone_speed_kmh", s / SPEED_RAW_PER_KMH)
         object.__setattr__(self, "max_zone_length_m", n / LENGTH_RAW_PER_M)
+        if self.region is not None and not isinstance(self.region, Region):
+            raise ParameterError("region", self.region, "a Region or None")
 
     def permits(self, zone_speed_kmh: float, zone_length_m: float) -> bool:
         """Whether a beacon asking for this speed and zone length is within the permissions."""
@@ -440,9 +790,12 @@ class Permissions:
     def check(self, beacon: Beacon) -> None:
         """Raise :class:`~rfbump.errors.PermissionExceededError` if ``beacon`` asks for more.
 
-        A disabled beacon asks for nothing. The verifier refuses such a beacon;
-        ``rfbump beacon encode`` refuses to sign one.
+        A disabled beacon asks for no speed or zone; the positions it names
+        must lie in the region all the same (:class:`~rfbump.errors.ZoneOutsideRegionError`).
+        The verifier refuses such a beacon; ``rfbump beacon encode`` refuses to sign one.
         """
+        if self.region is not None:
+            self.region.check(beacon)
         if not beacon.enabled:
             return
         if beacon.zone_speed_kmh < self.min_zone_speed_kmh:
@@ -461,8 +814,6 @@ class Certificate:
 
     Parameters
     ----------
-    issuer_id
-        8-byte id of the root key that signed it (:func:`key_id` of the root's public key).
     rsu_id
         The RSU this certificate is for.
     public_key
@@ -470,12 +821,13 @@ class Certificate:
     not_before_s, not_after_s
         Validity period, Unix time [s], inclusive.
     permissions
-        The lowest speed and longest zone the RSU may ask for.
+        The lowest speed and longest zone the RSU may ask for, and the region.
     signature
         The root's ECDSA P-256/SHA-256 signature over :attr:`tbs`, raw r || s (64 bytes).
+        The certificate does not name its root: a verifier finds it among the
+        roots it trusts by the signature.
     """
 
-    issuer_id: bytes
     rsu_id: int
     public_key: bytes
     not_before_s: int
@@ -484,8 +836,6 @@ class Certificate:
     signature: bytes
 
     def __post_init__(self) -> None:
-        if not isinstance(self.issuer_id, bytes) or len(self.issuer_id) != DIGEST_BYTES:
-            raise ParameterError("issuer_id", self.issuer_id, f"{DIGEST_BYTES} bytes")
         _int_in("rsu_id", self.rsu_id, 0, U32_MAX)
         if (
             not isinstance(self.public_key, bytes)
@@ -504,19 +854,14 @@ class Certificate:
 
     @property
     def tbs(self) -> bytes:
-        """The to-be-signed bytes: the frame's bytes 0..58 (header to permissions)."""
+        """The to-be-signed bytes: the frame's bytes 0..60 (header to region)."""
         return cert_tbs(
-            self.issuer_id,
-            self.rsu_id,
-            self.public_key,
-            self.not_before_s,
-            self.not_after_s,
-            self.permissions,
+            self.rsu_id, self.public_key, self.not_before_s, self.not_after_s, self.permissions
         )
 
     @property
     def digest(self) -> bytes:
-        """The HashedId8 beacons carry: SHA-256 over the 125-byte frame, last 8 bytes."""
+        """The HashedId8 beacons carry: SHA-256 over the 127-byte frame, last 8 bytes."""
         return hashed_id8(self.to_bytes())
 
     def valid_at(self, time_ms: int) -> bool:
@@ -524,7 +869,7 @@ class Certificate:
         return self.not_before_s * 1000 <= time_ms <= self.not_after_s * 1000 + 999
 
     def to_bytes(self) -> bytes:
-        """The certificate frame (125 bytes)."""
+        """The certificate frame (127 bytes)."""
         return _with_crc(self.tbs + self.signature)
 
 
@@ -534,22 +879,21 @@ def hashed_id8(encoded: bytes) -> bytes:
 
 
 def cert_tbs(
-    issuer_id: bytes,
     rsu_id: int,
     public_key: bytes,
     not_before_s: int,
     not_after_s: int,
     permissions: Permissions,
 ) -> bytes:
-    """Pack a certificate's to-be-signed bytes (header to permissions, 59 bytes)."""
+    """Pack a certificate's to-be-signed bytes (header to region, 61 bytes)."""
     return _header(FrameType.CERTIFICATE) + _CERT.pack(
-        issuer_id,
         rsu_id,
         public_key,
         not_before_s,
         not_after_s,
         round(permissions.min_zone_speed_kmh * SPEED_RAW_PER_KMH),
         round(permissions.max_zone_length_m * LENGTH_RAW_PER_M),
+        *_region_raw(permissions.region),
     )
 
 
@@ -662,23 +1006,38 @@ def encode_compact(beacon: Beacon) -> bytes:
     """Encode a beacon in the compact profile (CRC only, 31 bytes).
 
     The compact profile has no authenticity at all: anyone can forge it. It is
-    for closed test sites; a verifier refuses it unless told otherwise.
+    for closed test sites; a verifier refuses it unless told otherwise. It has
+    no room for the geometry: a beacon that names any is refused here (send
+    ``beacon.without_geometry()`` and ``GeometryFrame.of(beacon)``), so that no
+    geometry is silently dropped.
     """
+    for name in GEOMETRY_FIELDS:
+        value = getattr(beacon, name)
+        if value is not None:
+            raise ParameterError(
+                name, value, "None in a compact beacon (its geometry goes in a geometry frame)"
+            )
     return _with_crc(_HEADER_COMPACT + pack_beacon_body(beacon))
 
 
 def secured_tbs(beacon: Beacon, signer_digest: bytes) -> bytes:
-    """The bytes a secured beacon's signature covers (header, body, cert digest; 37 bytes)."""
+    """The bytes a secured beacon's signature covers (header, body, geometry, digest; 55 bytes)."""
     if len(signer_digest) != DIGEST_BYTES:
         raise ParameterError("signer_digest", signer_digest, f"{DIGEST_BYTES} bytes")
-    return _HEADER_SECURED + pack_beacon_body(beacon) + signer_digest
+    r = beacon.to_raw()
+    return _HEADER_SECURED + pack_beacon_body(beacon) + _GEOMETRY.pack(*r[-5:]) + signer_digest
 
 
 def assemble_secured(tbs: bytes, signature: bytes) -> bytes:
     """Append a raw r || s signature and the CRC to a secured beacon's signed bytes."""
     if len(tbs) != BEACON_TBS_SECURED_BYTES or len(signature) != SIGNATURE_BYTES:
-        raise ParameterError("signature", signature, f"{SIGNATURE_BYTES} bytes after 37")
+        raise ParameterError(
+            "signature", signature, f"{SIGNATURE_BYTES} bytes after {BEACON_TBS_SECURED_BYTES}"
+        )
     return _with_crc(tbs + signature)
+
+
+Message = Beacon | Certificate | Revocation | GeometryFrame | MarkerFrame
 
 
 @dataclass(frozen=True, slots=True)
@@ -690,25 +1049,26 @@ class ParsedFrame:
     frame_type
         The header's frame type.
     message
-        The decoded content: a :class:`Beacon`, :class:`Certificate` or :class:`Revocation`.
+        The decoded content: a :class:`Beacon`, :class:`Certificate`,
+        :class:`Revocation`, :class:`GeometryFrame` or :class:`MarkerFrame`.
     signed_bytes
-        The bytes the signature covers (empty for a compact beacon).
+        The bytes the signature covers (empty for a frame without one).
     signature
-        The raw r || s signature (empty for a compact beacon).
+        The raw r || s signature (empty for a frame without one).
     signer_digest
-        For a secured beacon, its certificate's digest; for a certificate or a
-        revocation, its issuer id; empty for a compact beacon.
+        For a secured beacon, its certificate's digest; for a revocation, its
+        issuer id; empty for the others (a certificate names no issuer).
     """
 
     frame_type: FrameType
-    message: Beacon | Certificate | Revocation
+    message: Message
     signed_bytes: bytes
     signature: bytes
     signer_digest: bytes
 
     @property
     def profile(self) -> Profile | None:
-        """The beacon's profile, or ``None`` for a certificate or a revocation."""
+        """The beacon's profile, or ``None`` for a frame that is not a beacon."""
         if self.frame_type is FrameType.BEACON_COMPACT:
             return Profile.COMPACT
         if self.frame_type is FrameType.BEACON_SECURED:
@@ -750,7 +1110,7 @@ def parse_frame(data: bytes | bytearray | memoryview) -> ParsedFrame:
         frame_type = FrameType(code)
     except ValueError:
         raise UnknownFrameTypeError(code) from None
-    name = _TYPE_NAME[frame_type]
+    name = TYPE_NAME[frame_type]
     if frame_type is FrameType.REVOCATION:
         if n < REVOCATION_FIXED_BYTES:
             raise TruncatedFrameError(revocation_bytes(0), n, name)
@@ -773,6 +1133,10 @@ def parse_frame(data: bytes | bytearray | memoryview) -> ParsedFrame:
         return _parse_beacon(data, frame_type)
     if frame_type is FrameType.CERTIFICATE:
         return _parse_certificate(data)
+    if frame_type is FrameType.GEOMETRY:
+        return _parse_geometry(data)
+    if frame_type is FrameType.MARKER:
+        return _parse_marker(data)
     return _parse_revocation(data, count)
 
 
@@ -780,12 +1144,13 @@ def _parse_beacon(data: bytes, frame_type: FrameType) -> ParsedFrame:
     (rsu_id, seq, t_hi, t_lo, speed, length, offset, bearing, valid_for, flags) = _BODY.unpack_from(
         data, HEADER_BYTES
     )
-    raw = BeaconRaw(
-        rsu_id, seq, (t_hi << 32) | t_lo, speed, length, offset, bearing, valid_for, flags
-    )
+    secured = frame_type is FrameType.BEACON_SECURED
+    geometry = _GEOMETRY.unpack_from(data, _SECURED_GEOMETRY_AT) if secured else _RAW_NO_GEOMETRY
+    t_ms = (t_hi << 32) | t_lo
+    raw = BeaconRaw(rsu_id, seq, t_ms, speed, length, offset, bearing, valid_for, flags, *geometry)
     _check_beacon_raw(raw)
     beacon = _beacon_from_checked_raw(raw)
-    if frame_type is FrameType.BEACON_COMPACT:
+    if not secured:
         return ParsedFrame(frame_type, beacon, b"", b"", b"")
     tbs = data[:BEACON_TBS_SECURED_BYTES]
     return ParsedFrame(
@@ -793,13 +1158,32 @@ def _parse_beacon(data: bytes, frame_type: FrameType) -> ParsedFrame:
         beacon,
         tbs,
         data[BEACON_TBS_SECURED_BYTES : BEACON_TBS_SECURED_BYTES + SIGNATURE_BYTES],
-        tbs[BEACON_TBS_COMPACT_BYTES:],
+        tbs[_SECURED_DIGEST_AT:],
     )
 
 
+def _parse_geometry(data: bytes) -> ParsedFrame:
+    rsu_id, time_mod = _GEOMETRY_HEAD.unpack_from(data, HEADER_BYTES)
+    raw = _GEOMETRY.unpack_from(data, HEADER_BYTES + _GEOMETRY_HEAD.size)
+    _check_geometry_raw(raw)
+    frame = object.__new__(GeometryFrame)
+    object.__setattr__(frame, "rsu_id", rsu_id)
+    object.__setattr__(frame, "time_mod_ms", time_mod)
+    _set_geometry(frame, raw)
+    return ParsedFrame(FrameType.GEOMETRY, frame, b"", b"", b"")
+
+
+def _parse_marker(data: bytes) -> ParsedFrame:
+    rsu_id, distance, seq = _MARKER.unpack_from(data, HEADER_BYTES)
+    if distance > MARKER_RAW_MAX:
+        raise ValueOutOfRangeError("distance_raw", distance, f"0 .. {MARKER_RAW_MAX}")
+    frame = MarkerFrame(rsu_id, distance / LENGTH_RAW_PER_M, seq)
+    return ParsedFrame(FrameType.MARKER, frame, b"", b"", b"")
+
+
 def _parse_certificate(data: bytes) -> ParsedFrame:
-    issuer_id, rsu_id, public_key, not_before, not_after, speed, length = _CERT.unpack_from(
-        data, HEADER_BYTES
+    (rsu_id, public_key, not_before, not_after, speed, length, r_lat, r_lon, radius) = (
+        _CERT.unpack_from(data, HEADER_BYTES)
     )
     if public_key[0] not in (2, 3):
         raise ValueOutOfRangeError("public_key[0]", public_key[0], "2 or 3 (compressed point)")
@@ -807,17 +1191,28 @@ def _parse_certificate(data: bytes) -> ParsedFrame:
         raise ValueOutOfRangeError("not_after_s", not_after, f">= not_before_s ({not_before})")
     if speed > SPEED_RAW_MAX:
         raise ValueOutOfRangeError("min_speed_raw", speed, _ALLOWED_SPEED)
+    problem = position_problem(r_lat, r_lon)
+    if problem is not None:
+        raise ValueOutOfRangeError("region_" + problem[0], problem[1], problem[2])
+    lat, lon = position_deg(r_lat, r_lon)
+    if lat is None or lon is None:
+        if radius != 0:
+            raise ValueOutOfRangeError("region_radius_m", radius, "0 when there is no region")
+        region = None
+    else:
+        if radius == 0:
+            raise ValueOutOfRangeError("region_radius_m", radius, f"1 .. {U16_MAX} with a centre")
+        region = Region(lat, lon, float(radius))
     signature = data[CERT_TBS_BYTES : CERT_TBS_BYTES + SIGNATURE_BYTES]
     cert = Certificate(
-        issuer_id,
         rsu_id,
         public_key,
         not_before,
         not_after,
-        Permissions(speed / SPEED_RAW_PER_KMH, length / LENGTH_RAW_PER_M),
+        Permissions(speed / SPEED_RAW_PER_KMH, length / LENGTH_RAW_PER_M, region),
         signature,
     )
-    return ParsedFrame(FrameType.CERTIFICATE, cert, data[:CERT_TBS_BYTES], signature, issuer_id)
+    return ParsedFrame(FrameType.CERTIFICATE, cert, data[:CERT_TBS_BYTES], signature, b"")
 
 
 def _parse_revocation(data: bytes, count: int) -> ParsedFrame:
@@ -836,7 +1231,7 @@ def _parse_revocation(data: bytes, count: int) -> ParsedFrame:
     return ParsedFrame(FrameType.REVOCATION, rev, data[:end], signature, issuer_id)
 
 
-def decode_frame(data: bytes | bytearray | memoryview) -> Beacon | Certificate | Revocation:
+def decode_frame(data: bytes | bytearray | memoryview) -> Message:
     """Decode one frame of any type (checks format and CRC, not signatures).
 
     Decoding says nothing about authenticity: use
