@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -17,6 +18,7 @@ from typing import Any
 
 import pytest
 
+from rfbump import errors
 from rfbump import protocol as p
 from rfbump.agents.provision import SiteKeys, provision_site
 from rfbump.backends.radio import open_radio, unpack_envelope
@@ -82,18 +84,28 @@ class Listener:
         self.verifier = p.Verifier([p.load_public_key_pem(keys.root_public.read_bytes())])
 
     def collect(self, seconds: float) -> list[p.Beacon]:
-        out: list[p.Beacon] = []
+        return [m for m in self.collect_all(seconds) if isinstance(m, p.Beacon)]
+
+    def collect_all(
+        self,
+        seconds: float,
+        position: tuple[float, float] | None = None,
+        refused: list[Exception] | None = None,
+    ) -> list[object]:
+        """Every frame the verifier accepts (at the receiver's ``position``, if given)."""
+        out: list[object] = []
         end = time.time() + seconds
         while time.time() < end:
             msg = self.radio.recv(timeout_s=0.1)
             if msg is None:
                 continue
             try:
-                got = self.verifier.process(msg.data, int(time.time() * 1000))
-            except RfBumpError:
+                got = self.verifier.process(msg.data, int(time.time() * 1000), position)
+            except RfBumpError as exc:
+                if refused is not None:
+                    refused.append(exc)
                 continue
-            if isinstance(got, p.Beacon):
-                out.append(got)
+            out.append(got)
         return out
 
     def wait_first(self, timeout_s: float = 30.0) -> None:
@@ -118,6 +130,13 @@ def site(tmp_path: pathlib.Path, keys: SiteKeys) -> Iterator[tuple[pathlib.Path,
 
 
 RADIO = '[radio]\nbackend = "udp"\nport = {port}\n'
+#: The golden vectors' site: an RSU on a carriageway heading 92 degrees, its zone 80 m on.
+SURVEYED = (
+    "version = 1\nzone_speed_kmh = 6.0\ncarriageway = 92\n"
+    "zone_lat_deg = 6.6546686\nzone_lon_deg = 3.4043228\n"
+    "rsu_lat_deg = 6.6547\nrsu_lon_deg = 3.4036\n"
+)
+MARKER = "marker_enabled = true\nmarker_distance_m = 150.0\nmarker_rate_hz = 100.0\n"
 
 
 def test_signed_beacons_at_10_hz_and_certificates(site: Any, keys: SiteKeys) -> None:
@@ -357,3 +376,147 @@ def test_serial_link_unplugged_and_plugged_back(tmp_path: pathlib.Path, keys: Si
     assert len(after) >= 5
     assert after[0].seq > before[-1].seq
     assert any(e["event"] == "radio_error" for e in events)
+
+
+def test_signed_beacons_say_where_the_zone_is_and_the_marker_sends_on_its_radio(
+    site: Any, keys: SiteKeys
+) -> None:
+    """The surveyed geometry is in every signed beacon; the marker's frames (on a second
+    UDP radio) count for a receiver because the verified beacons announce them."""
+    tmp, listener, port = site
+    marker_port = _free_port()
+    (tmp / "settings.toml").write_text(SURVEYED + MARKER)
+    radios = RADIO.format(port=port) + f'\n[marker_radio]\nbackend = "udp"\nport = {marker_port}\n'
+    marker_rx = open_radio("udp", port=marker_port)
+    proc = _start(_config(tmp, keys, radios))
+    refused: list[Exception] = []
+    try:
+        listener.wait_first()
+        near = listener.collect_all(1.0, position=(6.6550, 3.4030))
+        far = listener.collect_all(1.0, position=(9.0765, 7.3986), refused=refused)  # Abuja
+        while marker_rx.recv(timeout_s=0.0) is not None:
+            pass  # what queued while the beacons were checked
+        # an IVU listens to both: beacons (announcing the marker) and marker frames
+        frames, marker_ok, t_end = [], 0, time.time() + 2.0
+        while time.time() < t_end:
+            for radio in (listener.radio, marker_rx):
+                msg = radio.recv(timeout_s=0.005)
+                if msg is None:
+                    continue
+                if radio is marker_rx:
+                    frames.append(msg.data)
+                with contextlib.suppress(RfBumpError):
+                    got = listener.verifier.process(msg.data, int(time.time() * 1000))
+                    marker_ok += isinstance(got, p.MarkerFrame)
+    finally:
+        _, events, _ = _stop(proc)
+        marker_rx.close()
+    beacons = [m for m in near if isinstance(m, p.Beacon)]
+    assert len(beacons) >= 7
+    for b in beacons:
+        assert (b.zone_lat_deg, b.zone_lon_deg) == (6.6546686, 3.4043228)
+        assert (b.rsu_lat_deg, b.rsu_lon_deg) == (6.6547, 3.4036)
+        assert (b.bearing_deg, b.marker_distance_m) == (92.0, 150.0)
+    # relayed 400 km away, the same genuine beacons are refused, every one
+    assert not [m for m in far if isinstance(m, p.Beacon)]
+    assert any(isinstance(e, errors.ZoneTooFarError) for e in refused)
+    decoded = [p.decode_frame(d) for d in frames]
+    assert all(isinstance(m, p.MarkerFrame) and m.distance_m == 150.0 for m in decoded)
+    assert 120 <= len(frames) <= 230  # about 100 Hz for 2 s
+    seqs = [m.seq for m in decoded if isinstance(m, p.MarkerFrame)]
+    assert seqs == sorted(seqs)  # no wrap in 2 s
+    assert marker_ok >= len(frames) - 5  # each counts: a fresh verified beacon announces it
+    assert any(e["event"] == "marker" and e["on"] for e in events)
+
+
+def test_an_unsigned_rsu_sends_its_geometry_in_a_frame_once_a_second(
+    tmp_path: pathlib.Path,
+) -> None:
+    """Compact beacons have no room for the geometry: a geometry frame a second carries
+    it, and the receiver pairs it with that RSU's compact beacons; the marker frames go
+    on the one radio."""
+    port = _free_port()
+    (tmp_path / "settings.toml").write_text(SURVEYED + MARKER)
+    config = tmp_path / "rsu.toml"
+    config.write_text(
+        "[rsu]\nrsu_id = 9\nstate_dir = 'state'\nsettings_file = 'settings.toml'\n"
+        "status_interval_s = 0.2\n\n" + RADIO.format(port=port),
+        encoding="utf-8",
+    )
+    rx = open_radio("udp", port=port)
+    verifier = p.Verifier([], allow_compact=True)
+    proc = _start(config)
+    kinds: dict[str, int] = {}
+    paired: list[p.Beacon] = []
+    try:
+        end = time.time() + 30.0
+        while time.time() < end and kinds.get("geometry", 0) < 4:
+            msg = rx.recv(timeout_s=0.1)
+            if msg is None:
+                continue
+            frame = p.parse_frame(msg.data)
+            kinds[frame.frame_type.name.lower()] = kinds.get(frame.frame_type.name.lower(), 0) + 1
+            try:
+                got = verifier.process(msg.data, int(time.time() * 1000))
+            except errors.UnannouncedMarkerError:
+                continue  # a marker frame before the first beacon announced it
+            if isinstance(got, p.Beacon) and got.has_geometry:
+                paired.append(got)
+    finally:
+        _stop(proc)
+        rx.close()
+    assert kinds.get("geometry", 0) >= 4
+    # 10 beacons and about 100 marker frames for each geometry frame
+    assert 5 * kinds["geometry"] <= kinds["beacon_compact"] <= 15 * kinds["geometry"]
+    assert kinds.get("marker", 0) >= 40 * kinds["geometry"]
+    assert "beacon_secured" not in kinds
+    assert len(paired) >= 20
+    assert all(b.zone_lat_deg == 6.6546686 and b.marker_distance_m == 150.0 for b in paired)
+
+
+def test_settings_naming_a_zone_outside_the_certificates_region_are_refused(
+    tmp_path: pathlib.Path,
+) -> None:
+    keys = provision_site(
+        tmp_path / "keys", rsu_id=7, region=p.Region(lat_deg=6.6547, lon_deg=3.4036, radius_m=500)
+    )
+    port = _free_port()
+    (tmp_path / "settings.toml").write_text(SURVEYED)
+    listener = Listener(port, keys)
+    config = _config(tmp_path, keys, RADIO.format(port=port), settings_poll_s=0.2)
+    proc = _start(config)
+    try:
+        listener.wait_first()
+        # 1.1 km east: outside the 500 m the certificate allows (and within the 1 km of the
+        # RSU position the settings allow? no: so move the RSU with it)
+        (tmp_path / "settings.toml").write_text(
+            SURVEYED.replace("version = 1", "version = 2")
+            .replace("3.4043228", "3.4143228")
+            .replace("rsu_lon_deg = 3.4036", "rsu_lon_deg = 3.4136")
+        )
+        time.sleep(0.8)
+        after = listener.collect(1.0)
+    finally:
+        _, events, _ = _stop(proc)
+        listener.close()
+    assert after
+    assert {b.zone_lon_deg for b in after} == {3.4043228}
+    assert any("outside the certificate's region" in e.get("error", "") for e in events)
+
+
+def test_a_zone_farther_from_the_rsu_than_the_site_allows_is_refused(
+    tmp_path: pathlib.Path, keys: SiteKeys
+) -> None:
+    """``max_zone_distance_m`` tightens the 1 km the settings allow: 80 m is too far at 50."""
+    (tmp_path / "settings.toml").write_text(SURVEYED)
+    config = _config(tmp_path, keys, RADIO.format(port=_free_port()), max_zone_distance_m=50.0)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rfbump", "rsu", "run", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "within 50 m of the RSU position" in proc.stderr
+    assert "rsu.max_zone_distance_m" in proc.stderr
+    assert "Traceback" not in proc.stderr

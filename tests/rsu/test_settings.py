@@ -165,3 +165,111 @@ def test_failed_save_keeps_the_old_file(
         save_settings(RsuSettings(version=2), p)
     assert json.loads(p.read_text())["version"] == 1
     assert os.listdir(tmp_path) == ["s.json"]  # the temp file was cleaned up
+
+
+SURVEYED = """
+version = 3
+carriageway = 92
+zone_lat_deg = 6.6546686
+zone_lon_deg = 3.4043228
+rsu_lat_deg = 6.6547
+rsu_lon_deg = 3.4036
+marker_enabled = true
+marker_distance_m = 150.0
+marker_rate_hz = 50.0
+"""
+
+
+def test_an_unsurveyed_rsu_has_no_geometry_and_no_marker() -> None:
+    s = RsuSettings()
+    assert (s.zone_lat_deg, s.zone_lon_deg, s.rsu_lat_deg, s.rsu_lon_deg) == (None,) * 4
+    assert s.marker_enabled is False
+    assert s.announced_marker_m is None
+    assert s.zone_distance_m is None
+    # and a file of the old keys only still loads, to the same settings
+    assert parse_settings_text("version = 0\n", fmt="toml") == s
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+def test_the_surveyed_geometry_round_trips(tmp_path: pathlib.Path, suffix: str) -> None:
+    s = parse_settings_text(SURVEYED, fmt="toml")
+    assert (s.zone_lat_deg, s.zone_lon_deg) == (6.6546686, 3.4043228)
+    assert s.announced_marker_m == 150.0
+    assert s.marker_rate_hz == 50.0
+    assert s.zone_distance_m == pytest.approx(79.9, abs=0.1)
+    path = tmp_path / f"s{suffix}"
+    save_settings(s, path)
+    assert load_settings(path) == s
+    # a disabled marker keeps its surveyed distance but is not announced
+    assert s.with_changes(marker_enabled=False).announced_marker_m is None
+
+
+@pytest.mark.parametrize(
+    ("line", "key"),
+    [
+        ("zone_lat_deg = nan", "zone_lat_deg"),
+        ("zone_lat_deg = inf", "zone_lat_deg"),
+        ("zone_lat_deg = 90.5", "zone_lat_deg"),
+        ("zone_lon_deg = -180.0", "zone_lon_deg"),
+        ("zone_lon_deg = 1e400", "zone_lon_deg"),
+        ("zone_lat_deg = 6.65466861", "zone_lat_deg"),  # 8 decimals: off the beacon's grid
+        ("zone_lat_deg = '6.6'", "zone_lat_deg"),
+        ("zone_lat_deg = true", "zone_lat_deg"),
+        ("rsu_lon_deg = 99999999999999999999999", "rsu_lon_deg"),
+        ("marker_distance_m = -0.1", "marker_distance_m"),
+        ("marker_distance_m = 1000.1", "marker_distance_m"),
+        ("marker_distance_m = 150.05", "marker_distance_m"),
+        ("marker_rate_hz = 0.0", "marker_rate_hz"),
+        ("marker_rate_hz = 201.0", "marker_rate_hz"),
+        ("marker_enabled = 1", "marker_enabled"),
+    ],
+)
+def test_bad_geometry_names_its_key(line: str, key: str) -> None:
+    text = re.sub(rf"^{line.split(' ')[0]} = .*$", line, SURVEYED, flags=re.M)
+    with pytest.raises(SettingsError, match=key) as info:
+        parse_settings_text(text, fmt="toml", file="rsu.toml")
+    assert "rsu.toml" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("changes", "key", "why"),
+    [
+        ({"zone_lon_deg": None}, "zone_lon_deg", "together"),
+        ({"rsu_lat_deg": None}, "rsu_lat_deg", "together"),
+        ({"carriageway": None}, "carriageway", "a bearing when zone_lat_deg"),
+        ({"zone_lat_deg": 6.7547}, "zone_lat_deg", "within 1000 m of the RSU"),
+        ({"marker_distance_m": None}, "marker_distance_m", "when the marker is enabled"),
+    ],
+)
+def test_geometry_rules_across_fields(changes: dict[str, object], key: str, why: str) -> None:
+    base = parse_settings_text(SURVEYED, fmt="toml")
+    with pytest.raises(ParameterError, match=why) as info:
+        base.with_changes(**changes)
+    assert info.value.name == key
+
+
+def test_a_marker_needs_a_served_direction_but_not_the_positions() -> None:
+    s = RsuSettings(carriageway=92, marker_enabled=True, marker_distance_m=150.0)
+    assert s.zone_lat_deg is None
+    assert s.announced_marker_m == 150.0
+    with pytest.raises(ParameterError, match="a bearing when marker_distance_m"):
+        RsuSettings(marker_distance_m=150.0)
+
+
+def test_the_zone_distance_limit_is_configurable_below_the_cap() -> None:
+    s = parse_settings_text(SURVEYED, fmt="toml")
+    assert s.zone_distance_problem(settings_mod.MAX_ZONE_DISTANCE_M) is None
+    problem = s.zone_distance_problem(50.0)
+    assert problem is not None
+    assert "within 50 m" in problem
+    assert "80 m away" in problem
+
+
+def test_json_null_means_not_surveyed() -> None:
+    doc = json.loads(parse_settings_text(SURVEYED, fmt="toml").to_json())
+    doc.update(zone_lat_deg=None, zone_lon_deg=None, marker_enabled=False)
+    s = RsuSettings.from_dict(doc)
+    assert s.zone_lat_deg is None
+    assert s.rsu_lat_deg == 6.6547
+    assert s.to_dict()["zone_lat_deg"] is None
+    assert "zone_lat_deg" not in s.to_toml()  # TOML has no null: left out

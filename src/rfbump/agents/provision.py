@@ -31,11 +31,13 @@ def provision_site(
     valid_s: int = 30 * 86400,
     min_zone_speed_kmh: float = 5.0,
     max_zone_length_m: float = 4 * paper.ZONE_LENGTH_M,
+    region: p.Region | None = None,
 ) -> SiteKeys:
     """Create a root key pair, an RSU key and the RSU's certificate under ``directory``.
 
     The root's private key is written too (``root.key.pem``) so that a test
     can issue more certificates or revocations; a real site never has it.
+    ``region`` bounds where the RSU may name positions (none: anywhere).
     """
     d = pathlib.Path(directory)
     d.mkdir(parents=True, exist_ok=True)
@@ -48,7 +50,7 @@ def provision_site(
         rsu_public_key=rsu,
         not_before_s=now - 3600,
         not_after_s=now + valid_s,
-        permissions=p.Permissions(min_zone_speed_kmh, max_zone_length_m),
+        permissions=p.Permissions(min_zone_speed_kmh, max_zone_length_m, region),
     )
     keys = SiteKeys(d / "root.pub.pem", d / f"rsu{rsu_id}.key.pem", d / f"rsu{rsu_id}.cert.pem")
     (d / "root.key.pem").write_bytes(p.private_key_to_pem(root))

@@ -655,6 +655,11 @@ class GeometryFrame:
             **{k: getattr(beacon, k) for k in GEOMETRY_FIELDS},
         )
 
+    @property
+    def has_geometry(self) -> bool:
+        """Whether the frame names any position or a marker."""
+        return _has_geometry(self)
+
     def age_ms(self, now_ms: int) -> int:
         """Age at the receiver's ``now_ms`` [ms], in [-32768, 32767] (negative: ahead)."""
         return (now_ms - self.time_mod_ms + TIME_MOD_MS // 2) % TIME_MOD_MS - TIME_MOD_MS // 2

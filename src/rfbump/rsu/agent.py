@@ -12,11 +12,22 @@
   outside the schedule or when disabled (why: :mod:`rfbump.rsu.schedule`),
   both capped by the power mode's rate (:mod:`rfbump.rsu.power`);
 * sends its certificate frame every ``certificate_interval_s`` (1 s);
+* puts the zone's surveyed geometry (zone start, RSU position, marker
+  distance) into every signed beacon; unsigned (compact), whose beacons have
+  no room for it, sends a geometry frame every ``geometry_interval_s`` (1 s)
+  instead;
+* while the zone is in force, in the normal power mode and with
+  ``marker_enabled`` in its settings, sends marker frames at
+  ``marker_rate_hz`` (100 Hz) on the marker's own radio (``[marker_radio]``)
+  or, without one, on the beacon radio. A marker is a separate low-power
+  transmitter beside the road: its frames are not counted in the RSU's
+  radio power model;
 * takes every sequence number from a :class:`~rfbump.rsu.state.SequenceStore`
   (never repeats across restarts);
 * steps the power model, writes ``status.json`` atomically in its state
   directory (and serves it on ``/health`` if ``health_port`` is set), and logs
   JSON lines: ``start``, ``settings_applied``, ``settings_rejected``,
+  ``marker`` (starts and stops),
   ``beaconing`` (active/disabled changes), ``power_mode``, ``radio_error``,
   ``telemetry``, ``stop``.
 
@@ -32,6 +43,9 @@ The config file (every key, with its default)::
     beacon_rate_hz = 10.0
     disabled_rate_hz = 1.0
     certificate_interval_s = 1.0
+    geometry_interval_s = 1.0         # unsigned (compact) only: the geometry frame's period
+    max_zone_distance_m = 1000.0      # settings whose zone start lies farther from the RSU
+                                      # position are refused (at most 1000)
     valid_for_s = 60.0                # beacon's valid_until horizon (capped by the schedule)
     test_mode = false                 # IVUs log but do not act
     status_interval_s = 1.0
@@ -45,6 +59,10 @@ The config file (every key, with its default)::
     backend = "udp"                   # or "serial"; other keys go to the backend
     address = "127.0.0.1"
     port = 47474
+
+    [marker_radio]                    # optional: the marker's transmitter (as [radio]);
+    backend = "udp"                   # without it marker frames go on the beacon radio
+    port = 47475
 
     [power]                           # PowerParams fields, plus:
     initial_soc = 0.8                 # used only when no saved state exists
@@ -84,6 +102,7 @@ from rfbump.errors import (
     AgentError,
     ConfigError,
     ParameterError,
+    PermissionExceededError,
     RadioError,
     RfBumpError,
     SettingsError,
@@ -91,7 +110,12 @@ from rfbump.errors import (
 )
 from rfbump.rsu import power as pw
 from rfbump.rsu.schedule import is_active, next_change
-from rfbump.rsu.settings import RsuSettings, atomic_write_bytes, load_settings
+from rfbump.rsu.settings import (
+    MAX_ZONE_DISTANCE_M,
+    RsuSettings,
+    atomic_write_bytes,
+    load_settings,
+)
 from rfbump.rsu.state import SequenceStore, SettingsStore
 
 
@@ -193,6 +217,8 @@ class RsuConfig:
     beacon_rate_hz: float = 10.0
     disabled_rate_hz: float = 1.0
     certificate_interval_s: float = 1.0
+    geometry_interval_s: float = 1.0
+    max_zone_distance_m: float = MAX_ZONE_DISTANCE_M
     valid_for_s: float = 60.0
     test_mode: bool = False
     status_interval_s: float = 1.0
@@ -203,6 +229,8 @@ class RsuConfig:
     health_port: int = 0
     radio_backend: str = "udp"
     radio_options: dict[str, Any] = field(default_factory=dict)
+    marker_radio_backend: str | None = None
+    marker_radio_options: dict[str, Any] = field(default_factory=dict)
     power: pw.PowerParams = field(default_factory=pw.PowerParams)
     initial_soc: float = 0.8
     source_file: str = "<config>"
@@ -214,6 +242,12 @@ class RsuConfig:
             ("rsu.beacon_rate_hz", 0 < self.beacon_rate_hz <= 50, "(0, 50]"),
             ("rsu.disabled_rate_hz", 0 < self.disabled_rate_hz <= 50, "(0, 50]"),
             ("rsu.certificate_interval_s", 0.05 <= self.certificate_interval_s <= 60, "[0.05, 60]"),
+            ("rsu.geometry_interval_s", 0.05 <= self.geometry_interval_s <= 60, "[0.05, 60]"),
+            (
+                "rsu.max_zone_distance_m",
+                0 < self.max_zone_distance_m <= MAX_ZONE_DISTANCE_M,
+                f"(0, {MAX_ZONE_DISTANCE_M:g}] m",
+            ),
             ("rsu.valid_for_s", 1 <= self.valid_for_s <= 86400, "[1, 86400]"),
             ("rsu.status_interval_s", 0.05 <= self.status_interval_s <= 3600, "[0.05, 3600]"),
             ("rsu.telemetry_interval_s", 0.1 <= self.telemetry_interval_s <= 86400, "[0.1, 86400]"),
@@ -238,9 +272,10 @@ class RsuConfig:
         base = path.parent
         rsu = section(data, "rsu", file=file)
         radio = section(data, "radio", file=file)
+        marker_radio = section(data, "marker_radio", file=file)
         power = section(data, "power", file=file)
         no_leftovers(
-            {k: v for k, v in data.items() if k not in ("rsu", "radio", "power")},
+            {k: v for k, v in data.items() if k not in ("rsu", "radio", "marker_radio", "power")},
             file=file,
             where="(top level)",
         )
@@ -265,6 +300,8 @@ class RsuConfig:
             beacon_rate_hz=t("beacon_rate_hz", 10.0, float),
             disabled_rate_hz=t("disabled_rate_hz", 1.0, float),
             certificate_interval_s=t("certificate_interval_s", 1.0, float),
+            geometry_interval_s=t("geometry_interval_s", 1.0, float),
+            max_zone_distance_m=t("max_zone_distance_m", MAX_ZONE_DISTANCE_M, float),
             valid_for_s=t("valid_for_s", 60.0, float),
             test_mode=t("test_mode", False, bool),
             status_interval_s=t("status_interval_s", 1.0, float),
@@ -277,6 +314,11 @@ class RsuConfig:
         no_leftovers(rsu, file=file, where="rsu")
         kwargs["radio_backend"] = take(radio, "backend", "udp", str, file=file, where="radio")
         kwargs["radio_options"] = radio
+        if "marker_radio" in data:
+            kwargs["marker_radio_backend"] = take(
+                marker_radio, "backend", "udp", str, file=file, where="marker_radio"
+            )
+            kwargs["marker_radio_options"] = marker_radio
         kwargs["initial_soc"] = take(power, "initial_soc", 0.8, float, file=file, where="power")
         known = {f.name for f in dataclasses.fields(pw.PowerParams)}
         unknown = set(power) - known
@@ -306,6 +348,9 @@ class RsuAgent:
         ``config.settings_file`` (or none).
     radio
         An open radio; default opened from ``config.radio_*``.
+    marker_radio
+        An open radio for the marker's frames; default opened from
+        ``config.marker_radio_*``, or the beacon radio if there is none.
     clock
         Wall clock [s, Unix epoch] (injected in tests).
     """
@@ -316,6 +361,7 @@ class RsuAgent:
         *,
         source: SettingsSource | None = None,
         radio: RadioBus | None = None,
+        marker_radio: RadioBus | None = None,
         clock: Callable[[], float] = time.time,
         log: JsonLog | None = None,
         stop: StopFlag | None = None,
@@ -338,10 +384,15 @@ class RsuAgent:
         self.settings_error: str | None = None
         self.settings = self._initial_settings()
         self.radio = radio if radio is not None else self._open_radio()
+        self.marker_radio = self._open_marker_radio() if marker_radio is None else marker_radio
         self.power_state = self._initial_power()
         self.started_s = clock()
         self.beacons_sent = 0
         self.certificates_sent = 0
+        self.geometry_frames_sent = 0
+        self.markers_sent = 0
+        self._marker_seq = 0
+        self._marker_on = False
         self.radio_errors = 0
         self.last_radio_error: str | None = None
         self._last_radio_error_s = -math.inf
@@ -352,6 +403,8 @@ class RsuAgent:
         self._next = {
             "beacon": now,
             "cert": now,
+            "geometry": now,
+            "marker": now,
             "settings": now + config.settings_poll_s,
             "status": now,
             "telemetry": now + config.telemetry_interval_s,
@@ -379,9 +432,18 @@ class RsuAgent:
             raise AgentError(f"{c.key_file} does not match {c.certificate_file}: {exc}") from exc
 
     def _permission_problem(self, s: RsuSettings) -> str | None:
+        """Why ``s`` may not be applied here (site limit, certificate), or ``None``."""
+        far = s.zone_distance_problem(self.config.max_zone_distance_m)
+        if far is not None:
+            return f"zone_lat_deg/zone_lon_deg: must be {far} (rsu.max_zone_distance_m)"
         if self.signer is None:
             return None
         perm = self.signer.certificate.permissions
+        if perm.region is not None:
+            try:
+                perm.region.check(s)  # every IVU would refuse beacons naming these positions
+            except PermissionExceededError as exc:
+                return str(exc)
         if s.zone_speed_kmh < perm.min_zone_speed_kmh:
             return (
                 f"zone_speed_kmh = {s.zone_speed_kmh:g} is below the certificate's minimum "
@@ -427,13 +489,22 @@ class RsuAgent:
         return base
 
     def _open_radio(self) -> RadioBus:
-        options = dict(self.config.radio_options)
-        if self.config.radio_backend == "udp":
+        return self._open(self.config.radio_backend, self.config.radio_options, "radio")
+
+    def _open_marker_radio(self) -> RadioBus:
+        backend = self.config.marker_radio_backend
+        if backend is None:
+            return self.radio
+        return self._open(backend, self.config.marker_radio_options, "marker_radio")
+
+    def _open(self, backend: str, options: dict[str, Any], key: str) -> RadioBus:
+        options = dict(options)
+        if backend == "udp":
             options.setdefault("listen", False)
         try:
-            return open_radio(self.config.radio_backend, **options)
+            return open_radio(backend, **options)
         except ParameterError as exc:
-            raise ConfigError(str(exc), file=self.config.source_file, key="radio") from exc
+            raise ConfigError(str(exc), file=self.config.source_file, key=key) from exc
 
     def _initial_power(self) -> pw.PowerState:
         path = self.config.state_dir / "power.json"
@@ -519,11 +590,61 @@ class RsuAgent:
             bearing_deg=None if s.carriageway is None else float(s.carriageway),
             enabled=active,
             test_mode=self.config.test_mode,
+            zone_lat_deg=s.zone_lat_deg,
+            zone_lon_deg=s.zone_lon_deg,
+            rsu_lat_deg=s.rsu_lat_deg,
+            rsu_lon_deg=s.rsu_lon_deg,
+            marker_distance_m=s.announced_marker_m,
         )
 
-    def _send(self, frame: bytes, now_s: float) -> bool:
+    def make_geometry_frame(self, now_s: float) -> p.GeometryFrame:
+        """The geometry frame for ``now_s`` (what compact beacons have no room for)."""
+        s = self.settings
+        return p.GeometryFrame(
+            rsu_id=self.config.rsu_id,
+            time_mod_ms=int(now_s * 1000) % 65536,
+            zone_lat_deg=s.zone_lat_deg,
+            zone_lon_deg=s.zone_lon_deg,
+            rsu_lat_deg=s.rsu_lat_deg,
+            rsu_lon_deg=s.rsu_lon_deg,
+            marker_distance_m=s.announced_marker_m,
+        )
+
+    def marker_on(self, now_s: float) -> bool:
+        """Whether the marker transmits now: enabled, zone in force, normal power."""
+        return (
+            self.settings.marker_enabled
+            and self.active_at(now_s)
+            and self.power_state.mode is pw.PowerMode.NORMAL
+        )
+
+    def send_marker(self, now_s: float) -> bool:
+        """Transmit one marker frame (if the marker is on); return whether it was sent."""
+        on = self.marker_on(now_s)
+        if on != self._marker_on:
+            self._marker_on = on
+            self.log.log(
+                "marker",
+                on=on,
+                distance_m=self.settings.marker_distance_m,
+                rate_hz=self.settings.marker_rate_hz,
+            )
+        if not on:
+            return False
+        distance = self.settings.marker_distance_m
+        assert distance is not None  # the settings require it with the marker enabled
+        frame = p.MarkerFrame(self.config.rsu_id, distance, self._marker_seq).to_bytes()
+        if self._send(frame, now_s, self.marker_radio, counted=False):
+            self._marker_seq = (self._marker_seq + 1) % 65536
+            self.markers_sent += 1
+            return True
+        return False
+
+    def _send(
+        self, frame: bytes, now_s: float, radio: RadioBus | None = None, *, counted: bool = True
+    ) -> bool:
         try:
-            self.radio.send(frame)
+            (self.radio if radio is None else radio).send(frame)
         except RadioError as exc:
             self.radio_errors += 1
             self.last_radio_error = str(exc)
@@ -531,7 +652,8 @@ class RsuAgent:
                 self.log.log("radio_error", error=str(exc), errors=self.radio_errors)
                 self._last_radio_error_s = now_s
             return False
-        self._frames_since_power += 1
+        if counted:
+            self._frames_since_power += 1
         return True
 
     def send_beacon(self, now_s: float) -> p.Beacon:
@@ -548,7 +670,10 @@ class RsuAgent:
                 else ("disabled" if not self.settings.enabled else "outside schedule"),
             )
             self._active = beacon.enabled
-        frame = self.signer.sign_beacon(beacon) if self.signer else p.encode_compact(beacon)
+        if self.signer is not None:
+            frame = self.signer.sign_beacon(beacon)
+        else:  # the geometry goes in its own frame (run_once)
+            frame = p.encode_compact(beacon.without_geometry())
         if self._send(frame, now_s):
             self.beacons_sent += 1
         return beacon
@@ -603,6 +728,9 @@ class RsuAgent:
             "next_seq": self.seq.peek,
             "beacons_sent": self.beacons_sent,
             "certificates_sent": self.certificates_sent,
+            "geometry_frames_sent": self.geometry_frames_sent,
+            "markers_sent": self.markers_sent,
+            "marker_on": self._marker_on,
             "beacon_rate_hz": self.beacon_rate_hz(bool(self._active)),
             "radio": {
                 "backend": self.config.radio_backend,
@@ -653,7 +781,17 @@ class RsuAgent:
         if now_s >= n["beacon"]:
             beacon = self.send_beacon(now_s)
             period = 1.0 / self.beacon_rate_hz(beacon.enabled)
-            n["beacon"] = n["beacon"] + period if now_s - n["beacon"] < period else now_s + period
+            n["beacon"] = _next_due(n["beacon"], now_s, period)
+        if now_s >= n["geometry"] and self.signer is None:
+            geometry = self.make_geometry_frame(now_s)
+            if geometry.has_geometry and self._send(geometry.to_bytes(), now_s):
+                self.geometry_frames_sent += 1
+            n["geometry"] = now_s + c.geometry_interval_s
+        if now_s >= n["marker"]:
+            if self.send_marker(now_s) or self._marker_on:
+                n["marker"] = _next_due(n["marker"], now_s, 1.0 / self.settings.marker_rate_hz)
+            else:  # off: look again with the next settings poll or status, not at 100 Hz
+                n["marker"] = now_s + min(c.settings_poll_s, c.status_interval_s)
         if now_s >= n["status"]:
             self.step_power(now_s)
             self.write_status()
@@ -670,11 +808,8 @@ class RsuAgent:
                 health=st["health"],
             )
             n["telemetry"] = now_s + c.telemetry_interval_s
-        return (
-            min(n.values())
-            if self.signer is not None
-            else min(v for k, v in n.items() if k != "cert")
-        )
+        idle = "cert" if self.signer is None else "geometry"
+        return min(v for k, v in n.items() if k != idle)
 
     def run(self, *, duration_s: float | None = None) -> None:
         """Run until stopped (SIGTERM/SIGINT) or for ``duration_s`` seconds."""
@@ -712,6 +847,8 @@ class RsuAgent:
             if self._health is not None:
                 self._health.close()
             self.radio.close()
+            if self.marker_radio is not self.radio:
+                self.marker_radio.close()
             self.source.close()
 
 
@@ -746,6 +883,11 @@ class _HealthServer:
     def close(self) -> None:
         self.server.shutdown()
         self.server.server_close()
+
+
+def _next_due(due_s: float, now_s: float, period_s: float) -> float:
+    """The next time a periodic frame is due: on its grid, unless it fell a period behind."""
+    return due_s + period_s if now_s - due_s < period_s else now_s + period_s
 
 
 def read_status(config: RsuConfig) -> dict[str, Any]:

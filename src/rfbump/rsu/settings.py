@@ -16,14 +16,23 @@ File format (TOML, or the same keys in JSON)::
     zone_offset_m = 80.0        # RSU to start of the zone, signed [m]
     carriageway = 90            # bearing [deg] of the traffic served, or "both"
     timezone = "Africa/Lagos"   # IANA name; schedule times are local to it
+    zone_lat_deg = 6.6546686    # the surveyed zone start, WGS84, at most 7 decimals;
+    zone_lon_deg = 3.4043228    #   needs a carriageway (omit both: not surveyed)
+    rsu_lat_deg = 6.6547        # the RSU's antenna, WGS84 (omit both: not surveyed)
+    rsu_lon_deg = 3.4036
+    marker_enabled = false      # a marker transmitter stands before the zone
+    marker_distance_m = 150.0   # from the marker to the zone start [m] (needs a carriageway)
+    marker_rate_hz = 100.0      # its frame rate [Hz]
 
     [[schedule]]                # none at all = active around the clock
     days = ["mon", "tue", "wed", "thu", "fri"]
     start = "07:00"
     end = "09:00"
 
-Every key is optional: a missing key takes the paper's default. An unknown key
-is refused (a typo must not silently fall back to a default).
+Every key is optional: a missing key takes the paper's default (no geometry,
+no marker: the RSU beacons as before it was surveyed). An unknown key is
+refused (a typo must not silently fall back to a default). The geometry's
+units, precision and survey are described in ``docs/geometry.md``.
 """
 
 from __future__ import annotations
@@ -44,6 +53,7 @@ from typing import Any
 
 from rfbump import paper
 from rfbump.errors import ParameterError, SettingsError, short_repr
+from rfbump.protocol.position import distance_m, position_raw
 
 WEEKDAYS: tuple[str, ...] = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 """Day names as files spell them; index = :meth:`datetime.date.weekday`."""
@@ -55,6 +65,22 @@ DEFAULT_TIMEZONE = "Africa/Lagos"
 ZONE_SPEED_MAX_KMH = paper.BUMP_SPEED_MAX_KMH
 ZONE_LENGTH_MAX_M = 500.0
 ZONE_OFFSET_MAX_M = 1000.0
+#: Farthest a zone start may lie from its RSU [m], straight: no farther than the
+#: longest offset the settings allow (a configuration may set a tighter limit).
+MAX_ZONE_DISTANCE_M = ZONE_OFFSET_MAX_M
+MARKER_DISTANCE_MAX_M = ZONE_OFFSET_MAX_M
+MARKER_RATE_MAX_HZ = 200.0
+DEFAULT_MARKER_RATE_HZ = 100.0
+#: The settings keys of the geometry, and their defaults (nothing surveyed, no marker).
+GEOMETRY_DEFAULTS: dict[str, Any] = {
+    "zone_lat_deg": None,
+    "zone_lon_deg": None,
+    "rsu_lat_deg": None,
+    "rsu_lon_deg": None,
+    "marker_enabled": False,
+    "marker_distance_m": None,
+    "marker_rate_hz": DEFAULT_MARKER_RATE_HZ,
+}
 
 _MINUTES_PER_DAY = 24 * 60
 _MINUTES_PER_WEEK = 7 * _MINUTES_PER_DAY
@@ -264,6 +290,21 @@ class RsuSettings:
     version
         Settings version, an integer ``>= 0``; the management server bumps it
         on every change so that desired and reported settings can be compared.
+    zone_lat_deg, zone_lon_deg
+        The surveyed start of the zone on the served carriageway, WGS84 [deg],
+        at most 7 decimals (the beacon's 1e-7 degree); ``None`` (both): not
+        surveyed. Needs a ``carriageway``, and lies at most
+        :data:`MAX_ZONE_DISTANCE_M` (1000 m) from the RSU position when both are given.
+    rsu_lat_deg, rsu_lon_deg
+        The surveyed position of the RSU's antenna, likewise.
+    marker_enabled
+        Whether the RSU's marker transmits (and its beacons announce it).
+    marker_distance_m
+        Distance from the marker to the zone start along the served direction
+        [m], in ``[0, 1000]`` in 0.1 m steps; needs a ``carriageway``, and is
+        required when the marker is enabled.
+    marker_rate_hz
+        The marker's frame rate [Hz], in ``(0, 200]``; default 100.
     """
 
     enabled: bool = True
@@ -274,6 +315,13 @@ class RsuSettings:
     schedule: tuple[ScheduleWindow, ...] = field(default_factory=tuple)
     timezone: str = DEFAULT_TIMEZONE
     version: int = 0
+    zone_lat_deg: float | None = None
+    zone_lon_deg: float | None = None
+    rsu_lat_deg: float | None = None
+    rsu_lon_deg: float | None = None
+    marker_enabled: bool = False
+    marker_distance_m: float | None = None
+    marker_rate_hz: float = DEFAULT_MARKER_RATE_HZ
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -317,6 +365,62 @@ class RsuSettings:
             )
         if timezone_problem(self.timezone) is not None:
             raise ParameterError("timezone", self.timezone, "an IANA time-zone name")
+        self._check_geometry()
+
+    def _check_geometry(self) -> None:
+        for prefix in ("zone", "rsu"):
+            lat, lon = f"{prefix}_lat_deg", f"{prefix}_lon_deg"
+            position_raw(lat, getattr(self, lat), lon, getattr(self, lon))
+        if not isinstance(self.marker_enabled, bool):
+            raise ParameterError("marker_enabled", self.marker_enabled, "true or false")
+        if self.marker_distance_m is not None:
+            allowed = f"[0, {MARKER_DISTANCE_MAX_M:g}] in 0.1 m steps"
+            _check_number("marker_distance_m", self.marker_distance_m, -1.0, 1000.0, allowed)
+            if self.marker_distance_m < 0:
+                raise ParameterError("marker_distance_m", self.marker_distance_m, allowed)
+            _check_grid("marker_distance_m", self.marker_distance_m, 10, allowed)
+        elif self.marker_enabled:
+            raise ParameterError("marker_distance_m", None, "a distance when the marker is enabled")
+        _check_number("marker_rate_hz", self.marker_rate_hz, 0.0, MARKER_RATE_MAX_HZ, "(0, 200] Hz")
+        if self.carriageway is None:
+            for name in ("zone_lat_deg", "marker_distance_m"):
+                if getattr(self, name) is not None:
+                    raise ParameterError(
+                        "carriageway",
+                        "both",
+                        f"a bearing when {name} is given (a zone starts on one carriageway)",
+                    )
+        problem = self.zone_distance_problem(MAX_ZONE_DISTANCE_M)
+        if problem is not None:
+            raise ParameterError("zone_lat_deg", self.zone_lat_deg, problem)
+
+    @property
+    def zone_distance_m(self) -> float | None:
+        """Straight distance from the RSU to the zone start [m], when both are surveyed."""
+        if self.zone_lat_deg is None or self.zone_lon_deg is None:
+            return None
+        if self.rsu_lat_deg is None or self.rsu_lon_deg is None:
+            return None
+        return distance_m(self.rsu_lat_deg, self.rsu_lon_deg, self.zone_lat_deg, self.zone_lon_deg)
+
+    def zone_distance_problem(self, max_zone_distance_m: float) -> str | None:
+        """Why the zone start is too far from the RSU position, or ``None``.
+
+        The RSU agent, the server and ``rfbump beacon encode`` each check it
+        against their configured limit (at most :data:`MAX_ZONE_DISTANCE_M`).
+        """
+        d = self.zone_distance_m
+        if d is None or d <= max_zone_distance_m:
+            return None
+        return (
+            f"within {max_zone_distance_m:g} m of the RSU position (rsu_lat_deg/rsu_lon_deg); "
+            f"it is {d:.0f} m away"
+        )
+
+    @property
+    def announced_marker_m(self) -> float | None:
+        """The marker distance the beacons announce: ``None`` unless the marker is enabled."""
+        return self.marker_distance_m if self.marker_enabled else None
 
     @property
     def tz(self) -> zoneinfo.ZoneInfo:
@@ -338,6 +442,7 @@ class RsuSettings:
             "carriageway": self.carriageway,
             "timezone": self.timezone,
             "schedule": [w.to_dict() for w in self.schedule],
+            **{k: _plain(getattr(self, k)) for k in GEOMETRY_DEFAULTS},
         }
 
     @classmethod
@@ -360,6 +465,7 @@ class RsuSettings:
             "carriageway",
             "timezone",
             "schedule",
+            *GEOMETRY_DEFAULTS,
         }
         unknown = set(data) - known
         if unknown:
@@ -367,11 +473,17 @@ class RsuSettings:
                 f"unknown key(s) {sorted(unknown)}; allowed {sorted(known)}", file=file
             )
         kwargs: dict[str, Any] = {}
-        for key in ("zone_speed_kmh", "zone_length_m", "zone_offset_m"):
+        optional = ("zone_lat_deg", "zone_lon_deg", "rsu_lat_deg", "rsu_lon_deg")
+        for key in ("zone_speed_kmh", "zone_length_m", "zone_offset_m", "marker_rate_hz",
+                    *optional, "marker_distance_m"):  # fmt: skip
             if key in data:
                 v = data[key]
+                if v is None and (key in optional or key == "marker_distance_m"):
+                    kwargs[key] = None
+                    continue
                 if isinstance(v, bool) or not isinstance(v, int | float):
-                    raise SettingsError(f"expected a number, got {v!r}", file=file, key=key)
+                    shown = short_repr(v)
+                    raise SettingsError(f"expected a number, got {shown}", file=file, key=key)
                 kwargs[key] = float(v)
         if "carriageway" in data and data["carriageway"] in ("both", None):
             kwargs["carriageway"] = None
@@ -381,12 +493,12 @@ class RsuSettings:
                 if isinstance(v, bool) or not isinstance(v, int):
                     raise SettingsError(f"expected an integer, got {v!r}", file=file, key=key)
                 kwargs[key] = v
-        if "enabled" in data:
-            if not isinstance(data["enabled"], bool):
-                raise SettingsError(
-                    f"expected true or false, got {data['enabled']!r}", file=file, key="enabled"
-                )
-            kwargs["enabled"] = data["enabled"]
+        for key in ("enabled", "marker_enabled"):
+            if key in data:
+                if not isinstance(data[key], bool):
+                    shown = short_repr(data[key])
+                    raise SettingsError(f"expected true or false, got {shown}", file=file, key=key)
+                kwargs[key] = data[key]
         if "timezone" in data:
             if not isinstance(data["timezone"], str):
                 raise SettingsError("expected an IANA name", file=file, key="timezone")
@@ -422,6 +534,12 @@ class RsuSettings:
             "carriageway = " + ('"both"' if d["carriageway"] is None else str(d["carriageway"])),
             f"timezone = {json.dumps(d['timezone'])}",
         ]
+        for key in GEOMETRY_DEFAULTS:  # TOML has no null: an unknown value is left out
+            value = d[key]
+            if isinstance(value, bool):
+                lines.append(f"{key} = {'true' if value else 'false'}")
+            elif value is not None:
+                lines.append(f"{key} = {value!r}")
         for w in d["schedule"]:
             lines += [
                 "",
@@ -431,6 +549,13 @@ class RsuSettings:
                 f'end = "{w["end"]}"',
             ]
         return "\n".join(lines) + "\n"
+
+
+def _plain(value: Any) -> Any:
+    """A settings value as its file form (numbers as floats, the rest as it is)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    return value
 
 
 def _check_number(name: str, value: Any, lo: float, hi: float, allowed: str) -> None:
@@ -529,7 +654,9 @@ def save_settings(settings: RsuSettings, path: str | os.PathLike[str]) -> None:
 
 __all__ = [
     "DEFAULT_TIMEZONE",
+    "GEOMETRY_DEFAULTS",
     "HHMM",
+    "MAX_ZONE_DISTANCE_M",
     "WEEKDAYS",
     "RsuSettings",
     "ScheduleWindow",
