@@ -2,7 +2,10 @@
 
 Run through ``scripts/fuzz.sh short|long``. Each input is tried three ways:
 
-- as received: ``parse_frame`` and ``Verifier.process`` on the raw bytes;
+- as received: ``parse_frame`` and ``Verifier.process`` on the raw bytes (every
+  frame type: beacons, certificates, revocations, geometry and marker frames),
+  the lax verifier also with a receiver position near the golden zone, so that
+  the region, position, geometry pairing and marker announcement checks run;
 - behind the CRC wall: the same bytes with a correct CRC appended, so that the
   fuzzer reaches the range checks, the certificate and revocation paths and
   the signature checks instead of stopping at the CRC almost every time;
@@ -11,9 +14,11 @@ Run through ``scripts/fuzz.sh short|long``. Each input is tried three ways:
   ``decode_records`` with a verifier, at each record's time.
 
 A finding is any exception that is not an :class:`rfbump.errors.RfBumpError`
-(a crash; for the file path also a JSON result that does not serialize), a frame that decodes but does not re-encode to the same bytes (the
-format must be canonical), or any frame the strict verifier accepts other than
-the genuine golden frames (anything else would mean a forged ECDSA signature). libFuzzer
+(a crash; for the file path also a JSON result that does not serialize), a
+frame that decodes but does not re-encode to the same bytes (the format must
+be canonical), or any frame the strict verifier accepts other than the genuine
+golden frames and marker frames of the marker the golden beacon announces
+(anything else would mean a forged ECDSA signature). libFuzzer
 also reports hangs (``-timeout``) and memory blow-ups (``-rss_limit_mb``).
 """
 
@@ -49,9 +54,11 @@ CERT = p.issue_certificate(
     rsu_public_key=_key("rsu"),
     not_before_s=1_790_000_000,
     not_after_s=1_810_000_000,
-    permissions=p.Permissions(6.0, 20.0),
+    permissions=p.Permissions(6.0, 20.0, p.Region(6.6547, 3.4036, 2000)),
     deterministic=True,
 )
+#: The receiver's position given to the lax verifier: 200 m from the golden zone.
+NEAR_ZONE = (6.6550, 3.4060)
 
 
 def _verifier(allow_compact: bool) -> p.Verifier:
@@ -94,15 +101,19 @@ def _one(data: bytes) -> None:
         message = STRICT.process(data, T0_MS)
     except errors.RfBumpError:
         message = None
-    if message is not None:
+    announced = isinstance(message, p.MarkerFrame) and (message.rsu_id, message.distance_m) == (
+        7,
+        150.0,
+    )
+    if message is not None and not announced:
         if data not in GOLDEN and not (isinstance(message, p.Certificate) and message == CERT):
             raise AssertionError(f"strict verifier accepted a frame it must not: {data.hex()}")
         if isinstance(message, p.Revocation):
             _reset()
             return
-    # compact beacons reach freshness and the replay window here
+    # compact beacons and geometry frames reach freshness and the replay window here
     with contextlib.suppress(errors.RfBumpError):
-        LAX.process(data, T0_MS)
+        LAX.process(data, T0_MS, NEAR_ZONE)
 
 
 def _file(data: bytes) -> None:

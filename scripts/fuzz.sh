@@ -35,7 +35,7 @@ done
 import json, pathlib, sys
 golden = pathlib.Path("tests/golden")
 v = json.loads((golden / "vectors.json").read_text())
-names = ("certificate", "beacon_secured", "revocation", "beacon_compact")
+names = ("certificate", "beacon_secured", "marker", "revocation", "geometry", "beacon_compact")
 out = pathlib.Path(sys.argv[1])
 (out / "golden-listing").write_text("# golden\n" + "\n".join(v[n]["hex"] for n in names) + "\n")
 at = v["beacon_secured"]["verify_at_ms"]

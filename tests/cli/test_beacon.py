@@ -302,7 +302,7 @@ def test_decode_of_a_frame_too_large_for_the_command_line_is_one_line_error(
             capture_output=True, text=True, check=False, timeout=60,
         )  # fmt: skip
         assert result.returncode == 2, result.stderr
-        assert "secured beacon: 1048679 bytes, expected exactly 103" in result.stderr
+        assert "secured beacon: 1048697 bytes, expected exactly 121" in result.stderr
         assert "Traceback" not in result.stderr
         assert len(result.stderr.strip().splitlines()) == 1
 
@@ -444,3 +444,156 @@ def test_the_readme_command_line_runs_as_written(tmp_path: pathlib.Path) -> None
     assert '"verified": true' in result.stdout
     assert "verified             yes" in result.stdout
     assert "COMPACT" in result.stderr
+    assert "zone too far from the receiver" in result.stderr
+    assert "\nrefused\n" in result.stdout
+
+
+GEOMETRY_ARGS = (
+    "--bearing-deg", "92.5",
+    "--zone-lat-deg", "6.6546686", "--zone-lon-deg", "3.4043228",
+    "--rsu-lat-deg", "6.6547", "--rsu-lon-deg", "3.4036",
+    "--marker-distance-m", "150",
+)  # fmt: skip
+
+
+def _regional_pki(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> pathlib.Path:
+    for name in ("root", "rsu"):
+        assert run(capsys, "beacon", "keygen", "--out", str(tmp_path / f"{name}.pem"))[0] == 0
+    code, out, err = run(
+        capsys, "beacon", "issue-cert", "--root", str(tmp_path / "root.pem"),
+        "--rsu-key", str(tmp_path / "rsu.pub.pem"), "--rsu-id", "7",
+        "--not-before", "2027-01-01", "--days", "30", "--out", str(tmp_path / "rsu.cert"),
+        "--region-lat-deg", "6.6547", "--region-lon-deg", "3.4036", "--region-radius-m", "2000",
+        "--json",
+    )  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["region"] == {"lat_deg": 6.6547, "lon_deg": 3.4036, "radius_m": 2000.0}
+    return tmp_path
+
+
+def test_a_surveyed_beacon_is_signed_decoded_and_refused_far_from_its_zone(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pki = _regional_pki(tmp_path, capsys)
+    signed = ("--key", str(pki / "rsu.pem"), "--cert", str(pki / "rsu.cert"))
+    args = ["beacon", "encode", "--rsu-id", "7", "--seq", "1", "--time-ms", str(T0_MS)]
+    code, out, err = run(capsys, *args, *GEOMETRY_ARGS, *signed)
+    assert code == 0, err
+    frame_hex = out.strip()
+    assert len(bytes.fromhex(frame_hex)) == p.SECURED_BEACON_BYTES == 121
+    check = ["beacon", "decode", frame_hex, "--trust", str(pki / "root.pub.pem")]
+    check += ["--cert", str(pki / "rsu.cert"), "--now-ms", str(T0_MS + 5)]
+    code, out, err = run(capsys, *check, "--json", "--receiver-lat-deg", "6.655",
+                         "--receiver-lon-deg", "3.403")  # fmt: skip
+    assert code == 0, err
+    fields = json.loads(out)["fields"]
+    assert (fields["zone_lat_deg"], fields["zone_lon_deg"]) == (6.6546686, 3.4043228)
+    assert fields["marker_distance_m"] == 150.0
+    assert json.loads(out)["raw"]["zone_lat_raw"] == 66546686
+    code, out, err = run(capsys, *check)
+    assert "zone_lat_deg         6.6546686 deg" in out
+    assert "(marker_raw = 1500)" in out
+    # the same genuine frame, heard 516 km away (relayed or replayed), is refused
+    code, out, err = run(capsys, *check, "--receiver-lat-deg", "9.0765",
+                         "--receiver-lon-deg", "7.3986")  # fmt: skip
+    assert code == 2
+    assert err.startswith("rfbump: error: zone too far from the receiver")
+    assert len(err.strip().splitlines()) == 1
+    # a zone outside the certificate's region is not signed at all
+    code, out, err = run(capsys, *args, *signed, "--bearing-deg", "92.5",
+                         "--zone-lat-deg", "6.7", "--zone-lon-deg", "3.4")  # fmt: skip
+    assert code == 2
+    assert "--zone-lat-deg/--zone-lon-deg" in err
+    assert "what this RSU's certificate permits" in err
+
+
+def test_an_unsigned_beacon_with_geometry_comes_with_its_geometry_frame(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["beacon", "encode", "--rsu-id", "9", "--seq", "1", "--time-ms", str(T0_MS)]
+    code, out, err = run(capsys, *args, *GEOMETRY_ARGS, "--json")
+    assert code == 0, err
+    info = json.loads(out)
+    assert (info["bytes"], info["geometry"]["bytes"]) == (31, 29)
+    beacon = p.decode_frame(bytes.fromhex(info["hex"]))
+    geometry = p.decode_frame(bytes.fromhex(info["geometry"]["hex"]))
+    assert isinstance(beacon, p.Beacon)
+    assert not beacon.has_geometry
+    assert isinstance(geometry, p.GeometryFrame)
+    assert beacon.with_geometry(geometry).zone_lon_deg == 3.4043228
+    code, out, _ = run(capsys, "beacon", "decode", info["geometry"]["hex"])
+    assert code == 0
+    assert out.startswith("geometry: 29 bytes, version 3")
+    assert "time_mod_ms" in out
+    marker = p.MarkerFrame(9, 150.0, 3).to_bytes().hex()
+    code, out, _ = run(capsys, "beacon", "decode", marker, "--json")
+    assert json.loads(out)["fields"] == {"rsu_id": 9, "distance_m": 150.0, "seq": 3}
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--zone-lat-deg", "nan"),
+        ("--zone-lat-deg", "inf"),
+        ("--zone-lat-deg", "1e999"),
+        ("--zone-lat-deg", "٦.٥"),  # Arabic-Indic digits: float() would take them
+        ("--zone-lat-deg", "6.5\n"),
+        ("--zone-lat-deg", " 6.5"),
+        ("--zone-lat-deg", "6_5"),
+        ("--zone-lat-deg", "91"),
+        ("--zone-lon-deg", "-180"),
+        ("--zone-lat-deg", "6.65466861"),
+        ("--rsu-lat-deg", "9" * 5000),
+        ("--marker-distance-m", "-1"),
+        ("--zone-speed-kmh", "NaN"),
+        ("--valid-for-s", "٦٠"),
+        ("--max-zone-distance-m", "1001"),
+    ],
+)
+def test_bad_numbers_are_one_line_naming_the_field(
+    option: str, value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["beacon", "encode", "--rsu-id", "9", "--seq", "1", "--time-ms", str(T0_MS)]
+    code, out, err = run(capsys, *args, *GEOMETRY_ARGS, option, value)
+    assert code == 2
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("rfbump: error: ")
+    assert option.lstrip("-").replace("-", "_") in lines[0].replace("-", "_")
+    assert len(lines[0]) < 300
+
+
+def test_a_zone_start_far_from_the_rsu_position_is_refused(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["beacon", "encode", "--rsu-id", "9", "--seq", "1", "--time-ms", str(T0_MS)]
+    code, _, err = run(capsys, *args, *GEOMETRY_ARGS, "--max-zone-distance-m", "50")
+    assert code == 2
+    assert "--zone-lat-deg/--zone-lon-deg" in err
+    assert "within 50 m of the RSU position" in err
+    assert "80 m away" in err
+    code, _, err = run(capsys, *args, *GEOMETRY_ARGS, "--zone-lat-deg", "6.67")
+    assert code == 2
+    assert "within 1000 m" in err
+
+
+def test_issue_cert_refuses_a_partial_or_bad_region(
+    pki: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ["beacon", "issue-cert", "--root", str(pki / "root.pem"), "--rsu-id", "7",
+            "--rsu-key", str(pki / "rsu.pub.pem"), "--out", str(pki / "r.cert")]  # fmt: skip
+    for extra, words in (
+        (["--region-lat-deg", "6.6"], "all three, or none"),
+        (["--region-lat-deg", "6.6", "--region-lon-deg", "3.4", "--region-radius-m", "0"],
+         "--region-radius-m"),
+        (["--region-lat-deg", "nan", "--region-lon-deg", "3.4", "--region-radius-m", "10"],
+         "--region-lat-deg"),
+        (["--region-lat-deg", "6.6", "--region-lon-deg", "3.4", "--region-radius-m", "65536"],
+         "--region-radius-m"),
+    ):  # fmt: skip
+        code, _, err = run(capsys, *base, *extra)
+        assert code == 2, extra
+        assert words in err
+        assert len(err.strip().splitlines()) == 1
+    assert not (pki / "r.cert").exists()

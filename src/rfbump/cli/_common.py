@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any
 
 from rfbump.errors import ParameterError
@@ -38,6 +39,31 @@ def check_range(
         bad = bad or (value >= high if high_open else value > high)
     if bad:
         raise ParameterError(option, value, allowed)
+    return value
+
+
+#: A decimal number as a user types it, in ASCII digits only (``float()`` would also
+#: take "٦", "nan", "inf", " 6" and "6_0").
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+
+
+def strict_number(option: str, text: str | None) -> float | None:
+    """Parse an option's number strictly (``None`` stays ``None``).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``option``: not a decimal number in ASCII digits (NaN, infinities,
+        other scripts' digits, spaces, a trailing newline), or too large to be finite.
+    """
+    if text is None:
+        return None
+    allowed = "a finite decimal number in ASCII digits, such as 6.4540312"
+    if not _NUMBER.fullmatch(text):
+        raise ParameterError(option, text, allowed)
+    value = float(text)
+    if not math.isfinite(value):
+        raise ParameterError(option, text, allowed)
     return value
 
 

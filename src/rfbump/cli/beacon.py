@@ -3,14 +3,19 @@
 Subcommands::
 
     rfbump beacon keygen --out rsu.pem                 # P-256 key pair (private file mode 0600)
-    rfbump beacon issue-cert --root root.pem --rsu-key rsu.pub.pem --rsu-id 7 --out rsu.cert
+    rfbump beacon issue-cert --root root.pem --rsu-key rsu.pub.pem --rsu-id 7 --out rsu.cert \
+        [--region-lat-deg 6.6547 --region-lon-deg 3.4036 --region-radius-m 2000]
     rfbump beacon encode --rsu-id 7 --seq 1 --key rsu.pem --cert rsu.cert     # prints hex
+        [--zone-lat-deg .. --zone-lon-deg .. --rsu-lat-deg .. --rsu-lon-deg ..
+         --marker-distance-m ..]          # unsigned: a second line, the geometry frame
     rfbump beacon decode HEX [HEX ...] [--trust root.pub.pem] [--cert rsu.cert] [--json]
+        [--receiver-lat-deg .. --receiver-lon-deg ..]   # refuse zones far from the receiver
     rfbump beacon decode --input frames.log [--trust ...]     # a file of frames, or - for stdin
     rfbump beacon record --port 47474 --out frames.log        # a radio log of received frames
 
 Private keys are written with mode 0600, never overwritten without
-``--force``, and never printed.
+``--force``, and never printed. Numbers are read strictly: ASCII digits only,
+finite (no ``nan``, ``inf``, ``1e999``); a bad one is one line naming the option.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
+from rfbump.cli._common import strict_number
 from rfbump.errors import ConfigError, ParameterError, RfBumpError
 
 if TYPE_CHECKING:
@@ -197,6 +203,19 @@ def issue_cert(
     max_zone_length_m: float | None = typer.Option(
         None, "--max-zone-length-m", help="Longest zone allowed [m] (default: paper, 20)."
     ),
+    region_lat_deg: str | None = typer.Option(
+        None,
+        "--region-lat-deg",
+        metavar="DEG",
+        help="Centre of the region the RSU may name positions in, WGS84 [deg] (with "
+        "--region-lon-deg and --region-radius-m; none of them: anywhere).",
+    ),
+    region_lon_deg: str | None = typer.Option(
+        None, "--region-lon-deg", metavar="DEG", help="The region's centre, longitude [deg]."
+    ),
+    region_radius_m: str | None = typer.Option(
+        None, "--region-radius-m", metavar="M", help="The region's radius [m], 1 .. 65535."
+    ),
     force: bool = typer.Option(False, "--force", help="Replace an existing certificate file."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
@@ -210,6 +229,7 @@ def issue_cert(
     permissions = p.Permissions(
         paper.BUMP_SPEED_KMH if min_speed_kmh is None else min_speed_kmh,
         paper.ZONE_LENGTH_M if max_zone_length_m is None else max_zone_length_m,
+        _region(region_lat_deg, region_lon_deg, region_radius_m),
     )
     cert = p.issue_certificate(
         load_private_key(root),
@@ -228,11 +248,39 @@ def issue_cert(
     )
 
 
+def _region(lat: str | None, lon: str | None, radius: str | None) -> p.Region | None:
+    """The certificate's region from the three options (all or none)."""
+    from rfbump import protocol as p
+
+    given = [v is not None for v in (lat, lon, radius)]
+    if not any(given):
+        return None
+    if not all(given):
+        raise ParameterError(
+            "--region-lat-deg/--region-lon-deg/--region-radius-m",
+            "only some given",
+            "all three, or none (no region: anywhere)",
+        )
+    values = {
+        name: strict_number(option, text)
+        for name, option, text in (
+            ("lat_deg", "--region-lat-deg", lat),
+            ("lon_deg", "--region-lon-deg", lon),
+            ("radius_m", "--region-radius-m", radius),
+        )
+    }
+    try:
+        return p.Region(**values)  # type: ignore[arg-type]
+    except ParameterError as exc:
+        option = "--region-" + exc.name.removeprefix("region.").replace("_", "-")
+        raise ParameterError(option, exc.value, exc.allowed) from None
+
+
 def _certificate_dict(cert: p.Certificate) -> dict[str, Any]:
+    region = cert.permissions.region
     return {
         "digest": cert.digest.hex(),
         "rsu_id": cert.rsu_id,
-        "issuer_id": cert.issuer_id.hex(),
         "public_key": cert.public_key.hex(),
         "not_before_s": cert.not_before_s,
         "not_after_s": cert.not_after_s,
@@ -240,10 +288,17 @@ def _certificate_dict(cert: p.Certificate) -> dict[str, Any]:
         "not_after": _iso_ms(cert.not_after_s * 1000),
         "min_zone_speed_kmh": cert.permissions.min_zone_speed_kmh,
         "max_zone_length_m": cert.permissions.max_zone_length_m,
+        "region": None
+        if region is None
+        else {"lat_deg": region.lat_deg, "lon_deg": region.lon_deg, "radius_m": region.radius_m},
     }
 
 
 # ------------------------------------------------------------------ encode
+def _num_option(flag: str, help_text: str) -> Any:
+    return typer.Option(None, flag, metavar="NUMBER", help=help_text)
+
+
 @beacon_app.command()
 def encode(
     rsu_id: int = typer.Option(..., "--rsu-id", help="RSU identifier."),
@@ -254,13 +309,27 @@ def encode(
     time_ms: int | None = typer.Option(
         None, "--time-ms", help="Generation time, Unix ms (default: now)."
     ),
-    zone_speed_kmh: float | None = typer.Option(None, "--zone-speed-kmh", help="[km/h]"),
-    zone_length_m: float | None = typer.Option(None, "--zone-length-m", help="[m]"),
-    zone_offset_m: float | None = typer.Option(None, "--zone-offset-m", help="RSU to zone [m]"),
-    bearing_deg: float | None = typer.Option(
-        None, "--bearing-deg", help="Carriageway bearing [deg]; omit for both."
+    zone_speed_kmh: str | None = _num_option("--zone-speed-kmh", "[km/h]"),
+    zone_length_m: str | None = _num_option("--zone-length-m", "[m]"),
+    zone_offset_m: str | None = _num_option("--zone-offset-m", "RSU to zone [m]"),
+    bearing_deg: str | None = _num_option(
+        "--bearing-deg", "Carriageway bearing [deg]; omit for both."
     ),
-    valid_for_s: float = typer.Option(60.0, "--valid-for-s", help="Settings hold for [s]."),
+    zone_lat_deg: str | None = _num_option(
+        "--zone-lat-deg", "Surveyed zone start, WGS84 latitude [deg] (at most 7 decimals)."
+    ),
+    zone_lon_deg: str | None = _num_option("--zone-lon-deg", "Zone start, longitude [deg]."),
+    rsu_lat_deg: str | None = _num_option("--rsu-lat-deg", "RSU antenna, latitude [deg]."),
+    rsu_lon_deg: str | None = _num_option("--rsu-lon-deg", "RSU antenna, longitude [deg]."),
+    marker_distance_m: str | None = _num_option(
+        "--marker-distance-m", "Distance from the RSU's marker to the zone start [m]."
+    ),
+    max_zone_distance_m: str | None = _num_option(
+        "--max-zone-distance-m",
+        "Refuse a zone start farther than this from the RSU position [m] (default and "
+        "largest: 1000).",
+    ),
+    valid_for_s: str | None = _num_option("--valid-for-s", "Settings hold for [s] (default 60)."),
     disabled: bool = typer.Option(False, "--disabled", help="Announce the zone as disabled."),
     test_mode: bool = typer.Option(False, "--test-mode", help="Set the test-mode flag."),
     key: pathlib.Path | None = typer.Option(
@@ -269,9 +338,15 @@ def encode(
     cert: pathlib.Path | None = typer.Option(None, "--cert", help="The RSU's certificate."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
-    """Encode one beacon and print it as hex (secured with --key/--cert, else compact)."""
+    """Encode one beacon and print it as hex (secured with --key/--cert, else compact).
+
+    A compact beacon has no room for the geometry: when it has any, a second
+    line is the RSU's geometry frame.
+    """
     from rfbump import paper
     from rfbump import protocol as p
+    from rfbump.protocol.frame import NO_GEOMETRY
+    from rfbump.rsu.settings import MAX_ZONE_DISTANCE_M
 
     values: dict[str, Any] = {
         "enabled": not disabled,
@@ -279,6 +354,7 @@ def encode(
         "zone_length_m": paper.ZONE_LENGTH_M,
         "zone_offset_m": paper.RSU_BEFORE_BUMP_M,
         "bearing_deg": None,
+        **NO_GEOMETRY,
     }
     if settings is not None:
         from rfbump.rsu.settings import load_settings
@@ -291,37 +367,57 @@ def encode(
             zone_length_m=s.zone_length_m,
             zone_offset_m=s.zone_offset_m,
             bearing_deg=None if s.carriageway is None else float(s.carriageway),
+            zone_lat_deg=s.zone_lat_deg,
+            zone_lon_deg=s.zone_lon_deg,
+            rsu_lat_deg=s.rsu_lat_deg,
+            rsu_lon_deg=s.rsu_lon_deg,
+            marker_distance_m=s.announced_marker_m,
         )
     for name, given in (
         ("zone_speed_kmh", zone_speed_kmh),
         ("zone_length_m", zone_length_m),
         ("zone_offset_m", zone_offset_m),
         ("bearing_deg", bearing_deg),
+        ("zone_lat_deg", zone_lat_deg),
+        ("zone_lon_deg", zone_lon_deg),
+        ("rsu_lat_deg", rsu_lat_deg),
+        ("rsu_lon_deg", rsu_lon_deg),
+        ("marker_distance_m", marker_distance_m),
     ):
         if given is not None:
-            values[name] = given
+            values[name] = strict_number("--" + name.replace("_", "-"), given)
+    valid_s = strict_number("--valid-for-s", valid_for_s)
+    valid_s = 60.0 if valid_s is None else valid_s
+    limit = strict_number("--max-zone-distance-m", max_zone_distance_m)
+    limit = MAX_ZONE_DISTANCE_M if limit is None else limit
+    if not 0 < limit <= MAX_ZONE_DISTANCE_M:
+        raise ParameterError("--max-zone-distance-m", limit, f"(0, {MAX_ZONE_DISTANCE_M:g}] m")
     t_ms = int(time.time() * 1000) if time_ms is None else time_ms
-    if not 0 <= valid_for_s <= 4_294_967:
-        raise ParameterError("--valid-for-s", valid_for_s, "[0, 4294967] s")
+    if not 0 <= valid_s <= 4_294_967:
+        raise ParameterError("--valid-for-s", valid_s, "[0, 4294967] s")
     beacon = p.Beacon(
         rsu_id=rsu_id,
         seq=seq,
         time_ms=t_ms,
-        valid_until_ms=t_ms + round(valid_for_s * 1000),
+        valid_until_ms=t_ms + round(valid_s * 1000),
         test_mode=test_mode,
         **values,
     )
+    _check_zone_near_rsu(beacon, limit)
     if (key is None) != (cert is None):
         raise ParameterError(
             "--key/--cert", "only one given", "both (secured) or neither (compact)"
         )
+    geometry = b""
     if key is None or cert is None:
         print(
             "rfbump: warning: COMPACT profile: CRC only, no signature; anyone can forge it. "
             "For closed test sites only.",
             file=sys.stderr,
         )
-        frame = p.encode_beacon(beacon)
+        frame = p.encode_compact(beacon.without_geometry())
+        if beacon.has_geometry:
+            geometry = p.GeometryFrame.of(beacon).to_bytes()
         profile = "compact"
     else:
         signer = p.Signer(load_private_key(key), p.load_certificate(read_file(cert, "certificate")))
@@ -329,9 +425,31 @@ def encode(
         frame = p.encode_beacon(beacon, signer)
         profile = "secured"
     if as_json:
-        typer.echo(json.dumps({"profile": profile, "bytes": len(frame), "hex": frame.hex()}))
+        out: dict[str, Any] = {"profile": profile, "bytes": len(frame), "hex": frame.hex()}
+        if geometry:
+            out["geometry"] = {"bytes": len(geometry), "hex": geometry.hex()}
+        typer.echo(json.dumps(out))
     else:
         typer.echo(frame.hex())
+        if geometry:
+            typer.echo(geometry.hex())
+
+
+def _check_zone_near_rsu(beacon: p.Beacon, limit_m: float) -> None:
+    """Refuse a zone start farther from the RSU position than ``limit_m`` (a survey slip)."""
+    from rfbump.protocol import distance_m
+
+    zone, rsu = (beacon.zone_lat_deg, beacon.zone_lon_deg), (beacon.rsu_lat_deg, beacon.rsu_lon_deg)
+    if None in zone or None in rsu:
+        return
+    d = distance_m(*rsu, *zone)  # type: ignore[arg-type]
+    if d > limit_m:
+        raise ParameterError(
+            "--zone-lat-deg/--zone-lon-deg",
+            zone,
+            f"within {limit_m:g} m of the RSU position (--rsu-lat-deg/--rsu-lon-deg); "
+            f"it is {d:.0f} m away",
+        )
 
 
 def _check_permissions(beacon: p.Beacon, cert: p.Certificate) -> None:
@@ -341,7 +459,7 @@ def _check_permissions(beacon: p.Beacon, cert: p.Certificate) -> None:
     try:
         cert.permissions.check(beacon)
     except PermissionExceededError as exc:
-        option = "--" + exc.field.replace("_", "-")
+        option = "/".join("--" + name.replace("_", "-") for name in exc.field.split("/"))
         raise ParameterError(
             option, exc.requested, f"{exc.allowed}, what this RSU's certificate permits"
         ) from None
@@ -392,6 +510,7 @@ def _frame_dict(parsed: p.ParsedFrame, frame: bytes) -> dict[str, Any]:
                 "valid_until_ms": msg.valid_until_ms,
                 "enabled": msg.enabled,
                 "test_mode": msg.test_mode,
+                **{k: getattr(msg, k) for k in p.GEOMETRY_FIELDS},
             },
             raw=raw._asdict(),
         )
@@ -400,6 +519,27 @@ def _frame_dict(parsed: p.ParsedFrame, frame: bytes) -> dict[str, Any]:
             out["signature"] = parsed.signature.hex()
     elif isinstance(msg, p.Certificate):
         out.update(type="certificate", fields=_certificate_dict(msg), signature=msg.signature.hex())
+    elif isinstance(msg, p.GeometryFrame):
+        block = frame[9:27]
+        names = ("zone_lat_raw", "zone_lon_raw", "rsu_lat_raw", "rsu_lon_raw")
+        raw_geometry = {n: int.from_bytes(block[4 * i : 4 * i + 4], "big", signed=True)
+                        for i, n in enumerate(names)}  # fmt: skip
+        raw_geometry["marker_raw"] = int.from_bytes(block[16:18], "big")
+        out.update(
+            type="geometry",
+            fields={
+                "rsu_id": msg.rsu_id,
+                "time_mod_ms": msg.time_mod_ms,
+                **{k: getattr(msg, k) for k in p.GEOMETRY_FIELDS},
+            },
+            raw=raw_geometry,
+        )
+    elif isinstance(msg, p.MarkerFrame):
+        out.update(
+            type="marker",
+            fields={"rsu_id": msg.rsu_id, "distance_m": msg.distance_m, "seq": msg.seq},
+            raw={"distance_raw": int.from_bytes(frame[7:9], "big")},
+        )
     else:
         out.update(
             type="revocation",
@@ -426,14 +566,23 @@ def _frame_lines(info: dict[str, Any]) -> list[str]:
         "zone_offset_m": ("offset_raw", "m"),
         "bearing_deg": ("bearing_raw", "deg"),
         "valid_until_ms": ("valid_for_ms", "ms"),
+        "zone_lat_deg": ("zone_lat_raw", "position"),
+        "zone_lon_deg": ("zone_lon_raw", "position"),
+        "rsu_lat_deg": ("rsu_lat_raw", "position"),
+        "rsu_lon_deg": ("rsu_lon_raw", "position"),
+        "marker_distance_m": ("marker_raw", "m"),
+        "distance_m": ("distance_raw", "m"),
     }
+    when_none = {"bearing_deg": "both carriageways", "marker_distance_m": "no marker"}
     for name, value in info["fields"].items():
         if name in raw_of:
             raw_name, unit = raw_of[name]
             if value is None:
-                shown = "both carriageways"
+                shown = when_none.get(name, "unknown")
             elif unit == "ms":
                 shown = f"{value} ms"
+            elif unit == "position":
+                shown = f"{value:.7f} deg"
             else:
                 shown = f"{value:g} {unit}"
             lines.append(f"  {name:<20} {shown:<24} ({raw_name} = {raw[raw_name]})")
@@ -480,13 +629,15 @@ def decode_records(
     now_ms: int | None,
     default_ms: int,
     where: str = "frame",
+    position: tuple[float, float] | None = None,
 ) -> list[dict[str, Any]]:
     """Decode (and with a verifier, verify) frames read by ``parse_recording``, in order.
 
     Each frame is verified at ``now_ms`` if given, else at its radio-log
     record's own time, else at ``default_ms``. An error names the frame
     (``where`` and its line) when there are several. The fuzz harness drives
-    this with arbitrary files.
+    this with arbitrary files. ``position`` is the receiver's (lat, lon) [deg]:
+    the verifier refuses a beacon naming a zone far from it.
     """
     from rfbump import protocol as p
     from rfbump.protocol.recording import RecordingError
@@ -498,7 +649,7 @@ def decode_records(
         try:
             parsed = p.parse_frame(frame)
             if verifier is not None:
-                verifier.process(frame, at_ms)
+                verifier.process(frame, at_ms, position)
         except RfBumpError as exc:
             if len(recorded) == 1:
                 raise
@@ -540,6 +691,16 @@ def decode(
     allow_compact: bool = typer.Option(
         False, "--allow-compact", help="Accept compact (unsigned) beacons when verifying."
     ),
+    receiver_lat_deg: str | None = typer.Option(
+        None,
+        "--receiver-lat-deg",
+        metavar="DEG",
+        help="The receiver's own latitude [deg] (with --receiver-lon-deg and --trust): a "
+        "beacon naming a zone far from it is refused (a relayed or replayed one).",
+    ),
+    receiver_lon_deg: str | None = typer.Option(
+        None, "--receiver-lon-deg", metavar="DEG", help="The receiver's own longitude [deg]."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the frames as JSON."),
 ) -> None:
     """Decode frames; with --trust also verify them (certificate frames are cached)."""
@@ -567,8 +728,9 @@ def decode(
             verifier.add_certificate(read_file(path, "certificate"), t_ms)
     elif cert:
         raise ParameterError("--cert", str(cert[0]), "only together with --trust")
+    position = _receiver(receiver_lat_deg, receiver_lon_deg, verifier is not None)
     results = decode_records(
-        recorded, verifier, now_ms, t_ms, "line" if input_file is not None else "frame"
+        recorded, verifier, now_ms, t_ms, "line" if input_file is not None else "frame", position
     )
     for info in results:
         if info["verified"] and not as_json:
@@ -584,6 +746,26 @@ def decode(
         for info in results:
             for line in _frame_lines(info):
                 typer.echo(line)
+
+
+def _receiver(lat: str | None, lon: str | None, verifying: bool) -> tuple[float, float] | None:
+    """The receiver's position from --receiver-lat-deg/--receiver-lon-deg (both or neither)."""
+    if lat is None and lon is None:
+        return None
+    if lat is None or lon is None:
+        raise ParameterError(
+            "--receiver-lat-deg/--receiver-lon-deg", "only one given", "both, or neither"
+        )
+    if not verifying:
+        raise ParameterError("--receiver-lat-deg", lat, "only together with --trust")
+    la, lo = strict_number("--receiver-lat-deg", lat), strict_number("--receiver-lon-deg", lon)
+    assert la is not None
+    assert lo is not None
+    if not -90 <= la <= 90:
+        raise ParameterError("--receiver-lat-deg", la, "[-90, 90] degrees")
+    if not -180 <= lo <= 180:
+        raise ParameterError("--receiver-lon-deg", lo, "[-180, 180] degrees")
+    return la, lo
 
 
 # ------------------------------------------------------------------ record
