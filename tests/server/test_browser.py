@@ -79,13 +79,14 @@ class BeaconListener:
         self.port = free_port()
         self.radio = open_radio("udp", address="127.0.0.1", port=self.port, listen=True)
         self.last: Any = None
+        self.geometry: Any = None
         self.count = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        from rfbump.protocol import Beacon, decode_frame
+        from rfbump.protocol import Beacon, GeometryFrame, decode_frame
 
         while not self._stop.is_set():
             msg = self.radio.recv(timeout_s=0.2)
@@ -95,6 +96,8 @@ class BeaconListener:
             if isinstance(frame, Beacon):
                 self.last = frame
                 self.count += 1
+            elif isinstance(frame, GeometryFrame):
+                self.geometry = frame
 
     def close(self) -> None:
         self._stop.set()
@@ -227,7 +230,35 @@ def test_change_in_the_browser_reaches_the_agents_beacons(
         page.wait_for_selector("#form-error")
         assert "overlaps schedule[0] at mon 07:00" in page.inner_text("#form-error")
         page.screenshot(path=str(shots / "dashboard-refused.png"))
-        # RSU 102: switched off from the browser; its beacons say so.
+        # RSU 102: its surveyed geometry. An unsigned agent sends it in a geometry frame.
+        page.goto(server.url + "/rsus/102")
+        page.fill("#carriageway", "92")
+        page.fill("#zone_lat_deg", "6.6546686")
+        page.fill("#zone_lon_deg", "3.4043228")
+        page.fill("#rsu_lat_deg", "6.6547")
+        page.fill("#rsu_lon_deg", "3.4036")
+        page.check("#marker_enabled")
+        page.fill("#marker_distance_m", "150")
+        page.click("#save")
+        page.wait_for_selector("text=Saved: desired settings are now version 2")
+        assert wait_until(
+            lambda: (
+                listeners[1].geometry is not None
+                and listeners[1].geometry.zone_lat_deg == 6.6546686
+                and listeners[1].geometry.marker_distance_m == 150.0
+            ),
+            15,
+        )
+        assert wait_until(lambda: listeners[1].last.bearing_deg == 92.0, 15)
+        audit = page.inner_text("#audit")
+        assert "zone_lat_deg: None → 6.6546686" in audit
+        assert "marker_distance_m: None → 150.0" in audit
+        # A zone start 2 km from the RSU is a survey slip: refused, nothing changes.
+        page.fill("#zone_lat_deg", "6.6727")
+        page.click("#save")
+        page.wait_for_selector("#form-error")
+        assert "within 1000 m of the RSU position" in page.inner_text("#form-error")
+        # Switched off from the browser; its beacons say so.
         page.goto(server.url + "/rsus/102")
         page.uncheck("#enabled")
         page.click("#save")

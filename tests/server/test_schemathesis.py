@@ -270,7 +270,9 @@ def _session(client: TestClient) -> str:
 _FORM_FIELDS = {
     "/rsus/1/settings": ["enabled", "zone_speed_kmh", "zone_length_m", "zone_offset_m",
                          "carriageway", "timezone", "version", "w_0_mon", "w_0_start",
-                         "w_0_end", "w_1٣_start"],
+                         "w_0_end", "w_1٣_start", "zone_lat_deg", "zone_lon_deg",
+                         "rsu_lat_deg", "rsu_lon_deg", "marker_enabled", "marker_distance_m",
+                         "marker_rate_hz"],
     "/users": ["username", "password", "role"],
     "/users/1/role": ["role"],
     "/users/1/password": ["password"],
@@ -280,7 +282,10 @@ _FORM_FIELDS = {
 _FORM_OK = {"enabled": "on", "zone_speed_kmh": "8", "zone_length_m": "20", "zone_offset_m": "80",
             "carriageway": "90", "timezone": "Africa/Lagos", "w_0_mon": "on",
             "w_0_start": "07:00", "w_0_end": "09:00", "username": "olu",
-            "password": "olu-password", "role": "viewer"}  # fmt: skip
+            "password": "olu-password", "role": "viewer", "zone_lat_deg": "6.6546686",
+            "zone_lon_deg": "3.4043228", "rsu_lat_deg": "6.6547", "rsu_lon_deg": "3.4036",
+            "marker_enabled": "on", "marker_distance_m": "150",
+            "marker_rate_hz": "100"}  # fmt: skip
 
 
 def test_hostile_values_through_the_dashboards_forms(

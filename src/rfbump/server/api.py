@@ -317,10 +317,11 @@ def put_desired(
     body: SettingsIn,
     principal: Operator,
     db: Db,
+    cfg: Cfg,
     response: Response,
     if_match: Annotated[str | None, Header(max_length=64)] = None,
 ) -> SettingsOut:
-    """Set the desired settings (checked against permissions, physics and schedule).
+    """Set the desired settings (checked against permissions, physics, schedule, geometry).
 
     With ``If-Match: "v<N>"`` the change is made only if the version is still N.
     """
@@ -331,7 +332,7 @@ def put_desired(
         if expected is None:
             raise HTTPException(status.HTTP_412_PRECONDITION_FAILED, 'If-Match must be "v<N>"')
     try:
-        sh = services.set_desired(db, rsu, body, principal.actor, expected)
+        sh = services.set_desired(db, rsu, body, principal.actor, expected, cfg.max_zone_distance_m)
     except SettingsRejectedError as exc:
         db.rollback()
         raise HTTPException(422, services.rejected_detail(exc)) from None

@@ -58,6 +58,9 @@ class ServerSettings(BaseSettings):
         An RSU not heard from for this long raises the *offline* alarm [s].
     battery_low_soc
         Battery state of charge below which the *battery low* alarm is raised [0..1].
+    max_zone_distance_m
+        Desired settings whose zone start lies farther than this from the RSU
+        position are refused [m], at most 1000 (what the settings allow).
     pending_alarm_after_s
         Desired and reported settings that disagree for this long raise the
         *settings pending* alarm [s].
@@ -97,6 +100,7 @@ class ServerSettings(BaseSettings):
     login_retention_s: float = Field(default=7 * 86400.0, gt=0)
     offline_after_s: float = Field(default=300.0, gt=0)
     battery_low_soc: float = Field(default=0.2, ge=0, le=1)
+    max_zone_distance_m: float = Field(default=1000.0, gt=0, le=1000.0)
     pending_alarm_after_s: float = Field(default=600.0, gt=0)
     poll_interval_s: float = Field(default=10.0, gt=0, le=3600)
     alarm_check_s: float = Field(default=60.0, gt=0, le=86400)

@@ -2,7 +2,8 @@
 
 The permissions bound what the server accepts as desired settings
 (:mod:`rfbump.server.validation`): ``min_zone_speed_kmh`` [km/h] and
-``max_zone_length_m`` [m].
+``max_zone_length_m`` [m], and, when the certificate carries a region,
+``region_lat_deg``, ``region_lon_deg`` [deg] and ``region_radius_m`` [m].
 """
 
 from __future__ import annotations
@@ -41,10 +42,17 @@ def certificate_permissions(
                 "certificate", "not signed by the road authority's root key this server trusts"
             )
     p = cert.permissions
-    return {
+    out = {
         "min_zone_speed_kmh": float(p.min_zone_speed_kmh),
         "max_zone_length_m": float(p.max_zone_length_m),
     }
+    if p.region is not None:
+        out.update(
+            region_lat_deg=p.region.lat_deg,
+            region_lon_deg=p.region.lon_deg,
+            region_radius_m=p.region.radius_m,
+        )
+    return out
 
 
 def permissions_for(body: RsuCreate, trust_root_pem: str | None = None) -> dict[str, float]:

@@ -82,6 +82,23 @@ class SettingsIn(_Strict):
     )
     timezone: Text = Field("Africa/Lagos", max_length=64)
     schedule: list[ScheduleWindowIn] = Field(default_factory=list, max_length=64)
+    zone_lat_deg: Finite | None = Field(
+        None, ge=-90, le=90, description="surveyed zone start, WGS84 latitude [deg]; null: none"
+    )
+    zone_lon_deg: Finite | None = Field(
+        None, gt=-180, le=180, description="surveyed zone start, longitude [deg]"
+    )
+    rsu_lat_deg: Finite | None = Field(
+        None, ge=-90, le=90, description="surveyed RSU antenna, latitude [deg]; null: none"
+    )
+    rsu_lon_deg: Finite | None = Field(
+        None, gt=-180, le=180, description="surveyed RSU antenna, longitude [deg]"
+    )
+    marker_enabled: bool = Field(False, description="the RSU's marker transmits")
+    marker_distance_m: Finite | None = Field(
+        None, ge=0, le=10_000, description="from the marker to the zone start [m]"
+    )
+    marker_rate_hz: Finite = Field(100.0, gt=0, le=10_000, description="marker frames [Hz]")
 
 
 class SettingsOut(SettingsIn):

@@ -18,6 +18,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from rfbump.errors import SettingsRejectedError
+from rfbump.rsu.settings import MAX_ZONE_DISTANCE_M
 from rfbump.server import security
 from rfbump.server.config import ServerSettings
 from rfbump.server.db import now_ms
@@ -581,9 +582,17 @@ class VersionConflictError(Exception):
 
 
 def set_desired(
-    db: Session, rsu: Rsu, new: SettingsIn, actor: str, expected_version: int | None = None
+    db: Session,
+    rsu: Rsu,
+    new: SettingsIn,
+    actor: str,
+    expected_version: int | None = None,
+    max_zone_distance_m: float = MAX_ZONE_DISTANCE_M,
 ) -> Shadow:
     """Validate and store new desired settings; bump the version; audit the change.
+
+    The geometry (zone start, RSU position, marker) is part of the settings
+    document, so a change of it is versioned and audited like any other.
 
     Raises
     ------
@@ -592,7 +601,7 @@ def set_desired(
     VersionConflictError
         ``expected_version`` is given and is not the current version.
     """
-    check_settings(new, rsu.permissions or {})
+    check_settings(new, rsu.permissions or {}, max_zone_distance_m)
     _check_against_agent_rules(new)
     sh = db.scalar(select(Shadow).where(Shadow.rsu_id == rsu.id).with_for_update())
     assert sh is not None  # every RSU has a shadow from creation

@@ -18,6 +18,12 @@ naming the field and the reason (the API answers it as 422):
    for 6 km/h, which the paper's 80 m offset satisfies).
 3. **Schedule.** Windows are weekly in the site's time zone; two windows that
    share a minute of the week are refused (touching end to start is fine).
+4. **Geometry.** What the RSU's own settings refuse (a position off the
+   beacon's 1e-7 degree grid, latitude without longitude, a zone position or
+   marker without a carriageway), a zone start farther from the RSU position
+   than the server's ``max_zone_distance_m``, and, when the certificate
+   carries a region, a position outside it or no zone position at all (every
+   IVU would refuse such beacons).
 """
 
 from __future__ import annotations
@@ -26,8 +32,19 @@ import math
 from typing import Any
 
 from rfbump import paper
-from rfbump.errors import ParameterError, SettingsError, SettingsRejectedError
-from rfbump.rsu.settings import RsuSettings, ScheduleWindow, timezone_problem, windows_overlap
+from rfbump.errors import (
+    ParameterError,
+    SettingsError,
+    SettingsRejectedError,
+    ZoneOutsideRegionError,
+)
+from rfbump.rsu.settings import (
+    MAX_ZONE_DISTANCE_M,
+    RsuSettings,
+    ScheduleWindow,
+    timezone_problem,
+    windows_overlap,
+)
 from rfbump.server.schemas import WEEKDAYS, SettingsIn
 
 BUMP_SPEED_MAX_KMH = float(paper.BUMP_SPEED_MAX_KMH)
@@ -56,8 +73,13 @@ def _fmt(minute_of_week: int) -> str:
     return f"{WEEKDAYS[day]} {rest // 60:02d}:{rest % 60:02d}"
 
 
-def check_settings(settings: SettingsIn, permissions: dict[str, Any]) -> None:
-    """Refuse settings that break the RSU's permissions, the physics or the schedule rules.
+def check_settings(
+    settings: SettingsIn,
+    permissions: dict[str, Any],
+    max_zone_distance_m: float = MAX_ZONE_DISTANCE_M,
+) -> None:
+    """Refuse settings that break the RSU's permissions, the physics, the schedule rules
+    or the geometry's.
 
     Parameters
     ----------
@@ -65,7 +87,10 @@ def check_settings(settings: SettingsIn, permissions: dict[str, Any]) -> None:
         The desired settings.
     permissions
         The RSU's permissions: ``min_zone_speed_kmh`` [km/h] and
-        ``max_zone_length_m`` [m] (either may be absent).
+        ``max_zone_length_m`` [m] (either may be absent), and its region
+        (``region_lat_deg``, ``region_lon_deg``, ``region_radius_m``), if any.
+    max_zone_distance_m
+        Farthest the zone start may lie from the RSU position [m].
 
     Raises
     ------
@@ -121,13 +146,44 @@ def check_settings(settings: SettingsIn, permissions: dict[str, Any]) -> None:
             f"{_fmt(_first_shared_minute(windows[first], windows[second]))} "
             "(windows may not overlap)",
         )
-    # Everything else the RSU itself would refuse (the beacon's grid, ranges).
+    # Everything else the RSU itself would refuse (the beacon's grid, ranges, geometry).
     try:
-        RsuSettings.from_dict({**settings.model_dump(), "version": 0})
+        rsu = RsuSettings.from_dict({**settings.model_dump(), "version": 0})
     except SettingsError as exc:
         raise SettingsRejectedError(exc.key or "settings", _reason(exc)) from None
     except ParameterError as exc:
         raise SettingsRejectedError(exc.name, f"must be {exc.allowed}") from None
+    far = rsu.zone_distance_problem(max_zone_distance_m)
+    if far is not None:
+        raise SettingsRejectedError("zone_lat_deg", f"the zone start must be {far}")
+    check_region(rsu, permissions)
+
+
+def check_region(settings: RsuSettings, permissions: dict[str, Any]) -> None:
+    """Refuse settings naming a position outside the certificate's region (if it has one)."""
+    from rfbump.protocol import Region
+
+    if "region_radius_m" not in permissions:
+        return
+    region = Region(
+        float(permissions["region_lat_deg"]),
+        float(permissions["region_lon_deg"]),
+        float(permissions["region_radius_m"]),
+    )
+    try:
+        region.check(settings)
+    except ZoneOutsideRegionError as exc:
+        if exc.distance_m is None:
+            raise SettingsRejectedError(
+                "zone_lat_deg",
+                f"the RSU's certificate allows zones only {exc.allowed}: "
+                "give the surveyed zone start",
+            ) from None
+        raise SettingsRejectedError(
+            exc.field.split("/")[0],
+            f"{exc.distance_m:.0f} m from the centre of the region of the RSU's certificate, "
+            f"which allows positions only {exc.allowed}",
+        ) from None
 
 
 def check_timezone(name: str, field: str = "timezone") -> None:
@@ -152,6 +208,8 @@ def check_report(doc: dict[str, Any]) -> None:
 def initial_settings(timezone: str, permissions: dict[str, Any]) -> SettingsIn:
     """The first desired settings of a new RSU: the paper's, within its permissions.
 
+    An RSU whose certificate carries a region starts disabled: its beacons
+    may not ask for a zone before its surveyed position is entered.
     The zone speed is the paper's 6 km/h or, if the RSU may not go that low,
     the lowest it may (on the beacon's 0.5 km/h grid); the zone the paper's
     20 m or the longest the RSU may have. Permissions that leave no setting at
@@ -183,8 +241,15 @@ def initial_settings(timezone: str, permissions: dict[str, Any]) -> SettingsIn:
             "max_zone_length_m",
             f"{length:g} m leaves no zone length (at least 0.1 m) that could be set",
         )
+    # Under a region an enabled beacon must say where its zone is, which only a
+    # survey can tell: until an operator enters it the RSU beacons "disabled".
     first = SettingsIn.model_validate(
-        {"zone_speed_kmh": speed, "zone_length_m": length, "timezone": timezone}
+        {
+            "zone_speed_kmh": speed,
+            "zone_length_m": length,
+            "timezone": timezone,
+            "enabled": "region_radius_m" not in permissions,
+        }
     )
     check_settings(first, permissions)  # what every later change must pass, this passes too
     return first

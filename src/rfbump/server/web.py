@@ -378,7 +378,9 @@ def make_router() -> APIRouter:
             if rsu is None:
                 raise HTTPException(404, f"no RSU with id {rsu_id}")
             try:
-                services.set_desired(db, rsu, new, principal.actor, version)
+                services.set_desired(
+                    db, rsu, new, principal.actor, version, cfg_of(request).max_zone_distance_m
+                )
             except SettingsRejectedError as exc:
                 db.rollback()
                 return rsu_page(
@@ -529,6 +531,14 @@ def make_router() -> APIRouter:
 #: "nan", "inf" and "1e400"); anything else goes to pydantic as text and is refused there.
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]{1,9}(?:\.[0-9]{0,9})?|\.[0-9]{1,9})")
 _VERSION = re.compile(r"[0-9]{1,10}")
+#: The geometry's numbers on the settings form (empty: not surveyed, no marker).
+GEOMETRY_FORM_FIELDS = (
+    "zone_lat_deg",
+    "zone_lon_deg",
+    "rsu_lat_deg",
+    "rsu_lon_deg",
+    "marker_distance_m",
+)
 _USERNAME = re.compile(USERNAME_PATTERN.strip("^$"))
 
 
@@ -539,6 +549,10 @@ def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
         v = str(form.get(name, "")).strip()
         return float(v) if _DECIMAL.fullmatch(v) else v
 
+    def optional(name: str) -> Any:
+        """A number that may be left empty (not surveyed, no marker)."""
+        return None if str(form.get(name, "")).strip() == "" else num(name)
+
     doc: dict[str, Any] = {
         "enabled": form.get("enabled") in ("on", "true", "1"),
         "zone_speed_kmh": num("zone_speed_kmh"),
@@ -547,6 +561,9 @@ def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
         "carriageway": num("carriageway"),
         "timezone": str(form.get("timezone", "Africa/Lagos")).strip(),
         "schedule": [],
+        **{k: optional(k) for k in GEOMETRY_FORM_FIELDS},
+        "marker_enabled": form.get("marker_enabled") in ("on", "true", "1"),
+        "marker_rate_hz": 100.0 if optional("marker_rate_hz") is None else num("marker_rate_hz"),
     }
     cw = doc["carriageway"]
     if cw in ("", "both"):
