@@ -68,6 +68,16 @@ def _start(config: pathlib.Path) -> subprocess.Popen[str]:
     )
 
 
+def _run_to_end(config: pathlib.Path) -> subprocess.CompletedProcess[str]:
+    """Run an agent that is expected to refuse to start."""
+    return subprocess.run(
+        [sys.executable, "-m", "rfbump", "rsu", "run", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
 def _stop(proc: subprocess.Popen[str]) -> tuple[int, list[dict[str, Any]], str]:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
@@ -219,12 +229,7 @@ def test_corrupted_settings_without_last_good_refuses_to_start(
 ) -> None:
     (tmp_path / "settings.toml").write_text("zone_speed_kmh = 99\n")
     config = _config(tmp_path, keys, RADIO.format(port=_free_port()))
-    proc = subprocess.run(
-        [sys.executable, "-m", "rfbump", "rsu", "run", "--config", str(config)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = _run_to_end(config)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1
@@ -417,7 +422,7 @@ def test_signed_beacons_say_where_the_zone_is_and_the_marker_sends_on_its_radio(
         assert (b.zone_lat_deg, b.zone_lon_deg) == (6.6546686, 3.4043228)
         assert (b.rsu_lat_deg, b.rsu_lon_deg) == (6.6547, 3.4036)
         assert (b.bearing_deg, b.marker_distance_m) == (92.0, 150.0)
-    # relayed 400 km away, the same genuine beacons are refused, every one
+    # relayed 516 km away, the same genuine beacons are refused, every one
     assert not [m for m in far if isinstance(m, p.Beacon)]
     assert any(isinstance(e, errors.ZoneTooFarError) for e in refused)
     decoded = [p.decode_frame(d) for d in frames]
@@ -510,12 +515,7 @@ def test_a_zone_farther_from_the_rsu_than_the_site_allows_is_refused(
     """``max_zone_distance_m`` tightens the 1 km the settings allow: 80 m is too far at 50."""
     (tmp_path / "settings.toml").write_text(SURVEYED)
     config = _config(tmp_path, keys, RADIO.format(port=_free_port()), max_zone_distance_m=50.0)
-    proc = subprocess.run(
-        [sys.executable, "-m", "rfbump", "rsu", "run", "--config", str(config)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = _run_to_end(config)
     assert proc.returncode == 2
     assert "within 50 m of the RSU position" in proc.stderr
     assert "rsu.max_zone_distance_m" in proc.stderr

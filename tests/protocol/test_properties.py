@@ -88,11 +88,16 @@ def valid_frames(signer: p.Signer, root_key: p.PrivateKey) -> dict[str, bytes]:
         this_update_ms=T0_MS,
         next_update_ms=T0_MS + 3_600_000,
     )
+    surveyed = make_beacon(zone_lat_deg=6.6546686, zone_lon_deg=3.4043228, rsu_lat_deg=6.6547,
+                           rsu_lon_deg=3.4036, marker_distance_m=150.0)  # fmt: skip
     return {
         "compact": p.encode_beacon(make_beacon()),
         "secured": p.encode_beacon(make_beacon(), signer),
+        "secured_geometry": p.encode_beacon(surveyed, signer),
         "certificate": signer.certificate_frame(),
         "revocation": rev.to_bytes(),
+        "geometry": p.GeometryFrame.of(surveyed).to_bytes(),
+        "marker": p.MarkerFrame(7, 150.0, 12).to_bytes(),
     }
 
 
@@ -102,14 +107,25 @@ def expected_error(kind: str, byte: int, bit: int) -> tuple[type[Exception], ...
         return (errors.BadMagicError,)
     if byte == 2 and bit >= 4:
         return (errors.UnsupportedVersionError,)
-    if byte == 2:
-        return (errors.UnknownFrameTypeError, errors.FrameLengthError)
+    if byte == 2:  # another type: its length, or (read as a revocation) its count byte
+        return (errors.UnknownFrameTypeError, errors.FrameLengthError, errors.ValueOutOfRangeError)
     if kind == "revocation" and byte == 23:
         return (errors.ValueOutOfRangeError, errors.FrameLengthError)
     return (errors.CrcMismatchError,)
 
 
-@pytest.mark.parametrize("kind", ["compact", "secured", "certificate", "revocation"])
+KINDS = [
+    "compact",
+    "secured",
+    "secured_geometry",
+    "certificate",
+    "revocation",
+    "geometry",
+    "marker",
+]
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_every_single_bit_flip_is_rejected_with_the_right_error(
     kind: str, signer: p.Signer, root_key: p.PrivateKey, verifier: p.Verifier
 ) -> None:
@@ -125,7 +141,7 @@ def test_every_single_bit_flip_is_rejected_with_the_right_error(
                 verifier.process(bytes(mutated), T0_MS)
 
 
-@pytest.mark.parametrize("kind", ["compact", "secured", "certificate", "revocation"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_every_truncation_is_rejected_as_truncated(
     kind: str, signer: p.Signer, root_key: p.PrivateKey, verifier: p.Verifier
 ) -> None:

@@ -169,6 +169,11 @@ def keygen(
     )
 
 
+def _num_option(flag: str, help_text: str, metavar: str = "NUMBER") -> Any:
+    """An optional number option, read as text and parsed strictly (:func:`strict_number`)."""
+    return typer.Option(None, flag, metavar=metavar, help=help_text)
+
+
 # -------------------------------------------------------------- issue-cert
 def _parse_time_s(text: str, option: str) -> int:
     """Unix seconds from an integer or an ISO 8601 date/time (UTC if no zone)."""
@@ -203,18 +208,17 @@ def issue_cert(
     max_zone_length_m: float | None = typer.Option(
         None, "--max-zone-length-m", help="Longest zone allowed [m] (default: paper, 20)."
     ),
-    region_lat_deg: str | None = typer.Option(
-        None,
+    region_lat_deg: str | None = _num_option(
         "--region-lat-deg",
-        metavar="DEG",
-        help="Centre of the region the RSU may name positions in, WGS84 [deg] (with "
+        "Centre of the region the RSU may name positions in, WGS84 [deg] (with "
         "--region-lon-deg and --region-radius-m; none of them: anywhere).",
+        "DEG",
     ),
-    region_lon_deg: str | None = typer.Option(
-        None, "--region-lon-deg", metavar="DEG", help="The region's centre, longitude [deg]."
+    region_lon_deg: str | None = _num_option(
+        "--region-lon-deg", "The region's centre, longitude [deg].", "DEG"
     ),
-    region_radius_m: str | None = typer.Option(
-        None, "--region-radius-m", metavar="M", help="The region's radius [m], 1 .. 65535."
+    region_radius_m: str | None = _num_option(
+        "--region-radius-m", "The region's radius [m], 1 .. 65535.", "M"
     ),
     force: bool = typer.Option(False, "--force", help="Replace an existing certificate file."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
@@ -295,8 +299,6 @@ def _certificate_dict(cert: p.Certificate) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ encode
-def _num_option(flag: str, help_text: str) -> Any:
-    return typer.Option(None, flag, metavar="NUMBER", help=help_text)
 
 
 @beacon_app.command()
@@ -691,15 +693,14 @@ def decode(
     allow_compact: bool = typer.Option(
         False, "--allow-compact", help="Accept compact (unsigned) beacons when verifying."
     ),
-    receiver_lat_deg: str | None = typer.Option(
-        None,
+    receiver_lat_deg: str | None = _num_option(
         "--receiver-lat-deg",
-        metavar="DEG",
-        help="The receiver's own latitude [deg] (with --receiver-lon-deg and --trust): a "
+        "The receiver's own latitude [deg] (with --receiver-lon-deg and --trust): a "
         "beacon naming a zone far from it is refused (a relayed or replayed one).",
+        "DEG",
     ),
-    receiver_lon_deg: str | None = typer.Option(
-        None, "--receiver-lon-deg", metavar="DEG", help="The receiver's own longitude [deg]."
+    receiver_lon_deg: str | None = _num_option(
+        "--receiver-lon-deg", "The receiver's own longitude [deg].", "DEG"
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the frames as JSON."),
 ) -> None:

@@ -173,7 +173,6 @@ from __future__ import annotations
 import dataclasses
 import enum
 import hashlib
-import math
 import struct
 from dataclasses import dataclass
 from typing import Any, Final, NamedTuple
@@ -195,6 +194,7 @@ from rfbump.protocol.position import (
     LAT_RAW_UNKNOWN,
     LON_RAW_UNKNOWN,
     distance_m,
+    grid_raw,
     position_deg,
     position_problem,
     position_raw,
@@ -344,15 +344,7 @@ def _on_grid(name: str, value: float, per_unit: int, lo_raw: int, hi_raw: int, u
     allowed = (
         f"multiples of {1 / per_unit:g} {unit} in [{lo_raw / per_unit:g}, {hi_raw / per_unit:g}]"
     )
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ParameterError(name, value, allowed)
-    scaled = value * per_unit
-    if not lo_raw - 1 <= scaled <= hi_raw + 1:  # before round(): no huge integer is made
-        raise ParameterError(name, value, allowed)
-    raw = round(scaled)
-    if abs(scaled - raw) > 1e-6 or not lo_raw <= raw <= hi_raw:
-        raise ParameterError(name, value, allowed)
-    return raw
+    return grid_raw(name, value, per_unit, lo_raw, hi_raw, allowed)
 
 
 def _int_in(name: str, value: object, lo: int, hi: int) -> int:
@@ -742,10 +734,11 @@ class Region:
 
     def check(self, positions: Any) -> None:
         """Raise :class:`~rfbump.errors.ZoneOutsideRegionError` unless every position
-        a :class:`Beacon` (or :class:`GeometryFrame`) names lies in the region, and it
-        names its zone's."""
+        a :class:`Beacon` (or RSU settings) names lies in the region, and, when it is
+        enabled, it names its zone's (a disabled beacon that names nothing asks for
+        nothing anywhere)."""
         centre = (self.lat_deg, self.lon_deg)
-        if positions.zone_lat_deg is None:
+        if positions.zone_lat_deg is None and getattr(positions, "enabled", True):
             raise ZoneOutsideRegionError("zone_lat_deg", None, None, centre, self.radius_m)
         for field, (lat, lon) in named_positions(positions):
             d = self.distance_m(lat, lon)
@@ -772,8 +765,8 @@ class Permissions:
         Longest zone the RSU may announce [m], multiple of 0.1 in [0, 6553.5].
     region
         Where the RSU may name positions (its zone start and its own), or
-        ``None`` for anywhere. A beacon under a certificate with a region must
-        name its zone's position.
+        ``None`` for anywhere. An enabled beacon under a certificate with a
+        region must name its zone's position.
     """
 
     min_zone_speed_kmh: float

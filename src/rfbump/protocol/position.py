@@ -58,14 +58,21 @@ def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: floa
     return 2.0 * MEAN_EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(h)))
 
 
-def _coordinate_raw(name: str, value: object, lo: int, hi: int, allowed: str) -> int:
+def grid_raw(
+    name: str, value: object, per_unit: int, lo_raw: int, hi_raw: int, allowed: str
+) -> int:
+    """The raw integer of ``value`` on a grid of ``1/per_unit`` in [lo_raw, hi_raw].
+
+    Raises :class:`ParameterError` (``name``, ``allowed``) for a bool, a
+    non-number, NaN, an infinity, a value off the grid or out of range.
+    """
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ParameterError(name, value, allowed)
-    scaled = value * COORD_RAW_PER_DEG
-    if not lo - 0.5 <= scaled <= hi + 0.5:  # before round(): no huge integer is made
+    scaled = value * per_unit
+    if not lo_raw - 1 <= scaled <= hi_raw + 1:  # before round(): no huge integer is made
         raise ParameterError(name, value, allowed)
     raw = round(scaled)
-    if abs(scaled - raw) > 1e-6 or not lo <= raw <= hi:
+    if abs(scaled - raw) > 1e-6 or not lo_raw <= raw <= hi_raw:
         raise ParameterError(name, value, allowed)
     return raw
 
@@ -85,18 +92,18 @@ def position_raw(lat_name: str, lat_deg: object, lon_name: str, lon_deg: object)
         missing = lat_name if lat_deg is None else lon_name
         raise ParameterError(missing, None, f"given together with {lat_name}/{lon_name}")
     return (
-        _coordinate_raw(lat_name, lat_deg, -LAT_RAW_MAX, LAT_RAW_MAX, ALLOWED_LAT),
-        _coordinate_raw(lon_name, lon_deg, LON_RAW_MIN, LON_RAW_MAX, ALLOWED_LON),
+        grid_raw(lat_name, lat_deg, COORD_RAW_PER_DEG, -LAT_RAW_MAX, LAT_RAW_MAX, ALLOWED_LAT),
+        grid_raw(lon_name, lon_deg, COORD_RAW_PER_DEG, LON_RAW_MIN, LON_RAW_MAX, ALLOWED_LON),
     )
 
 
 def position_problem(lat_raw: int, lon_raw: int) -> tuple[str, int, str] | None:
     """Why a raw pair read off the wire is not a position: ``(field, raw, allowed)``, or None."""
     lat_unknown, lon_unknown = lat_raw == LAT_RAW_UNKNOWN, lon_raw == LON_RAW_UNKNOWN
-    if lat_unknown != lon_unknown:
+    if lat_unknown != lon_unknown:  # name the one that is unknown alone
         if lat_unknown:
-            return "lon_raw", lon_raw, f"{LON_RAW_UNKNOWN} (unknown, as the latitude)"
-        return "lat_raw", lat_raw, f"{LAT_RAW_UNKNOWN} (unknown, as the longitude)"
+            return "lat_raw", lat_raw, "a known latitude, as the longitude is known"
+        return "lon_raw", lon_raw, "a known longitude, as the latitude is known"
     if lat_unknown:
         return None
     if not -LAT_RAW_MAX <= lat_raw <= LAT_RAW_MAX:

@@ -15,9 +15,10 @@ first, so that a flood of junk costs no signature verification):
    carries hold until then, and no longer);
 5. the certificate is valid at ``now``, is for the same RSU id, and permits what
    the beacon asks (zone speed not below, zone length not above its permissions;
-   a disabled beacon asks for nothing) and where: with a region, the beacon must
-   name its zone's position, and every position it names (zone start, RSU) must
-   lie in the region (:class:`~rfbump.errors.ZoneOutsideRegionError`);
+   a disabled beacon asks for nothing) and where: with a region, an enabled
+   beacon must name its zone's position, and every position a beacon names
+   (zone start, RSU) must lie in the region
+   (:class:`~rfbump.errors.ZoneOutsideRegionError`);
 5a. the revocation list of the certificate's root is current: once a
    revocation frame of that root has been heard, ``now`` must not be past the
    latest ``next_update_ms`` heard (with ``require_revocation_status`` a root
