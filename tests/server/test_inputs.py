@@ -7,6 +7,7 @@ before. Every refusal must be a 4xx that names what is wrong, and store nothing.
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 from web_support import SETTINGS, SETTINGS_FORM, _browser_login, _csrf
@@ -292,3 +293,19 @@ def test_a_non_ascii_csrf_or_device_token_is_refused_not_a_500(client, api) -> N
     r = client.post("/api/v1/auth/login", json={"username": "admin",
                     "password": "admin-password-for-tests", "device_token": "n٣.mac"})  # fmt: skip
     assert r.status_code == 200  # an unknown client, but the right password
+
+
+def test_telemetry_dated_far_in_the_future_does_not_break_the_rsu_page(client, api) -> None:
+    """A sample stamped in year 12522 (the API takes at_ms up to 2**62) was charted, and
+    the chart's time labels raised: a 500 on the RSU's page, for every later visit."""
+    admin = api.login()
+    dev = api.device(api.add_rsu(admin, 1))
+    for at_ms in (int(time.time() * 1000), 332_998_000_000_000, 2**62):
+        sample = {"at_ms": at_ms, "battery_soc": 0.5, "solar_power_w": 1.0,
+                  "consumption_w": 1.0, "beacons_sent": 1, "uptime_s": 1.0}  # fmt: skip
+        r = client.post("/api/v1/device/telemetry", json={"samples": [sample]}, headers=dev)
+        assert r.status_code == 200, r.text
+    _browser_login(client)
+    page = client.get("/rsus/1")
+    assert page.status_code == 200
+    assert "(1 samples)" in page.text

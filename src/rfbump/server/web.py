@@ -279,7 +279,13 @@ def make_router() -> APIRouter:
             samples = list(
                 db.execute(
                     select(Telemetry.at_ms, Telemetry.battery_soc, Telemetry.solar_power_w)
-                    .where(Telemetry.rsu_id == rsu_id, Telemetry.at_ms >= week_ago)
+                    .where(
+                        Telemetry.rsu_id == rsu_id,
+                        Telemetry.at_ms >= week_ago,
+                        # a sample dated in the future (a device's clock) is not charted:
+                        # up to 2**62 ms would mean years no calendar holds
+                        Telemetry.at_ms <= now + FUTURE_SAMPLE_MS,
+                    )
                     .order_by(Telemetry.at_ms)
                 )
             )
@@ -531,6 +537,8 @@ def make_router() -> APIRouter:
 #: "nan", "inf" and "1e400"); anything else goes to pydantic as text and is refused there.
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]{1,9}(?:\.[0-9]{0,9})?|\.[0-9]{1,9})")
 _VERSION = re.compile(r"[0-9]{1,10}")
+#: How far ahead of the server's clock a telemetry sample may be dated and still be charted.
+FUTURE_SAMPLE_MS = 3_600_000
 #: The geometry's numbers on the settings form (empty: not surveyed, no marker).
 GEOMETRY_FORM_FIELDS = (
     "zone_lat_deg",
