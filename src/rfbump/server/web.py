@@ -279,7 +279,13 @@ def make_router() -> APIRouter:
             samples = list(
                 db.execute(
                     select(Telemetry.at_ms, Telemetry.battery_soc, Telemetry.solar_power_w)
-                    .where(Telemetry.rsu_id == rsu_id, Telemetry.at_ms >= week_ago)
+                    .where(
+                        Telemetry.rsu_id == rsu_id,
+                        Telemetry.at_ms >= week_ago,
+                        # a sample dated in the future (a device's clock) is not charted:
+                        # up to 2**62 ms would mean years no calendar holds
+                        Telemetry.at_ms <= now + FUTURE_SAMPLE_MS,
+                    )
                     .order_by(Telemetry.at_ms)
                 )
             )
@@ -378,7 +384,9 @@ def make_router() -> APIRouter:
             if rsu is None:
                 raise HTTPException(404, f"no RSU with id {rsu_id}")
             try:
-                services.set_desired(db, rsu, new, principal.actor, version)
+                services.set_desired(
+                    db, rsu, new, principal.actor, version, cfg_of(request).max_zone_distance_m
+                )
             except SettingsRejectedError as exc:
                 db.rollback()
                 return rsu_page(
@@ -529,6 +537,16 @@ def make_router() -> APIRouter:
 #: "nan", "inf" and "1e400"); anything else goes to pydantic as text and is refused there.
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]{1,9}(?:\.[0-9]{0,9})?|\.[0-9]{1,9})")
 _VERSION = re.compile(r"[0-9]{1,10}")
+#: How far ahead of the server's clock a telemetry sample may be dated and still be charted.
+FUTURE_SAMPLE_MS = 3_600_000
+#: The geometry's numbers on the settings form (empty: not surveyed, no marker).
+GEOMETRY_FORM_FIELDS = (
+    "zone_lat_deg",
+    "zone_lon_deg",
+    "rsu_lat_deg",
+    "rsu_lon_deg",
+    "marker_distance_m",
+)
 _USERNAME = re.compile(USERNAME_PATTERN.strip("^$"))
 
 
@@ -539,6 +557,10 @@ def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
         v = str(form.get(name, "")).strip()
         return float(v) if _DECIMAL.fullmatch(v) else v
 
+    def optional(name: str) -> Any:
+        """A number that may be left empty (not surveyed, no marker)."""
+        return None if str(form.get(name, "")).strip() == "" else num(name)
+
     doc: dict[str, Any] = {
         "enabled": form.get("enabled") in ("on", "true", "1"),
         "zone_speed_kmh": num("zone_speed_kmh"),
@@ -547,6 +569,9 @@ def _parse_settings_form(form: Any) -> tuple[dict[str, Any], int | None]:
         "carriageway": num("carriageway"),
         "timezone": str(form.get("timezone", "Africa/Lagos")).strip(),
         "schedule": [],
+        **{k: optional(k) for k in GEOMETRY_FORM_FIELDS},
+        "marker_enabled": form.get("marker_enabled") in ("on", "true", "1"),
+        "marker_rate_hz": 100.0 if optional("marker_rate_hz") is None else num("marker_rate_hz"),
     }
     cw = doc["carriageway"]
     if cw in ("", "both"):
