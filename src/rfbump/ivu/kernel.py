@@ -56,7 +56,7 @@ from rfbump.ivu.geometry import along_cross, angle_diff_deg
 from rfbump.jit import jit_inline, jit_nrt_free
 
 #: Slots (RSUs tracked at once) per vehicle.
-SLOTS = 6
+SLOTS = 8
 #: RSUs set aside per vehicle (passed, or the other carriageway's), and the rows of
 #: IG (shape (n, IGNORED, IG_ROWS)): the RSU's id, the odometer until which its
 #: frames are ignored (out of its earshot), and why (IG_PASSED, IG_OTHER).
@@ -329,9 +329,12 @@ def _silence(
 
 @jit_inline
 def _marker(
-    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, P: Any, i: int, k: int, fix_s: float
-) -> None:
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, i: int, k: int, fix_s: float,
+    sigma: float,
+) -> None:  # fmt: skip
     """A marker's fix: the vehicle was level with the slot's marker at odometer ``fix_s``.
+
+    ``sigma``: the fix's deviation [m].
 
     (No fix says nothing: a marker missed, or not yet passed, is not taken
     for evidence of where the vehicle is.)
@@ -347,9 +350,9 @@ def _marker(
             continue
         ch = c if h == 0 else -c
         # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
-        w = 10.0 * P[P_MK_SIGMA] + 2.0
+        w = 10.0 * sigma + 2.0
         bf.zoom(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, tmp)
-        ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, P[P_MK_SIGMA])
+        ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, sigma)
         bf.normalize(GP, i, k, h)
         bf.regrid(HF, GP, GM, i, k, h, tmp)
         if h == 0:
@@ -588,7 +591,11 @@ def step_rows(
             if SI[i, k, SI_ID] != FALLBACK_ID:
                 _silence(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t)
             if mk_rsu[i] == SI[i, k, SI_ID]:
-                _marker(SF, SI, HF, GP, GM, tmp, P, i, k, mk_odo[i])
+                # The fix's deviation: the design's, or the survey's if worse, the
+                # survey's grown with speed (fewer frames in the beam).
+                nr = noise[SI[i, k, SI_ROW]]
+                sig = max(P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0)))
+                _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i], sig)
             if gnss_live:
                 # The odometer when the fix was taken (it is up to an epoch old).
                 s_fix = s - v * min(max(t - g_t[i], 0.0), 2.0)

@@ -18,7 +18,10 @@ and per RSU the noise about it:
   just as shadowing does;
 - ``fade_db``: the white part (fading), frame to frame;
 - ``range_m``: how far before the pole the survey first heard the RSU,
-  which bounds where a vehicle can be when it first hears it.
+  which bounds where a vehicle can be when it first hears it;
+- ``fix_sd_m``, ``fix_speed_mps``: how well the RSU's marker places a pass,
+  as the survey's own passes measured it, and at what speed (0: no marker
+  surveyed; the IVU's design deviation applies).
 
 Beyond what the survey covered the profile is extended with its own
 far-field log-distance fit (and a wide deviation), so that every offset has
@@ -54,8 +57,8 @@ SD_EXTRAPOLATED_DB = 6.0
 #: Fields of a profile in :attr:`SiteTables.tab`.
 T_MEAN, T_SD = 0, 1
 #: Columns of :attr:`SiteTables.noise`.
-N_SHADOW, N_FADE, N_DECORR, N_RANGE, N_RANGE_BACK = range(5)
-N_COLS = 5
+N_SHADOW, N_FADE, N_DECORR, N_RANGE, N_RANGE_BACK, N_FIX_SD, N_FIX_SPEED = range(7)
+N_COLS = 7
 
 
 def u_grid() -> FloatArray:
@@ -78,7 +81,8 @@ class SiteTables:
         field (:data:`T_MEAN`, :data:`T_SD`), offset] [dBm, dB].
     noise
         Shape ``(r, N_COLS)``: shadowing [dB], fading [dB], decorrelation [m],
-        range before the pole when first heard, served and opposite [m].
+        range before the pole when first heard, served and opposite [m], the
+        marker fix's surveyed deviation [m] and the survey's speed [m/s].
     """
 
     ids: IntArray
@@ -181,6 +185,9 @@ def model_from_survey(rsu: Any) -> tuple[FloatArray, FloatArray]:
     opp = r.opposite
     heard = opp.u_m[np.isfinite(opp.rssi_dbm) & (opp.u_m > 0)]
     noise[N_RANGE_BACK] = float(heard.max()) if heard.size else noise[N_RANGE] / 4
+    sd = float(getattr(r, "marker_sd_m", math.nan))
+    noise[N_FIX_SD] = sd if math.isfinite(sd) else 0.0
+    noise[N_FIX_SPEED] = max(float(getattr(r, "speed_mps", 13.9)), 1.0)
     return tab, noise
 
 
@@ -209,6 +216,8 @@ def generic_model() -> tuple[FloatArray, FloatArray]:
     # Heard from as far as the budget reaches, with room for a strong site.
     noise[N_RANGE] = 2000.0
     noise[N_RANGE_BACK] = 600.0
+    noise[N_FIX_SD] = 0.0
+    noise[N_FIX_SPEED] = 13.9
     _ = paper  # the budget's figures come through ChannelParams' defaults (paper.py)
     return tab, noise
 

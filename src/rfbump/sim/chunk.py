@@ -63,7 +63,8 @@ FRAME_KEYS = ("time_s", "vehicle", "x_m", "lane", "direction", "rsu_id", "rssi_d
 #: start of the tick and what it commanded, and its belief behind the command:
 #: the odometer it counts in, how far the zone start is by its median and by
 #: its risk quantile, the weight of "this carriageway", how many frames it
-#: heard, a marker fix, GNSS's along-road error and the alarm.
+#: heard, a marker fix (its offset on the odometer, the marker's RSU and
+#: where on the road the fix puts the vehicle), GNSS's along-road error and the alarm.
 TRACE_KEYS = (
     "time_s",
     "vehicle",
@@ -83,6 +84,8 @@ TRACE_KEYS = (
     "ivu_zone_low_m",
     "ivu_weight",
     "marker_fix",
+    "marker_rsu",
+    "marker_x_m",
     "gnss_error_m",
     "alarm",
 )
@@ -516,7 +519,11 @@ class Chunk:
             for key in ("distance_sigma_m", "ivu_zone_low_m", "ivu_weight"):
                 tr[key].append(nan)
             tr["alarm"].append(np.zeros(sel.size, dtype=np.bool_))
-        tr["marker_fix"].append(self.mk_odo[sel] - self.odo_now[sel])
+        back = self.mk_odo[sel] - self.odo_now[sel]
+        tr["marker_fix"].append(back)
+        tr["marker_rsu"].append(self.mk_id[sel].copy())
+        # (After the tick's dynamics, F_XOLD is where the vehicle was at the controller.)
+        tr["marker_x_m"].append(F[K.F_XOLD, sel] + back / self.scale[sel] * F[K.F_DIR, sel])
         g = self.g_out
         err = np.where(g["valid"][sel], g["along"][sel] - F[K.F_X, sel], np.nan) * F[K.F_DIR, sel]
         tr["gnss_error_m"].append(err if self.sc.positioning == "gnss" else nan)

@@ -43,7 +43,7 @@ import math
 import pathlib
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -98,6 +98,7 @@ class RsuGeometry:
     zone_offset_m: float
     zone_length_m: float
     zone_speed_kmh: float
+    marker_x_m: float = math.nan  # the RSU's marker, as surveyed (NaN: none)
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,9 @@ class SurveyLog:
     ``frames`` columns, shape ``(k,)`` each: ``drive`` (the survey car),
     ``time_s``, ``x_m`` (its position as its GNSS gave it), ``lane_y_m``
     (the lane it drove), ``direction`` (+1 forward, -1 reverse), ``rsu_id``,
-    ``rssi_dbm``, ``decoded``.
+    ``rssi_dbm``, ``decoded``. ``markers``: every pass the survey car's own
+    marker detector confirmed: ``drive``, ``rsu_id``, ``x_m`` (where the fix
+    put the car, as its GNSS gave it), ``direction``.
     """
 
     site: str
@@ -116,6 +119,7 @@ class SurveyLog:
     drives: int
     speed_mps: float
     beacon_rate_hz: float
+    markers: Mapping[str, npt.NDArray[Any]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,9 @@ class RsuSurvey:
     peak_dbm: float
     range_m: float
     frames: int
+    marker_sd_m: float = math.nan  # a marker fix's deviation, surveyed (NaN: no marker)
+    marker_passes: int = 0
+    speed_mps: float = SURVEY_SPEED_KMH / 3.6  # the survey car's speed
 
 
 @dataclass(frozen=True)
@@ -242,10 +249,12 @@ def drive_survey(
         "rssi_dbm": np.asarray(fr["rssi_dbm"], dtype=np.float64),
         "decoded": np.asarray(fr["decoded"], dtype=np.bool_),
     }
+    markers = _marker_passes(res.traces, np.asarray(res.direction), bias, rng)
     geoms = []
     for r in scenario.rsus:
         if not r.enabled:
             continue
+        mx = r.marker_x_m
         geoms.append(
             RsuGeometry(
                 rsu_id=r.rsu_id,
@@ -256,6 +265,7 @@ def drive_survey(
                 zone_offset_m=r.payload_offset_m,
                 zone_length_m=r.zone_length_m,
                 zone_speed_kmh=r.zone_speed_kmh,
+                marker_x_m=mx + float(rng.normal(0.0, POLE_ERROR_M)) if math.isfinite(mx) else mx,
             )
         )
     return SurveyLog(
@@ -265,7 +275,46 @@ def drive_survey(
         drives=drives,
         speed_mps=v,
         beacon_rate_hz=float(scenario.channel.beacon_rate_hz),
+        markers=markers,
     )
+
+
+def _marker_passes(
+    traces: Mapping[str, npt.NDArray[Any]] | None,
+    travel: npt.NDArray[Any],
+    bias: FloatArray,
+    rng: np.random.Generator,
+) -> dict[str, npt.NDArray[Any]]:
+    """The survey cars' confirmed marker passes, where their GNSS put them."""
+    keys = ("drive", "rsu_id", "x_m", "direction")
+    if not traces or "marker_rsu" not in traces:
+        return {k: np.zeros(0) for k in keys}
+    sel = np.flatnonzero(np.asarray(traces["marker_rsu"]) >= 0)
+    drive = np.asarray(traces["vehicle"], dtype=np.int64)[sel]
+    x = np.asarray(traces["marker_x_m"], dtype=np.float64)[sel] + bias[drive]
+    return {
+        "drive": drive,
+        "rsu_id": np.asarray(traces["marker_rsu"], dtype=np.int64)[sel],
+        "x_m": x + rng.normal(0.0, GNSS_NOISE_M, x.size),
+        "direction": np.asarray(travel, dtype=np.int64)[drive],
+    }
+
+
+def marker_sd_m(errors_m: FloatArray) -> float:
+    """A marker fix's deviation from the survey's passes: an upper 95 % bound (NaN: < 2 passes).
+
+    The passes' mean square less the survey car's own GNSS error (bias and
+    noise), as :math:`\\sigma^2 \\le n s^2 / \\chi^2_{n, 0.05}`: from a
+    handful of passes the deviation is known only that well.
+    """
+    from scipy.stats import chi2
+
+    e = np.asarray(errors_m, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    if e.size < 2:
+        return math.nan
+    ms = max(float(np.mean(e * e)) - GNSS_BIAS_M**2 - GNSS_NOISE_M**2, 0.0)
+    return math.sqrt(e.size * ms / float(chi2.ppf(0.05, e.size)))
 
 
 # --- fitting -------------------------------------------------------------------------
@@ -464,6 +513,14 @@ def fit_survey(log: SurveyLog) -> SiteSurvey:
         else:
             peak_u, peak_db = 0.0, math.nan
         before = u[served][u[served] < 0]
+        mk = log.markers
+        m_sd, m_n = math.nan, 0
+        if mk and np.asarray(mk["rsu_id"]).size and math.isfinite(g.marker_x_m):
+            one = (np.asarray(mk["rsu_id"]) == g.rsu_id) & (
+                np.asarray(mk["direction"]) == g.carriageway
+            )
+            err = (np.asarray(mk["x_m"], dtype=np.float64)[one] - g.marker_x_m) * g.carriageway
+            m_sd, m_n = marker_sd_m(err), int(one.sum())
         out.append(
             RsuSurvey(
                 geometry=g,
@@ -482,6 +539,9 @@ def fit_survey(log: SurveyLog) -> SiteSurvey:
                 peak_dbm=peak_db,
                 range_m=float(-before.min()) if before.size else 0.0,
                 frames=int(sel.sum()),
+                marker_sd_m=m_sd,
+                marker_passes=m_n,
+                speed_mps=log.speed_mps,
             )
         )
     return SiteSurvey(site=log.site, drives=log.drives, rsus=tuple(out))
@@ -589,9 +649,15 @@ def survey_mapping(s: SiteSurvey) -> dict[str, Any]:
             "zone_length_m": g.zone_length_m,
             "zone_speed_kmh": g.zone_speed_kmh,
         }
+        if math.isfinite(g.marker_x_m):
+            entry["marker_x_m"] = g.marker_x_m
         for k in _SCALARS:
             v = getattr(r, k)
             entry[k] = int(v) if k == "frames" else float(v)
+        if math.isfinite(r.marker_sd_m):
+            entry["marker_sd_m"] = r.marker_sd_m
+            entry["marker_passes"] = r.marker_passes
+        entry["speed_mps"] = r.speed_mps
         entry["served"] = _profile_mapping(r.served)
         entry["opposite"] = _profile_mapping(r.opposite)
         entry["served_lanes"] = [_profile_mapping(p) for p in r.served_lanes]
@@ -639,6 +705,7 @@ def parse_survey(data: Mapping[str, Any], source: str = "<survey>") -> SiteSurve
                 zone_offset_m=float(e["zone_offset_m"]),
                 zone_length_m=float(e["zone_length_m"]),
                 zone_speed_kmh=float(e["zone_speed_kmh"]),
+                marker_x_m=float(e.get("marker_x_m", math.nan)),
             )
             scalars: dict[str, Any] = {
                 k: (int(e[k]) if k == "frames" else float(e[k])) for k in _SCALARS
@@ -652,6 +719,9 @@ def parse_survey(data: Mapping[str, Any], source: str = "<survey>") -> SiteSurve
                         _parse_profile(p, source, f"{where}.served_lanes[{j}]")
                         for j, p in enumerate(e.get("served_lanes", []))
                     ),
+                    marker_sd_m=float(e.get("marker_sd_m", math.nan)),
+                    marker_passes=int(e.get("marker_passes", 0)),
+                    speed_mps=float(e.get("speed_mps", SURVEY_SPEED_KMH / 3.6)),
                     **scalars,
                 )
             )
