@@ -44,7 +44,6 @@ def test_defaults_are_the_papers() -> None:
         ({"rsu": [{"carriageway": "north"}]}, "rsu.carriageway"),
         ({"demand": {"penetration": 1.5}}, "demand.penetration"),
         ({"demand": {"classes": [{"name": "car", "share": 0.5}]}}, "sum of shares"),
-        ({"ivu": {"estimator": "magic"}}, "ivu.estimator"),
     ],
 )
 def test_out_of_range_values_are_named(doc: dict, name: str) -> None:
@@ -101,18 +100,21 @@ def test_pool_reuses_and_grows_rows_with_fresh_state() -> None:
     a = pool.add("a")
     pool.add("b")
     pool.state.limit_mps[a] = 1.0
-    pool.state.fir.buffer[a, :] = 7.0
+    pool.state.GP[a] = 7.0  # a belief's cell masses
     pool.remove("a")
     c = pool.add("c")
     assert c == a
     fresh = init_state(1, params)
     assert pool.state.limit_mps[c] == fresh.limit_mps[0]
-    assert np.all(pool.state.fir.buffer[c] == fresh.fir.buffer[0])
+    np.testing.assert_array_equal(pool.state.GP[c], fresh.GP[0])
     pool.state.limit_mps[pool.row_of["b"]] = 3.0
+    pool.state.GP[pool.row_of["b"]] = 5.0
     pool.add("d")  # full: grows
     assert pool.capacity == 4
     assert pool.state.limit_mps[pool.row_of["b"]] == 3.0
-    assert pool.state.fir.buffer.shape[0] == 4
+    assert (pool.state.GP[pool.row_of["b"]] == 5.0).all()  # kept over the growth
+    assert pool.state.GP.shape[0] == 4
+    np.testing.assert_array_equal(pool.state.SI[pool.row_of["d"]], fresh.SI[0])
 
 
 SIM_SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / "scenarios"
@@ -194,12 +196,52 @@ def test_native_scenario_has_a_simulator_site() -> None:
     assert rsu.zone_start_m == pytest.approx(sc.road.bump_position_m)
     assert rsu.tx.y_m == pytest.approx(-(2 * w + sc.rsus[0].lateral_offset_m))
     assert rsu.tx.antenna.front_to_back_db == 0.0  # antenna = "paper"
-    assert sim.ivu["estimator"] == sc.estimator
-    # [ivu] keys other than the estimator reach the controller's parameters
-    tuned = parse_scenario({"ivu": {"estimator": "fit", "min_samples": 7}}, name="x")
-    assert check_ivu(tuned).min_samples == 7
-    with pytest.raises(ScenarioError, match="ivu"):
+    # [ivu] reaches the controller's parameters unchanged
+    tuned = parse_scenario({"ivu": {"eps": 1e-3, "calibration": "none"}}, name="x")
+    assert site_scenario(tuned).ivu == {"eps": 1e-3, "calibration": "none"}
+    params = check_ivu(tuned)
+    assert params.eps == 1e-3
+    assert params.tables.ids.tolist() == [-1]  # no survey: the generic model only
+    with pytest.raises(ScenarioError, match=r"ivu\.no_such_field"):
         check_ivu(parse_scenario({"ivu": {"no_such_field": 1}}, name="x"))
+
+
+def test_the_site_table_comes_from_a_survey_not_the_channel() -> None:
+    """calibration = "site" (the default): the survey the simulator drives, never ground truth."""
+    from rfbump.ivu import sitetable
+    from rfbump.sim.engine import ground_truth_survey, survey_of
+
+    sim = site_scenario(load_scenario(SHIPPED))
+    tables = check_ivu(load_scenario(SHIPPED)).tables
+    surveyed = sitetable.from_survey(survey_of(sim))
+    oracle = sitetable.from_survey(ground_truth_survey(sim))
+    assert tables.ids.tolist() == [1, -1]  # the RSU is surveyed
+    np.testing.assert_array_equal(tables.tab, surveyed.tab)
+    np.testing.assert_array_equal(tables.noise, surveyed.noise)
+    assert not np.array_equal(tables.tab, oracle.tab)
+
+
+def test_the_old_estimator_key_is_refused_by_name(tmp_path: pathlib.Path) -> None:
+    """The controller has no estimator to choose any more: the key is unknown, and named."""
+    f = tmp_path / "old.toml"
+    f.write_text('[ivu]\nestimator = "fit"\n', encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"ivu\.estimator"):
+        load_scenario(f)
+
+
+@pytest.mark.parametrize("mode", ["gnss", "marker"])
+def test_positioning_other_than_rssi_is_refused(tmp_path: pathlib.Path, mode: str) -> None:
+    """The co-simulation models RSSI positioning only; a file asking for more says so."""
+    text = (SIM_SCENARIOS / "paper.toml").read_text(encoding="utf-8")
+    f = tmp_path / "p.toml"
+    f.write_text(f'positioning = "{mode}"\n' + text, encoding="utf-8")
+    with pytest.raises(ScenarioError, match=f"positioning.*{mode}.*rssi"):
+        load_scenario(f)
+    sim = site_scenario(load_scenario(SIM_SCENARIOS / "paper.toml"))
+    from dataclasses import replace
+
+    with pytest.raises(ParameterError, match=f"positioning = '{mode}'"):
+        SumoScenario(sim=replace(sim, positioning=mode))
 
 
 def test_sumo_table_of_a_simulator_scenario(tmp_path: pathlib.Path) -> None:

@@ -49,11 +49,14 @@ The file format is TOML::
     [sumo]
     step_length_s = 0.1
 
-    [ivu]
-    estimator = "fit"          # the IVU's ranging estimator (fit, inversion, threshold)
+    [ivu]                      # optional: the simulator's [ivu] table
+    calibration = "site"       # the site table from a commissioning survey (the default)
+    # survey = "site.toml"     # a survey file; else one is driven in the simulator
 
 A simulator scenario (H5's ``scenarios/*.toml``) with a ``[sumo]`` table is
-accepted too: see :func:`load_scenario`.
+accepted too: see :func:`load_scenario`. The co-simulation positions by RSSI
+(the simulator's ``positioning = "rssi"``); a simulator scenario asking for
+``"marker"`` or ``"gnss"`` is refused.
 """
 
 from __future__ import annotations
@@ -73,7 +76,8 @@ from rfbump.units import kmh_to_mps
 
 CARRIAGEWAYS = ("eastbound", "westbound")
 SCHEDULES = ("always", "school")
-ESTIMATORS = ("fit", "inversion", "threshold")
+#: The simulator's ``positioning`` modes the co-simulation models.
+POSITIONING = ("rssi",)
 # "paper": the full 15 dBi toward the vehicle, as the paper's eq. (4) assumes
 # (no pattern floor); "yagi": rfbump's 20-degree yagi pattern with its
 # front-to-back and side-lobe floors.
@@ -371,19 +375,24 @@ class SumoScenario:
     physical_bump: PhysicalBump = field(default_factory=PhysicalBump)
     schedule: Schedule = field(default_factory=Schedule)
     step_length_s: float = 0.1
-    estimator: str = "fit"
     # The simulator's scenario of the same site (rfbump.sim.scenario.Scenario)
     # when the file is in the simulator's format; None: derived from this one
     # by site_scenario(). The IVU, the RSUs' radios and the channel are built
     # from it exactly as the simulator builds them.
     sim: Any = None
-    # The rest of the [ivu] table (the simulator's [ivu] keys: IvuParams
-    # fields, nested tables for its nested parameters).
+    # The [ivu] table: the simulator's [ivu] keys (calibration, survey and
+    # the fields of rfbump.ivu.controller.IvuParams).
     ivu: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.sim is None and self.estimator not in ESTIMATORS:
-            raise ParameterError("ivu.estimator", self.estimator, " | ".join(ESTIMATORS))
+        positioning = getattr(self.sim, "positioning", "rssi")
+        if positioning not in POSITIONING:
+            raise ParameterError(
+                "positioning",
+                positioning,
+                " | ".join(POSITIONING) + " (the co-simulation positions by RSSI only: "
+                "it does not model markers or GNSS receivers)",
+            )
         if not (0 <= self.seed < 2**31):
             raise ParameterError("seed", self.seed, "[0, 2^31)")
         if not (0.01 <= self.step_length_s <= 1.0):
@@ -449,7 +458,8 @@ def site_scenario(scenario: SumoScenario) -> Any:
     before its bump site, the yagi facing the traffic it serves), the
     default channel, the demand's flows and mix, and ``[ivu]`` as the
     simulator's ``[ivu]`` table. The co-simulation builds the IVU's
-    parameters from it with :func:`rfbump.sim.engine.make_ivu_params`, so
+    parameters from it with :func:`rfbump.sim.engine.make_ivu_params` (the
+    site table from a commissioning survey of this scenario, by default), so
     both drivers give the same site the same IVU.
     """
     if scenario.sim is not None:
@@ -515,7 +525,7 @@ def site_scenario(scenario: SumoScenario) -> Any:
         forward=flow(demand.eastbound_vph),
         reverse=flow(demand.westbound_vph),
         release_speed_kmh=paper.MAX_SPEED_KMH,
-        ivu={**dict(scenario.ivu), "estimator": scenario.estimator},
+        ivu=dict(scenario.ivu),
     )
 
 
@@ -643,7 +653,6 @@ def parse_scenario(data: dict[str, Any], *, name: str, file: str = "<scenario>")
         physical_bump=bump,
         schedule=schedule,
         step_length_s=float(sumo_table.get("step_length_s", 0.1)),
-        estimator=str(ivu_table.pop("estimator", "fit")),
         ivu=ivu_table,
     )
 
@@ -743,6 +752,13 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
     if unknown:
         raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="sumo")
     sim = parse_sim(doc, source=file)
+    if sim.positioning not in POSITIONING:
+        raise ScenarioError(
+            f"{sim.positioning!r} is not modelled in the co-simulation, which positions by "
+            f"RSSI only; allowed: {', '.join(POSITIONING)}",
+            file=file,
+            key="positioning",
+        )
     lanes = max(len(sim.lanes_forward_m), len(sim.lanes_reverse_m), 1)
     # SUMO's lanes where the simulator's are: lane centres at (i + 1/2) w.
     offsets = [abs(y) for y in sim.lanes_forward_m + sim.lanes_reverse_m]
@@ -834,7 +850,6 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         crossing_speed_median_kmh=float(extra.get("crossing_speed_median_kmh", 12.0)),
         crossing_speed_gsd=float(extra.get("crossing_speed_gsd", 1.4)),
     )
-    estimator = str(dict(sim.ivu).get("estimator", "fit"))
     return SumoScenario(
         name=sim.name,
         seed=sim.seed,
@@ -844,7 +859,6 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
         physical_bump=bump,
         schedule=sched,
         step_length_s=float(extra.get("step_length_s", sim.dt_s)),
-        estimator=estimator,
         sim=sim,
     )
 
