@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from rfbump.errors import ParameterError
-from rfbump.ivu.controller import BoundStep, IvuMode, IvuParams, TickInputs, init_state, step
+from rfbump.ivu.controller import Frames, IvuMode, IvuParams, TickInputs, init_state, step
+from rfbump.ivu.kernel import VI_SLOT
 from rfbump.radio.channel import ChannelParams, Transmitter, mean_rx_power_dbm
-from rfbump.radio.link_budget import rx_power_dbm
+from rfbump.radio.fading import FadingParams
 from rfbump.sim.scenario import RsuSpec
 from rfbump.sumo import kernels as kn
 from rfbump.sumo.ivu_pool import IvuPool
@@ -25,89 +26,116 @@ needs_libsumo = pytest.mark.skipif(
 )
 
 
-def _links(capacity: int = 8, lanes: tuple[float, ...] = (-5.25, -1.75)) -> RadioLinks:
+def _links(
+    capacity: int = 8,
+    lanes: tuple[float, ...] = (-5.25, -1.75),
+    channel: ChannelParams | None = None,
+    seed: int = 11,
+) -> RadioLinks:
     spec = RsuSpec(rsu_id=3, carriageway=1, tx=Transmitter(x_m=300.0, y_m=-6.0))
-    return RadioLinks([spec], ChannelParams(), capacity, np.array(lanes), [0.0])
+    ch = channel or ChannelParams()
+    return RadioLinks([spec], ch, capacity, np.array(lanes), [0.0], seed, (-50.0, 1000.0))
 
 
-def _frames(n: int) -> tuple[np.ndarray, ...]:
-    f, b = np.zeros(n), np.zeros(n, dtype=bool)
-    i = np.zeros(n, np.int64)
-    first = (b.copy(), f.copy(), b.copy(), f.copy(), f.copy(), f.copy(), i.copy(), b)
-    return (*first, f.copy(), i.copy(), f.copy(), f.copy(), f.copy())
+def _bind(links: RadioLinks, x: np.ndarray, lane: np.ndarray, absent: np.ndarray) -> np.ndarray:
+    key = np.arange(links.capacity, dtype=np.int64) + 100
+    links.bind(x, absent, lane, key, np.ones(links.capacity))
+    return key
 
 
 def test_radio_links_give_the_exact_median_power_at_lane_centres() -> None:
-    """No shadowing or fading: the kernel's tabulated RSSI is the channel model's."""
+    """No shadowing or fading: the simulator's kernels give the channel model's RSSI."""
     links = _links()
     cap = links.capacity
     x = np.array([100.0, 250.0, 299.0, 310.0, 150.0, 5000.0, 200.0, 0.0])
     lane = np.array([1, 1, 0, 1, 0, 1, 1, 0], dtype=np.int64)
     absent = np.zeros(cap, dtype=np.int64)
     absent[6] = 1  # no vehicle in that row this tick
-    out = _frames(cap)
-    tabs = np.zeros(32, dtype=bool)
-    links.receive(
-        np.array([0], dtype=np.int64),
-        x,
-        absent,
-        lane,
-        np.ones(cap, dtype=np.int64),
-        np.full(cap, -1, dtype=np.int64),
-        np.zeros(cap, dtype=np.int8),
-        tabs,
-        tabs,
-        np.random.default_rng(1),
-        out,
-    )
-    got, rssi, _, zs, _, _, rid, served, rssi2, rid2 = out[:10]
+    _bind(links, x, lane, absent)
+    frames, n_links = links.receive(np.array([0], dtype=np.int64), 1)
     tx = links.specs[0].tx
     exact = mean_rx_power_dbm(links.channel, tx, x, links.lanes_y_m[lane])
     heard = exact >= links.channel.detect_dbm
-    expect = heard & (absent == 0) & (np.abs(x - tx.x_m) < links.ranges[0])
-    assert got.tolist() == expect.tolist()
-    assert not got[5]  # out of range
-    assert not got[6]  # absent
-    assert np.abs(rssi[got] - exact[got]).max() < 0.05
-    assert set(rid[got].tolist()) == {3}
-    assert served[got].all()  # the RSU serves direction +1, as every row here
-    assert np.all(zs[got] == links.specs[0].zone_speed_kmh)
-    assert (rid2 == -1).all()
-    assert np.isnan(rssi2).all()
+    in_range = (absent == 0) & (np.abs(x - tx.x_m) < links.ranges[0])
+    assert n_links == int(in_range.sum())
+    assert frames.vehicle.tolist() == np.flatnonzero(heard & in_range).tolist()  # sorted rows
+    assert 5 not in frames.vehicle  # out of range
+    assert 6 not in frames.vehicle  # absent
+    assert np.abs(frames.rssi_dbm - exact[frames.vehicle]).max() < 0.05
+    assert set(frames.rsu_id.tolist()) == {3}
+    spec = links.specs[0]
+    assert (frames.zone_speed_kmh == spec.zone_speed_kmh).all()
+    assert (frames.zone_length_m == spec.zone_length_m).all()
+    assert (frames.zone_offset_m == spec.payload_offset_m).all()
+    # positioning by RSSI: no marker, bearing or place announced
+    for name in ("marker_offset_m", "bearing_deg", "zone_lat_deg", "zone_lon_deg"):
+        assert np.isnan(getattr(frames, name)).all()
+    np.testing.assert_array_equal(frames.verified, frames.decoded)
+    assert links.count.tolist() == [int(v in frames.vehicle) for v in range(cap)]
 
 
-def test_bound_radio_is_receive_draw_for_draw() -> None:
-    """bind() + receive_bound() give receive()'s frames from the same random stream."""
-    a, b = _links(), _links()
-    cap = a.capacity
-    rng = np.random.default_rng(5)
-    x = rng.uniform(-200.0, 800.0, cap)
-    lane = rng.integers(0, 2, cap)
-    absent = (rng.random(cap) < 0.2).astype(np.int64)
-    rows = (np.ones(cap, dtype=np.int64), np.full(cap, -1, dtype=np.int64))
-    mode = np.zeros(cap, dtype=np.int8)
-    tabs = np.zeros(32, dtype=bool)
-    out_a, out_b = _frames(cap), _frames(cap)
-    b.bind(x, absent, lane, *rows, mode, tabs, tabs, out_b)
+def _heard(frames: Frames) -> dict[int, tuple[float, bool]]:
+    """Row -> (RSSI, decoded) of its frame."""
+    return {
+        int(v): (float(r), bool(d))
+        for v, r, d in zip(frames.vehicle, frames.rssi_dbm, frames.decoded, strict=True)
+    }
+
+
+def test_radio_draws_are_keyed_by_vehicle_and_tick() -> None:
+    """Shadowing, fading and decoding follow the vehicle, not its row or the other vehicles.
+
+    The same vehicles in other rows, with others around them, meet the same
+    channel tick by tick; another seed meets another one.
+    """
+    ch = replace(
+        ChannelParams(),
+        shadowing_db=4.0,
+        fading=FadingParams(model="rician", k_factor_db=3.0),
+    )
+    cap = 6
+    a, b, c = _links(cap, channel=ch), _links(cap, channel=ch), _links(cap, channel=ch, seed=12)
+    lane = np.zeros(cap, dtype=np.int64)
+    xa, xb = np.zeros(cap), np.zeros(cap)
+    absent_a = np.array([0, 0, 0, 1, 1, 1])
+    absent_b = np.zeros(cap, dtype=np.int64)  # a fourth vehicle in row 1 here
+    key = np.arange(cap, dtype=np.int64)
+    a.bind(xa, absent_a, lane, key, np.ones(cap))
+    key_b = np.array([2, 50, 0, 1, 7, 8])  # the same three vehicles, other rows
+    b.bind(xb, absent_b, lane, key_b, np.ones(cap))
+    c.bind(xa, absent_a, lane, key, np.ones(cap))
     beacon = np.array([0], dtype=np.int64)
-    ra, rb = np.random.default_rng(9), np.random.default_rng(9)
-    for _ in range(20):
-        x += 3.0
-        na = a.receive(beacon, x, absent, lane, *rows, mode, tabs, tabs, ra, out_a)
-        assert b.receive_bound(beacon, rb) == na
-        for u, v in zip(out_a, out_b, strict=True):
-            np.testing.assert_array_equal(u, v)
-    assert ra.random() == rb.random()  # the streams advanced alike
-    b.resize(2 * cap)
+    rows_b = {0: 2, 1: 3, 2: 0}  # vehicle -> its row in b
+    differs = compared = 0
+    for tick in range(1, 200):
+        xa[:3] = np.array([0.0, 40.0, 150.0]) + 2.5 * tick
+        xb[[2, 3, 0]] = xa[:3]
+        xb[[1, 4, 5]] = [100.0, 5000.0, 5000.0]
+        fa, _ = a.receive(beacon, tick)
+        got_a = _heard(fa)
+        fb, _ = b.receive(beacon, tick)
+        got_b = _heard(fb)
+        for v in range(3):
+            assert got_a.get(v) == got_b.get(rows_b[v])
+            compared += v in got_a
+        c.receive(beacon, tick)
+        differs += int(a.pair_rssi[0] != c.pair_rssi[0])
+    assert compared > 400  # frames heard, not only silence
+    assert differs > 100  # another seed: another channel
+
+
+def test_a_stale_binding_is_refused() -> None:
+    links = _links()
+    cap = links.capacity
+    _bind(links, np.zeros(cap), np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64))
+    links.resize(2 * cap)
     with pytest.raises(ParameterError):
-        b.receive_bound(beacon, rb)  # stale binding
+        links.receive(np.array([0], dtype=np.int64), 1)
 
 
 @pytest.mark.parametrize("rate_hz", [10.0, 4.0, 1.0])
 def test_beacon_mask_is_the_floor_rule(rate_hz: float) -> None:
     """Exactly the RSUs whose beacon count floor((t - phase) f) changed in the tick."""
-    links = _links()
-    links.phases_s = []  # (the kernel reads its own copies, set at construction)
     phases = np.array([0.0, 0.037, 0.1, 0.0999999])
     enabled = np.array([True, True, True, False])
     dt = 0.1
@@ -122,43 +150,61 @@ def test_beacon_mask_is_the_floor_rule(rate_hz: float) -> None:
         assert [r for r in range(4) if mask >> r & 1] == due
 
 
-def test_bound_step_is_step() -> None:
-    """BoundStep on refilled input buffers gives step()'s state and outputs, tick by tick."""
+def _snapshot(state: object) -> dict[str, np.ndarray]:
+    return {k: v.copy() for k, v in vars(state).items()}
+
+
+def test_idle_rows_are_the_controllers_fixed_point() -> None:
+    """What the co-simulation skips: an idle row, stepped with no frame, stays as it is.
+
+    One vehicle drives past an RSU heard over 500 m either side, and on until
+    the controller forgets it; at every tick where the pool calls its row
+    idle, a tick with no frame changes no array of its state (so the runner
+    may skip the controller then), and a row that tracks an RSU, even one
+    done with, is not idle.
+    """
     p = IvuParams()
-    n = 6
-    a, b = init_state(n, p), init_state(n, p)
+    pool = IvuPool(p, capacity=1)
+    row = pool.add("car")
+    pool.state.rows(row, row + 1).listening_since(0.0)
+    pool.state.rows(row, row + 1).no_pole_before(0.0)
+    idle = np.zeros(1, dtype=bool)
+    pool.idle(pool.state.mode, idle)
+    assert idle[0]  # a fresh row
     rng = np.random.default_rng(3)
-    inp = TickInputs.quiet(n, time_s=0.0, speed_mps=0.0, odometer_m=0.0)
-    bound = BoundStep(b, inp, p)
-    x0 = rng.uniform(-300.0, 0.0, n)
-    x = x0.copy()
-    v = np.full(n, 100 / 3.6)
-    modes = set()
-    for k in range(900):
-        inp.time_s.fill(k * 0.1)
-        inp.speed_mps[:] = v
-        inp.odometer_m[:] = x - x0
-        d = np.hypot(500.0 - x, 5.0)
-        r = rx_power_dbm(d) + 4.0 * rng.standard_normal(n)
-        inp.frame_received[:] = (r > -90.0) & (x < 600.0)
-        inp.rssi_dbm[:] = np.where(inp.frame_received, r, np.nan)
-        _, c = step(a, inp, p)
-        bound()
-        np.testing.assert_array_equal(b.limit_mps, c.limit_mps)
-        np.testing.assert_array_equal(b.mode, c.state)
-        np.testing.assert_array_equal(bound.prev_state, c.prev_state)
-        np.testing.assert_array_equal(bound.entered, c.entered)
-        np.testing.assert_array_equal(bound.distance_estimate_m, c.distance_estimate_m)
-        np.testing.assert_array_equal(bound.distance_sigma_m, c.distance_sigma_m)
-        np.testing.assert_array_equal(bound.direction, c.direction)
-        modes |= set(c.state.tolist())
-        v = np.maximum(np.minimum(c.limit_mps, v + 0.2), 0.0)
-        x = x + v * 0.1
-    for name in ("rsu_pos_m", "passed_m", "samples", "served_ids", "trend"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    np.testing.assert_array_equal(a.bank.x, b.bank.x)
-    # the drive went through the episode, not only LISTENING
-    assert {int(IvuMode.BRAKING), int(IvuMode.ZONE)} <= modes
+    x, v = 0.0, 90 / 3.6
+    seen_idle = seen_busy = 0
+    for k in range(1, 4000):
+        d = math.hypot(1000.0 - x, 6.0)
+        rx = -30.0 - 20.0 * math.log10(d) + 2.0 * rng.standard_normal()
+        heard = abs(x - 1000.0) < 500.0
+        frames = Frames.make([0], rssi_dbm=rx, rsu_id=5) if heard else Frames.empty()
+        inp = TickInputs.make(1, time_s=k * 0.1, speed_mps=v, odometer_m=x, frames=frames)
+        if idle[0]:
+            seen_idle += 1
+            before = _snapshot(pool.state)
+            quiet = TickInputs.make(1, time_s=k * 0.1, speed_mps=v, odometer_m=x)
+            _, c = step(pool.state, quiet, p)
+            assert c.limit_mps[0] == p.release_limit_mps
+            after = _snapshot(pool.state)
+            if k == 1:
+                # The one change a never-stepped row sees: init_state's binding slot
+                # (0) becomes "none" (-1); nothing but IvuState.binding() reads it.
+                assert after["VI"][0, VI_SLOT] == -1
+                after["VI"][0, VI_SLOT] = before["VI"][0, VI_SLOT]
+            for name, arr in after.items():
+                np.testing.assert_array_equal(arr, before[name], err_msg=name)
+        else:
+            seen_busy += 1
+        _, c = step(pool.state, inp, p)
+        pool.idle(c.state, idle)
+        if (pool.state.SI[0, :, 0] != -1).any():
+            assert not idle[0]
+        v = max(min(c.limit_mps[0], 90 / 3.6), 0.5)
+        x += v * 0.1
+    assert seen_idle > 300  # before the RSU and once it is forgotten
+    assert seen_busy > 300
+    assert idle[0]
 
 
 def test_pool_frees_rows_as_fresh_listening_rows() -> None:
@@ -166,16 +212,17 @@ def test_pool_frees_rows_as_fresh_listening_rows() -> None:
     params = IvuParams()
     pool = IvuPool(params, capacity=2)
     a = pool.add("a")
-    pool.state.mode[a] = int(IvuMode.BRAKING)
+    pool.state.VI[a, :] = [int(IvuMode.BRAKING), 0]
     pool.state.limit_mps[a] = 1.0
-    pool.state.rsu_pos_m[a] = 480.0
-    pool.state.fir.buffer[a, :] = 7.0
+    pool.state.SI[a, 0, 0] = 7  # tracking RSU 7
+    pool.state.GP[a] = 0.25
     pool.remove("a")
     fresh = init_state(1, params)
     assert pool.state.mode[a] == int(IvuMode.LISTENING)
     assert pool.state.limit_mps[a] == fresh.limit_mps[0]
-    np.testing.assert_array_equal(pool.state.rsu_pos_m[a], fresh.rsu_pos_m[0])  # NaN
-    np.testing.assert_array_equal(pool.state.fir.buffer[a], fresh.fir.buffer[0])
+    for name in ("SF", "SI", "HF", "GP", "GM", "GF", "VF", "VI"):
+        np.testing.assert_array_equal(getattr(pool.state, name)[a], getattr(fresh, name)[0])
+    assert pool.vehicle_of[a] is None
 
 
 def test_user_network_lines_keep_the_lane_centres_and_a_grid() -> None:
@@ -189,6 +236,15 @@ def test_user_network_lines_keep_the_lane_centres_and_a_grid() -> None:
     assert np.abs(probe[:, None] - ys[None, :]).min(axis=1).max() <= 0.5 * USER_GRID_M + 1e-9
 
 
+def test_the_radio_constants_are_the_engines() -> None:
+    """The tables' margin and PER step are the engine's: the same site, the same links."""
+    from rfbump.sim import engine
+    from rfbump.sumo import radio_link
+
+    assert radio_link.TABLE_MARGIN_M == engine._TABLE_MARGIN_M
+    assert radio_link.PER_STEP_DB == engine._PER_STEP_DB
+
+
 def _tables(n: int, cap: int) -> tuple[np.ndarray, ...]:
     FF = np.zeros((kn.FF_ROWS, n))
     FF[[kn.FF_BUMP_KMH, kn.FF_ZONE_KMH]] = -1.0
@@ -197,6 +253,7 @@ def _tables(n: int, cap: int) -> tuple[np.ndarray, ...]:
     FI = np.zeros((kn.FI_ROWS, n), dtype=np.int64)
     FI[kn.FI_ROW] = -1
     PF = np.zeros((kn.PF_ROWS, cap))
+    PF[kn.PF_ODO_SCALE] = 1.0
     PI = np.zeros((kn.PI_ROWS, cap), dtype=np.int64)
     return FF, FI, PF, PI
 
@@ -235,8 +292,7 @@ def _observe(
         PI,
         kw.get("frame", np.array([0.0, 0.0, 1.0, 0.0])),
         kw.get("lanes", np.array([-5.25, -1.75, 1.75, 5.25])),
-        np.zeros(PF.shape[1], dtype=np.int8),
-        0,
+        kw.get("idle", np.ones(PF.shape[1], dtype=bool)),
     )
 
 
@@ -245,11 +301,14 @@ def test_observe_derives_acceleration_odometer_and_the_ivu_rows() -> None:
     FI[kn.FI_CW] = [0, 1, 0]  # eastbound, westbound, eastbound
     FI[kn.FI_EQUIPPED] = [1, 1, 0]
     FI[kn.FI_ROW] = [2, 0, -1]
+    PF[kn.PF_ODO_SCALE, 0] = 1.01  # the westbound car's odometer reads 1 % long
+    idle = np.array([False, True, True, True])
     # step 1: first sight of each vehicle
     hard, present, busy = _observe(
-        [100.0, -1.75, 800.0, 1.75, 452.0, -1.7], [30.0, 20.0, 5.0], FF, FI, PF=PF, PI=PI
-    )
-    assert (hard, present, busy) == (0, 2, 0)
+        [100.0, -1.75, 800.0, 1.75, 452.0, -1.7], [30.0, 20.0, 5.0], FF, FI, PF=PF, PI=PI,
+        idle=idle,
+    )  # fmt: skip
+    assert (hard, present, busy) == (0, 2, 1)  # row 0 (the westbound car) is busy
     assert PI[kn.PI_ABSENT].tolist() == [0, 1, 0, 1]
     assert PF[kn.PF_ODO, [2, 0]].tolist() == [0.0, 0.0]
     assert PI[kn.PI_LANE, [2, 0]].tolist() == [1, 2]  # nearest lane centre
@@ -263,7 +322,7 @@ def test_observe_derives_acceleration_odometer_and_the_ivu_rows() -> None:
     assert hard == 2  # the first (-4 m/s^2) and the unequipped third (-10 m/s^2)
     assert FI[kn.FI_HARD_ANY].tolist() == [1, 0, 1]
     assert PF[kn.PF_ODO, 2] == pytest.approx(2.6)
-    assert PF[kn.PF_ODO, 0] == pytest.approx(2.05)
+    assert PF[kn.PF_ODO, 0] == pytest.approx(2.05 * 1.01)  # the IVU's odometer, scale error in
     # still braking hard: the same event goes on
     hard, _, _ = _observe(
         [105.0, -1.75, 796.0, 1.75, 452.8, -1.7], [29.1, 19.8, 4.0], FF, FI, PF=PF, PI=PI
@@ -285,19 +344,23 @@ def test_observe_rotates_a_user_network_into_the_rsu_frame() -> None:
     assert PI[kn.PI_LANE, 0] == 1
 
 
-def test_commands_lower_at_once_lift_at_once_and_thin_out_the_ramp() -> None:
+def test_commands_lower_at_once_lift_at_once_and_thin_out_rises() -> None:
     FF, FI, PF, PI = _tables(1, 1)
     PI[kn.PI_GI, 0] = 0
     PF[kn.PF_TYPE_MAX, 0] = 50.0
     PF[kn.PF_COMMANDED, 0] = 50.0
     out_row, out_speed = np.zeros(1, dtype=np.int64), np.zeros(1)
     release = 33.3
+    zone_ids, zone_mps = np.array([4, -2], dtype=np.int64), np.array([1.67, 6 / 3.6])
+    rels = iter(np.arange(-300.0, 300.0, 2.0))
 
-    def tick(limit: float, state: int = 0) -> list[float]:
+    def tick(limit: float, rsu: int = 4) -> list[float]:
+        PF[kn.PF_REL, 0] = next(rels)
         n = kn.commands(
             np.array([limit]),
-            np.array([state], dtype=np.int8),
-            7,
+            np.array([rsu], dtype=np.int64),
+            zone_ids,
+            zone_mps,
             release * 0.999,
             1e-3,
             0.5,
@@ -310,20 +373,35 @@ def test_commands_lower_at_once_lift_at_once_and_thin_out_the_ramp() -> None:
         )
         return out_speed[:n].tolist()
 
-    assert tick(release) == []  # not limited: the type's own maximum, unchanged
+    assert tick(release, rsu=-1) == []  # not limited: the type's own maximum, unchanged
     sent = [tick(lim) for lim in (20.0, 19.3, 19.3, 1.67)]
     assert sent == [[20.0], [19.3], [], [1.67]]  # every lower limit goes out, at once
     assert FF[kn.FF_MIN_LIMIT_KMH, 0] == pytest.approx(1.67 * 3.6)
-    ramp = [tick(1.67 + 0.2 * i, state=7) for i in range(1, 8)]
+    assert np.isnan(FF[kn.FF_RELEASE_START_M, 0])  # held at the zone's speed
+    at = PF[kn.PF_REL, 0]
+    ramp = [tick(1.67 + 0.2 * i) for i in range(1, 8)]
+    assert FF[kn.FF_RELEASE_START_M, 0] == pytest.approx(at + 2.0)  # the hold ended there
     # rising: once it has risen 0.5 m/s since the last command, never above the IVU's limit
     assert [len(r) for r in ramp] == [0, 0, 1, 0, 0, 1, 0]
     assert ramp[2][0] == pytest.approx(1.67 + 0.6)
     assert ramp[5][0] == pytest.approx(1.67 + 1.2)
     assert PF[kn.PF_COMMANDED, 0] <= 1.67 + 0.2 * 7
     assert FI[kn.FI_LIMITED_NOW, 0] == 1
-    assert tick(release) == [50.0]  # lifted: straight back to the type's maximum
+    lifted_at = PF[kn.PF_REL, 0] + 2.0
+    assert tick(release, rsu=-1) == [50.0]  # lifted: straight back to the type's maximum
     assert FI[kn.FI_LIMITED_NOW, 0] == 0
     assert FI[kn.FI_EPISODES, 0] == 1
+    assert FF[kn.FF_RELEASED_AFTER_M, 0] == pytest.approx(lifted_at)
+    # A limit that never held a zone's speed ends no hold; a lift straight
+    # from the hold ends it where the limit is lifted.
+    start = FF[kn.FF_RELEASE_START_M, 0]
+    tick(10.0)
+    tick(release, rsu=-1)
+    assert FF[kn.FF_RELEASE_START_M, 0] == start
+    assert FI[kn.FI_EPISODES, 0] == 2
+    tick(6 / 3.6, rsu=-2)  # the fallback zone's speed
+    tick(release, rsu=-1)
+    assert FF[kn.FF_RELEASE_START_M, 0] == FF[kn.FF_RELEASED_AFTER_M, 0]
 
 
 @needs_libsumo

@@ -6,7 +6,8 @@ a pool: a departing equipped vehicle takes a free row (freshly reset), an
 arriving one frees it, and the pool doubles when full. The controller's state
 is a tree of dataclasses of arrays; which axis of each array is the vehicle
 axis is found once by comparing ``init_state(1)`` with ``init_state(2)``, so
-the pool needs no knowledge of the state's fields.
+the pool needs no knowledge of the state's fields (but for :meth:`IvuPool.idle`,
+which reads which RSUs a row tracks).
 """
 
 from __future__ import annotations
@@ -15,8 +16,13 @@ import dataclasses
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from rfbump.ivu.controller import IvuParams, IvuState, init_state
+from rfbump.ivu import kernel as ivu_kernel
+from rfbump.ivu.controller import IvuMode, IvuParams, IvuState, init_state
+
+#: Modes of a row that, tracking no RSU, a tick with no frame leaves as it is.
+IDLE_MODES = (IvuMode.LISTENING, IvuMode.EXEMPT)
 
 
 def _axes(a: Any, b: Any) -> Any:
@@ -56,6 +62,8 @@ class IvuPool:
         self._axes = _axes(init_state(1, params), init_state(2, params))
         self._fresh = init_state(1, params)
         self.state: IvuState = init_state(capacity, params)
+        self._idle_modes = np.zeros(max(int(m) for m in IvuMode) + 1, dtype=np.bool_)
+        self._idle_modes[[int(m) for m in IDLE_MODES]] = True
         self.row_of: dict[str, int] = {}
         self._free: list[int] = list(range(capacity - 1, -1, -1))
         self.vehicle_of: list[str | None] = [None] * capacity
@@ -84,6 +92,19 @@ class IvuPool:
             value[tuple(index)] = fresh[tuple(src)]
 
         _walk(self.state, self._fresh, self._axes, reset)
+
+    def idle(self, mode: npt.NDArray[Any], out: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        """Which rows a tick with no frame leaves as they are, into ``out`` (shape ``(capacity,)``).
+
+        A row is idle when it tracks no RSU (no slot held, not even one done
+        with) and its mode (``mode``, the codes of the last step's
+        ``Commands.state``) is LISTENING or EXEMPT: the controller then keeps
+        its limit at the release speed and changes nothing (its odometer
+        start must be set, :meth:`rfbump.ivu.controller.IvuState.listening_since`).
+        """
+        free = (self.state.SI[:, :, ivu_kernel.SI_ID] == -1).all(axis=1)
+        np.logical_and(free, self._idle_modes[mode], out=out)
+        return out
 
     def add(self, vehicle_id: str) -> int:
         """Give ``vehicle_id`` a fresh row; return it."""

@@ -5,11 +5,12 @@ vehicle in the network into arrays and calls :func:`observe` once: one pass
 that does the per-vehicle book-keeping of the metrics (speed profile, speed on
 the bump site and in the zone, hard braking) and fills the IVU pool's input
 rows (road-frame position, lane, speed, odometer) for the equipped vehicles.
-The radio (:func:`rfbump.sim.kernels.select_pairs` and
-:func:`rfbump.sim.kernels.channel`, the simulator's own kernels) and the
-controller (:func:`rfbump.ivu.controller.step`) run next; :func:`commands`
-then turns the controller's limits into the few ``setMaxSpeed`` calls that
-change something, and keeps the IVU book-keeping.
+The radio (:class:`rfbump.sumo.radio_link.RadioLinks`: the simulator's own
+kernels :func:`rfbump.sim.kernels.select_pairs`,
+:func:`rfbump.sim.kernels.links` and :func:`rfbump.sim.kernels.frames_of`)
+and the controller (:func:`rfbump.ivu.controller.step`) run next;
+:func:`commands` then turns the controller's limits into the few
+``setMaxSpeed`` calls that change something, and keeps the IVU book-keeping.
 
 One pass each instead of some hundred NumPy expressions per step: besides
 their own cost, those expressions' temporaries and the interpreter's code
@@ -41,12 +42,20 @@ FF_ROWS = 7
 FI_CW, FI_EQUIPPED, FI_ROW, FI_HARD_NOW, FI_HARD_ANY = range(5)
 FI_LIMITED_ANY, FI_LIMITED_NOW, FI_EPISODES = range(5, 8)
 FI_ROWS = 8
-# Rows of the IVU pool's float table ``PF`` (one column per controller row).
-PF_X, PF_SPEED, PF_ODO, PF_REL, PF_COMMANDED, PF_TYPE_MAX = range(6)
-PF_ROWS = 6
-# Rows of the IVU pool's int table ``PI``.
-PI_GI, PI_ABSENT, PI_LANE, PI_DIR, PI_RELEASE_SEEN = range(5)
+# Rows of the IVU pool's float table ``PF`` (one column per controller row):
+# road-frame x [m], speed [m/s], the IVU's odometer [m] (its wheel odometry,
+# scale error included), position relative to the bump site [m], what SUMO
+# was last told [m/s], the vehicle type's own maximum [m/s], the direction of
+# travel on the road frame (+1, -1) and the odometer's scale 1 + delta.
+PF_X, PF_SPEED, PF_ODO, PF_REL, PF_COMMANDED, PF_TYPE_MAX, PF_DIR, PF_ODO_SCALE = range(8)
+PF_ROWS = 8
+# Rows of the IVU pool's int table ``PI``: fleet index (-1: free row), absent
+# this step, lane index, held at its zone's speed in this episode, the hold's
+# end recorded in this episode.
+PI_GI, PI_ABSENT, PI_LANE, PI_HELD, PI_RELEASE_SEEN = range(5)
 PI_ROWS = 5
+#: A limit within this of the binding zone's speed holds it [m/s].
+HOLD_TOL_MPS = 1e-3
 
 
 @_jit
@@ -75,8 +84,7 @@ def observe(
     PI: Any,
     frame: Any,
     lanes_y: Any,
-    mode: Any,
-    listening: int,
+    idle: Any,
 ) -> tuple[int, int, int]:
     """Book-keep one SUMO step of the ``k`` vehicles in the network; fill the IVU rows.
 
@@ -98,13 +106,16 @@ def observe(
     - an equipped vehicle with an IVU row fills it: the radio frame's
       :math:`x` (``frame`` = ``(x0, y0, cos h, sin h)``, rotation of the
       network into the RSU's road frame), the nearest of ``lanes_y``
-      (road-frame lateral, sorted), speed, odometer (``odo``, or on the
-      generated road :math:`s - s_0`, the distance driven since its first
-      step; SUMO's own odometer also counts 0.1 m for each junction's
-      internal lane, which has no extent along the road) and :math:`r`.
+      (road-frame lateral, sorted), speed, the IVU's odometer (the distance
+      driven, ``odo``, or on the generated road :math:`s - s_0` since its
+      first step, times the row's scale ``PF_ODO_SCALE``, the wheel
+      odometry's own error; SUMO's own odometer also counts 0.1 m for each
+      junction's internal lane, which has no extent along the road) and
+      :math:`r`.
 
     Rows not filled are marked absent. Returns (hard braking events started,
-    equipped vehicles present, IVU rows not LISTENING among them).
+    equipped vehicles present, IVU rows among them that are not ``idle``:
+    whose controller state a tick with no frame would change).
     """
     nb = speed_sum.shape[0] // 2
     width = starts.shape[1]
@@ -161,7 +172,7 @@ def observe(
         if not rf or row < 0:
             continue
         present += 1
-        if mode[row] != listening:
+        if not idle[row]:
             busy += 1
         dx = xi - x0
         dy = xy[2 * i + 1] - y0
@@ -176,7 +187,8 @@ def observe(
                 lane = m
         PF[PF_X, row] = rx
         PF[PF_SPEED, row] = vi
-        PF[PF_ODO, row] = s - FF[FF_ALONG0, g] if along_from_x else odo[i]
+        driven = s - FF[FF_ALONG0, g] if along_from_x else odo[i]
+        PF[PF_ODO, row] = PF[PF_ODO_SCALE, row] * driven
         PF[PF_REL, row] = rel
         PI[PI_LANE, row] = lane
         PI[PI_ABSENT, row] = 0
@@ -186,8 +198,9 @@ def observe(
 @_jit
 def commands(
     limit_mps: Any,
-    state: Any,
-    releasing: int,
+    rsu_id: Any,
+    zone_ids: Any,
+    zone_speed_mps: Any,
     release_below_mps: float,
     tol_mps: float,
     rise_mps: float,
@@ -204,15 +217,23 @@ def commands(
     SUMO's maximum speed is then :math:`L`, else the vehicle type's own
     maximum. A command goes out (rows ``out_row``, speeds ``out_speed``;
     returns how many) when the target is below the one SUMO has by more than
-    ``tol_mps``, when the limit is lifted, and when a rising limit (the
-    release ramp) has risen by at least ``rise_mps`` since the last command:
-    SUMO's maximum speed is then never above the IVU's limit, and at most
-    ``rise_mps`` below it while the limit rises. Book-keeping (fleet tables): limited at all, lowest
-    limit [km/h], limited now, where the limit started to rise (the first
-    tick in ``releasing``) and where it was lifted (relative to the bump site
-    [m]), and the number of times it was lifted.
+    ``tol_mps``, when the limit is lifted, and when a rising limit has risen
+    by at least ``rise_mps`` since the last command: SUMO's maximum speed is
+    then never above the IVU's limit, and at most ``rise_mps`` below it while
+    the limit rises.
+
+    Book-keeping (fleet tables): limited at all, lowest limit [km/h], limited
+    now, where the hold ended and where the limit was lifted (relative to the
+    bump site [m]), and the number of times it was lifted. The *hold* is the
+    limit at the binding zone's speed (``rsu_id``: the controller's binding
+    RSU per row; ``zone_ids``/``zone_speed_mps``: each RSU's zone speed, as
+    its payload announces it); it ends when the limit first rises above that
+    speed (the controller lets the vehicle up to the bump's bound once its
+    belief puts it past the zone's end but for the zone-speed risk), or is
+    lifted. Both are reset when the limit is lifted (one per zone served).
     """
     n = 0
+    n_zones = zone_ids.shape[0]
     for row in range(PI.shape[1]):
         if PI[PI_ABSENT, row] != 0:
             continue
@@ -227,17 +248,27 @@ def commands(
             n += 1
             PF[PF_COMMANDED, row] = target
         rel = PF[PF_REL, row]
-        if state[row] == releasing and PI[PI_RELEASE_SEEN, row] == 0:
-            FF[FF_RELEASE_START_M, g] = rel
-            PI[PI_RELEASE_SEEN, row] = 1
         was = FI[FI_LIMITED_NOW, g] != 0
         if limited:
             FI[FI_LIMITED_ANY, g] = 1
             if lim * 3.6 < FF[FF_MIN_LIMIT_KMH, g]:
                 FF[FF_MIN_LIMIT_KMH, g] = lim * 3.6
+            vz = math.nan
+            for z in range(n_zones):
+                if zone_ids[z] == rsu_id[row]:
+                    vz = zone_speed_mps[z]
+            if lim <= vz + HOLD_TOL_MPS:
+                PI[PI_HELD, row] = 1
+            elif PI[PI_HELD, row] != 0 and PI[PI_RELEASE_SEEN, row] == 0:
+                FF[FF_RELEASE_START_M, g] = rel
+                PI[PI_RELEASE_SEEN, row] = 1
         elif was:
+            if PI[PI_HELD, row] != 0 and PI[PI_RELEASE_SEEN, row] == 0:
+                FF[FF_RELEASE_START_M, g] = rel  # lifted straight from the hold
             FF[FF_RELEASED_AFTER_M, g] = rel
             FI[FI_EPISODES, g] += 1
+            PI[PI_HELD, row] = 0
+            PI[PI_RELEASE_SEEN, row] = 0
         FI[FI_LIMITED_NOW, g] = 1 if limited else 0
     return n
 

@@ -1,4 +1,4 @@
-"""RSSI of every RSU's beacon at SUMO's vehicle positions, with the simulator's own kernels.
+"""Every RSU's beacon at SUMO's vehicle positions, with the simulator's own radio kernels.
 
 Each RSU is a :class:`rfbump.sim.scenario.RsuSpec` (its transmitter and
 payload) in the simulator's road frame: x along the road, y lateral
@@ -6,33 +6,37 @@ payload) in the simulator's road frame: x along the road, y lateral
 SUMO's network coordinates *are* that frame (see
 :mod:`rfbump.sumo.network`); on a user's network a frame is set at the RSU
 (origin and heading) and positions are rotated into it
-(:func:`rfbump.sumo.kernels.observe` does that). The received power is the
-simulator's tick (:func:`rfbump.sim.engine.run`, step 2), computed by the
-very kernels the simulator runs, :func:`rfbump.sim.kernels.select_pairs`
-(the links within each RSU's radio range,
-:func:`rfbump.radio.channel.radio_range_m`) and
-:func:`rfbump.sim.kernels.channel`:
+(:func:`rfbump.sumo.kernels.observe` does that). A tick's frames are the
+simulator's tick (:mod:`rfbump.sim.chunk`, ``_radio`` and ``_frames``),
+computed by the very kernels the simulator runs:
+:func:`rfbump.sim.kernels.select_pairs` (the links within each RSU's radio
+range, :func:`rfbump.radio.channel.radio_range_m`),
+:func:`rfbump.sim.kernels.links`, the received power
 
 .. math::
-    P_{rx} = \\bar P_{rx}(x, \\mathrm{lane}) + S - B + F \\quad [\\mathrm{dBm}]
+    P = \\bar P_r(x, \\mathrm{lane}) + S_{site}(x) + S_i(x) + F - B + O_i
+    \\quad [\\mathrm{dBm}]
 
-with the median from each RSU's :class:`rfbump.radio.channel.LinkTable`
-(:func:`rfbump.radio.channel.link_table`, per lane), a Gudmundson-correlated
-shadowing :math:`S` per (vehicle, RSU) advanced by the distance moved along
-the road, the 3GPP highway model's vehicle blockage :math:`B` and a fresh
-small-scale fading :math:`F` per frame. A frame is received when
-:math:`P_{rx}` is above the detection level and decoded with probability
-:math:`1 - \\mathrm{PER}(P_{rx})`; each vehicle keeps one frame per tick
-(the RSU its IVU tracks, else the strongest, one it ignores last). Beacons go
-out at ``beacon_rate_hz`` with a random phase per RSU, at most one per tick.
+(the median from each RSU's :class:`rfbump.radio.channel.LinkTable` per
+lane, the site's fixed shadowing, the vehicle's own Gudmundson shadowing
+advanced by the distance it moved, fading, the 3GPP highway model's vehicle
+blockage, the receiver's offset; whether the frame is detected and decoded),
+every draw keyed by (seed, vehicle, RSU, tick or place) as in the simulator,
+and :func:`rfbump.sim.kernels.frames_of`, which lays every detected frame
+out as the controller's flat list (:class:`rfbump.ivu.controller.Frames`,
+sorted by row) with its RSU's payload: zone speed, length and offset. The
+controller gets every frame heard, as in the simulator; the marker distance,
+bearing and the zone start's latitude and longitude are not announced (NaN):
+the co-simulation positions by RSSI only. Beacons go out at
+``beacon_rate_hz`` with a random phase per RSU, at most one per tick.
 
 Lanes: on the generated road every vehicle is on a lane centre of the
-simulator scenario (SUMO changes lanes in one step), so the table is exact
-there. On a user's network the table has the RSU edge's lane centres plus a
-lateral grid every :data:`USER_GRID_M` metres over :data:`USER_SPAN_M` on
-either side; a vehicle elsewhere (another road) takes the nearest line, at
-most half a grid step off (vehicles farther than the span take the outermost
-line).
+simulator scenario (SUMO changes lanes in one step), so the link table is
+exact there. On a user's network the table has the RSU edge's lane centres
+plus a lateral grid every :data:`USER_GRID_M` metres over :data:`USER_SPAN_M`
+on either side; a vehicle elsewhere (another road) takes the nearest line,
+at most half a grid step off (vehicles farther than the span take the
+outermost line).
 """
 
 from __future__ import annotations
@@ -43,8 +47,10 @@ import numpy as np
 import numpy.typing as npt
 
 from rfbump.errors import ParameterError
+from rfbump.ivu.controller import FRAME_DTYPES, Frames
 from rfbump.radio.channel import ChannelParams, blockage_std_db, link_table, radio_range_m
-from rfbump.radio.fading import rician_k_linear, rician_los_scatter
+from rfbump.radio.fading import fading_db_quantile
+from rfbump.sim import draws
 from rfbump.sim import kernels as sk
 from rfbump.sumo import kernels as kn
 
@@ -52,12 +58,20 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 
-# PER lookup step [dB] and the table's reach beyond the links' range [m]: the
-# simulator's engine uses the same.
+# PER lookup step [dB] and the tables' reach beyond the road [m]: the
+# simulator's engine uses the same (rfbump.sim.engine, _PER_STEP_DB and
+# _TABLE_MARGIN_M; a test keeps them equal).
 PER_STEP_DB = 0.01
 TABLE_MARGIN_M = 50.0
 USER_GRID_M = 1.0
 USER_SPAN_M = 40.0
+
+
+def fade_db_table(channel: ChannelParams) -> FloatArray:
+    """The fading's quantile table in dB, as the engine draws it (one entry: no fading)."""
+    if channel.fading.model == "none":
+        return np.zeros(1)
+    return draws.quantile_table(lambda u: fading_db_quantile(channel.fading, u))
 
 
 class RadioLinks:
@@ -75,6 +89,16 @@ class RadioLinks:
         Lateral positions the link table is computed for [m], sorted, shape (l,).
     phases_s
         Beacon phase of each RSU [s], in ``[0, 1 / beacon_rate_hz)``.
+    seed
+        Seed of every keyed draw (shadowing, fading, blockage, decoding,
+        the receivers' offsets), in ``[0, 2^63)``.
+    x_range_m
+        ``(lo, hi)``: the road-frame x the link tables cover [m] (beyond
+        them a link takes the table's end value).
+    site
+        The site's fixed shadowing ``(field, x0_m, step_m)`` as
+        :func:`rfbump.sim.engine.site_field` gives it (shape ``(r, l,
+        nodes)``), on these ``lanes_y_m``; ``None``: none.
     """
 
     def __init__(
@@ -84,21 +108,25 @@ class RadioLinks:
         capacity: int,
         lanes_y_m: FloatArray,
         phases_s: list[float],
+        seed: int,
+        x_range_m: tuple[float, float],
+        site: tuple[FloatArray, float, float] | None = None,
     ) -> None:
         ch = channel
+        nr = len(specs)
+        if not 1 <= nr <= 62:
+            raise ParameterError("RSUs", nr, "1 to 62 in one co-simulation")
+        if not 0 <= seed < 2**63:
+            raise ParameterError("seed", seed, "[0, 2^63)")
         self.specs = specs
         self.channel = ch
+        self.seed = int(seed)
         self.lanes_y_m = np.asarray(lanes_y_m, dtype=np.float64)
         self.phases_s = list(phases_s)
-        self.enabled = [bool(s.enabled) for s in specs]
         self.ranges = np.array([radio_range_m(ch, s.tx) if s.enabled else 0.0 for s in specs])
         self.rsu_x = np.array([s.tx.x_m for s in specs])
-        # Links are computed within radio range only (select_pairs), so the
-        # table need not reach farther.
-        lo = float(np.min(self.rsu_x - self.ranges)) - TABLE_MARGIN_M
-        hi = float(np.max(self.rsu_x + self.ranges)) + TABLE_MARGIN_M
+        lo, hi = x_range_m
         tables = [link_table(ch, s.tx, self.lanes_y_m, lo, hi) for s in specs]
-        nr = len(specs)
         self.tab_npts = np.array([tb.values.shape[1] for tb in tables], dtype=np.int64)
         self.tab_vals = np.zeros((nr, self.lanes_y_m.size, int(self.tab_npts.max()), 3))
         for i, tb in enumerate(tables):
@@ -113,38 +141,31 @@ class RadioLinks:
         )
         self.per_tab = np.asarray(ch.frame.per(grid.astype(np.float64)), dtype=np.float64)
         self.block_std_db = blockage_std_db(ch)
-        self.sigma_db = float(ch.shadowing_db)
-        if ch.fading.model == "none":
-            self.fade_kind = sk.FADE_NONE
-        elif ch.fading.model == "nakagami":
-            self.fade_kind = sk.FADE_GAIN
-        else:
-            self.fade_kind = sk.FADE_RICIAN
-        self.fade_los, self.fade_scatter = rician_los_scatter(rician_k_linear(ch.fading))
-        # Rows of the per-link draws (one Generator call each per tick).
-        rows = 0
-        self.row_shadow = self.row_fade = self.row_block_z = -1
-        if self.sigma_db > 0.0:
-            self.row_shadow, rows = rows, rows + 1
-        if self.fade_kind == sk.FADE_RICIAN:
-            self.row_fade, rows = rows, rows + 2
-        if self.block_std_db > 0.0:
-            self.row_block_z, rows = rows, rows + 1
-        self.n_normal_rows = rows
-        self.row_block_u = 1 if self.block_std_db > 0.0 else -1
-        self.n_uniform_rows = 2 if self.block_std_db > 0.0 else 1
+        self.fade_db = fade_db_table(ch)
+        if site is None:
+            site = (np.zeros((nr, self.lanes_y_m.size, 1)), 0.0, 1.0)
+        self.site_field = np.ascontiguousarray(site[0], dtype=np.float64)
+        self.site_x0_m, self.site_step_m = float(site[1]), float(site[2])
+        if self.site_field.shape[:2] != (nr, self.lanes_y_m.size):
+            raise ParameterError(
+                "site field", self.site_field.shape, f"({nr}, {self.lanes_y_m.size}, nodes)"
+            )
+        from rfbump.sim.engine import shadow_node_m
+
+        self.node_m = shadow_node_m(ch.decorrelation_m)
         self.rsu_ids = np.array([s.rsu_id for s in specs], dtype=np.int64)
-        self.rsu_cw = np.array([int(s.carriageway) for s in specs], dtype=np.int64)
         self.zone_speed_kmh = np.array([float(s.zone_speed_kmh) for s in specs])
         self.zone_length_m = np.array([float(s.zone_length_m) for s in specs])
         self.zone_offset_m = np.array([float(s.payload_offset_m) for s in specs])
+        # Positioning by RSSI only: no marker, bearing or place announced.
+        self.marker_offset_m = np.full(nr, np.nan)
+        self.bearing_deg = np.full(nr, np.nan)
+        self.zone_lat_deg = np.full(nr, np.nan)
+        self.zone_lon_deg = np.full(nr, np.nan)
         self._beacon_sets: dict[int, IntArray] = {}
-        if nr > 62:
-            raise ParameterError("RSUs", nr, "at most 62 in one co-simulation")
         self._rate_hz = float(ch.beacon_rate_hz)
         self._phases = np.array(self.phases_s, dtype=np.float64)
-        self._enabled = np.array(self.enabled, dtype=np.bool_)
-        self._empty = np.zeros(0)
+        self._enabled = np.array([bool(s.enabled) for s in specs], dtype=np.bool_)
         self.R = np.zeros((sk.R_ROWS, nr, 0))
         self.capacity = 0
         self._bound_capacity = -1
@@ -157,21 +178,23 @@ class RadioLinks:
             return
         nr = len(self.specs)
         R = np.zeros((sk.R_ROWS, nr, capacity))
-        R[sk.R_SHADOW_X] = np.nan
+        R[sk.R_SH_K] = np.nan
         R[:, :, :old] = self.R
         self.R = R
-        self.score = np.zeros(capacity)
-        self.best_r = np.zeros(capacity, dtype=np.int64)
-        self.top_r = np.zeros((capacity, 2), dtype=np.int64)
-        self.top_rx = np.zeros((capacity, 2))
-        self.pair_v = np.zeros(max(capacity * nr, 1), dtype=np.int64)
-        self.pair_r = np.zeros(max(capacity * nr, 1), dtype=np.int64)
+        m = max(capacity * nr, 1)
+        self.pair_v = np.zeros(m, dtype=np.int64)
+        self.pair_r = np.zeros(m, dtype=np.int64)
+        self.pair_rssi = np.zeros(m)
+        self.pair_dec = np.zeros(m, dtype=np.bool_)
+        self.fr = {name: np.zeros(m, dtype=dt) for name, dt in FRAME_DTYPES.items()}
+        self.best = np.full(capacity, np.nan)
+        self.count = np.zeros(capacity, dtype=np.int64)
         self.capacity = capacity
 
     def reset_row(self, row: int) -> None:
-        """A newly assigned row starts with fresh shadowing."""
-        self.R[sk.R_SHADOW, :, row] = 0.0
-        self.R[sk.R_SHADOW_X, :, row] = np.nan
+        """A newly assigned row starts with fresh shadowing (its draws are its vehicle's)."""
+        self.R[:, :, row] = 0.0
+        self.R[sk.R_SH_K, :, row] = np.nan
 
     def beacons(self, time_s: float, dt_s: float) -> IntArray:
         """The RSUs that send a beacon in the tick ending at ``time_s``.
@@ -186,125 +209,77 @@ class RadioLinks:
             got = self._beacon_sets[mask] = np.array(due, dtype=np.int64)
         return got
 
-    def receive(
-        self,
-        beacon: IntArray,
-        x_m: FloatArray,
-        absent: IntArray,
-        lane: IntArray,
-        direction: IntArray,
-        tracked: IntArray,
-        mode: npt.NDArray[Any],
-        tracking_tab: BoolArray,
-        ignoring_tab: BoolArray,
-        rng: np.random.Generator,
-        out: tuple[Any, ...],
-    ) -> int:
-        """One tick's frames at the present rows; the one each keeps goes to ``out``.
-
-        ``x_m`` (road frame [m]), ``absent`` (nonzero: no vehicle there this
-        tick), ``lane`` (index into ``lanes_y_m``) and ``direction`` (+1 the
-        forward carriageway, -1 the other), shapes ``(capacity,)``;
-        ``tracked``/``mode`` the controller's state. ``out`` is
-        ``(got, rssi_dbm, decoded, zone_speed_kmh, zone_length_m,
-        zone_offset_m, rsu_id, served_direction, rssi2_dbm, rsu2_id,
-        zone_speed2_kmh, zone_length2_m, zone_offset2_m)``, arrays of shape
-        ``(capacity,)`` filled for every row (the last five: the tick's second
-        frame, :attr:`rfbump.ivu.controller.TickInputs.rssi2_dbm`). Returns the
-        number of links computed.
-        """
-        self.bind(x_m, absent, lane, direction, tracked, mode, tracking_tab, ignoring_tab, out)
-        return self.receive_bound(beacon, rng)
-
     def bind(
         self,
         x_m: FloatArray,
         absent: IntArray,
         lane: IntArray,
-        direction: IntArray,
-        tracked: IntArray,
-        mode: npt.NDArray[Any],
-        tracking_tab: BoolArray,
-        ignoring_tab: BoolArray,
-        out: tuple[Any, ...],
+        vehicle_key: IntArray,
+        direction: FloatArray,
     ) -> None:
-        """Bind the row arrays of :meth:`receive` for :meth:`receive_bound`.
+        """Bind the row arrays :meth:`receive` reads, shapes ``(capacity,)``.
 
-        The kernels' argument lists are built once here instead of every
-        tick; bind again after any of these arrays (or this object's, on
-        :meth:`resize`) is replaced.
+        ``x_m`` (road frame [m]), ``absent`` (nonzero: no vehicle in the row
+        this tick), ``lane`` (index into ``lanes_y_m``), ``vehicle_key`` (the
+        vehicle's number that keys its draws) and ``direction`` (+1 the
+        forward carriageway, -1 the other). The kernels' argument lists are
+        built once here instead of every tick; bind again after any of these
+        arrays (or this object's, on :meth:`resize`) is replaced.
         """
         ch = self.channel
         self._select: tuple[Any, ...] = (0, self.capacity, x_m, absent)
         self._select_tail: tuple[Any, ...] = (self.rsu_x, self.ranges, self.pair_v, self.pair_r)
-        self._head: tuple[Any, ...] = (0, self.capacity)
-        self._links: tuple[Any, ...] = (
-            self.pair_v,
-            self.pair_r,
-            x_m,
-            lane,
-            self.tab_u0,
-            self.tab_du,
-            self.tab_scale,
-            self.tab_xtx,
-            self.tab_vals,
-            self.tab_npts,
-            self.R,
-            self.sigma_db,
-            float(ch.decorrelation_m),
-        )
-        self._fading: tuple[Any, ...] = (
-            self.row_shadow,
-            self.fade_kind,
-            self.row_fade,
-            self.fade_los,
-            self.fade_scatter,
-        )
-        self._tail: tuple[Any, ...] = (
-            self.block_std_db,
-            self.row_block_z,
-            self.row_block_u,
-            float(ch.detect_dbm),
-            self.per_lo_dbm,
-            PER_STEP_DB,
-            self.per_tab,
-            tracked,
-            mode,
-            tracking_tab,
-            ignoring_tab,
-            self.rsu_ids,
-            self.zone_speed_kmh,
-            self.zone_length_m,
-            self.zone_offset_m,
-            self.rsu_cw,
-            direction,
-            self.score,
-            self.best_r,
-            *out[:8],
-            self.top_r,
-            self.top_rx,
-            *out[8:],
-        )
-        self._gamma_m = float(ch.fading.nakagami_m)
+        self._links_head: tuple[Any, ...] = (self.pair_v, self.pair_r, x_m, lane, vehicle_key,
+                                             direction)  # fmt: skip
+        self._links_tail: tuple[Any, ...] = (
+            self.seed, self.tab_u0, self.tab_du, self.tab_scale, self.tab_xtx, self.tab_vals,
+            self.tab_npts, self.site_field, self.site_x0_m, self.site_step_m, self.R,
+            float(ch.shadowing_db), float(ch.decorrelation_m), self.node_m, self.fade_db,
+            self.block_std_db, float(ch.receiver_sd_db), float(ch.detect_dbm), self.per_lo_dbm,
+            PER_STEP_DB, self.per_tab, self.pair_rssi, self.pair_dec,
+        )  # fmt: skip
+        fr = self.fr
+        self._frames_tail: tuple[Any, ...] = (
+            self.pair_v, self.pair_r, self.pair_rssi, self.pair_dec, self.rsu_ids,
+            self.zone_speed_kmh, self.zone_length_m, self.zone_offset_m, self.marker_offset_m,
+            self.bearing_deg, self.zone_lat_deg, self.zone_lon_deg,
+            fr["vehicle"], fr["rsu_id"], fr["rssi_dbm"], fr["decoded"], fr["zone_speed_kmh"],
+            fr["zone_length_m"], fr["zone_offset_m"], fr["marker_offset_m"], fr["bearing_deg"],
+            fr["zone_lat_deg"], fr["zone_lon_deg"], self.best, self.count,
+        )  # fmt: skip
         self._bound_capacity = self.capacity
 
-    def receive_bound(self, beacon: IntArray, rng: np.random.Generator) -> int:
-        """:meth:`receive` on the arrays given to :meth:`bind` (same draws, same results)."""
+    def compile(self) -> None:
+        """Compile (or load from Numba's cache) the radio's kernels: no row, no draw, no change."""
+        if self._bound_capacity != self.capacity:
+            raise ParameterError("RadioLinks binding", "stale", "bind() again after resize()")
+        links: Any = sk.links
+        links(0, *self._links_head, 0, *self._links_tail)
+        self.receive(np.zeros(0, dtype=np.int64), 0)
+
+    def receive(self, beacon: IntArray, tick: int) -> tuple[Frames, int]:
+        """The frames of the tick numbered ``tick`` from the RSUs in ``beacon``, and the links.
+
+        Returns the controller's frames (views of this object's buffers, valid
+        until the next call; ``verified`` is ``decoded``: nothing here forges
+        a signature) and the number of links computed. Also per row:
+        :attr:`count` (frames) and :attr:`best` (the strongest RSSI, NaN:
+        none).
+        """
         if self._bound_capacity != self.capacity:
             raise ParameterError("RadioLinks binding", "stale", "bind() again after resize()")
         select_pairs: Any = sk.select_pairs  # (argument lists bound in bind())
-        channel: Any = sk.channel
+        links: Any = sk.links
+        frames_of: Any = sk.frames_of
         n_pairs, _ = select_pairs(*self._select, beacon, *self._select_tail)
-        normals = rng.standard_normal((self.n_normal_rows, n_pairs))
-        uniforms = rng.random((self.n_uniform_rows, n_pairs))
-        m = self._gamma_m
-        gain = self.fade_kind == sk.FADE_GAIN
-        fade_gain = rng.gamma(m, 1.0 / m, n_pairs) if gain else self._empty
-        channel(
-            *self._head, n_pairs, *self._links, normals, uniforms, *self._fading, fade_gain,
-            *self._tail,
-        )  # fmt: skip
-        return int(n_pairs)
+        self.best.fill(np.nan)
+        self.count.fill(0)
+        if n_pairs:
+            links(n_pairs, *self._links_head, tick, *self._links_tail)
+        m = int(frames_of(0, n_pairs, *self._frames_tail))
+        fr = self.fr
+        cols = {name: a[:m] for name, a in fr.items() if name != "verified"}
+        return Frames(verified=fr["decoded"][:m], **cols), int(n_pairs)
 
 
 def user_lanes_y_m(lane_centres_y_m: list[float]) -> FloatArray:

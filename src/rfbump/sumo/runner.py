@@ -632,37 +632,24 @@ def _rsu_lanes_y(prep: Prepared, ls: Any) -> list[float]:
     return ys
 
 
-def _selection_modes() -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-    """The simulator's rule for which RSU's frame an IVU gets, as mode lookup tables.
-
-    The RSU an IVU tracks wins over stronger ones in the simulator's
-    tracking modes; one it ignores comes last in its ignoring modes
-    (:mod:`rfbump.sim.engine`, step 2). Taken from the engine itself, so
-    that a change of the rule there (issue 5) holds here too.
-    """
-    from rfbump.ivu.controller import IvuMode
-    from rfbump.sim import engine
-
-    n_modes = max(int(m) for m in IvuMode) + 1
-    tracking = np.zeros(n_modes, dtype=bool)
-    tracking[np.asarray(engine._TRACKING_MODES, dtype=np.int64)] = True
-    ignoring = np.zeros(n_modes, dtype=bool)
-    ignoring[np.asarray(engine._IGNORING_MODES, dtype=np.int64)] = True
-    return tracking, ignoring
-
-
 class _RfControl:
     """The IVU of every equipped vehicle, fed by the channel models.
 
     Built from the site's simulator scenario (:func:`site_scenario`) exactly
-    as the simulator builds it: the controller's parameters from
-    :func:`rfbump.sim.engine.make_ivu_params`, the RSUs' transmitters and the
-    channel from the scenario, the simulator's channel kernels and its rules
-    for which RSU's frame a vehicle gets in a tick
-    (:class:`rfbump.sumo.radio_link.RadioLinks`). The controller is stepped
-    only in ticks where some equipped vehicle has a frame or is not idle
-    (LISTENING with no frame is the controller's fixed point: nothing
-    changes).
+    as the simulator builds it: the controller's parameters, the site table
+    from a commissioning survey included, from
+    :func:`rfbump.sim.engine.make_ivu_params` (``[ivu] calibration``: by
+    default a survey of the site driven in the simulator,
+    :func:`rfbump.sim.engine.survey_of`; never the channel's ground truth
+    unless the scenario asks for that oracle), the RSUs' transmitters and the
+    channel from the scenario, the simulator's radio kernels
+    (:class:`rfbump.sumo.radio_link.RadioLinks`: every frame heard goes to
+    the controller) and its wheel odometry's scale error
+    (:func:`rfbump.sim.sensors.odometer_scale`). Each SUMO step is a
+    controller tick (:func:`rfbump.ivu.controller.step` on the whole pool of
+    rows); it is skipped only when no equipped vehicle has a frame and
+    every row is *idle*: no RSU tracked and LISTENING (or EXEMPT), the
+    controller's fixed point, where a tick with no frame changes nothing.
 
     Per controller row, ``PF``/``PI`` (:mod:`rfbump.sumo.kernels`) hold what
     :func:`rfbump.sumo.kernels.observe` fills from SUMO (road-frame position,
@@ -672,29 +659,40 @@ class _RfControl:
     """
 
     def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet, school_only: bool) -> None:
-        from rfbump.ivu.controller import BoundStep, IvuMode, TickInputs
-        from rfbump.sim.engine import make_ivu_params
+        from rfbump.ivu import controller as ivu
+        from rfbump.ivu import kernel as ivu_kernel
+        from rfbump.radio.channel import radio_range_m
+        from rfbump.sim import engine
         from rfbump.sumo.ivu_pool import IvuPool
-        from rfbump.sumo.radio_link import RadioLinks, user_lanes_y_m
+        from rfbump.sumo.radio_link import TABLE_MARGIN_M, RadioLinks, user_lanes_y_m
 
-        self._TickInputs = TickInputs
-        self._BoundStep = BoundStep
+        self._ivu = ivu
         self.prep = prep
         self.ls = ls
         self.fleet = fleet
         self.school_only = school_only
         sim = site_scenario(prep.scenario)
-        self.params = make_ivu_params(sim)
+        if sim.positioning != "rssi":  # (SumoScenario refuses it already)
+            raise ScenarioError(
+                f"{sim.positioning!r} is not modelled in the co-simulation; allowed: rssi",
+                key="positioning",
+            )
+        self.params = engine.make_ivu_params(sim)
         self.release_mps = self.params.release_limit_mps
         self.pool = IvuPool(self.params, capacity=64)
         self.rng = np.random.default_rng([prep.scenario.seed, 3])
         self.dt_s = prep.scenario.step_length_s
+        self.generated = prep.site is None
+        self.odometer_sd = float(sim.odometer_scale_sd)
         channel = sim.channel
-        if prep.site is None:
+        if self.generated:
             specs = list(sim.rsus)
             # the generated network is the simulator's road frame
             self.frame = np.array([0.0, 0.0, 1.0, 0.0])
-            lanes = np.unique(np.array(sim.lanes_forward_m + sim.lanes_reverse_m))
+            lanes = engine.scenario_lanes(sim)
+            # The tables and the site's fixed shadowing over the road, as the
+            # simulator lays them out for vehicles driving all of it.
+            lo, hi = -TABLE_MARGIN_M, sim.road_length_m + TABLE_MARGIN_M
         else:
             x0, y0, heading, lateral = _rsu_frame(prep, ls)
             spec0 = sim.rsus[0]
@@ -707,127 +705,81 @@ class _RfControl:
             ]
             self.frame = np.array([x0, y0, math.cos(heading), math.sin(heading)])
             lanes = user_lanes_y_m(_rsu_lanes_y(prep, ls))
+            reach = float(radio_range_m(channel, specs[0].tx)) + TABLE_MARGIN_M
+            lo, hi = -reach, reach
+        # (The site's fixed shadowing is drawn on these lanes: on a user's
+        # network, on its own lines, not on the surveyed twin's lanes.)
+        site = engine.site_field(replace(sim, rsus=tuple(specs)), lanes, lo, hi)
+        self.radio_seed = int(self.rng.integers(0, 2**63))
         phases = [float(self.rng.uniform(0.0, 1.0 / channel.beacon_rate_hz)) for _ in specs]
-        self.links = RadioLinks(specs, channel, self.pool.capacity, lanes, phases)
+        self.links = RadioLinks(
+            specs, channel, self.pool.capacity, lanes, phases, self.radio_seed, (lo, hi), site
+        )
         self.lanes_y = self.links.lanes_y_m
-        self._tracking, self._ignoring = _selection_modes()
-        self._listening = int(IvuMode.LISTENING)
-        self._releasing = int(IvuMode.RELEASING)
+        # Each zone's speed as its payload announces it, for the book-keeping
+        # of the hold (kernels.commands); the fallback zone's too.
+        self.zone_ids = np.append(self.links.rsu_ids, ivu_kernel.FALLBACK_ID).astype(np.int64)
+        self.zone_mps = kmh_to_mps(
+            np.append(self.links.zone_speed_kmh, paper.FALLBACK_ZONE_SPEED_KMH)
+        )
         self.steps_skipped = 0
         self.step_s = 0.0  # wall time in the controller's step (benchmarks)
         self.skip_idle = True
         self.commands: list[tuple[float, str, float]] = []
-        self._no_frames = True  # the frame buffers hold no frame
         self._cap = 0
         self.PF: FloatArray = np.zeros((kn.PF_ROWS, 0))
         self.PI: IntArray = np.zeros((kn.PI_ROWS, 0), dtype=np.int64)
+        self.exempt: BoolArray = np.zeros(0, dtype=np.bool_)
+        self.idle: BoolArray = np.zeros(0, dtype=np.bool_)
         self._alloc(self.pool.capacity)
 
     def _alloc(self, n: int) -> None:
         """(Re)allocate the per-row tables and the controller's input buffers."""
         old = self._cap
-
-        def grow(a: npt.NDArray[Any] | None, fill: Any, dtype: Any) -> npt.NDArray[Any]:
-            new = np.full(n, fill, dtype=dtype)
-            if a is not None:
-                new[: a.shape[0]] = a
-            return new
-
         PF = np.zeros((kn.PF_ROWS, n))
         PF[kn.PF_COMMANDED] = np.nan
         PF[kn.PF_TYPE_MAX] = np.nan
+        PF[kn.PF_DIR] = 1.0
+        PF[kn.PF_ODO_SCALE] = 1.0
         PI = np.zeros((kn.PI_ROWS, n), dtype=np.int64)
         PI[kn.PI_GI] = -1
         PI[kn.PI_ABSENT] = 1
+        exempt = np.zeros(n, dtype=np.bool_)
+        idle = np.ones(n, dtype=np.bool_)
         if old:
             PF[:, :old] = self.PF
             PI[:, :old] = self.PI
+            exempt[:old] = self.exempt
+            idle[:old] = self.idle
         self.PF, self.PI = PF, PI
-        g = getattr
-        self.row_exempt = grow(g(self, "row_exempt", None), False, bool)
-        # Input buffers, refilled in place every tick.
-        self.b_time = np.zeros(n)
-        self.b_received = np.zeros(n, dtype=bool)
-        self.b_rssi = np.full(n, np.nan)
-        self.b_zs = np.full(n, np.nan)
-        self.b_zl = np.full(n, np.nan)
-        self.b_zo = np.full(n, np.nan)
-        self.b_rid = np.full(n, -1, dtype=np.int64)
-        self.b_decoded = np.zeros(n, dtype=bool)
-        self.b_served = np.zeros(n, dtype=bool)
-        self.b_rssi2 = np.full(n, np.nan)
-        self.b_rid2 = np.full(n, -1, dtype=np.int64)
-        self.b_zs2 = np.full(n, np.nan)
-        self.b_zl2 = np.full(n, np.nan)
-        self.b_zo2 = np.full(n, np.nan)
-        self._frames = (
-            self.b_received,
-            self.b_rssi,
-            self.b_decoded,
-            self.b_zs,
-            self.b_zl,
-            self.b_zo,
-            self.b_rid,
-            self.b_served,
-            self.b_rssi2,
-            self.b_rid2,
-            self.b_zs2,
-            self.b_zl2,
-            self.b_zo2,
+        self.exempt, self.idle = exempt, idle
+        ivu = self._ivu
+        # The controller's inputs, refilled in place every tick (frames: new
+        # views of the radio's buffers). Neither GNSS nor markers, nor a
+        # heading: positioning by RSSI.
+        self.inputs = ivu.TickInputs.make(
+            n, time_s=0.0, speed_mps=0.0, odometer_m=0.0, exempt=self.exempt
         )
-        self._no_frames = True
-        self.inputs = self._TickInputs(
-            time_s=self.b_time,
-            speed_mps=self.PF[kn.PF_SPEED],
-            odometer_m=self.PF[kn.PF_ODO],
-            frame_received=self.b_received,
-            rssi_dbm=self.b_rssi,
-            zone_speed_kmh=self.b_zs,
-            zone_length_m=self.b_zl,
-            zone_offset_m=self.b_zo,
-            rsu_id=self.b_rid,
-            decoded=self.b_decoded,
-            verified=self.b_decoded,
-            served_direction=self.b_served,
-            exempt=self.row_exempt,
-            rssi2_dbm=self.b_rssi2,
-            rsu2_id=self.b_rid2,
-            zone_speed2_kmh=self.b_zs2,
-            zone_length2_m=self.b_zl2,
-            zone_offset2_m=self.b_zo2,
-        )
+        self.inputs.speed_mps = self.PF[kn.PF_SPEED]
+        self.inputs.odometer_m = self.PF[kn.PF_ODO]
+        self.inputs.exempt = self.exempt
+        self._no_frames = ivu.Frames.empty()
         self.out_row = np.zeros(n, dtype=np.int64)
         self.out_speed = np.zeros(n)
         self.links.resize(n)
+        self.links.bind(
+            self.PF[kn.PF_X], self.PI[kn.PI_ABSENT], self.PI[kn.PI_LANE], self.PI[kn.PI_GI],
+            self.PF[kn.PF_DIR],
+        )  # fmt: skip
         self._cap = n
         self._bind()
 
     def _bind(self) -> None:
-        """Bind the radio, the controller and the commands kernel to this tick's arrays.
-
-        Their argument lists (some 150 arrays) are built here, once per
-        (re)allocation of the pool or of the fleet's tables, not every tick.
-        """
-        st = self.pool.state
-        self.links.bind(
-            self.PF[kn.PF_X],
-            self.PI[kn.PI_ABSENT],
-            self.PI[kn.PI_LANE],
-            self.PI[kn.PI_DIR],
-            st.rsu_id,
-            st.mode,
-            self._tracking,
-            self._ignoring,
-            self._frames,
-        )
-        self.step_bound = self._BoundStep(st, self.inputs, self.params)
+        """Bind the commands kernel's argument list (once per (re)allocation, not every tick)."""
         f = self.fleet
-        # The controller's limit and mode after its step are what step()'s
-        # Commands would copy (limit_mps, state).
-        self._cmd_args = (
-            st.limit_mps,
-            st.mode,
-            self._releasing,
+        self._cmd_tail = (
+            self.zone_ids,
+            self.zone_mps,
             self.release_mps * RELEASE_TOL,
             SET_MAX_SPEED_TOL_MPS,
             SET_MAX_SPEED_RISE_MPS,
@@ -840,36 +792,51 @@ class _RfControl:
         )
         self._fleet_tables = (f.FF, f.FI)
 
-    def warm_up(self) -> None:
+    def compile(self) -> None:
         """Compile (or load from Numba's cache) the kernels of a tick, outside the timed loop.
 
         With no vehicle present the radio computes no link and the commands
         kernel sends nothing; the controller is stepped on a throwaway
-        one-row state. Nothing of the run's state or random stream changes.
+        one-row state with one frame. Nothing of the run's state or random
+        stream changes.
         """
-        from rfbump.ivu.controller import warm_up
+        from rfbump.sim.sensors import odometer_scale
 
-        self.links.beacons(0.0, self.dt_s)
-        beacon = np.arange(len(self.links.specs), dtype=np.int64)
-        self.links.receive_bound(beacon, np.random.default_rng(0))
-        warm_up(self.params)
-        kn.commands(
-            np.zeros(self._cap),
-            np.zeros(self._cap, dtype=np.int8),
-            *self._cmd_args[2:],
-        )
+        ivu = self._ivu
+        self.links.compile()
+        odometer_scale(np.zeros(0, dtype=np.int64), self.radio_seed, self.odometer_sd, np.zeros(0))
+        frames = ivu.Frames.make([0], rssi_dbm=-70.0)
+        inputs = ivu.TickInputs.make(1, time_s=0.0, speed_mps=10.0, odometer_m=0.0, frames=frames)
+        ivu.step(ivu.init_state(1, self.params), inputs, self.params)
+        nothing = np.zeros(self._cap, dtype=np.int64)
+        kn.commands(np.zeros(self._cap), nothing, *self._cmd_tail)
 
     def depart(self, vid: str, gi: int) -> None:
+        from rfbump.sim.sensors import odometer_scale
+
         row = self.pool.add(vid)
         if self.pool.capacity != self._cap:
             self._alloc(self.pool.capacity)
         self.links.reset_row(row)
+        # A fresh row listens from the vehicle's departure (odometer 0); on
+        # the generated road no RSU stands before its start (as the
+        # simulator's road): both make the fresh row the controller's fixed
+        # point until a frame comes.
+        fresh = self.pool.state.rows(row, row + 1)
+        fresh.listening_since(0.0)
+        if self.generated:
+            fresh.no_pole_before(0.0)
+        self.idle[row] = True
         self.fleet.row[gi] = row
         PF, PI = self.PF, self.PI
         PI[kn.PI_GI, row] = gi
-        PI[kn.PI_DIR, row] = 1 if self.fleet.cw[gi] == 0 else -1
+        PI[kn.PI_HELD, row] = 0
         PI[kn.PI_RELEASE_SEEN, row] = 0
-        self.row_exempt[row] = self.ls.vehicle.getVehicleClass(vid) == "emergency"
+        PF[kn.PF_DIR, row] = 1.0 if self.fleet.cw[gi] == 0 else -1.0
+        scale = np.zeros(1)
+        odometer_scale(np.array([gi], dtype=np.int64), self.radio_seed, self.odometer_sd, scale)
+        PF[kn.PF_ODO_SCALE, row] = scale[0]
+        self.exempt[row] = self.ls.vehicle.getVehicleClass(vid) == "emergency"
         type_max = self.ls.vehicle.getMaxSpeed(vid)
         PF[kn.PF_TYPE_MAX, row] = type_max
         PF[kn.PF_COMMANDED, row] = type_max
@@ -881,44 +848,34 @@ class _RfControl:
             if gi >= 0:
                 self.fleet.row[gi] = -1
             self.PI[kn.PI_GI, row] = -1
+            self.idle[row] = True
         self.pool.remove(vid)
 
-    def tick(self, time_s: float, busy: int) -> None:
-        """One controller tick for the equipped vehicles present now.
+    def tick(self, time_s: float, tick: int, busy: int) -> None:
+        """One controller tick (number ``tick``) for the equipped vehicles present now.
 
         :func:`rfbump.sumo.kernels.observe` has filled their rows this step;
-        ``busy`` of them are not LISTENING.
+        ``busy`` of them are not idle.
         """
-        got = False
         on_air = not self.school_only or self.prep.scenario.schedule.active(time_s)
         beacon = self.links.beacons(time_s, self.dt_s) if on_air else None
+        frames = self._no_frames
         if beacon is not None and beacon.size:
-            n_links = self.links.receive_bound(beacon, self.rng)
-            got = n_links > 0 and int(np.count_nonzero(self.b_received)) > 0
-            self._no_frames = not got
-        elif not self._no_frames:
-            self.b_received.fill(False)
-            self.b_decoded.fill(False)
-            self.b_served.fill(False)
-            self.b_rssi.fill(np.nan)
-            self.b_zs.fill(np.nan)
-            self.b_zl.fill(np.nan)
-            self.b_zo.fill(np.nan)
-            self.b_rid.fill(-1)
-            self.b_rssi2.fill(np.nan)
-            self.b_rid2.fill(-1)
-            self._no_frames = True
-        if self.skip_idle and not (got or busy):
+            frames, _ = self.links.receive(beacon, tick)
+        if self.skip_idle and not (frames.vehicle.size or busy):
             self.steps_skipped += 1
             return
-        self.b_time.fill(time_s)
+        inputs = self.inputs
+        inputs.frames = frames
+        inputs.time_s.fill(time_s)
         t0 = time.perf_counter()
-        self.step_bound()
+        _, cmd = self._ivu.step(self.pool.state, inputs, self.params)
         self.step_s += time.perf_counter() - t0
+        self.pool.idle(cmd.state, self.idle)
         f = self.fleet
         if f.FF is not self._fleet_tables[0] or f.FI is not self._fleet_tables[1]:
             self._bind()  # the fleet's tables grew (user networks)
-        n = kn.commands(*self._cmd_args)
+        n = kn.commands(cmd.limit_mps, cmd.rsu_id, *self._cmd_tail)
         if n:
             set_max = self.ls.vehicle.setMaxSpeed
             vehicle_of = self.pool.vehicle_of
@@ -1092,8 +1049,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         else:
             PF, PI = np.zeros((kn.PF_ROWS, 0)), np.zeros((kn.PI_ROWS, 0), dtype=np.int64)
             frame, lanes_y = np.array([0.0, 0.0, 1.0, 0.0]), np.zeros(1)
-        no_mode = np.zeros(0, dtype=np.int8)
-        listening = rf._listening if rf is not None else 0
+        no_rows = np.zeros(0, dtype=np.bool_)
         observe = kn.observe
         veh = ls.vehicle
         get_p, get_s = veh.getPosition, veh.getSpeed
@@ -1101,14 +1057,14 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         chain = itertools.chain.from_iterable
         nan1 = np.full(1, np.nan)
         gidx = np.zeros(0, dtype=np.int64)
-        mode0 = rf.pool.state.mode if rf is not None else no_mode
+        idle0 = rf.idle if rf is not None else no_rows
         # Compile or load the kernels before the clock starts (no vehicle: no effect).
         args = (gidx, np.zeros(0), np.zeros(0), nan1, nan1, not user, road_len, dt)
         observe(0, *args, fleet.FF, fleet.FI, starts, zone_len, bump_len, rec.lo,
                 PROFILE_BIN_M, rec.speed_sum, rec.speed_n, HARD_BRAKE_MPS2, rf is not None,
-                PF, PI, frame, lanes_y, mode0, listening)  # fmt: skip
+                PF, PI, frame, lanes_y, idle0)  # fmt: skip
         if rf is not None:
-            rf.warm_up()
+            rf.compile()
         in_sumo_s = 0.0
         in_sumo_cpu_s = 0.0
         clock, cpu_clock = time.perf_counter, time.process_time
@@ -1185,13 +1141,12 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
                     PI,
                     frame,
                     lanes_y,
-                    rf.pool.state.mode if rf is not None else no_mode,
-                    listening,
+                    rf.idle if rf is not None else no_rows,
                 )
             hard, present, busy = observe(k, gidx, xy, v, along, odo, *obs_tail)
             rec.hard_events += hard
             if rf is not None and present:
-                rf.tick(t, busy)
+                rf.tick(t, round(t / dt), busy)
             if phys is not None:
                 cw = fleet.cw[gidx]
                 if not user:
