@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rfbump import paper
-from rfbump.sumo.scenario import Demand, Road, SumoScenario
+from rfbump.sumo.scenario import Demand, Road, Rsu, SumoScenario
 
 pytestmark = pytest.mark.sumo
 
@@ -30,10 +30,15 @@ needs_channel = pytest.mark.skipif(
 
 
 def _scenario(seed: int = 7, penetration: float = 0.7) -> SumoScenario:
+    # A yagi (20 dB front to back): with the "paper" antenna, 15 dBi toward
+    # every vehicle, the two carriageways' RSSI profiles are alike and the IVU
+    # cannot tell the other carriageway by RSSI; it brakes most of its
+    # equipped vehicles too (in the simulator as well as here).
     return SumoScenario(
         name="test",
         seed=seed,
         road=Road(length_m=900.0, bump_position_m=450.0),
+        rsus=(Rsu(antenna="yagi"),),
         demand=replace(
             Demand(),
             duration_s=300.0,
@@ -111,16 +116,24 @@ def test_rf_arm_brings_served_equipped_vehicles_to_the_zone_speed(
 
 @needs_channel
 def test_rf_arm_releases_after_the_zone(prep: Prepared, arms: dict[str, ArmResult]) -> None:
+    """Held at the zone speed into the zone, lifted only past its end, before the road's end.
+
+    The controller lets a vehicle up to the bump's bound (12 km/h) once its
+    belief puts it past the zone's end but for the zone-speed risk (2 %), and
+    lifts the limit once past it but for the envelope's (1e-4).
+    """
     rf = arms["rf"]
     zone = prep.scenario.rsus[0].zone_length_m
     served = [v for v, d in prep.vehicles.items() if d.equipped and d.carriageway == "eastbound"]
     assert rf.metrics["ivu"]["not_released"] == 0
-    starts = {v: rf.release_start_m.get(v) for v in served}
-    assert all(s is not None for s in starts.values())
-    # the limit starts rising only once the vehicle is past the zone's end ...
-    assert min(s for s in starts.values() if s is not None) >= zone
-    # ... and is fully lifted before the end of the road
+    # every one was held at the zone's speed, and the hold ended in the zone at the earliest ...
+    holds = [rf.release_start_m.get(v) for v in served]
+    assert all(h is not None and h > 0.0 for h in holds)
+    assert np.mean([h is not None and h >= zone for h in holds]) >= 0.9  # mostly past its end
+    # ... and the limit was lifted past the zone's end, before the end of the road
     assert set(rf.released_after_m) >= set(served)
+    assert min(rf.released_after_m[v] for v in served) >= zone
+    assert {rf.episodes[v] for v in served} <= {1, 2}  # (2: a blip at the first frames)
 
 
 @needs_channel
@@ -177,18 +190,9 @@ def test_network_is_the_simulators_road_frame(prep: Prepared) -> None:
     assert max(xs) == pytest.approx(prep.scenario.road.length_m)
 
 
-def test_rsu_selection_modes_are_the_simulators() -> None:
-    from rfbump.sim import engine
-    from rfbump.sumo.runner import _selection_modes
-
-    tracking, ignoring = _selection_modes()
-    assert set(np.flatnonzero(tracking)) == {int(m) for m in engine._TRACKING_MODES}
-    assert set(np.flatnonzero(ignoring)) == {int(m) for m in engine._IGNORING_MODES}
-
-
 @needs_channel
 def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
-    """The IVU is stepped only while some equipped vehicle has a frame or is busy."""
+    """The IVU is skipped only in ticks with no frame where every row is idle."""
     from rfbump.sumo.scenario import Schedule
 
     sc = replace(
@@ -201,8 +205,8 @@ def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
     prep_ = prepare(sc, tmp_path)
     skipping = run_arm(prep_, "rf_school")
     stepping = run_arm(prep_, "rf_school", skip_idle=False)
-    # (IVUs holding a zone stay busy until the pass detector's hold ends,
-    # which keeps them busy longer than before issue 5's release rule.)
+    # (IVUs stay busy until they forget the RSU: the vehicles that heard it
+    # have left the road before the ticks are skipped.)
     assert skipping.timing_s["ivu_ticks_skipped"] > 20
     assert stepping.timing_s["ivu_ticks_skipped"] == 0
     assert skipping.metrics == stepping.metrics
@@ -213,12 +217,13 @@ def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
 @pytest.fixture(scope="module")
 def two_sites(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
     """Two RSUs on the eastbound carriageway, zones 250 m apart."""
-    from rfbump.sumo.scenario import Rsu
-
     sc = replace(
         _scenario(seed=5),
         road=Road(length_m=1300.0, bump_position_m=600.0, more_bump_positions_m=(850.0,)),
-        rsus=(Rsu(bump_position_m=600.0), Rsu(bump_position_m=850.0)),
+        rsus=(
+            Rsu(bump_position_m=600.0, antenna="yagi"),
+            Rsu(bump_position_m=850.0, antenna="yagi"),
+        ),
         demand=replace(_scenario().demand, duration_s=60.0),
     )
     return prepare(sc, tmp_path_factory.mktemp("two_sites"))
@@ -238,7 +243,7 @@ def test_physical_arm_slows_at_every_site(two_sites: Prepared) -> None:
 
 @needs_channel
 def test_rf_arm_with_two_rsus_on_a_carriageway(two_sites: Prepared) -> None:
-    """Both RSUs are on air and the simulator's selection rule picks the frame.
+    """Both RSUs are on air and every frame heard goes to the controller.
 
     Whether each vehicle is brought to the zone speed at both zones, and
     released after the second, is a result of the IVU (reported in the
@@ -331,3 +336,79 @@ def test_the_papers_scenario_file_in_sumo(tmp_path: pathlib.Path) -> None:
     assert r.metrics["ivu"]["limited"] == len(prep.vehicles)
     assert r.metrics["ivu"]["not_released"] == 0
     assert min(r.min_limit_kmh.values()) == pytest.approx(6.0, abs=0.5)
+
+
+@needs_channel
+def test_cosim_and_engine_agree_on_a_single_vehicle_drive(tmp_path: pathlib.Path) -> None:
+    """The paper's drive (one car at 120 km/h, scenarios/paper.toml), in SUMO and in the engine.
+
+    The same site, the same IVU (its site table from the same survey), the
+    same channel; SUMO's car at exactly the lane's 120 km/h (no speed
+    deviation, no dawdling) against the engine's car traced tick by tick.
+    Their speed over position, in the co-simulation's 5 m profile bins, from
+    600 m before the zone to its end, differ by at most 5 km/h in any bin;
+    braking starts in the same 10 m; both cross the zone at the zone's
+    speed (within 1 km/h of each other, under the bump's 12 km/h), the limit
+    is lifted past the zone's end in both, within 5 m of each other; and
+    their travel times differ by under 10 % (the vehicle models differ:
+    SUMO's Krauss car against the engine's IDM and powertrain, mostly in how
+    they accelerate after the zone).
+    """
+    from rfbump.sim import engine
+    from rfbump.sumo.network import DemandVehicle, write_network, write_routes
+    from rfbump.sumo.runner import PROFILE_BIN_M, PROFILE_RANGE_M
+    from rfbump.sumo.scenario import load_scenario, site_scenario
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    sc = load_scenario(root / "scenarios" / "paper.toml")
+    layout = write_network(sc, tmp_path)
+    car = DemandVehicle("e0", 1.0, "eastbound", "car", True)
+    routes = write_routes(sc, [car], tmp_path, layout)
+    text = routes.read_text(encoding="utf-8")
+    assert text.count('speedDev="0.1"') == 1
+    routes.write_text(text.replace('speedDev="0.1"', 'speedDev="0" sigma="0"'), encoding="utf-8")
+    prep = Prepared(
+        scenario=sc, out_dir=tmp_path, layout=layout, routes_file=routes, vehicles={"e0": car}
+    )
+    co = run_arm(prep, "rf")
+    sim = site_scenario(sc)
+    en = engine.run(sim, engine.RunOptions(trace_vehicles=1))
+    assert en.vehicles == 1
+    # speed over position relative to the zone start, in the co-simulation's bins
+    start = sim.rsus[0].zone_start_m
+    assert prep.bump_along_m("eastbound") == pytest.approx(start)
+    prof = co.profile["eastbound"]
+    rel = np.array(prof["rel_m"])
+    v_co = np.array(prof["speed_kmh"])
+    tr = en.traces
+    assert tr is not None
+    b = np.floor((tr["x_m"] - start + PROFILE_RANGE_M) / PROFILE_BIN_M).astype(np.int64)
+    ok = (b >= 0) & (b < rel.size)
+    total = np.bincount(b[ok], weights=tr["speed_mps"][ok], minlength=rel.size)
+    count = np.bincount(b[ok], minlength=rel.size)
+    v_en = np.where(count > 0, total / np.maximum(count, 1), np.nan) * 3.6
+    near = (rel > -PROFILE_RANGE_M) & (rel < sim.rsus[0].zone_length_m)
+    assert np.isfinite(v_co[near]).all()
+    assert np.isfinite(v_en[near]).all()
+    assert np.abs(v_co[near] - v_en[near]).max() <= 5.0
+    cruise = 120.0
+
+    def onset(v: np.ndarray) -> float:
+        return float(rel[np.flatnonzero(near & (v < 0.95 * cruise))[0]])
+
+    assert -400.0 < onset(v_en) < -60.0  # it does brake, well before the zone
+    assert abs(onset(v_co) - onset(v_en)) <= 10.0
+    zone_co = co.zone_max_kmh["e0"]
+    zone_en = float(en.zone_max_speed_mps[0, 0]) * 3.6
+    assert max(zone_co, zone_en) <= paper.BUMP_SPEED_MAX_KMH
+    assert abs(zone_co - zone_en) <= 1.0
+    # where the limit was lifted: the engine's last "released" event
+    ev = en.events
+    rel_en = ev["x_m"][ev["event"] == engine.EVENT_CODE["released"]] - start
+    zone = sim.rsus[0].zone_length_m
+    assert rel_en.size >= 1
+    assert co.released_after_m["e0"] >= zone
+    assert rel_en[-1] >= zone
+    assert abs(co.released_after_m["e0"] - rel_en[-1]) <= 5.0
+    duration_en = float(en.exit_s[0] - en.spawn_s[0])
+    assert co.durations_s["e0"] == pytest.approx(duration_en, rel=0.10)
