@@ -6,9 +6,9 @@ time is its stepping loop only (start-up and reading SUMO's output files
 excluded):
 
 - ``cosim``: the ``rf`` arm of :func:`rfbump.sumo.runner.run_arm` (reading
-  every vehicle's position and speed, recording, the channel model and the
-  IVU controller step for the equipped vehicles, ``setMaxSpeed`` when a limit
-  changes);
+  every vehicle's position and speed, recording, the simulator's radio
+  kernels and the IVU controller's step, :func:`rfbump.ivu.controller.step`,
+  for the equipped vehicles, ``setMaxSpeed`` when a limit changes);
 - ``replay``: plain ``libsumo.simulationStep()`` that replays the
   co-simulation's ``setMaxSpeed`` commands at the same steps: SUMO then
   drives exactly the same traffic (checked: the trips' durations match) with
@@ -36,7 +36,7 @@ cost when the IVU's slow zone packs vehicles together; ``--no-ssm`` runs
 everything without it to show the figure on a lighter SUMO.
 
 The kernels (Numba) are compiled or loaded from their cache before each
-co-simulation's timed loop starts (:meth:`rfbump.sumo.runner._RfControl.warm_up`).
+co-simulation's timed loop starts (:meth:`rfbump.sumo.runner._RfControl.compile`).
 
 Usage: ``python benchmarks/bench_sumo.py [--vph 2400] [--duration 300]
 [--length 1200] [--repeat 2] [--no-ssm] [--json]``
