@@ -299,8 +299,10 @@ def write_report(
             "each vehicle's crossing speed is drawn log-normal and applied as its SUMO speed "
             "factor from its braking point until its rear has left the bump.",
             "rf: every equipped vehicle runs the IVU controller step each SUMO step with the "
-            "RSSI of rfbump's channel model at SUMO's positions; the limit reaches SUMO via "
-            "setMaxSpeed.",
+            "frames of rfbump's channel model at SUMO's positions (the simulator's radio "
+            "kernels) and its odometer, positioning by RSSI, its site table from a "
+            "commissioning survey of the site (as rfbump simulate builds it); the limit "
+            "reaches SUMO via setMaxSpeed.",
             "rf_school: as rf, with the RSU on air only in school hours.",
             "Delay: SUMO's timeLoss is measured against each vehicle's own maximum speed, which "
             "setMaxSpeed lowers, so it understates the RF bump's cost; the paired extra travel "

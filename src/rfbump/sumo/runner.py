@@ -83,11 +83,12 @@ PROFILE_RANGE_M = 600.0
 RELEASE_TOL = 0.999
 # A new limit goes to SUMO (setMaxSpeed, see kernels.commands) when it is
 # lower than the last one sent by more than SET_MAX_SPEED_TOL_MPS, when the
-# limit is lifted, and, while it rises (the release ramp after the zone), once
-# it has risen by SET_MAX_SPEED_RISE_MPS (1.8 km/h): SUMO's maximum speed is
-# never above the IVU's limit, at most 0.5 m/s below it during the ramp. The
-# ramp rises 0.1-0.3 m/s per 0.1 s tick and was 90 % of all commands; this
-# sends about a third of those.
+# limit is lifted, and, while it rises (a belief that moves the zone away, the
+# step up to the bump's bound near the zone's end), once it has risen by
+# SET_MAX_SPEED_RISE_MPS (1.8 km/h): SUMO's maximum speed is never above the
+# IVU's limit, at most 0.5 m/s below it while it rises. (With the controller
+# of sessions 1-4, whose release was a ramp of 0.1-0.3 m/s per tick, this sent
+# about a third of its commands.)
 SET_MAX_SPEED_TOL_MPS = 1e-3
 SET_MAX_SPEED_RISE_MPS = 0.5
 CW_CODE = {"eastbound": 0, "westbound": 1, "served": 0, "other": 1}
