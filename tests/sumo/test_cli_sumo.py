@@ -80,3 +80,18 @@ def test_unknown_arm_is_rejected(tmp_path: pathlib.Path) -> None:
     proc = _run("--scenario-file", str(scen), "--arm", "speedy", "--out", str(tmp_path / "o"))
     assert proc.returncode == 2
     assert "--arm" in proc.stderr
+
+
+def test_gnss_positioning_is_refused_in_one_line(tmp_path: pathlib.Path) -> None:
+    """The co-simulation positions by RSSI only: a file asking for GNSS says so and stops."""
+    root = pathlib.Path(__file__).resolve().parents[2]
+    text = (root / "scenarios" / "paper.toml").read_text(encoding="utf-8")
+    scen = tmp_path / "gnss.toml"
+    scen.write_text('positioning = "gnss"\n' + text, encoding="utf-8")
+    proc = _run("--scenario-file", str(scen), "--arm", "rf", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert "positioning" in lines[0]
+    assert "gnss" in lines[0]
+    assert "rssi" in lines[0]
