@@ -87,6 +87,10 @@ FIX_GROSS = 1e-5
 FIX_GROSS_SPAN_M = 1000.0
 #: Least likelihood a silence gives a cell (an RSU unheard is never proof).
 SILENCE_FLOOR = 1e-4
+#: How often the belief from RSSI is wrong beyond its own tails (a site drifted
+#: since its survey, a profile it does not describe): at a fix, below this a
+#: fix is believed against it (:func:`fix_window`).
+RSSI_FAILURE = 1e-3
 
 # Per-hypothesis scalars (array HF, shape (n, K, 2, HF_ROWS)).
 HF_ALIVE, HF_LOGW, HF_G0, HF_DG, HF_P, HF_LAST_ODO, HF_PAB, HF_PBB = range(8)
@@ -297,6 +301,29 @@ def never_heard_update(
 
 
 @jit_inline
+def fix_window(
+    HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, span_m: float,
+    tmp: Any,
+) -> None:  # fmt: skip
+    """Before a fix: the belief over [lo, hi] only, mixed with the chance that it is wrong.
+
+    A fix places :math:`p` within metres, the belief from RSSI within tens:
+    the belief is moved onto the fix's window (its mass outside dropped: the
+    fix's gross-error floor would leave it below any risk weighed) and mixed
+    with :data:`RSSI_FAILURE` of a uniform belief over ``span_m`` (where the
+    pole could be at all), so that a fix far from a confidently wrong RSSI
+    belief (a drifted site, a survey gone stale) is still believed. The cells
+    then sum to the prior's share of the window.
+    """
+    m_in = mass_between(HF, GP, i, k, h, lo, hi)
+    _resample(HF, GP, GM, i, k, h, lo, hi, tmp)  # (normalized within the window)
+    dg = HF[i, k, h, HF_DG]
+    flat = RSSI_FAILURE * dg / max(span_m, dg)
+    for j in range(CELLS):
+        GP[i, k, h, j] = (1.0 - RSSI_FAILURE) * m_in * GP[i, k, h, j] + flat
+
+
+@jit_inline
 def fix_update(
     HF: Any, GP: Any, i: int, k: int, h: int, s_fix: float, c: float, sigma_m: float
 ) -> float:
@@ -443,24 +470,6 @@ def regrid(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, tmp: Any) -> bool:
         return False
     _resample(HF, GP, GM, i, k, h, g0 + (lo_j - 1) * dg, g0 + (hi_j + 2) * dg, tmp)
     return True
-
-
-@jit_inline
-def zoom(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, tmp: Any) -> None:
-    """Before a sharp likelihood over [lo, hi]: move the grid there, if it is coarser.
-
-    A fix of a metre applied to cells of ten would keep only a cell's
-    precision; the belief outside [lo, hi] (which the fix's floor would take
-    down to its gross-error level, below any risk the envelope weighs) is
-    dropped instead.
-    """
-    g0 = HF[i, k, h, HF_G0]
-    dg = HF[i, k, h, HF_DG]
-    a = max(lo, g0)
-    b = min(hi, g0 + CELLS * dg)
-    if b <= a or (b - a) / CELLS >= dg or mass_between(HF, GP, i, k, h, a, b) <= 0.0:
-        return
-    _resample(HF, GP, GM, i, k, h, a, b, tmp)
 
 
 # --- GNSS ---------------------------------------------------------------------------

@@ -351,7 +351,7 @@ def _marker(
         ch = c if h == 0 else -c
         # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
         w = 10.0 * sigma + 2.0
-        bf.zoom(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, tmp)
+        bf.fix_window(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, SF[i, k, SF_RANGE], tmp)
         ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, sigma)
         bf.normalize(GP, i, k, h)
         bf.regrid(HF, GP, GM, i, k, h, tmp)

@@ -301,11 +301,12 @@ def _marker_passes(
 
 
 def marker_sd_m(errors_m: FloatArray) -> float:
-    """A marker fix's deviation from the survey's passes: an upper 95 % bound (NaN: < 2 passes).
+    """A marker fix's deviation from the survey's passes: an upper 80 % bound (NaN: < 2 passes).
 
-    The passes' mean square less the survey car's own GNSS error (bias and
-    noise), as :math:`\\sigma^2 \\le n s^2 / \\chi^2_{n, 0.05}`: from a
-    handful of passes the deviation is known only that well.
+    The passes' mean square (their bias included: the marker's surveyed
+    place is off for every vehicle alike) less the survey car's own GNSS
+    error (bias and noise), as :math:`\\sigma^2 \\le n s^2 / \\chi^2_{n, 0.2}`:
+    from a handful of passes the deviation is known only that well.
     """
     from scipy.stats import chi2
 
@@ -314,7 +315,7 @@ def marker_sd_m(errors_m: FloatArray) -> float:
     if e.size < 2:
         return math.nan
     ms = max(float(np.mean(e * e)) - GNSS_BIAS_M**2 - GNSS_NOISE_M**2, 0.0)
-    return math.sqrt(e.size * ms / float(chi2.ppf(0.05, e.size)))
+    return math.sqrt(e.size * ms / float(chi2.ppf(0.2, e.size)))
 
 
 # --- fitting -------------------------------------------------------------------------
