@@ -25,7 +25,7 @@ def run(
         float | None, typer.Option(help="Stop after this many seconds (default: until SIGTERM).")
     ] = None,
 ) -> None:
-    """Run the IVU agent: verify beacons, run the controller, command the limiter."""
+    """Run the IVU agent: frames, vehicle bus and GNSS -> the controller -> the limiter."""
     from rfbump.agents.ivu_agent import IvuAgent, IvuConfig
 
     IvuAgent(IvuConfig.from_file(config)).run(duration_s=duration)
@@ -36,7 +36,7 @@ def status(
     config: ConfigOpt,
     as_json: Annotated[bool, typer.Option("--json", help="Print the status as JSON.")] = False,
 ) -> None:
-    """Show the last status the agent wrote (state, limit, frames by verdict)."""
+    """Show the last status the agent wrote (state, limit, alarm, GNSS, frames by verdict)."""
     from rfbump.agents.ivu_agent import IvuConfig
     from rfbump.errors import AgentError
 
@@ -52,9 +52,19 @@ def status(
     if as_json:
         typer.echo(json.dumps(st, indent=2))
         return
+    gnss = st.get("gnss")
+    if gnss is None:
+        gnss_line = "none configured"
+    elif gnss.get("valid"):
+        gnss_line = f"{gnss['backend']}: fix, sigma {gnss['sigma_m']:.1f} m"
+    else:
+        gnss_line = f"{gnss['backend']} ({gnss.get('state')}): no usable fix ({gnss.get('reason')})"
     typer.echo(
         f"IVU: {st['health']} (updated {st['age_s']} s ago), state {st['state']},"
         f" limit {st['limit_kmh']} km/h, restored {st['restored']}\n"
+        f"  alarm (GNSS and radio disagree): {'ON' if st.get('alarm') else 'off'},"
+        f" {st.get('alarms', 0)} so far\n"
+        f"  GNSS: {gnss_line}\n"
         f"  frames: " + ", ".join(f"{k} {v}" for k, v in sorted(st.get("counts", {}).items()))
     )
 
