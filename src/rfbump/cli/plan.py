@@ -91,7 +91,9 @@ def _print_marker(plan: MarkerPlan) -> None:
         ("margin (the fix's and the odometer's spread)", plan.margin_m),
     ):
         table.add_row(name, f"{value:.1f} m")
-    table.add_row("=> marker stands before the zone, at least", f"{plan.marker_before_zone_m:.0f} m")
+    table.add_row(
+        "=> marker stands before the zone, at least", f"{plan.marker_before_zone_m:.0f} m"
+    )
     Console().print(table)
 
 

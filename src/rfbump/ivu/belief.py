@@ -98,7 +98,7 @@ HF_ROWS = 8
 # The cells' means (array GM, shape (n, K, 2, 2 CELLS)): the shadowing's in cells
 # 0..CELLS-1, the receiver offset's in CELLS..2 CELLS-1 [dB].
 
-_TAB_N = int(round((st.U_LAST_M - st.U_FIRST_M) / st.U_STEP_M)) + 1
+_TAB_N = round((st.U_LAST_M - st.U_FIRST_M) / st.U_STEP_M) + 1
 
 
 @jit_inline
@@ -265,7 +265,7 @@ def never_heard_update(
     fade_db: float,
     detect_dbm: float,
 ) -> float:
-    r"""Update with the road before first hearing: the RSU unheard over ``reach_m`` behind ``s_now``.
+    r"""Update with the road before first hearing: unheard over ``reach_m`` behind ``s_now``.
 
     Those silences are not independent: a receiver weaker than the survey's,
     an RSU that has lost power, a shadow that lasts, hold all along. So the
@@ -384,7 +384,7 @@ def cdf_at(HF: Any, GP: Any, i: int, k: int, h: int, p: float) -> float:
     acc = 0.0
     for q in range(j):
         acc += GP[i, k, h, q]
-    return acc + GP[i, k, h, j] * (x - j)
+    return float(acc + GP[i, k, h, j] * (x - j))
 
 
 @jit_inline
@@ -393,15 +393,15 @@ def quantile(HF: Any, GP: Any, i: int, k: int, h: int, q: float) -> float:
     g0 = HF[i, k, h, HF_G0]
     dg = HF[i, k, h, HF_DG]
     if q <= 0.0:
-        return g0
+        return float(g0)
     acc = 0.0
     for j in range(CELLS):
         b = GP[i, k, h, j]
         if acc + b >= q:
             frac = (q - acc) / b if b > 0.0 else 0.0
-            return g0 + (j + frac) * dg
+            return float(g0 + (j + frac) * dg)
         acc += b
-    return g0 + CELLS * dg
+    return float(g0 + CELLS * dg)
 
 
 @jit_inline
@@ -690,7 +690,7 @@ def product_quantile(
             return min(max(x, g0 + j * dg), g0 + (j + 1) * dg)
         acc += m
         prev = cur
-    return g0 + CELLS * dg
+    return float(g0 + CELLS * dg)
 
 
 @jit_inline

@@ -98,9 +98,10 @@ class IvuParams:
     zone_speed_risk
         Risk allowed that the vehicle is above the zone speed (but within
         ``max_zone_speed_mps``, the bump's 12 km/h, less the limiter's
-        overshoot) where the zone starts, or once it is left [-]. The zone speed is the target, held where the
-        belief puts the zone but for this risk; the bump's bound holds at
-        ``eps`` (2e-2: the zone speed held from about two deviations out).
+        overshoot) where the zone starts, or once it is left [-]. The zone
+        speed is the target, held where the belief puts the zone but for
+        this risk; the bump's bound holds at ``eps`` (2e-2: the zone speed
+        held from about two deviations out).
     plan_decel_mps2
         Deceleration the envelope plans with [m/s^2]: the comfortable 3.4 of
         the paper (AASHTO), within a wet road's 0.4 g.
@@ -364,7 +365,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
 
 
 def _arr(x: npt.ArrayLike, n: int, dtype: type, name: str) -> npt.NDArray[Any]:
-    a = np.asarray(x, dtype=dtype)
+    a: npt.NDArray[Any] = np.asarray(x, dtype=dtype)
     if a.ndim == 0:
         return np.full(n, a, dtype=dtype)
     if a.shape != (n,):

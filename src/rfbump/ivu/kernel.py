@@ -217,10 +217,7 @@ def _free_slot(SF: Any, SI: Any, i: int, s: float) -> int:
 @jit_inline
 def _ignored(IG: Any, i: int, rsu_id: int, s: float) -> bool:
     """Whether ``rsu_id`` is set aside at odometer ``s``."""
-    for q in range(IGNORED):
-        if IG[i, q, IG_ID] == rsu_id and s < IG[i, q, IG_UNTIL]:
-            return True
-    return False
+    return any(IG[i, q, IG_ID] == rsu_id and s < IG[i, q, IG_UNTIL] for q in range(IGNORED))
 
 
 @jit_inline
@@ -504,7 +501,7 @@ def _slot_limit(SF: Any, SI: Any, P: Any, i: int, k: int, s: float, v: float) ->
     vz = SF[i, k, SF_VZ]
     vmax = max(P[P_VZ_MAX] - P[P_OVERSHOOT], vz)
     if s > SF[i, k, SF_ZEND_T]:
-        return vmax  # past the end but for the envelope's risk: the bump's bound still holds
+        return float(vmax)  # past the end but for the envelope's risk: the bump's bound still holds
     # The distance left is measured by the odometer: at worst its scale error short.
     shrink = 1.0 - 3.0 * P[P_ODO]
     lag = v * P[P_LAG]
@@ -594,7 +591,9 @@ def step_rows(
                 # The fix's deviation: the design's, or the survey's if worse, the
                 # survey's grown with speed (fewer frames in the beam).
                 nr = noise[SI[i, k, SI_ROW]]
-                sig = max(P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0)))
+                sig = max(
+                    P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0))
+                )
                 _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i], sig)
             if gnss_live:
                 # The odometer when the fix was taken (it is up to an epoch old).

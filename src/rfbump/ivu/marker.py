@@ -204,8 +204,8 @@ def _vertex(MK: Any, i: int, q: int) -> float:
     level = MK[i, q, MK_MAX] - FIT_DB
     _c0, c1, c2, _used = _fit(MK, i, q, x0, level, 0.0, 0.0, 0.0, math.inf)
     if math.isnan(c2) or c2 >= 0.0:
-        return x0
+        return float(x0)
     v = -c1 / (2.0 * c2)
     if abs(v) > FIT_M / 2.0:
-        return x0
-    return x0 + v
+        return float(x0)
+    return float(x0 + v)

@@ -63,7 +63,7 @@ N_COLS = 7
 
 def u_grid() -> FloatArray:
     """The offsets [m] of the profiles' points."""
-    n = int(round((U_LAST_M - U_FIRST_M) / U_STEP_M)) + 1
+    n = round((U_LAST_M - U_FIRST_M) / U_STEP_M) + 1
     return U_FIRST_M + U_STEP_M * np.arange(n)
 
 
@@ -176,7 +176,7 @@ def model_from_survey(rsu: Any) -> tuple[FloatArray, FloatArray]:
         floor = np.full(prof.u_m.size, SD_FLOOR_DB)
         mean, sd = _fill(prof.u_m, prof.rssi_dbm, floor, grid, -1.0 if d == 0 else 1.0, n, h)
         tab[d, 0], tab[d, 1] = mean, sd
-    noise = np.zeros(N_COLS)
+    noise: FloatArray = np.zeros(N_COLS)
     perr = max(prof_err) if prof_err else 0.0
     noise[N_SHADOW] = max(math.hypot(float(r.shadow_db), perr), 0.5)
     noise[N_FADE] = max(float(r.fade_db), 0.5)
@@ -185,8 +185,8 @@ def model_from_survey(rsu: Any) -> tuple[FloatArray, FloatArray]:
     opp = r.opposite
     heard = opp.u_m[np.isfinite(opp.rssi_dbm) & (opp.u_m > 0)]
     noise[N_RANGE_BACK] = float(heard.max()) if heard.size else noise[N_RANGE] / 4
-    sd = float(getattr(r, "marker_sd_m", math.nan))
-    noise[N_FIX_SD] = sd if math.isfinite(sd) else 0.0
+    fix_sd = float(getattr(r, "marker_sd_m", math.nan))
+    noise[N_FIX_SD] = fix_sd if math.isfinite(fix_sd) else 0.0
     noise[N_FIX_SPEED] = max(float(getattr(r, "speed_mps", 13.9)), 1.0)
     return tab, noise
 
@@ -211,7 +211,7 @@ def generic_model() -> tuple[FloatArray, FloatArray]:
     back = Transmitter(x_m=0.0, y_m=-7.75, height_m=5.0, antenna=YagiPattern())
     tab[1, 0] = mean_rx_power_dbm(ch, back, grid, np.full(grid.size, 1.75))
     tab[:, 1] = 8.0
-    noise = np.zeros(N_COLS)
+    noise: FloatArray = np.zeros(N_COLS)
     noise[N_SHADOW], noise[N_FADE], noise[N_DECORR] = 6.0, 5.0, 20.0
     # Heard from as far as the budget reaches, with room for a strong site.
     noise[N_RANGE] = 2000.0
@@ -233,7 +233,7 @@ def build(models: Sequence[tuple[int, FloatArray, FloatArray]]) -> SiteTables:
     return SiteTables(ids=ids, tab=np.ascontiguousarray(tab), noise=np.ascontiguousarray(noise))
 
 
-def from_survey(survey: object) -> SiteTables:
+def from_survey(survey: Any) -> SiteTables:
     """The site tables of every RSU of a survey (:class:`rfbump.sim.survey.SiteSurvey`)."""
     models = []
     for r in survey.rsus:

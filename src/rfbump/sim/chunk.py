@@ -149,7 +149,7 @@ class Chunk:
         self.sh = sh
         self.sc = sh.scenario
         use_jit = sh.jit and K.HAVE_NUMBA
-        pick = (lambda f: f) if use_jit else _py
+        pick: Any = (lambda f: f) if use_jit else _py
         self.k_pairs, self.k_links = pick(K.select_pairs), pick(K.links)
         self.k_post, self.k_oracle = pick(K.post_tick), pick(K.oracle)
         self.k_frames, self.k_gnss = pick(K.frames_of), pick(sensors.gnss_tick)
@@ -157,7 +157,7 @@ class Chunk:
         m = self.m = int(ci["gid"].shape[0])
         nr = sh.rsu_x.shape[0]
         F = self.F = np.zeros((K.F_ROWS, m))
-        I = self.I = np.zeros((K.I_ROWS, m), dtype=np.int64)  # noqa: E741
+        I = self.I = np.zeros((K.I_ROWS, m), dtype=np.int64)
         R = self.R = np.zeros((K.R_ROWS, nr, m))
         F[K.F_X] = ci["entry"]
         F[K.F_V] = ci["desired"]
@@ -305,7 +305,8 @@ class Chunk:
             k, sh.base_seed, sh.tab_u0, sh.tab_du, sh.tab_scale, sh.tab_xtx, sh.tab_vals,
             sh.tab_npts, sh.site_field, sh.site_x0_m, sh.site_step_m, self.R,
             float(ch.shadowing_db), float(ch.decorrelation_m), sh.node_m, sh.fade_db_table,
-            sh.block_std_db, float(ch.receiver_sd_db), float(ch.detect_dbm), sh.per_lo_dbm, sh.per_step_db, sh.per_tab,
+            sh.block_std_db, float(ch.receiver_sd_db), float(ch.detect_dbm), sh.per_lo_dbm,
+            sh.per_step_db, sh.per_tab,
             self.pair_rssi, self.pair_dec,
         )  # fmt: skip
         if self.record is not None and n_pairs:
@@ -366,7 +367,8 @@ class Chunk:
             g, gs = self.g_out, self.sc.gnss
             self.k_gnss(
                 lo, hi, t, self.sc.dt_s, sh.base_seed, I[K.I_GID], F[K.F_XOLD], F[K.F_X],
-                self.lane_y, F[K.F_V], F[K.F_DIR], I[K.I_DONE], self.G, gs.rate_hz, gs.white_m, gs.bias_m,
+                self.lane_y, F[K.F_V], F[K.F_DIR], I[K.I_DONE], self.G, gs.rate_hz, gs.white_m,
+                gs.bias_m,
                 gs.bias_tau_s, gs.multipath_per_min, gs.multipath_m, gs.multipath_s,
                 gs.outage_share, sh.outage_lo, sh.outage_hi, gs.spoof_offset_m,
                 gs.spoof_from_m, gs.spoof_drag_mps, gs.course_sd_deg,
@@ -541,8 +543,16 @@ class Chunk:
             a[:, sl] = a[:, order]
         for a3 in (self.R, self.MS, self.zbits[None]):
             a3[..., sl] = a3[..., order]
-        for a1 in (self.exempt, self.scale, self.lane_y, self.odo_prev, self.odo_now,
-                   self.best, self.nframes, self.mk_id, self.mk_odo, *self.g_out.values()):  # fmt: skip
+        rows1: tuple[Any, ...] = (
+            self.exempt,
+            self.scale,
+            self.lane_y,
+            self.odo_prev,
+            self.odo_now,
+            self.best,
+        )
+        rows1 += (self.nframes, self.mk_id, self.mk_odo, *self.g_out.values())
+        for a1 in rows1:
             a1[sl] = a1[order]
         self.MK[sl] = self.MK[order]
         if self.state is not None:
@@ -576,7 +586,7 @@ class Chunk:
                     ("peak_demand", K.F_PEAK_DEMAND),
                     ("peak_jerk", K.F_PEAK_JERK),
                     ("limit", K.F_LIMIT),
-                )  # fmt: skip
+                )
             },
             "I": {
                 "final_state": I[K.I_FINAL_STATE].copy(),
@@ -594,7 +604,7 @@ class Chunk:
                     ("trig_x", K.R_TRIG_X),
                     ("trig_v", K.R_TRIG_V),
                     ("ivu_err", K.R_IVU_ERR),
-                )  # fmt: skip
+                )
             },
             "hist": self.hist,
             "events": self.ev.arrays(),

@@ -645,7 +645,7 @@ def _shared(
     )
 
 
-def _payload(scenario: Scenario) -> dict[str, FloatArray]:
+def _payload(scenario: Scenario) -> dict[str, npt.NDArray[Any]]:
     """What each RSU's beacon announces beyond its zone: marker, bearing, the zone start's place."""
     from rfbump.ivu.geometry import offset
 

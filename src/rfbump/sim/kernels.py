@@ -371,8 +371,9 @@ def links(
     :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)` when the link is drawn NLOSv
     (TR 37.885 6.2.1), and :math:`O_i \\sim N(0, \\sigma_O^2)` the vehicle's
     receiver offset (``receiver_sd_db``, drawn once per vehicle). Every draw
-    is keyed (:mod:`rfbump.sim.draws`): the shadowing by (vehicle, RSU, node), the rest by (vehicle, RSU, tick), so a
-    vehicle meets the same channel whatever its speed. Outputs per link:
+    is keyed (:mod:`rfbump.sim.draws`): the shadowing by (vehicle, RSU, node),
+    the rest by (vehicle, RSU, tick), so a vehicle meets the same channel
+    whatever its speed. Outputs per link:
     ``out_rssi`` (NaN: not detected, below ``detect_dbm``) and ``out_dec``.
     """
     rho = math.exp(-node_m / decorrelation_m)

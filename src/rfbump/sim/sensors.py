@@ -168,7 +168,7 @@ def marker_tick(
                 of = odo_old[i] + (odo_new[i] - odo_old[i]) * frac
                 u = math.asinh((xf - m_x[r]) / tab_scale[r])
                 pos = (u - tab_u0[r]) / tab_du[r]
-                k = min(max(int(math.floor(pos)), 0), tab_npts[r] - 2)
+                k = min(max(math.floor(pos), 0), tab_npts[r] - 2)
                 f = min(max(pos - k, 0.0), 1.0)
                 ln = lane[i]
                 rx = tab_vals[r, ln, k, 0] * (1.0 - f) + tab_vals[r, ln, k + 1, 0] * f
