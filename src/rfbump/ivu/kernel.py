@@ -217,7 +217,10 @@ def _free_slot(SF: Any, SI: Any, i: int, s: float) -> int:
 @jit_inline
 def _ignored(IG: Any, i: int, rsu_id: int, s: float) -> bool:
     """Whether ``rsu_id`` is set aside at odometer ``s``."""
-    return any(IG[i, q, IG_ID] == rsu_id and s < IG[i, q, IG_UNTIL] for q in range(IGNORED))
+    for q in range(IGNORED):  # noqa: SIM110 (Numba compiles no generator)
+        if IG[i, q, IG_ID] == rsu_id and s < IG[i, q, IG_UNTIL]:
+            return True
+    return False
 
 
 @jit_inline
