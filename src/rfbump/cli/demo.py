@@ -1,11 +1,17 @@
 """``rfbump demo``: the main job of ``make demo``.
 
 1. the paper reproduced (``rfbump reproduce``) into ``OUT/reproduce/``;
-2. the paper's scenario simulated (one car, 120 km/h, free space: the paper's
-   road and channel, rfbump's improved IVU) into ``OUT/paper/``;
-3. the same design on the realistic highway (both carriageways, 3GPP
-   channel, mixed traffic, the default IVU) into ``OUT/highway/``;
-4. ``OUT/report.html``: the two runs side by side, with links to each report.
+2. the paper's scenario simulated (one car, 120 km/h, free space) into
+   ``OUT/paper/``;
+3. the realistic highway (both carriageways, 3GPP channel, mixed traffic)
+   once per way the IVU places its zones, into ``OUT/highway-<mode>/``:
+   ``marker`` (a marker 210 m before each zone), ``gnss`` (a consumer
+   receiver) and ``rssi`` (the paper's GPS-free mode), and once with the
+   oracle IVU (exactly where the zone is, the same braking plan);
+4. ``OUT/report.html``: the modes side by side, leading with what a driver
+   and a road authority ask first: the speed at the zone, the time lost
+   against a physical bump and against the oracle, and how far before the
+   zone the zone speed was first held.
 """
 
 from __future__ import annotations
@@ -15,88 +21,110 @@ from typing import Annotated, Any
 
 import typer
 
-DEMO_HIGHWAY_VEHICLES = 240
-DEMO_HIGHWAY_REPLICAS = 24
+DEMO_HIGHWAY_VEHICLES = 400
+MODES = ("marker", "gnss", "rssi")
+MODE_LABEL = {
+    "marker": "marker 210 m out",
+    "gnss": "GNSS receiver",
+    "rssi": "RSSI only (paper)",
+}
 
-COMPARE = (
-    ("served approaches", "served_approaches"),
-    ("share at or below 12 km/h at the zone", "share_at_or_below_12kmh"),
-    ("share at or below the zone speed", "share_at_or_below_zone_speed"),
-    ("false brakings", "false_brakings"),
-    ("never released", "never_released"),
-    ("peak deceleration [m/s^2]", "max_decel_mps2"),
-    ("collisions", "collisions"),
+
+def _f(v: Any, fmt: str = ".1f") -> str:
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _rows(name: str, row: dict[str, Any]) -> tuple[str, ...]:
+    """One mode's line of the headline table (from :func:`rfbump.sim.evaluate.site_metrics`)."""
+    share = row["share_at_or_below_12kmh"]
+    return (
+        name,
+        "n/a" if share is None else f"{100 * share:.2f} %",
+        str(row["over_12kmh"]),
+        _f(row["max_zone_speed_kmh"]),
+        f"{_f(row['time_lost_p50_s'])} / {_f(row['time_lost_p95_s'])}",
+        _f(row["physical_bump_time_lost_p50_s"]),
+        _f(row["oracle_time_lost_p50_s"]),
+        f"{_f(row['held_before_zone_p50_m'])} / {_f(row['held_before_zone_p95_m'])}",
+        str(row["false_brakings"]),
+        str(row["never_released"]),
+    )
+
+
+HEADER = (
+    "IVU placing zones by",
+    "at or below 12 km/h",
+    "over 12 km/h",
+    "fastest in zone [km/h]",
+    "time lost p50 / p95 [s]",
+    "physical bump p50 [s]",
+    "oracle IVU p50 [s]",
+    "zone speed held before zone p50 / p95 [m]",
+    "false brakings",
+    "never released",
 )
-
-
-def _cell(summary: dict[str, Any], key: str) -> Any:
-    from rfbump.simio import fmt_share
-
-    v = summary.get(key)
-    if key.startswith("share_"):
-        return fmt_share(v)
-    return "n/a" if v is None else v
 
 
 def run_demo(out: pathlib.Path) -> pathlib.Path:
     """Run the whole demo into ``out``; return the index report's path."""
+    from rich.console import Console
+    from rich.table import Table
+
     from rfbump import scenarios
     from rfbump.cli.reproduce import run_reproduce
     from rfbump.cli.simulate import print_summary, run_scenario
     from rfbump.reporting import Document
+    from rfbump.sim import engine
+    from rfbump.sim.evaluate import site_metrics
+    from rfbump.sim.metrics import summarize
     from rfbump.simio import write_run
 
     out.mkdir(parents=True, exist_ok=True)
     repro = run_reproduce(out / "reproduce", as_json=False)
-    runs: list[tuple[str, dict[str, Any], pathlib.Path]] = []
     paper_sc = scenarios.load("paper")
     res, summary = run_scenario(paper_sc, trace=1)
-    paths = write_run(res, summary, out / "paper")
-    print_summary(summary, "the paper's scenario (one car, 120 km/h, rfbump's IVU)")
-    runs.append(("paper", summary, paths["report"]))
-    hw = scenarios.load("highway")
-    hw = hw.with_overrides(vehicles=DEMO_HIGHWAY_VEHICLES)
-    res, summary = run_scenario(hw, replicas=DEMO_HIGHWAY_REPLICAS, trace=60)
-    paths = write_run(res, summary, out / "highway")
-    print_summary(summary, "the realistic highway (both ways, 3GPP channel, mixed traffic)")
-    runs.append(("highway", summary, paths["report"]))
+    paper_report = write_run(res, summary, out / "paper")["report"]
+    print_summary(summary, "the paper's scenario (one car, 120 km/h, free space)")
+
+    hw = scenarios.load("highway").with_overrides(vehicles=DEMO_HIGHWAY_VEHICLES)
+    oracle = engine.run(hw, engine.RunOptions(oracle=True))
+    lines = []
+    reports = []
+    for mode in MODES:
+        sc = hw.with_overrides(positioning=mode)
+        res, summary = run_scenario(sc, trace=60)
+        reports.append((mode, write_run(res, summary, out / f"highway-{mode}")["report"]))
+        lines.append(_rows(MODE_LABEL[mode], site_metrics(res, oracle).row))
+    write_run(oracle, summarize(oracle), out / "highway-oracle", traces=False)
+
+    table = Table(title=f"the realistic highway, {DEMO_HIGHWAY_VEHICLES} vehicles in traffic")
+    for h in HEADER:
+        table.add_column(h, justify="right")
+    for line in lines:
+        table.add_row(*line)
+    Console().print(table)
 
     doc = Document("rfbump demo: the paper's design, then a realistic highway")
     doc.para(
         "The paper reproduced (its numbers, Fig. 5-7 and where it is wrong): "
-        f"`{repro.relative_to(out) if repro.is_relative_to(out) else repro}`."
+        f"`{repro.relative_to(out) if repro.is_relative_to(out) else repro}`. "
+        f"The paper's own scenario, one car at 120 km/h: `{paper_report.relative_to(out)}`."
     )
     doc.para(
-        "The paper's scenario: one car at 120 km/h toward one RSU 80 m before the zone, "
-        "free-space propagation with the full 15 dBi toward the car, no noise, and "
-        "rfbump's IVU (the paper's own -48 dBm trigger is kept as a reference estimator, "
-        "scored on measured RSSI by `rfbump replay --estimator threshold`). The realistic "
-        "highway: two lanes each way, one RSU per carriageway with the yagi's 20-degree "
-        "pattern, the 3GPP TR 37.885 highway channel with shadowing, blockage and Rician "
-        "fading, mixed traffic with car-following, and the default IVU (odometry-aided "
-        "fit, calibrated for the site)."
+        "The realistic highway: two lanes each way, one RSU per carriageway with the "
+        "yagi's 20-degree pattern, the 3GPP TR 37.885 highway channel with shadowing, "
+        "blockage and Rician fading, mixed traffic with car-following. The IVU is the same "
+        "in every row (one belief per RSU, one safety envelope); only what places the "
+        "zone differs. The oracle IVU knows exactly where the zone is and brakes on the "
+        "same plan: no IVU can lose less time. A physical bump costs the time of slowing "
+        "to 6 km/h over it and back."
     )
-    doc.table(
-        ("figure", "paper scenario", "realistic highway"),
-        [(label, _cell(runs[0][1], k), _cell(runs[1][1], k)) for label, k in COMPARE]
-        + [
-            (
-                "speed at the zone p50 / p95 [km/h]",
-                *(
-                    f"{s['speed_at_zone_kmh']['p50']:.1f} / {s['speed_at_zone_kmh']['p95']:.1f}"
-                    if s["speed_at_zone_kmh"]["p50"] is not None
-                    else "n/a"
-                    for _, s, _ in runs
-                ),
-            )
-        ],
-    )
-    for name, _, report in runs:
-        doc.para(f"Full report of the {name} run: `{report.relative_to(out)}`.")
-        for png in ("speed_vs_distance.png", "distributions.png"):
-            p = report.parent / png
-            if p.exists():
-                doc.figure(p, f"{name}: {png.removesuffix('.png').replace('_', ' ')}")
+    doc.table(HEADER, lines)
+    for mode, report in reports:
+        doc.para(f"Full report, {MODE_LABEL[mode]}: `{report.relative_to(out)}`.")
+        p = report.parent / "speed_vs_distance.png"
+        if p.exists():
+            doc.figure(p, f"{MODE_LABEL[mode]}: speed against distance")
     _, html = doc.write(out, "report")
     return html
 

@@ -301,6 +301,33 @@ def never_heard_update(
 
 
 @jit_inline
+def unseen_update(
+    HF: Any, GP: Any, i: int, k: int, h: int, lo: float, hi: float, miss: float
+) -> float:
+    """Update with a marker not yet passed: no fix though the pole may be in ``(lo, hi]``.
+
+    A cell whose pole would have put the marker's confirmed pass behind the
+    vehicle by now is as likely as a missed pass: its probability is
+    multiplied by ``miss`` (the detector's miss rate), once, as the
+    threshold sweeps over it (the caller passes the stretch swept since the
+    last tick; a cell partly swept takes its swept share). Returns the log
+    evidence.
+    """
+    g0 = HF[i, k, h, HF_G0]
+    dg = HF[i, k, h, HF_DG]
+    total = 0.0
+    for j in range(CELLS):
+        a = g0 + j * dg
+        cover = (min(hi, a + dg) - max(lo, a)) / dg
+        b = GP[i, k, h, j]
+        if cover > 0.0:
+            b *= 1.0 - min(cover, 1.0) * (1.0 - miss)
+            GP[i, k, h, j] = b
+        total += b
+    return math.log(total) if total > 0.0 else -745.0
+
+
+@jit_inline
 def fix_window(
     HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, span_m: float,
     tmp: Any,

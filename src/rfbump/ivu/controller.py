@@ -135,6 +135,11 @@ class IvuParams:
         vehicles), where 1.0 gave 2-5 % and 0.5-1 %.
     marker_sigma_m
         A marker pass's position error [m] (the detector's, surveyed: 1-2 m).
+    marker_miss_prob
+        The chance that the detector misses a marker's pass [-]: how much a
+        pass not yet seen counts against the vehicle being past the marker
+        (0: not at all). 0.02, above the rate the simulated survey cars
+        met on development sites (2 passes missed of 177).
     gnss_bias_m, gnss_bias_tau_s
         A consumer receiver's slowly wandering bias: its deviation [m] and
         correlation time [s] (multipath and atmosphere; 2 m, 60 s).
@@ -187,6 +192,7 @@ class IvuParams:
     rssi_offset_sd_db: float = 3.0
     rssi_tempering: float = 0.7
     marker_sigma_m: float = 0.5
+    marker_miss_prob: float = 0.02
     gnss_bias_m: float = 2.0
     gnss_bias_tau_s: float = 60.0
     gnss_floor_m: float = 1.0
@@ -215,6 +221,7 @@ class IvuParams:
         _in("rssi_offset_sd_db", self.rssi_offset_sd_db, 0.0, 20.0, "dB")
         _in("rssi_tempering", self.rssi_tempering, 0.05, 1.0)
         _in("marker_sigma_m", self.marker_sigma_m, 0.05, 50.0, "m")
+        _in("marker_miss_prob", self.marker_miss_prob, 0.0, 1.0)
         _in("gnss_bias_m", self.gnss_bias_m, 0.01, 100.0, "m")
         _in("gnss_bias_tau_s", self.gnss_bias_tau_s, 0.1, 1e5, "s")
         _in("gnss_floor_m", self.gnss_floor_m, 0.01, 100.0, "m")
@@ -256,6 +263,7 @@ def packed(params: IvuParams) -> FloatArray:
     p[loop.P_G_FAULT_S] = params.gnss_fault_s
     p[loop.P_G_UNDETECTED] = params.gnss_undetected_m
     p[loop.P_MK_SIGMA] = params.marker_sigma_m
+    p[loop.P_MK_MISS] = params.marker_miss_prob
     p[loop.P_G_BIAS] = params.gnss_bias_m
     p[loop.P_G_TAU] = params.gnss_bias_tau_s
     p[loop.P_G_FLOOR] = params.gnss_floor_m

@@ -51,6 +51,7 @@ import math
 from typing import Any
 
 from rfbump.ivu import belief as bf
+from rfbump.ivu import marker as mk
 from rfbump.ivu import sitetable as st
 from rfbump.ivu.geometry import along_cross, angle_diff_deg
 from rfbump.jit import jit_inline, jit_nrt_free
@@ -83,14 +84,14 @@ M_LISTENING, M_RANGING, M_BRAKING, M_ZONE, M_RELEASED, M_IGNORING, M_EXEMPT = (
  P_G_TAU, P_G_FLOOR, P_G_GATE, P_G_MAXSIG, P_HEAD_TOL, P_RELEASE, P_SECURED, P_FALLBACK,
  P_SLOT_TIMEOUT, P_VZ_MAX, P_FB_SPEED, P_FB_LENGTH, P_FB_OFFSET, P_DETECT,
  P_BEACON_HZ, P_TARGET, P_OVERSHOOT, P_RX_SD, P_TEMPER, P_G_FAULT_S,
- P_G_UNDETECTED) = range(28)  # fmt: skip
-P_COUNT = 28
+ P_G_UNDETECTED, P_MK_MISS) = range(29)  # fmt: skip
+P_COUNT = 29
 
 # Per-slot floats (SF, shape (n, SLOTS, SF_ROWS)).
 (SF_OFF, SF_LEN, SF_VZ, SF_MARK, SF_LAT0, SF_LON0, SF_COSLAT, SF_SINB, SF_COSB, SF_FIRST,
  SF_HEARD_T, SF_HEARD_S, SF_ZLO, SF_ZEND, SF_ZMED, SF_ZSD, SF_W, SF_RANGE,
- SF_SILENT_S, SF_CARRY, SF_ZLO_T, SF_ZEND_T) = range(22)  # fmt: skip
-SF_ROWS = 22
+ SF_SILENT_S, SF_CARRY, SF_ZLO_T, SF_ZEND_T, SF_UNSEEN) = range(23)  # fmt: skip
+SF_ROWS = 23
 # Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)).
 SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
 SI_ROWS = 8
@@ -147,6 +148,7 @@ def _open_slot(
     SF[i, k, SF_HEARD_T] = t
     SF[i, k, SF_HEARD_S] = s
     SF[i, k, SF_SILENT_S] = s
+    SF[i, k, SF_UNSEEN] = s
     SF[i, k, SF_CARRY] = abs(off)  # odometry carries the belief from the pole to the zone
     rng = 1.3 * noise[row, st.N_RANGE] + 100.0
     back = 1.3 * noise[row, st.N_RANGE_BACK] + 100.0
@@ -324,6 +326,35 @@ def _silence(
         else:
             e1 = ev
     _reweigh(HF, i, k, e0, e1)
+    SI[i, k, SI_DIRTY] = 1
+
+
+@jit_inline
+def _unseen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, P: Any, i: int, k: int,
+            s: float) -> None:  # fmt: skip
+    """No fix yet from the slot's marker: the poles that would have given one by now lose.
+
+    The pass is confirmed :data:`rfbump.ivu.marker.CONFIRM_M` past the
+    marker (after the smoother's lag, and the fix's error): a pole ``p``
+    would have given a fix by odometer ``s`` if ``s - reach > p + c``. Only
+    this carriageway's belief, and its weight is left alone: a missed marker
+    must not make the other carriageway likelier.
+    """
+    mark = SF[i, k, SF_MARK]
+    if P[P_MK_MISS] <= 0.0 or math.isnan(mark) or SI[i, k, SI_MARKED] == 1:
+        return
+    if HF[i, k, 0, bf.HF_ALIVE] <= 0:
+        return
+    reach = mk.CONFIRM_M + mk.SMOOTH_M + 10.0 * P[P_MK_SIGMA] + 2.0
+    c = SF[i, k, SF_OFF] - mark
+    lo = SF[i, k, SF_UNSEEN] - reach - c
+    hi = s - reach - c
+    if hi - lo < 1.0:
+        return
+    bf.unseen_update(HF, GP, i, k, 0, lo, hi, P[P_MK_MISS])
+    bf.normalize(GP, i, k, 0)
+    bf.regrid(HF, GP, GM, i, k, 0, tmp)
+    SF[i, k, SF_UNSEEN] = s
     SI[i, k, SI_DIRTY] = 1
 
 
@@ -598,6 +629,7 @@ def step_rows(
                     P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0))
                 )
                 _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i], sig)
+            _unseen(SF, SI, HF, GP, GM, tmp, P, i, k, s)
             if gnss_live:
                 # The odometer when the fix was taken (it is up to an epoch old).
                 s_fix = s - v * min(max(t - g_t[i], 0.0), 2.0)
