@@ -24,8 +24,8 @@ import typer
 DEMO_HIGHWAY_VEHICLES = 400
 MODES = ("marker", "gnss", "rssi")
 MODE_LABEL = {
-    "marker": "marker 210 m out",
-    "gnss": "GNSS receiver",
+    "marker": "marker",
+    "gnss": "GNSS",
     "rssi": "RSSI only (paper)",
 }
 
@@ -42,24 +42,24 @@ def _rows(name: str, row: dict[str, Any]) -> tuple[str, ...]:
         "n/a" if share is None else f"{100 * share:.2f} %",
         str(row["over_12kmh"]),
         _f(row["max_zone_speed_kmh"]),
-        f"{_f(row['time_lost_p50_s'])} / {_f(row['time_lost_p95_s'])}",
+        f"{_f(row['time_lost_p50_s'])}/{_f(row['time_lost_p95_s'])}",
         _f(row["physical_bump_time_lost_p50_s"]),
         _f(row["oracle_time_lost_p50_s"]),
-        f"{_f(row['held_before_zone_p50_m'])} / {_f(row['held_before_zone_p95_m'])}",
+        f"{_f(row['held_before_zone_p50_m'])}/{_f(row['held_before_zone_p95_m'])}",
         str(row["false_brakings"]),
         str(row["never_released"]),
     )
 
 
 HEADER = (
-    "IVU placing zones by",
-    "at or below 12 km/h",
-    "over 12 km/h",
-    "fastest in zone [km/h]",
-    "time lost p50 / p95 [s]",
-    "physical bump p50 [s]",
-    "oracle IVU p50 [s]",
-    "zone speed held before zone p50 / p95 [m]",
+    "zones placed by",
+    "<= 12 km/h",
+    "> 12 km/h",
+    "fastest in zone, km/h",
+    "time lost p50/p95, s",
+    "physical bump p50, s",
+    "oracle IVU p50, s",
+    "zone speed held before zone p50/p95, m",
     "false brakings",
     "never released",
 )
@@ -87,21 +87,25 @@ def run_demo(out: pathlib.Path) -> pathlib.Path:
     print_summary(summary, "the paper's scenario (one car, 120 km/h, free space)")
 
     hw = scenarios.load("highway").with_overrides(vehicles=DEMO_HIGHWAY_VEHICLES)
-    oracle = engine.run(hw, engine.RunOptions(oracle=True))
+    # Each vehicle alone on the road: the IVU's own cost (traffic adds the
+    # queue that any 6 km/h zone, bump or beacon, builds at 700 vehicles/h).
+    oracle = engine.run(hw, engine.RunOptions(oracle=True, independent=True))
     lines = []
     reports = []
     for mode in MODES:
         sc = hw.with_overrides(positioning=mode)
-        res, summary = run_scenario(sc, trace=60)
+        res, summary = run_scenario(sc, independent=True, trace=60)
         reports.append((mode, write_run(res, summary, out / f"highway-{mode}")["report"]))
         lines.append(_rows(MODE_LABEL[mode], site_metrics(res, oracle).row))
     write_run(oracle, summarize(oracle), out / "highway-oracle", traces=False)
 
-    table = Table(title=f"the realistic highway, {DEMO_HIGHWAY_VEHICLES} vehicles in traffic")
-    for h in HEADER:
-        table.add_column(h, justify="right")
+    title = f"the realistic highway: {DEMO_HIGHWAY_VEHICLES} vehicles, each alone on the road"
+    table = Table(title=title)
+    table.add_column("figure")
     for line in lines:
-        table.add_row(*line)
+        table.add_column(line[0], justify="right")
+    for j, h in enumerate(HEADER[1:], start=1):
+        table.add_row(h, *(line[j] for line in lines))
     Console().print(table)
 
     doc = Document("rfbump demo: the paper's design, then a realistic highway")
@@ -113,11 +117,12 @@ def run_demo(out: pathlib.Path) -> pathlib.Path:
     doc.para(
         "The realistic highway: two lanes each way, one RSU per carriageway with the "
         "yagi's 20-degree pattern, the 3GPP TR 37.885 highway channel with shadowing, "
-        "blockage and Rician fading, mixed traffic with car-following. The IVU is the same "
+        "blockage and Rician fading, a mixed fleet, each vehicle driven alone (traffic adds "
+        "the queue any 6 km/h zone builds, bump or beacon). The IVU is the same "
         "in every row (one belief per RSU, one safety envelope); only what places the "
         "zone differs. The oracle IVU knows exactly where the zone is and brakes on the "
         "same plan: no IVU can lose less time. A physical bump costs the time of slowing "
-        "to 6 km/h over it and back."
+        "to 6 km/h over it and back. Time lost is against the vehicle's free run."
     )
     doc.table(HEADER, lines)
     for mode, report in reports:
