@@ -1,40 +1,48 @@
 """The seed paper's parameters and published numeric claims, in one place.
 
-Seed paper: Agbolade, "Radio Frequency Speed Bumps for Near-Zero Speed Zone
-Control in Nigeria". Every number the rest of rfbump takes from the paper is
-defined here (and in defaults built from it), never as a literal elsewhere.
+Seed paper: O. A. Agbolade, "Radio Frequency Speed Bumps for Near-Zero Speed
+Zone Control in Nigeria". Every number the rest of rfbump takes from the paper
+is defined here (and in defaults built from it), never as a literal elsewhere.
 
-Provenance, stated plainly
---------------------------
-The paper's PDF is not part of this repository and could not be retrieved
-while this module was written. Values are therefore of two kinds, and each
-record below says which:
+Provenance
+----------
+Every value below was checked against the paper's text (its equations,
+Tables I-III and figure captions; the figures themselves were not
+available). Sources cite the paper's section (III: model parameters, III.A:
+RSU, III.B: link budget, III.C: IVU, IV: results, V: conclusion), equation,
+table or figure. A value is **stated** when the paper prints it, and
+**reconstructed** when it is only implied by other printed values (the note
+says how).
 
-* **stated**: a number the paper states in words or in a figure or table
-  (as reported to us in the project's issue tracker: the equation, table or
-  figure it comes from is cited by number; section numbers of the paper are
-  not known to us and are not invented);
-* **reconstructed**: Table II's receiver-side entries. Only two of them
-  matter to every result (the receive sensitivity and the sum of receive
-  antenna gain minus all losses), and the paper's own stated results pin
-  both down:
+Slips in the paper, recorded rather than repeated
+-------------------------------------------------
+* Table II prints units that do not fit the quantities: the transmit antenna
+  gain as "15 dBm" (a gain: 15 dBi), the transmitter loss as "5 dBi" (a loss:
+  5 dB) and the receiver loss as "5 dBm" (5 dB). It lists the free-space loss
+  as "-92.1 dB" (a loss of 92.1 dB, subtracted in eq. (4)).
+* Eq. (1) is written with :math:`\\mu g` and the text calls g "the rate of
+  deceleration, 10 m/s^2", while the abstract and Section III.C brake "at
+  10 m/s^2". With :math:`\\mu = 0.7` eq. (1) decelerates at 7 m/s^2 (which is
+  what gives its 80 m); ``rfbump reproduce`` reports both readings.
+* Table III gives the near-zero "duration" in metres (20 m): it is the zone
+  length.
+* Section IV says the vehicle reaches near-zero speed "before the 80 km mark"
+  of Fig. 7: the figure's axis is in metres (80 m).
+* Table I's 18.02 s and 12.01 s come from speeds rounded to 22.2 and 33.3 m/s
+  (400 m over exactly 80 and 120 km/h is 18.00 s and 12.00 s).
+* Section II speaks of roads where speed should not exceed 40 miles/h,
+  Section V of 60 km/h; neither enters the model.
 
-  - the link margin at 400 m is 16 dB (15.9 dB computed), and
-  - under free space -48 dBm is reached about 20 m from the RSU;
-
-  with 10 dBm + 15 dBi on the transmit side and the 92.09 dB free-space loss
-  at 400 m and 2.4 GHz, these give a receive sensitivity of -90 dBm and a net
-  receive gain minus losses of -7 dB. How the paper splits those -7 dB
-  between antenna gain, feeder and other losses cannot be recovered; we put
-  0 dBi on the receive antenna and 7 dB in "other losses". Any split with the
-  same sum gives identical results.
+Stated but not checkable here: the 0.93 correlation with the measured data
+set the paper cites and its 10 m maximum ranging error (Section IV); the data
+set is not available to the project.
 
 Equations of the paper (numbers as in the paper)
 ------------------------------------------------
 (1) stopping distance :math:`s = u^2 / (2 \\mu g)`
 (2) speed after braking over :math:`s`: :math:`v = \\sqrt{u^2 - 2 \\mu g s}`
 (3) free-space path loss :math:`L_{fs} = 20\\log_{10}(4 \\pi d f / c)`
-(4) link budget :math:`P_{rx} = P_{tx} + G_{tx} - L_{tx} + G_{rx} - L_{rx} - L_{fs} - L_{o}`
+(4) link budget :math:`P_{rx} = P_{tx} + G_{tx} - L_{tx} - L_{fs} - L_{M} + G_{rx} - L_{rx}`
 (5) link margin :math:`M = P_{rx} - S_{rx}`
 (6) the IVU's moving-average FIR filter of order 2 (3 taps)
 """
@@ -118,17 +126,32 @@ class PaperClaim:
 # Physical constant (not from the paper): speed of light in vacuum, exact (SI).
 SPEED_OF_LIGHT_MPS: Final = 299_792_458.0
 
-# Radio: Table II.
+# Radio: Table II (Section IV) and Section III.A. Table II's units are
+# corrected here (see the module docstring): gains in dBi, losses in dB.
 FREQ_HZ: Final = 2.4e9
 TX_POWER_DBM: Final = 10.0
 TX_ANTENNA_GAIN_DBI: Final = 15.0
 TX_BEAMWIDTH_DEG: Final = 20.0
-TX_CABLE_LOSS_DB: Final = 0.0
-RX_ANTENNA_GAIN_DBI: Final = 0.0
-RX_CABLE_LOSS_DB: Final = 0.0
-OTHER_LOSSES_DB: Final = 7.0
+TX_LOSS_DB: Final = 5.0
+FSPL_400M_DB: Final = 92.1
+MISC_LOSS_DB: Final = 5.0
+RX_ANTENNA_GAIN_DBI: Final = 8.0
+RX_LOSS_DB: Final = 5.0
 RX_SENSITIVITY_DBM: Final = -90.0
 MIN_LINK_RANGE_M: Final = 400.0
+
+# Derived from Table II (not a row of it): everything of eq. (4) on the link
+# besides the transmit power, the transmit antenna gain and the path loss,
+# i.e. L_tx + L_M + L_rx - G_rx = 5 + 5 + 5 - 8 = 7 dB. The simulator's
+# channel (rfbump.radio.channel) lumps the fixed terms of Table II into this
+# one figure; it gives the same received power as the table's split.
+TABLE2_NET_LOSSES_DB: Final = TX_LOSS_DB + MISC_LOSS_DB + RX_LOSS_DB - RX_ANTENNA_GAIN_DBI
+
+# Not from the paper: the simulator's extra per-RSU feeder loss on top of
+# TABLE2_NET_LOSSES_DB, 0 dB. The old name survives only because
+# rfbump.sim.scenario reads it as the default of a scenario's tx_loss_db; it
+# is not Table II's transmitter loss (that is TX_LOSS_DB).
+TX_CABLE_LOSS_DB: Final = 0.0
 
 # Vehicle and road: eq. (1), (2), Fig. 7 and the text.
 MAX_SPEED_KMH: Final = 120.0
@@ -159,39 +182,59 @@ COMFORT_DECEL_MPS2: Final = 3.4
 TABLE1_SPEEDS_KMH: Final = (80.0, 100.0, 120.0)
 TABLE1_TIMES_S: Final = (18.02, 14.40, 12.01)
 
-_RX_NOTE = (
-    "reconstructed: the PDF was not available; the receive sensitivity (-90 dBm) and the "
-    "net receive gain minus losses (-7 dB) are the only values consistent with the paper's "
-    "stated 16 dB margin at 400 m and -48 dBm reached about 20 m from the RSU; the split of "
-    "the -7 dB between antenna gain and losses is not recoverable (0 dBi + 7 dB chosen)"
-)
-
 PARAMETERS: Final[tuple[PaperValue, ...]] = (
-    PaperValue("FREQ_HZ", FREQ_HZ, "Hz", "Table II"),
+    PaperValue("FREQ_HZ", FREQ_HZ, "Hz", "Table II; III.A (2.4 GHz ISM band)"),
     PaperValue("TX_POWER_DBM", TX_POWER_DBM, "dBm", "Table II"),
-    PaperValue("TX_ANTENNA_GAIN_DBI", TX_ANTENNA_GAIN_DBI, "dBi", "Table II (yagi)"),
-    PaperValue("TX_BEAMWIDTH_DEG", TX_BEAMWIDTH_DEG, "deg", "text (RSU antenna)"),
-    PaperValue("TX_CABLE_LOSS_DB", TX_CABLE_LOSS_DB, "dB", "Table II", True, _RX_NOTE),
-    PaperValue("RX_ANTENNA_GAIN_DBI", RX_ANTENNA_GAIN_DBI, "dBi", "Table II", True, _RX_NOTE),
-    PaperValue("RX_CABLE_LOSS_DB", RX_CABLE_LOSS_DB, "dB", "Table II", True, _RX_NOTE),
-    PaperValue("OTHER_LOSSES_DB", OTHER_LOSSES_DB, "dB", "Table II", True, _RX_NOTE),
-    PaperValue("RX_SENSITIVITY_DBM", RX_SENSITIVITY_DBM, "dBm", "Table II", True, _RX_NOTE),
-    PaperValue("MIN_LINK_RANGE_M", MIN_LINK_RANGE_M, "m", "Table II (link distance), Table I"),
-    PaperValue("MAX_SPEED_KMH", MAX_SPEED_KMH, "km/h", "text (speed ceiling), Fig. 7"),
-    PaperValue("MU", MU, "1", "eq. (1), (2) (tyre-road friction)"),
-    PaperValue("G_MPS2", G_MPS2, "m/s^2", "eq. (1), (2) (g rounded to 10)"),
-    PaperValue("BUMP_SPEED_KMH", BUMP_SPEED_KMH, "km/h", "text (near-zero zone speed)"),
-    PaperValue("BUMP_SPEED_MAX_KMH", BUMP_SPEED_MAX_KMH, "km/h", "text (zone speed ceiling)"),
-    PaperValue("ZONE_LENGTH_M", ZONE_LENGTH_M, "m", "text (near-zero zone length)"),
-    PaperValue("RSU_BEFORE_BUMP_M", RSU_BEFORE_BUMP_M, "m", "text, Fig. 7 (RSU placement)"),
     PaperValue(
-        "FALLBACK_ZONE_SPEED_KMH", FALLBACK_ZONE_SPEED_KMH, "km/h", "text (undecoded payload)"
+        "TX_ANTENNA_GAIN_DBI",
+        TX_ANTENNA_GAIN_DBI,
+        "dBi",
+        "Table II (yagi, III.A)",
+        note='Table II prints "15 dBm" for this gain',
     ),
-    PaperValue("FALLBACK_ZONE_LENGTH_M", FALLBACK_ZONE_LENGTH_M, "m", "text (undecoded payload)"),
-    PaperValue("RSU_AVG_RSSI_DBM", RSU_AVG_RSSI_DBM, "dBm", "text (average RSSI at the RSU)"),
-    PaperValue("REFERENCE_RSSI_DBM", REFERENCE_RSSI_DBM, "dBm", "text, Fig. 5 (trigger)"),
-    PaperValue("RSSI_ACQUISITION_S", RSSI_ACQUISITION_S, "s", "text (operation protocol)"),
-    PaperValue("FIR_ORDER", float(FIR_ORDER), "1", "eq. (6) (3-tap moving average)"),
+    PaperValue("TX_BEAMWIDTH_DEG", TX_BEAMWIDTH_DEG, "deg", "III.A (yagi beam width)"),
+    PaperValue(
+        "TX_LOSS_DB",
+        TX_LOSS_DB,
+        "dB",
+        "Table II (losses from transmitter)",
+        note='Table II prints "5 dBi" for this loss',
+    ),
+    PaperValue(
+        "FSPL_400M_DB",
+        FSPL_400M_DB,
+        "dB",
+        "Table II (free space loss at 400 m), eq. (3)",
+        note='Table II prints "-92.1 dB"; eq. (3) gives 92.09 dB',
+    ),
+    PaperValue("MISC_LOSS_DB", MISC_LOSS_DB, "dB", "Table II (miscellaneous loss, L_M)"),
+    PaperValue("RX_ANTENNA_GAIN_DBI", RX_ANTENNA_GAIN_DBI, "dBi", "Table II"),
+    PaperValue(
+        "RX_LOSS_DB",
+        RX_LOSS_DB,
+        "dB",
+        "Table II (losses from receiver)",
+        note='Table II prints "5 dBm" for this loss',
+    ),
+    PaperValue("RX_SENSITIVITY_DBM", RX_SENSITIVITY_DBM, "dBm", "Table II"),
+    PaperValue("MIN_LINK_RANGE_M", MIN_LINK_RANGE_M, "m", "III.B (minimum link range), Table I"),
+    PaperValue("MAX_SPEED_KMH", MAX_SPEED_KMH, "km/h", "III (FRSC speed ceiling), III.C, Fig. 7"),
+    PaperValue("MU", MU, "1", "III, eq. (1), (2) (tyre-road friction)"),
+    PaperValue("G_MPS2", G_MPS2, "m/s^2", "III, eq. (1), (2) (called the deceleration rate)"),
+    PaperValue("BUMP_SPEED_KMH", BUMP_SPEED_KMH, "km/h", "III (walking speed), Table III"),
+    PaperValue("BUMP_SPEED_MAX_KMH", BUMP_SPEED_MAX_KMH, "km/h", "III (jogging speed ceiling)"),
+    PaperValue("ZONE_LENGTH_M", ZONE_LENGTH_M, "m", "Table III (printed as a duration of 20 m)"),
+    PaperValue("RSU_BEFORE_BUMP_M", RSU_BEFORE_BUMP_M, "m", "III, Fig. 1, V (RSU placement)"),
+    PaperValue(
+        "FALLBACK_ZONE_SPEED_KMH", FALLBACK_ZONE_SPEED_KMH, "km/h", "III.C (undecoded payload)"
+    ),
+    PaperValue("FALLBACK_ZONE_LENGTH_M", FALLBACK_ZONE_LENGTH_M, "m", "III.C (undecoded payload)"),
+    PaperValue(
+        "RSU_AVG_RSSI_DBM", RSU_AVG_RSSI_DBM, "dBm", "III.C, IV, Fig. 5 (average RSSI at the RSU)"
+    ),
+    PaperValue("REFERENCE_RSSI_DBM", REFERENCE_RSSI_DBM, "dBm", "III.C, IV (reference point)"),
+    PaperValue("RSSI_ACQUISITION_S", RSSI_ACQUISITION_S, "s", "III.C, Fig. 4 (operation protocol)"),
+    PaperValue("FIR_ORDER", float(FIR_ORDER), "1", "III.C, eq. (6) (3-tap moving average)"),
     PaperValue(
         "COMFORT_DECEL_MPS2",
         COMFORT_DECEL_MPS2,
@@ -216,16 +259,16 @@ CLAIMS: Final[tuple[PaperClaim, ...]] = (
         "effective_decel_mps2",
         10.0,
         "m/s^2",
-        "eq. (1), (2), Fig. 7",
+        "abstract, I, III, eq. (1), (2)",
         "deceleration used for braking (the paper writes it with g = 10 m/s^2)",
         0.05,
-        note="the paper's text uses g = 10 m/s^2 where the deceleration is meant",
+        note="the text brakes at 10 m/s^2; eq. (1) with mu = 0.7 decelerates at 7 m/s^2",
     ),
     PaperClaim(
         "fspl_400m_db",
         92.1,
         "dB",
-        "eq. (3), Table II",
+        "eq. (3), Table II (printed as -92.1 dB)",
         "free-space path loss at 400 m and 2.4 GHz",
         0.05,
     ),
@@ -237,13 +280,16 @@ CLAIMS: Final[tuple[PaperClaim, ...]] = (
         "received power at the IVU at 400 m",
         0.05,
         reconstructed=True,
-        note="implied by the stated 16 dB margin and the reconstructed -90 dBm sensitivity",
+        note=(
+            "the paper prints no total; it is the sum of Table II's rows, "
+            "10 + 15 - 5 - 92.1 - 5 + 8 - 5 = -74.1 dBm"
+        ),
     ),
     PaperClaim(
         "link_margin_400m_db",
         16.0,
         "dB",
-        "eq. (5), Table II, Fig. 6",
+        "IV, eq. (5), Table II, Fig. 6",
         "link margin at 400 m",
         0.5,
     ),
@@ -251,7 +297,7 @@ CLAIMS: Final[tuple[PaperClaim, ...]] = (
         "max_range_m",
         4000.0,
         "m",
-        "text (conclusion on range)",
+        "IV (theoretical reach)",
         'maximum range of the link ("four kilometers")',
         500.0,
     ),
@@ -270,7 +316,7 @@ CLAIMS: Final[tuple[PaperClaim, ...]] = (
         "reference_rssi_distance_m",
         0.0,
         "m",
-        "text, Fig. 5, Fig. 7",
+        "III.C, IV, Fig. 5, Fig. 7",
         "distance before the RSU where the -48 dBm trigger is reached (the paper brakes "
         "from the RSU, 80 m before the bump)",
         5.0,
@@ -280,7 +326,7 @@ CLAIMS: Final[tuple[PaperClaim, ...]] = (
         "rsu_rssi_distance_m",
         0.0,
         "m",
-        "text (average RSSI at the RSU)",
+        "III.C, IV, Fig. 5",
         "distance from the RSU where the -40.03 dBm average is received",
         5.0,
         note="'at the RSU'; 5 m tolerance allowed for the roadside offset",

@@ -39,13 +39,15 @@ def test_table_ii_defaults() -> None:
     assert p.freq_hz == paper.FREQ_HZ == 2.4e9
     assert p.tx_power_dbm == 10.0
     assert p.tx_antenna_gain_dbi == 15.0
-    assert p.eirp_dbm == 25.0
+    assert (p.tx_cable_loss_db, p.other_losses_db) == (5.0, 5.0)
+    assert (p.rx_antenna_gain_dbi, p.rx_cable_loss_db, p.rx_sensitivity_dbm) == (8.0, 5.0, -90.0)
+    assert p.eirp_dbm == 20.0
     assert p.link_distance_m == 400.0
 
 
 def test_margin_at_400m_is_15_9_db_and_rx_power() -> None:
     assert round(lb.link_margin_db(400.0), 1) == 15.9
-    assert lb.rx_power_dbm(400.0) == pytest.approx(25.0 - 7.0 - 92.0932, abs=1e-3)
+    assert lb.rx_power_dbm(400.0) == pytest.approx(20.0 - 5.0 + 8.0 - 5.0 - 92.0932, abs=1e-3)
     assert lb.link_margin_db(400.0) == pytest.approx(lb.rx_power_dbm(400.0) + 90.0)
 
 
@@ -76,7 +78,7 @@ def test_inverse_roundtrip(d: float, f: float, ptx: float) -> None:
 
 def test_overrides_shift_power_db_for_db() -> None:
     base = lb.rx_power_dbm(400.0)
-    more = lb.rx_power_dbm(400.0, lb.TABLE_II.with_(tx_power_dbm=13.0, rx_cable_loss_db=1.0))
+    more = lb.rx_power_dbm(400.0, lb.TABLE_II.with_(tx_power_dbm=13.0, rx_cable_loss_db=6.0))
     assert more - base == pytest.approx(2.0)
 
 

@@ -17,14 +17,14 @@ FreqOpt = Annotated[float, typer.Option("--freq-hz", help="Carrier frequency [Hz
 TxPowerOpt = Annotated[float, typer.Option("--tx-power-dbm", help="RSU transmit power [dBm].")]
 TxGainOpt = Annotated[float, typer.Option("--tx-gain-dbi", help="RSU antenna gain [dBi].")]
 TxLossOpt = Annotated[
-    float, typer.Option("--tx-cable-loss-db", help="Transmit feeder/connector loss [dB].")
+    float, typer.Option("--tx-cable-loss-db", help="Transmitter loss L_tx [dB] (Table II: 5).")
 ]
 RxGainOpt = Annotated[float, typer.Option("--rx-gain-dbi", help="IVU antenna gain [dBi].")]
 RxLossOpt = Annotated[
-    float, typer.Option("--rx-cable-loss-db", help="Receive feeder/connector loss [dB].")
+    float, typer.Option("--rx-cable-loss-db", help="Receiver loss L_rx [dB] (Table II: 5).")
 ]
 OtherLossOpt = Annotated[
-    float, typer.Option("--other-losses-db", help="Other losses (body, polarization) [dB].")
+    float, typer.Option("--other-losses-db", help="Miscellaneous loss L_M [dB] (Table II: 5).")
 ]
 SensOpt = Annotated[
     float, typer.Option("--rx-sensitivity-dbm", help="IVU receive sensitivity [dBm].")
@@ -91,17 +91,16 @@ def register(app: typer.Typer) -> None:
         freq_hz: FreqOpt = paper.FREQ_HZ,
         tx_power_dbm: TxPowerOpt = paper.TX_POWER_DBM,
         tx_gain_dbi: TxGainOpt = paper.TX_ANTENNA_GAIN_DBI,
-        tx_cable_loss_db: TxLossOpt = paper.TX_CABLE_LOSS_DB,
+        tx_cable_loss_db: TxLossOpt = paper.TX_LOSS_DB,
         rx_gain_dbi: RxGainOpt = paper.RX_ANTENNA_GAIN_DBI,
-        rx_cable_loss_db: RxLossOpt = paper.RX_CABLE_LOSS_DB,
-        other_losses_db: OtherLossOpt = paper.OTHER_LOSSES_DB,
+        rx_cable_loss_db: RxLossOpt = paper.RX_LOSS_DB,
+        other_losses_db: OtherLossOpt = paper.MISC_LOSS_DB,
         rx_sensitivity_dbm: SensOpt = paper.RX_SENSITIVITY_DBM,
         as_json: JsonOpt = False,
     ) -> None:
         """Free-space loss, received power, link margin and maximum range (eq. 3-5).
 
-        Defaults are the paper's Table II (receiver side reconstructed, see
-        rfbump.paper).
+        Defaults are the paper's Table II (units corrected, see rfbump.paper).
         """
         from rfbump.radio import link_budget as lb
 

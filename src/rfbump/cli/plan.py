@@ -91,7 +91,9 @@ def _print_marker(plan: MarkerPlan) -> None:
         ("margin (the fix's and the odometer's spread)", plan.margin_m),
     ):
         table.add_row(name, f"{value:.1f} m")
-    table.add_row("=> marker stands before the zone, at least", f"{plan.marker_before_zone_m:.0f} m")
+    table.add_row(
+        "=> marker stands before the zone, at least", f"{plan.marker_before_zone_m:.0f} m"
+    )
     Console().print(table)
 
 
@@ -125,10 +127,10 @@ def register(app: typer.Typer) -> None:
         freq_hz: FreqOpt = paper.FREQ_HZ,
         tx_power_dbm: TxPowerOpt = paper.TX_POWER_DBM,
         tx_gain_dbi: TxGainOpt = paper.TX_ANTENNA_GAIN_DBI,
-        tx_cable_loss_db: TxLossOpt = paper.TX_CABLE_LOSS_DB,
+        tx_cable_loss_db: TxLossOpt = paper.TX_LOSS_DB,
         rx_gain_dbi: RxGainOpt = paper.RX_ANTENNA_GAIN_DBI,
-        rx_cable_loss_db: RxLossOpt = paper.RX_CABLE_LOSS_DB,
-        other_losses_db: OtherLossOpt = paper.OTHER_LOSSES_DB,
+        rx_cable_loss_db: RxLossOpt = paper.RX_LOSS_DB,
+        other_losses_db: OtherLossOpt = paper.MISC_LOSS_DB,
         rx_sensitivity_dbm: SensOpt = paper.RX_SENSITIVITY_DBM,
         as_json: JsonOpt = False,
     ) -> None:

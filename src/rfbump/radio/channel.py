@@ -78,8 +78,13 @@ class ChannelParams:
     beacon_rate_hz
         Beacons per second per RSU.
     rx_gain_dbi, rx_loss_db, other_losses_db
-        The IVU's antenna gain and feeder loss, and the link's other losses
-        (paper Table II).
+        The IVU's antenna gain and feeder loss, and the link's other losses.
+        The defaults lump Table II's fixed terms into ``other_losses_db``
+        (:data:`rfbump.paper.TABLE2_NET_LOSSES_DB`, 7 dB = transmitter loss
+        5 + miscellaneous 5 + receiver loss 5 - receive antenna gain 8), with
+        0 dBi and 0 dB in the other two: the same received power as the
+        table's split, with the arithmetic the survey and every seeded run
+        were made with.
     rx_height_m
         IVU antenna height above the road [m].
     receiver_sd_db
@@ -102,9 +107,9 @@ class ChannelParams:
     )
     detect_margin_db: float = 3.0
     beacon_rate_hz: float = 10.0
-    rx_gain_dbi: float = paper.RX_ANTENNA_GAIN_DBI
-    rx_loss_db: float = paper.RX_CABLE_LOSS_DB
-    other_losses_db: float = paper.OTHER_LOSSES_DB
+    rx_gain_dbi: float = 0.0
+    rx_loss_db: float = 0.0
+    other_losses_db: float = paper.TABLE2_NET_LOSSES_DB
     rx_height_m: float = 1.5
     receiver_sd_db: float = 0.0
     freq_hz: float = paper.FREQ_HZ
@@ -153,7 +158,8 @@ class Transmitter:
     tilt_deg
         Boresight elevation [deg] (negative: down).
     tx_power_dbm, tx_loss_db
-        Transmit power and feeder loss.
+        Transmit power, and a feeder loss beyond the Table II losses that
+        :class:`ChannelParams` already lumps in (default 0 dB).
     antenna
         The pattern.
     """
@@ -164,7 +170,7 @@ class Transmitter:
     boresight_deg: float = 180.0
     tilt_deg: float = 0.0
     tx_power_dbm: float = paper.TX_POWER_DBM
-    tx_loss_db: float = paper.TX_CABLE_LOSS_DB
+    tx_loss_db: float = 0.0
     antenna: YagiPattern = field(default_factory=YagiPattern)
 
 

@@ -101,8 +101,8 @@ def _check_finite(name: str, value: float) -> None:
 class LinkBudgetParams:
     """The paper's Table II: every term of the link budget, validated.
 
-    Defaults are the paper's values (see :mod:`rfbump.paper` for which are
-    stated and which are reconstructed). Every field can be overridden;
+    Defaults are the rows of the paper's Table II, units corrected (see
+    :mod:`rfbump.paper` for the table's unit slips). Every field can be overridden;
     construction raises :class:`~rfbump.errors.ParameterError` naming the
     field when a value is out of range.
 
@@ -115,15 +115,17 @@ class LinkBudgetParams:
     tx_antenna_gain_dbi
         RSU antenna gain [dBi], -10 to 40. Table II: 15 dBi (yagi).
     tx_cable_loss_db
-        Transmit feeder/connector loss [dB], 0 to 30.
+        Transmitter loss :math:`L_{tx}` (feeder, connectors) [dB], 0 to 30.
+        Table II: 5 dB.
     rx_antenna_gain_dbi
-        IVU antenna gain [dBi], -10 to 40.
+        IVU antenna gain :math:`G_{rx}` [dBi], -10 to 40. Table II: 8 dBi.
     rx_cable_loss_db
-        Receive feeder/connector loss [dB], 0 to 30.
+        Receiver loss :math:`L_{rx}` [dB], 0 to 30. Table II: 5 dB.
     other_losses_db
-        Any other loss (body, polarization, implementation) [dB], 0 to 60.
+        Miscellaneous loss :math:`L_M` (body, polarization, implementation)
+        [dB], 0 to 60. Table II: 5 dB.
     rx_sensitivity_dbm
-        IVU receive sensitivity [dBm], -150 to 0.
+        IVU receive sensitivity [dBm], -150 to 0. Table II: -90 dBm.
     link_distance_m
         Design link distance [m], > 0. Table II / Table I: 400 m.
     """
@@ -131,10 +133,10 @@ class LinkBudgetParams:
     freq_hz: float = paper.FREQ_HZ
     tx_power_dbm: float = paper.TX_POWER_DBM
     tx_antenna_gain_dbi: float = paper.TX_ANTENNA_GAIN_DBI
-    tx_cable_loss_db: float = paper.TX_CABLE_LOSS_DB
+    tx_cable_loss_db: float = paper.TX_LOSS_DB
     rx_antenna_gain_dbi: float = paper.RX_ANTENNA_GAIN_DBI
-    rx_cable_loss_db: float = paper.RX_CABLE_LOSS_DB
-    other_losses_db: float = paper.OTHER_LOSSES_DB
+    rx_cable_loss_db: float = paper.RX_LOSS_DB
+    other_losses_db: float = paper.MISC_LOSS_DB
     rx_sensitivity_dbm: float = paper.RX_SENSITIVITY_DBM
     link_distance_m: float = paper.MIN_LINK_RANGE_M
 
@@ -185,7 +187,7 @@ class LinkBudgetParams:
 
 
 TABLE_II: LinkBudgetParams = LinkBudgetParams()
-"""The paper's Table II (receiver-side entries reconstructed, see rfbump.paper)."""
+"""The paper's Table II: EIRP 20 dBm, -74.1 dBm and a 15.9 dB margin at 400 m."""
 
 
 def rx_power_dbm(distance_m: F, params: LinkBudgetParams = TABLE_II) -> F:

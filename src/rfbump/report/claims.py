@@ -99,8 +99,8 @@ def _explanations(values: dict[str, float]) -> dict[str, str]:
         ),
         "fspl_400m_db": "eq. (3) at 400 m and 2.4 GHz: 92.09 dB, printed rounded as 92.1 dB.",
         "rx_power_400m_dbm": (
-            "eq. (4) with Table II; the paper's figure is reconstructed from its 16 dB margin "
-            "and the reconstructed -90 dBm sensitivity, so this row checks consistency only."
+            "eq. (4) with Table II: 10 + 15 - 5 - 92.09 - 5 + 8 - 5 = -74.09 dBm. The paper "
+            "prints no total; -74.1 dBm is the sum of its Table II rows."
         ),
         "link_margin_400m_db": (
             f"eq. (5) with Table II gives {margin:.1f} dB, printed rounded as 16 dB."

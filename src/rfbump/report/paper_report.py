@@ -98,12 +98,12 @@ def build_document(claims: list[ClaimResult], files: dict[str, pathlib.Path]) ->
         f"{len(claims) - n_diff} match and {n_diff} differ; each difference is explained."
     )
     doc.note(
-        "Provenance: the paper's PDF was not available when this reproduction was written. "
-        "Table II's transmit side (2.4 GHz, 10 dBm, 15 dBi yagi) and the paper's stated "
-        "results are used as given; the receive sensitivity (-90 dBm) and the net receive "
-        "gain minus losses (-7 dB) are reconstructed as the only values consistent with the "
-        "paper's 16 dB margin at 400 m and its -48 dBm trigger under free space. Rows whose "
-        "paper value is itself reconstructed say so."
+        "Provenance: every input is the paper's own, checked against its text: Table II "
+        "(2.4 GHz, 10 dBm, a 15 dBi yagi, 5 dB transmitter loss, 5 dB miscellaneous loss, "
+        "8 dBi receive antenna, 5 dB receiver loss, -90 dBm sensitivity) and the values of "
+        "Sections III and IV. Table II's unit slips (a gain in dBm, losses in dBi and dBm, "
+        "the path loss printed negative) are corrected and listed in rfbump.paper. Rows "
+        "whose paper value is implied rather than printed say so."
     )
 
     doc.heading("1. Braking: eq. (1) and (2)")
@@ -123,7 +123,7 @@ def build_document(claims: list[ClaimResult], files: dict[str, pathlib.Path]) ->
     doc.heading("2. Link budget: eq. (3), (4), (5) and Table II")
     doc.equation(
         "(3)  L_fs = 20 log10(4π d f / c)\n"
-        "(4)  P_rx = P_tx + G_tx − L_tx + G_rx − L_rx − L_o − L_fs\n"
+        "(4)  P_rx = P_tx + G_tx − L_tx − L_fs − L_M + G_rx − L_rx\n"
         "(5)  M = P_rx − S_rx"
     )
     doc.table(
@@ -131,16 +131,22 @@ def build_document(claims: list[ClaimResult], files: dict[str, pathlib.Path]) ->
         [
             ("frequency", p.freq_hz / 1e9, "GHz", "stated"),
             ("transmit power", p.tx_power_dbm, "dBm", "stated"),
-            ("transmit antenna gain (yagi)", p.tx_antenna_gain_dbi, "dBi", "stated"),
-            ("transmit feeder loss", p.tx_cable_loss_db, "dB", "reconstructed"),
-            ("receive antenna gain", p.rx_antenna_gain_dbi, "dBi", "reconstructed"),
-            ("receive feeder loss", p.rx_cable_loss_db, "dB", "reconstructed"),
-            ("other losses", p.other_losses_db, "dB", "reconstructed"),
-            ("receive sensitivity", p.rx_sensitivity_dbm, "dBm", "reconstructed"),
+            (
+                "transmit antenna gain (yagi)",
+                p.tx_antenna_gain_dbi,
+                "dBi",
+                "stated (printed as dBm)",
+            ),
+            ("transmitter loss L_tx", p.tx_cable_loss_db, "dB", "stated (printed as dBi)"),
+            ("miscellaneous loss L_M", p.other_losses_db, "dB", "stated"),
+            ("receive antenna gain", p.rx_antenna_gain_dbi, "dBi", "stated"),
+            ("receiver loss L_rx", p.rx_cable_loss_db, "dB", "stated (printed as dBm)"),
+            ("receive sensitivity", p.rx_sensitivity_dbm, "dBm", "stated"),
             ("link distance", p.link_distance_m, "m", "stated"),
         ],
     )
     doc.para(
+        f"The EIRP is {p.eirp_dbm:g} dBm. "
         f"At 400 m the free-space loss is {link_budget.fspl_db(400.0):.2f} dB, the received "
         f"power {link_budget.rx_power_dbm(400.0):.1f} dBm and the margin "
         f"{link_budget.link_margin_db(400.0):.1f} dB."
