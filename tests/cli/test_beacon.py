@@ -427,13 +427,14 @@ def test_record_writes_a_radio_log_that_decode_verifies(
     assert frames[-1]["received_ms"] == recorded[-1]["t_ms"]
 
 
-def test_the_readme_command_line_runs_as_written(tmp_path: pathlib.Path) -> None:
-    """The protocol section's shell block, run by bash in an empty folder, as a user would."""
+def test_the_protocol_guide_command_line_runs_as_written(tmp_path: pathlib.Path) -> None:
+    """docs/guide/protocol.md's shell block, run by bash in an empty folder, as a user would."""
     import os
 
-    readme = (pathlib.Path(__file__).resolve().parents[2] / "README.md").read_text()
+    guide = pathlib.Path(__file__).resolve().parents[2] / "docs" / "guide" / "protocol.md"
+    readme = guide.read_text()
     section = readme.split("<!-- section: protocol (issue 3) -->")[1].split("<!-- end section")[0]
-    block = section.split("### Command line")[1].split("```sh\n")[1].split("```")[0]
+    block = section.split("## Command line")[1].split("```sh\n")[1].split("```")[0]
     (tmp_path / "settings.toml").write_text("zone_speed_kmh = 8.0\n")
     env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
     result = subprocess.run(

@@ -189,8 +189,8 @@ def test_regenerating_reproduces_the_committed_vectors() -> None:
     assert module.vectors() == VECTORS
 
 
-def test_readme_example_is_the_golden_secured_beacon() -> None:
-    readme = (GOLDEN.parents[1] / "README.md").read_text(encoding="utf-8")
+def test_protocol_guide_example_is_the_golden_secured_beacon() -> None:
+    readme = (GOLDEN.parents[1] / "docs" / "guide" / "protocol.md").read_text(encoding="utf-8")
     section = readme.split("<!-- section: protocol (issue 3) -->")[1].split("<!-- end section")[0]
     block = section.split("```\n")[1]
     assert bytes.fromhex("".join(block.split())) == golden("beacon_secured")
