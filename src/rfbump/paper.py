@@ -20,16 +20,21 @@ Slips in the paper, recorded rather than repeated
   gain as "15 dBm" (a gain: 15 dBi), the transmitter loss as "5 dBi" (a loss:
   5 dB) and the receiver loss as "5 dBm" (5 dB). It lists the free-space loss
   as "-92.1 dB" (a loss of 92.1 dB, subtracted in eq. (4)).
-* Eq. (1) is written with :math:`\\mu g` and the text calls g "the rate of
-  deceleration, 10 m/s^2", while the abstract and Section III.C brake "at
-  10 m/s^2". With :math:`\\mu = 0.7` eq. (1) decelerates at 7 m/s^2 (which is
-  what gives its 80 m); ``rfbump reproduce`` reports both readings.
+* Eq. (1) is written with :math:`\\mu g`, and the text describes g itself as
+  the deceleration (10 m/s^2); the abstract and Section III.C also give
+  10 m/s^2 as the braking rate. With :math:`\\mu = 0.7` eq. (1) decelerates at
+  7 m/s^2 (which is what gives its 80 m); ``rfbump reproduce`` reports both
+  readings.
 * Table III gives the near-zero "duration" in metres (20 m): it is the zone
   length.
-* Section IV says the vehicle reaches near-zero speed "before the 80 km mark"
-  of Fig. 7: the figure's axis is in metres (80 m).
+* Section IV places the end of Fig. 7's braking at 80 "km": the figure's
+  axis is in metres (80 m).
 * Table I's 18.02 s and 12.01 s come from speeds rounded to 22.2 and 33.3 m/s
   (400 m over exactly 80 and 120 km/h is 18.00 s and 12.00 s).
+* Section III.C closes the receiver's switch at an RSSI at or *below*
+  -48 dBm, which read literally holds from first reception 400 m out; the
+  level is read as reached from below (``rfbump.ivu.ranging``,
+  ``rfbump.report.claims``).
 * Section II speaks of roads where speed should not exceed 40 miles/h,
   Section V of 60 km/h; neither enters the model.
 
