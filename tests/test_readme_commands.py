@@ -98,3 +98,18 @@ def test_the_readme_stays_a_guide() -> None:
     )
     for link in re.findall(r"\]\(((?:docs/|CHANGELOG|CONTRIBUTING)[^)#]*)\)", text):
         assert (ROOT / link).exists() or link in PENDING_PAGES, link
+
+
+def test_links_between_the_docs_resolve() -> None:
+    """Every relative link of README.md, CONTRIBUTING.md and docs/ names a file that exists."""
+    pages = [ROOT / "README.md", ROOT / "CONTRIBUTING.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text(encoding="utf-8")):
+            path = target.split("#")[0]
+            if not path or re.match(r"[a-z]+:", path):
+                continue
+            resolved = (page.parent / path).resolve()
+            if not resolved.exists() and str(resolved.relative_to(ROOT)) not in PENDING_PAGES:
+                broken.append(f"{page.relative_to(ROOT)}: {target}")
+    assert not broken, broken
