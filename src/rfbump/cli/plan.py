@@ -127,10 +127,10 @@ def register(app: typer.Typer) -> None:
         freq_hz: FreqOpt = paper.FREQ_HZ,
         tx_power_dbm: TxPowerOpt = paper.TX_POWER_DBM,
         tx_gain_dbi: TxGainOpt = paper.TX_ANTENNA_GAIN_DBI,
-        tx_cable_loss_db: TxLossOpt = paper.TX_CABLE_LOSS_DB,
+        tx_cable_loss_db: TxLossOpt = paper.TX_LOSS_DB,
         rx_gain_dbi: RxGainOpt = paper.RX_ANTENNA_GAIN_DBI,
-        rx_cable_loss_db: RxLossOpt = paper.RX_CABLE_LOSS_DB,
-        other_losses_db: OtherLossOpt = paper.OTHER_LOSSES_DB,
+        rx_cable_loss_db: RxLossOpt = paper.RX_LOSS_DB,
+        other_losses_db: OtherLossOpt = paper.MISC_LOSS_DB,
         rx_sensitivity_dbm: SensOpt = paper.RX_SENSITIVITY_DBM,
         as_json: JsonOpt = False,
     ) -> None:
