@@ -1,6 +1,6 @@
 """The in-vehicle unit's agent: radio, GNSS and vehicle bus -> controller ``step`` -> limiter.
 
-``rfbump ivu run --config ivu.toml`` runs :class:`IvuAgent`; ``docs/ivu-agent.md``
+``rfbump ivu run --config ivu.toml`` runs :class:`IvuAgent`; ``docs/guide/agents.md``
 is the user's guide. Every tick (``tick_s``, 0.1 s) it
 
 1. drains the radio. Every frame goes through the verifier

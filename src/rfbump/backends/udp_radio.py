@@ -20,7 +20,7 @@ Datagrams that are not envelopes are counted as dropped and skipped.
 Safety: by default a ``UdpRadio`` refuses any ``address`` other than loopback
 or multicast with TTL 0, so a misconfigured test or demo cannot send a
 packet out of a real interface. ``allow_external = true`` lifts that for a
-real deployment (see the README's agents section).
+real deployment (see docs/guide/agents.md).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ log-distance model inverted per sample; ``fit``, this project's EKF. The FEUP
 2019 data ship with rfbump (``rfbump/data/feup-2019``; A. Rodrigues et al.,
 University of Porto, CC BY 4.0). See :mod:`rfbump.ivu.replay` for the method
 (passes, two-fold calibration, error bands, direction at 1 s and 3 s) and
-``docs/replay.md`` for the figures.
+``docs/results/replay.md`` for the figures.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ File format (TOML, or the same keys in JSON)::
 Every key is optional: a missing key takes the paper's default (no geometry,
 no marker: the RSU beacons as before it was surveyed). An unknown key is
 refused (a typo must not silently fall back to a default). The geometry's
-units, precision and survey are described in ``docs/geometry.md``.
+units, precision and survey are described in ``docs/guide/geometry.md``.
 """
 
 from __future__ import annotations

@@ -91,7 +91,7 @@ def physical_bump_time_lost_s(
 
 
 def summarize(result: SimResult) -> dict[str, Any]:
-    """The run's figures as a JSON-ready dict (keys documented in the README)."""
+    """The run's figures as a JSON-ready dict (keys documented in docs/design/simulator.md)."""
     sc = result.scenario
     n = result.vehicles
     served = result.served & ~result.exempt[:, None]
