@@ -37,20 +37,9 @@ IO_LIBRARIES = frozenset(
      "uvicorn", "httpx", "requests", "gps", "pynmea2", "paho", "starlette"}
 )  # fmt: skip
 
-#: Upward imports that exist today, each a (file, imported module) pair. They are
-#: known, not allowed: the layout work of issue 24 removes them, and this list
-#: shrinks with it. A new upward import fails the test.
-KNOWN_UPWARD_IMPORTS: frozenset[tuple[str, str]] = frozenset(
-    {
-        # sim (4) -> scenarios (5): the shipped scenarios' loader lives above
-        # the simulator that parses them.
-        ("sim/sweep.py", "rfbump.scenarios"),
-        ("sim/corpus.py", "rfbump.scenarios"),
-        # report (6) -> cli (10): the evaluation report writes each worst site's
-        # TOML with the `rfbump sites` command's helper.
-        ("report/evaluation.py", "rfbump.cli.sites"),
-    }
-)
+#: Upward imports tolerated, each a (file, imported module) pair: none today
+#: (the last three went with issue 24's layout work). A new one fails the test.
+KNOWN_UPWARD_IMPORTS: frozenset[tuple[str, str]] = frozenset()
 
 
 def _rank() -> dict[str, int]:

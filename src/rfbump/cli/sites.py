@@ -10,47 +10,6 @@ import typer
 from rfbump.cli._common import print_json
 
 
-def write_site(site: Any, out: pathlib.Path, *, survey: bool, drives: int = 3) -> dict[str, str]:
-    """Write a drawn site: today's scenario, the surveyed one, and (``survey``) its survey.
-
-    Today's scenario names the survey in ``[ivu] survey``, so that
-    ``rfbump simulate --scenario-file <today>`` runs the IVU the evaluation ran.
-    """
-    from dataclasses import replace
-
-    from rfbump.reporting import write_text_atomic
-    from rfbump.sim.evaluate import survey_for
-    from rfbump.sim.survey import survey_mapping
-    from rfbump.sim.toml_out import dumps, scenario_toml
-
-    out.mkdir(parents=True, exist_ok=True)
-    name = site.name
-    paths = {"today": str(out / f"{name}.toml"), "surveyed": str(out / f"{name}.surveyed.toml")}
-    today = site.today
-    if survey:
-        sv = survey_for(site, drives)
-        spath = out / f"{name}.survey.toml"
-        write_text_atomic(
-            spath,
-            dumps(
-                survey_mapping(sv),
-                header=f"Site table of {name}: {drives} survey drives of the site as surveyed.",
-            ),
-        )
-        paths["survey"] = str(spath)
-        today = replace(today, ivu={**dict(today.ivu), "survey": spath.name})
-    drift = ", ".join(f"{k} {v:.3g}" for k, v in site.drift.items())
-    write_text_atomic(
-        pathlib.Path(paths["today"]),
-        scenario_toml(today, header=f"{today.description}.\nDrift since the survey: {drift}."),
-    )
-    write_text_atomic(
-        pathlib.Path(paths["surveyed"]),
-        scenario_toml(site.surveyed, header=f"{site.surveyed.description}."),
-    )
-    return paths
-
-
 def register(app: typer.Typer) -> None:
     """Add ``sites`` and ``survey`` to the ``rfbump`` command."""
 
@@ -97,6 +56,8 @@ def register(app: typer.Typer) -> None:
                 **{f"drift_{k}": round(v, 3) for k, v in s.drift.items()},
             }
             if out is not None:
+                from rfbump.report.evaluation import write_site
+
                 row["files"] = write_site(s, out, survey=survey, drives=drives)
             rows.append(row)
         if as_json:

@@ -194,7 +194,6 @@ def write_evaluation(
     out: pathlib.Path,
 ) -> dict[str, pathlib.Path]:
     """Write every file of an evaluation into ``out`` (see the module docstring)."""
-    from rfbump.cli.sites import write_site
     from rfbump.sim.sites import draw_site
     from rfbump.simio import write_parquet
 
@@ -252,4 +251,45 @@ def write_evaluation(
     md, page = doc.write(out, "report")
     paths["report"] = page
     paths["markdown"] = md
+    return paths
+
+
+def write_site(site: Any, out: pathlib.Path, *, survey: bool, drives: int = 3) -> dict[str, str]:
+    """Write a drawn site: today's scenario, the surveyed one, and (``survey``) its survey.
+
+    Today's scenario names the survey in ``[ivu] survey``, so that
+    ``rfbump simulate --scenario-file <today>`` runs the IVU the evaluation ran.
+    """
+    from dataclasses import replace
+
+    from rfbump.reporting import write_text_atomic
+    from rfbump.sim.evaluate import survey_for
+    from rfbump.sim.survey import survey_mapping
+    from rfbump.sim.toml_out import dumps, scenario_toml
+
+    out.mkdir(parents=True, exist_ok=True)
+    name = site.name
+    paths = {"today": str(out / f"{name}.toml"), "surveyed": str(out / f"{name}.surveyed.toml")}
+    today = site.today
+    if survey:
+        sv = survey_for(site, drives)
+        spath = out / f"{name}.survey.toml"
+        write_text_atomic(
+            spath,
+            dumps(
+                survey_mapping(sv),
+                header=f"Site table of {name}: {drives} survey drives of the site as surveyed.",
+            ),
+        )
+        paths["survey"] = str(spath)
+        today = replace(today, ivu={**dict(today.ivu), "survey": spath.name})
+    drift = ", ".join(f"{k} {v:.3g}" for k, v in site.drift.items())
+    write_text_atomic(
+        pathlib.Path(paths["today"]),
+        scenario_toml(today, header=f"{today.description}.\nDrift since the survey: {drift}."),
+    )
+    write_text_atomic(
+        pathlib.Path(paths["surveyed"]),
+        scenario_toml(site.surveyed, header=f"{site.surveyed.description}."),
+    )
     return paths

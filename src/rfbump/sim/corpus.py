@@ -132,7 +132,7 @@ def _set(mapping: dict[str, Any], dotted: str, value: Any) -> None:
 
 def case_site(case: Case) -> tuple[Scenario, Any]:
     """The case's scenario (with its changes) and the survey its IVU gets (None: its own)."""
-    from rfbump import scenarios
+    from rfbump.sim import shipped as scenarios
     from rfbump.sim.toml_out import scenario_mapping
 
     if case.site_seed is not None:

@@ -268,8 +268,8 @@ def row_from_summary(task: Mapping[str, Any], summary: Mapping[str, Any]) -> dic
 
 def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     """Run one sweep task (top-level, picklable: process pools and Dask call it)."""
-    from rfbump import scenarios
     from rfbump.sim import engine
+    from rfbump.sim import shipped as scenarios
     from rfbump.sim.metrics import summarize
 
     sc = scenarios.load(task["scenario"])
