@@ -65,8 +65,8 @@ HEADER = (
 )
 
 
-def run_demo(out: pathlib.Path) -> pathlib.Path:
-    """Run the whole demo into ``out``; return the index report's path."""
+def run_demo(out: pathlib.Path, modes: tuple[str, ...] = MODES) -> pathlib.Path:
+    """Run the whole demo into ``out`` (the highway in ``modes``); return the report's path."""
     from rich.console import Console
     from rich.table import Table
 
@@ -92,7 +92,7 @@ def run_demo(out: pathlib.Path) -> pathlib.Path:
     oracle = engine.run(hw, engine.RunOptions(oracle=True, independent=True))
     lines = []
     reports = []
-    for mode in MODES:
+    for mode in modes:
         sc = hw.with_overrides(positioning=mode)
         res, summary = run_scenario(sc, independent=True, trace=60)
         reports.append((mode, write_run(res, summary, out / f"highway-{mode}")["report"]))
@@ -142,7 +142,18 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             pathlib.Path, typer.Option("--out", help="Output directory.")
         ] = pathlib.Path("out/demo"),
+        positioning: Annotated[
+            str | None,
+            typer.Option(
+                "--positioning",
+                help="Run the highway in this mode only: rssi (the paper's), marker, gnss.",
+            ),
+        ] = None,
     ) -> None:
         """Reproduce the paper, simulate its scenario and a realistic highway, write reports."""
-        report = run_demo(out)
+        from rfbump.errors import ParameterError
+
+        if positioning is not None and positioning not in MODES:
+            raise ParameterError("--positioning", positioning, ", ".join(MODES))
+        report = run_demo(out, MODES if positioning is None else (positioning,))
         print(f"open the report: {report.resolve()}")
