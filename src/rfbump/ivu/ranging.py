@@ -325,8 +325,8 @@ class FitParams:
     peak_late_m
         How far past the pole the controller's near-peak cap can fall: the
         zone's near bound is put at least this far before the cap (else
-        ``k_sigma`` peak sigmas before it) [m]; the site survey measures it
-        (:func:`rfbump.sim.calibration.peak_caps_m`). 0: the sigmas alone.
+        ``k_sigma`` peak sigmas before it) [m]; set from a survey of the site
+        (the legacy controller's cap search is gone). 0: the sigmas alone.
     """
 
     gate_sigma: float = 2.5
