@@ -15,7 +15,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from conftest import drive
+from ivu_support import drive
 from rfbump.ivu.controller import IvuParams
 
 #: name -> (controller parameters, drive keyword arguments)
