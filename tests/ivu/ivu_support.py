@@ -81,17 +81,12 @@ class Drive:
         inside = (self.x_m >= lo_m) & (self.x_m <= hi_m)
         return np.where(inside, self.v_mps, 0.0).max(axis=0)
 
-    def first_release_x(self, above_mps: float) -> np.ndarray:
-        """Where the limit first rises above ``above_mps`` once the zone was limited."""
-        out = np.full(self.x_m.shape[1], np.nan)
-        for j in range(self.x_m.shape[1]):
-            held = np.flatnonzero(self.limit_mps[:, j] <= above_mps)
-            if held.size == 0:
-                continue
-            later = np.flatnonzero(self.limit_mps[held[0] :, j] > above_mps)
-            if later.size:
-                out[j] = self.x_m[held[0] + later[0], j]
-        return out
+    def first_release_x_past(self, from_m: float, above_mps: float) -> np.ndarray:
+        """Where, from ``from_m`` on, the limit is first above ``above_mps`` (NaN: never)."""
+        hit = (self.x_m >= from_m) & (self.limit_mps > above_mps + 1e-9)
+        k = np.argmax(hit, axis=0)
+        x = self.x_m[k, np.arange(self.x_m.shape[1])]
+        return np.where(hit.any(axis=0), x, np.nan)
 
 
 def follow_limit(v: Any, limit: Any, cruise: float, dt_s: float, decel: float = 7.0) -> Any:
@@ -116,7 +111,7 @@ def drive(
     receiver_offset_db: float = 0.0,
     noise: bool = True,
     seed: int = 0,
-    duration_s: float = 80.0,
+    duration_s: float = 120.0,
     dt_s: float = 0.1,
     decoded: bool = True,
     verified: bool = True,
@@ -125,21 +120,30 @@ def drive(
     gnss_from_s: float = 0.0,
     gnss_until_s: float = math.inf,
     gnss_offset_m: float = 0.0,
-    stop_at_m: float = math.inf,
+    gnss_seed: int | None = None,
+    stop_at_m: float = 1150.0,
+    road_start: bool = True,
+    probe: Any = None,
 ) -> Drive:
     """Run the controller on a scripted drive past the synthetic site.
 
     ``marker_before_zone_m``: a marker that far before the zone start (NaN:
     none); its detector reports the pass with a normal error of
     ``marker_sd_m``. ``heading`` -1 drives the other carriageway (from beyond
-    the zone towards the pole). ``gnss``: "none", or "fix" (a fix every
-    tick from ``gnss_from_s`` to ``gnss_until_s``, 1.5 m of white error, off
-    by ``gnss_offset_m`` along the road: a spoofer). ``stop_at_m``: the
-    drive ends there.
+    the zone towards the pole). ``gnss``: "none"; "heading" (the vehicle
+    knows its heading, no position); or "fix" (a fix every tick from
+    ``gnss_from_s`` to ``gnss_until_s``, 1.5 m of white error drawn from its
+    own generator, off by ``gnss_offset_m`` along the road: a spoofer). ``stop_at_m``: the
+    drive ends there. ``road_start``: the vehicles came onto the road where
+    they start (no pole before it: :meth:`IvuState.no_pole_before`).
+    ``probe(k, state, commands)`` is called after every step.
     """
     p = p or params()
     rng = np.random.default_rng(seed)
+    rng_gnss = np.random.default_rng(seed + 10_000 if gnss_seed is None else gnss_seed)
     st = init_state(n, p)
+    if road_start:
+        st.no_pole_before(0.0)
     zone_start = pole_x_m + zone_offset_m
     mark = marker_before_zone_m
     marker_x = zone_start - mark
@@ -187,7 +191,7 @@ def drive(
                 extra["marker_odometer_m"] = np.where(passed, odo - (x - marker_x) + err, np.nan)
                 marked |= passed
         if gnss == "fix" and gnss_from_s <= t < gnss_until_s:
-            along = x - zone_start + gnss_offset_m + 1.5 * rng.standard_normal(n)
+            along = x - zone_start + gnss_offset_m + 1.5 * rng_gnss.standard_normal(n)
             lat, lon = geometry.offset_array(ZONE_LAT, ZONE_LON, BEARING_DEG, along, np.zeros(n))
             extra.update(
                 gnss_valid=True,
@@ -196,10 +200,14 @@ def drive(
                 gnss_sigma_m=1.5,
                 gnss_course_deg=BEARING_DEG if heading == 1 else BEARING_DEG - 180.0,
             )
+        if gnss == "heading":
+            extra["heading_deg"] = BEARING_DEG if heading == 1 else BEARING_DEG - 180.0
         inp = TickInputs.make(
             n, time_s=t, speed_mps=v, odometer_m=odo, frames=fr, exempt=exempt, **extra
         )
         st, c = step(st, inp, p)
+        if probe is not None:
+            probe(k, st, c)
         z, _w = st.binding(np.arange(n))
         rows["x"].append(x.copy())
         rows["v"].append(v.copy())

@@ -1,0 +1,94 @@
+"""GNSS with the radio: an outage, and a spoofer (the GNSS filter and the kernel's fusion).
+
+Drives past the synthetic site of :mod:`ivu_support`, the zone 80 m past the
+pole at 1000 m; a fix every tick with 1.5 m of white error, or a spoofed one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from ivu_support import drive, params
+
+from rfbump.ivu.controller import IvuMode
+from rfbump.units import kmh_to_mps
+
+N = 60
+BOUND = kmh_to_mps(11.0)
+LONG = {"duration_s": 240.0, "stop_at_m": 1250.0}  # the bump's 12 km/h less the limiter's overshoot
+
+
+def _limit_in_zone(d) -> np.ndarray:
+    inside = (d.x_m >= d.zone_start_m) & (d.x_m <= d.zone_end_m)
+    return np.where(inside, d.limit_mps, 0.0).max(axis=0)
+
+
+def test_an_outage_leaves_the_radio_belief_as_odometry_carried_it() -> None:
+    # GNSS for the first 16 s (to 444 m: the RSU heard, its zone's filter not yet
+    # settled), then none. GNSS is the grid's to fuse with, never to change: with the
+    # outage the commands are exactly those of the same drive that knew only its heading.
+    outage = drive(n=N, seed=11, gnss="fix", gnss_until_s=16.0, gnss_seed=99)
+    heading = drive(n=N, seed=11, gnss="heading")
+    k0 = 160
+    assert (outage.state[:k0] == int(IvuMode.RANGING)).any(axis=0).all()  # tracked with GNSS
+    assert outage.limit_mps.shape == heading.limit_mps.shape
+    np.testing.assert_array_equal(outage.limit_mps, heading.limit_mps)
+    np.testing.assert_array_equal(outage.zone_lo_m, heading.zone_lo_m)
+    assert (_limit_in_zone(outage) <= BOUND + 1e-9).all()
+
+
+@pytest.mark.parametrize("marker", [np.nan, 200.0])
+def test_an_outage_while_braking_keeps_the_odometry_carried_belief(marker: float) -> None:
+    # GNSS fused up to 150 m before the zone (t = 33 s at 100 km/h, braking begun),
+    # then lost: odometry carries the radio's (and marker's) belief the rest of the way.
+    d = drive(n=N, seed=12, gnss="fix", gnss_until_s=33.0, marker_before_zone_m=marker)
+    k0 = 330
+    braking = d.limit_mps[k0] < params().release_limit_mps
+    assert braking.mean() > 0.5  # the outage came while most were braking
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
+    assert (d.max_speed_in(d.zone_start_m, d.zone_end_m) <= kmh_to_mps(12.0)).all()
+    # Nobody released before the zone's end.
+    assert (d.first_release_x_past(d.zone_start_m, BOUND) >= d.zone_end_m).all()
+
+
+@pytest.mark.parametrize(
+    "offset_m",
+    [
+        100.0,
+        pytest.param(
+            -100.0,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="controller bug (reported): a fix spoofed 100 m back is fused as "
+                "'agreeing' while the radio's belief is still wide, and the zone moves "
+                "100 m on; kernel._quantiles' agreement test",
+            ),
+        ),
+    ],
+)
+def test_a_spoofed_fix_raises_the_alarm_and_does_not_release_in_the_zone(offset_m: float) -> None:
+    # Every fix offset by 100 m along the road from the first one on (a spoofer that
+    # took the receiver before the site): consistent with itself, so the filter settles.
+    # (The IVU takes the nearer start and the later end of the two: a vehicle may crawl
+    # from 100 m before the zone, or be held 100 m past it; the drive runs long enough.)
+    d = drive(n=N, seed=13, gnss="fix", gnss_offset_m=offset_m, **LONG)
+    before_end = d.x_m <= d.zone_end_m
+    assert (d.alarm & before_end).any(axis=0).all()  # every vehicle saw the alarm
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
+    assert (d.first_release_x_past(d.zone_start_m, BOUND) >= d.zone_end_m).all()
+
+
+@pytest.mark.parametrize("offset_m", [100.0, -100.0])
+def test_with_a_marker_a_spoofed_fix_raises_the_alarm_and_the_zone_holds(offset_m: float) -> None:
+    d = drive(n=N, seed=14, gnss="fix", gnss_offset_m=offset_m, marker_before_zone_m=200.0, **LONG)
+    before_end = d.x_m <= d.zone_end_m
+    assert (d.alarm & before_end).any(axis=0).all()
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
+    assert (d.first_release_x_past(d.zone_start_m, BOUND) >= d.zone_end_m).all()
+
+
+def test_honest_fixes_brake_for_the_zone_and_release_past_it() -> None:
+    d = drive(n=N, seed=15, gnss="fix", marker_before_zone_m=200.0)
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
+    assert (d.max_speed_in(d.zone_start_m + 5.0, d.zone_end_m) <= kmh_to_mps(6.0) + 1e-9).all()
+    assert (d.first_release_x_past(d.zone_start_m, BOUND) >= d.zone_end_m).all()
