@@ -39,6 +39,12 @@ def profile_dbm(u_m: Any, h: int = 0) -> Any:
     return mean - (15.0 if h == 1 else 0.0)
 
 
+def generic_profile_dbm(u_m: Any, h: int = 0) -> Any:
+    """The generic model's mean RSSI (what the IVU assumes of an RSU it has no table for)."""
+    tab, _ = sitetable.generic_model()
+    return np.interp(np.asarray(u_m, dtype=float), sitetable.u_grid(), tab[h, sitetable.T_MEAN])
+
+
 def site_tables(fix_sd_m: float = 0.0) -> sitetable.SiteTables:
     """The site table of the synthetic site (and the generic model)."""
     u = sitetable.u_grid()
@@ -108,8 +114,10 @@ def drive(
     marker_before_zone_m: float = math.nan,
     marker_sd_m: float = 0.0,
     heading: int = 1,
+    x0_m: float | None = None,
     receiver_offset_db: float = 0.0,
     noise: bool = True,
+    generic_site: bool = False,
     seed: int = 0,
     duration_s: float = 120.0,
     dt_s: float = 0.1,
@@ -134,7 +142,9 @@ def drive(
     knows its heading, no position); or "fix" (a fix every tick from
     ``gnss_from_s`` to ``gnss_until_s``, 1.5 m of white error drawn from its
     own generator, off by ``gnss_offset_m`` along the road: a spoofer). ``stop_at_m``: the
-    drive ends there. ``road_start``: the vehicles came onto the road where
+    drive ends there. ``generic_site``: the RSSI is the generic model's
+    (profile and noise), what the IVU assumes for an RSU it has no table for (and
+    for the undecoded fallback). ``road_start``: the vehicles came onto the road where
     they start (no pole before it: :meth:`IvuState.no_pole_before`).
     ``probe(k, state, commands)`` is called after every step.
     """
@@ -147,11 +157,16 @@ def drive(
     zone_start = pole_x_m + zone_offset_m
     mark = marker_before_zone_m
     marker_x = zone_start - mark
-    x = np.full(n, 0.0 if heading == 1 else 2 * pole_x_m + zone_offset_m)
+    if x0_m is None:
+        x0_m = 0.0 if heading == 1 else 2 * pole_x_m + zone_offset_m
+    x = np.full(n, x0_m)
     odo = np.zeros(n)
     v = np.full(n, v0_mps)
     bias = receiver_offset_db
-    shadow = rng.standard_normal(n) * SHADOW_DB
+    mean_dbm, shadow_db, fade_db, decorr_m = profile_dbm, SHADOW_DB, FADE_DB, DECORR_M
+    if generic_site:
+        mean_dbm, shadow_db, fade_db, decorr_m = generic_profile_dbm, 6.0, 5.0, 20.0
+    shadow = rng.standard_normal(n) * shadow_db
     x_prev = x.copy()
     marked = np.zeros(n, dtype=bool)
     rows: dict[str, list[np.ndarray]] = {
@@ -161,10 +176,10 @@ def drive(
         t = k * dt_s
         u = x - pole_x_m  # past the pole in the served direction, either carriageway
         h = 0 if heading == 1 else 1
-        rho = np.exp(-np.abs(x - x_prev) / DECORR_M)
-        shadow = rho * shadow + np.sqrt(1 - rho**2) * SHADOW_DB * rng.standard_normal(n)
-        fade = FADE_DB * rng.standard_normal(n)
-        r = profile_dbm(u, h) + bias + ((shadow + fade) if noise else 0.0)
+        rho = np.exp(-np.abs(x - x_prev) / decorr_m)
+        shadow = rho * shadow + np.sqrt(1 - rho**2) * shadow_db * rng.standard_normal(n)
+        fade = fade_db * rng.standard_normal(n)
+        r = mean_dbm(u, h) + bias + ((shadow + fade) if noise else 0.0)
         heard = r > p.detect_dbm  # what the receiver detects, as the model says
         vi = np.flatnonzero(heard)
         fr = Frames.make(
@@ -220,7 +235,7 @@ def drive(
         x_prev = x.copy()
         x = x + heading * v * dt_s
         odo = odo + v * dt_s
-        if (heading * x >= heading * stop_at_m).all():
+        if heading == 1 and (x >= stop_at_m).all():
             break
     return Drive(
         x_m=np.array(rows["x"]),

@@ -1,4 +1,4 @@
-"""Drives that exercise every estimator and branch of the compiled controller.
+"""Drives that exercise every sensor and branch of the compiled controller.
 
 Run as a script (``python kernel_drives.py OUT.npz``) it saves their commands;
 ``test_kernel.py`` runs it once with Numba and once with ``NUMBA_DISABLE_JIT=1``
@@ -15,31 +15,31 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from ivu_support import drive
-from rfbump.ivu.controller import IvuParams
+from ivu_support import drive, params
 
 #: name -> (controller parameters, drive keyword arguments)
 CASES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "fit": ({}, {}),
-    "fit_depart": ({}, {"x0_m": 700.0}),
-    "inversion": ({"estimator": "inversion"}, {}),
-    "threshold": ({"estimator": "threshold"}, {}),
-    "fallback": ({}, {"decoded": False}),
+    "radio": ({}, {}),
+    "marker": ({}, {"marker_before_zone_m": 200.0}),
+    "gnss": ({}, {"gnss": "fix", "marker_before_zone_m": 200.0}),
+    "spoofed": ({}, {"gnss": "fix", "gnss_offset_m": 100.0}),
+    "other": ({}, {"heading": -1}),
+    "heading": ({}, {"heading": -1, "gnss": "heading"}),
+    "fallback": ({}, {"decoded": False, "generic_site": True}),
     "secured": ({"secured": True}, {"verified": False}),
-    "unserved": ({}, {"served_direction": False}),
     "exempt": ({}, {"exempt": True}),
 }
 
 
 def run_all() -> dict[str, np.ndarray]:
-    """Every case on 12 vehicles with 6 dB of scatter: stacked commands per case."""
+    """Every case on 6 vehicles for 50 s: stacked commands per case."""
     out: dict[str, np.ndarray] = {}
-    for name, (params, kwargs) in CASES.items():
-        d = drive(IvuParams(**params), n=12, sigma_db=6.0, seed=7, duration_s=60.0, **kwargs)
+    for name, (kw, drive_kw) in CASES.items():
+        d = drive(params(**kw), n=6, seed=7, duration_s=50.0, **drive_kw)
         out[f"{name}.limit"] = d.limit_mps
         out[f"{name}.state"] = d.state
         out[f"{name}.dist"] = d.dist_m
-        out[f"{name}.dir"] = d.direction
+        out[f"{name}.alarm"] = d.alarm
     return out
 
 

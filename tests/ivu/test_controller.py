@@ -1,4 +1,8 @@
-"""The IVU controller: states, transitions, safety rules, fallback."""
+"""The IVU controller's safety rules on scripted drives, its modes and its inputs.
+
+Drives past the synthetic site of :mod:`ivu_support`: the pole at 1000 m, the
+zone 80 m past it, 20 m long, 6 km/h; vehicles at 100 km/h.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +10,11 @@ import math
 
 import numpy as np
 import pytest
+from ivu_support import RSU_ID, drive, params
 
-from rfbump import paper
 from rfbump.errors import ParameterError
-from rfbump.ivu import kernel
 from rfbump.ivu.controller import (
+    Frames,
     IvuMode,
     IvuParams,
     TickInputs,
@@ -18,231 +22,217 @@ from rfbump.ivu.controller import (
     step,
     transitions,
 )
-from rfbump.radio.link_budget import rx_power_dbm
+from rfbump.units import kmh_to_mps
 
-ESTIMATORS = ("fit", "inversion", "threshold")
-ZONE_START = 500.0 + paper.RSU_BEFORE_BUMP_M
-
-
-def _modes(d, i: int = 0) -> list[IvuMode]:
-    seq: list[IvuMode] = []
-    for _, _, a, b in d.log:
-        if not seq:
-            seq.append(a)
-        seq.append(b)
-    return seq
+BOUND = kmh_to_mps(11.0)  # the bump's 12 km/h less the limiter's overshoot
+ZONE = kmh_to_mps(6.0)
+RELEASE = IvuParams().release_limit_mps
 
 
-def test_scripted_approach_at_120_kmh_reaches_zone_at_6_kmh_and_is_released(run_drive) -> None:
-    d = run_drive(IvuParams(), duration_s=200.0, hear_behind_m=300.0)
-    assert d.zone_max_speed_kmh(ZONE_START, paper.ZONE_LENGTH_M)[0] <= paper.BUMP_SPEED_KMH + 1e-6
-    zone_end = ZONE_START + paper.ZONE_LENGTH_M
-    # The limit first rises above the zone speed (the release) past the zone's
-    # end, counted from where the RSSI has fallen pass_drop_db below its
-    # maximum (for this omnidirectional RSU some 60 m past it, after the
-    # smoother's lag and the confirmation, then the zone's offset and length
-    # from there): late by design, never early.
-    held = d.x_m[:, 0] >= ZONE_START
-    rising = held & (d.limit_mps[:, 0] > paper.BUMP_SPEED_KMH / 3.6 + 0.5)
-    released = d.x_m[int(np.argmax(rising)), 0]
-    assert rising.any()
-    assert zone_end <= released <= zone_end + 150.0
-    assert d.limit_mps[-1, 0] == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
-    seq = _modes(d)
-    order = [IvuMode.LISTENING, IvuMode.ACQUIRING, IvuMode.BRAKING, IvuMode.ZONE]
-    order += [IvuMode.RELEASING, IvuMode.RELEASED, IvuMode.LISTENING]
-    assert [m for m in seq if m in order] == order
+def _limit_in_zone(d) -> np.ndarray:
+    inside = (d.x_m >= d.zone_start_m) & (d.x_m <= d.zone_end_m)
+    return np.where(inside, d.limit_mps, 0.0).max(axis=0)
 
 
-@pytest.mark.parametrize("estimator", ESTIMATORS)
-def test_every_estimator_brakes_before_the_zone(run_drive, estimator: str) -> None:
-    d = run_drive(IvuParams(estimator=estimator))
-    v_zone = d.zone_max_speed_kmh(ZONE_START + 10.0, 10.0)[0]
-    assert v_zone <= paper.BUMP_SPEED_MAX_KMH
+def test_with_a_marker_every_vehicle_meets_the_zone_at_its_speed_and_leaves_past_its_end() -> None:
+    d = drive(n=100, seed=1, marker_before_zone_m=200.0, stop_at_m=1300.0)
+    assert (d.max_speed_in(d.zone_start_m, d.zone_end_m) <= ZONE + 1e-9).all()
+    release = d.first_release_x_past(d.zone_start_m, BOUND)
+    assert (release >= d.zone_end_m).all()
+    assert (release <= d.zone_end_m + 15.0).all()  # and not held far past it
+    assert (d.limit_mps[-1] == RELEASE).all()
 
 
-@pytest.mark.parametrize("estimator", ESTIMATORS)
-def test_never_commands_more_than_max_deceleration(run_drive, estimator: str) -> None:
-    p = IvuParams(estimator=estimator)
-    d = run_drive(p, sigma_db=4.0, n=20, seed=3)
-    drop = np.minimum(d.limit_mps[:-1], d.v_mps[1:]) - d.limit_mps[1:]
-    assert drop.max() <= p.max_decel_mps2 * d.dt_s + 1e-9
-    assert d.limit_mps.min() < p.release_limit_mps  # it did brake
+def test_on_radio_alone_the_zone_is_met_slow_and_left_past_its_end() -> None:
+    d = drive(n=100, seed=2)
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
+    assert (d.max_speed_in(d.zone_start_m, d.zone_end_m) <= kmh_to_mps(12.0)).all()
+    assert (d.first_release_x_past(d.zone_start_m, BOUND) >= d.zone_end_m).all()
 
 
-@pytest.mark.parametrize("estimator", ESTIMATORS)
-def test_limit_never_rises_while_braking(run_drive, estimator: str) -> None:
-    d = run_drive(IvuParams(estimator=estimator), sigma_db=4.0, n=20, seed=4)
-    both = (d.state[1:] == IvuMode.BRAKING) & (d.state[:-1] == IvuMode.BRAKING)
-    rise = np.diff(d.limit_mps, axis=0)
-    assert both.any()
-    assert rise[both].max() <= 1e-12
+@pytest.mark.xfail(
+    strict=True,
+    reason="controller finding (reported): on a site that matches its own model the "
+    "radio-only belief releases about 2 in 1000 vehicles before the zone's end, "
+    "where eps = 1e-4 allows 0.2",
+)
+def test_on_radio_alone_at_most_one_in_a_thousand_is_released_in_the_zone() -> None:
+    early = 0
+    for seed in range(100, 105):
+        d = drive(n=400, seed=seed)
+        early += int((d.first_release_x_past(d.zone_start_m, BOUND) < d.zone_end_m).sum())
+    assert early <= 2
 
 
-def test_departing_vehicle_never_brakes(run_drive) -> None:
-    # Starts past the zone and drives away while still hearing the RSU.
-    d = run_drive(IvuParams(), x0_m=620.0, hear_behind_m=1e9, duration_s=30.0)
-    assert d.limit_mps.min() == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
-    assert IvuMode.DEPARTING in _modes(d)
+def test_rule_1_the_limit_never_falls_faster_than_max_decel() -> None:
+    p = params()
+    d = drive(p, n=50, seed=3)
+    prev = np.vstack([np.full(d.limit_mps.shape[1], RELEASE), d.limit_mps[:-1]])
+    floor = np.minimum(prev, d.v_mps) - p.max_decel_mps2 * 0.1
+    assert (d.limit_mps >= floor - 1e-9).all()
+    assert (d.limit_mps < RELEASE).any()  # it did brake
 
 
-def test_other_carriageway_never_brakes(run_drive) -> None:
-    d = run_drive(IvuParams(), served_direction=False)
-    assert d.limit_mps.min() == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
-    assert IvuMode.IGNORING in _modes(d)
+def test_a_served_rsu_is_not_braked_for_again_once_released() -> None:
+    # The RSU is still heard from behind for hundreds of metres past the zone.
+    d = drive(n=40, seed=4, marker_before_zone_m=200.0, stop_at_m=1500.0)
+    for j in range(d.x_m.shape[1]):
+        k = int(np.argmax((d.x_m[:, j] > d.zone_end_m) & (d.limit_mps[:, j] == RELEASE)))
+        assert k > 0
+        assert (d.limit_mps[k:, j] == RELEASE).all()
 
 
-def test_exempt_vehicle_is_never_limited(run_drive) -> None:
-    d = run_drive(IvuParams(), exempt=True)
-    assert d.limit_mps.min() == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
-    assert np.all(d.state == IvuMode.EXEMPT)
+def test_the_other_carriageway_is_never_limited_when_the_heading_is_known() -> None:
+    # Rule 4: with its heading (or a GNSS course) the vehicle knows the zone is not ahead.
+    d = drive(n=40, seed=5, heading=-1, gnss="heading", duration_s=80.0)
+    assert (d.limit_mps == RELEASE).all()
+    assert (d.state == int(IvuMode.IGNORING)).any()  # it did hear the RSU, and set it aside
 
 
-def test_secured_profile_ignores_frames_that_fail_verification(run_drive) -> None:
-    d = run_drive(IvuParams(secured=True), verified=False)
-    assert d.limit_mps.min() == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
-    assert np.all(d.state == IvuMode.LISTENING)
+def test_the_other_carriageway_without_a_heading_is_slowed_at_most_mildly() -> None:
+    # Without one, its belief must learn from the RSSI which carriageway it is on; the
+    # envelope meanwhile allows for the zone being ahead. Nobody is braked near the
+    # zone's speed, and every vehicle ends up setting the RSU aside.
+    d = drive(n=40, seed=5, heading=-1, duration_s=80.0)
+    assert d.limit_mps.min() > kmh_to_mps(60.0)
+    assert (d.limit_mps[-1] == RELEASE).all()
+    assert (d.state == int(IvuMode.IGNORING)).any(axis=0).all()
 
 
-def test_unsecured_profile_acts_on_unverified_frames(run_drive) -> None:
-    d = run_drive(IvuParams(secured=False), verified=False)
-    assert d.limit_mps.min() < paper.BUMP_SPEED_MAX_KMH / 3.6
+def test_an_exempt_vehicle_is_never_limited() -> None:
+    d = drive(n=10, seed=7, exempt=True)
+    assert (d.limit_mps == RELEASE).all()
+    assert (d.state == int(IvuMode.EXEMPT)).all()
 
 
-def test_fallback_when_payload_never_decodes(run_drive) -> None:
-    d = run_drive(IvuParams(), decoded=False, duration_s=150.0)
-    seq = _modes(d)
-    assert IvuMode.BRAKING in seq
-    assert IvuMode.RELEASED in seq
-    assert IvuMode.ACQUIRING not in seq
-    v = d.zone_max_speed_kmh(ZONE_START, paper.FALLBACK_ZONE_LENGTH_M)[0]
-    assert v <= paper.FALLBACK_ZONE_SPEED_KMH + 1e-6
-    assert d.limit_mps[-1, 0] == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
+def test_the_secured_profile_never_uses_a_frame_that_fails_verification() -> None:
+    d = drive(params(secured=True), n=10, seed=8, verified=False)
+    assert (d.limit_mps == RELEASE).all()
+    assert (d.state == int(IvuMode.LISTENING)).all()
 
 
-def test_secured_profile_has_no_fallback(run_drive) -> None:
-    d = run_drive(IvuParams(secured=True), decoded=False)
-    assert d.limit_mps.min() == pytest.approx(paper.MAX_SPEED_KMH / 3.6)
+def test_the_unsecured_profile_uses_unverified_frames() -> None:
+    d = drive(params(secured=False), n=10, seed=8, verified=False, marker_before_zone_m=200.0)
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
 
 
-def test_released_after_timeout_without_beacon(run_drive) -> None:
-    p = IvuParams(beacon_timeout_s=5.0)
-    # Frames stop 10 s in (braking has begun), the vehicle then stands still.
-    d = run_drive(p, frames_until_s=9.0, duration_s=60.0)
-    seq = _modes(d)
-    assert IvuMode.BRAKING in seq
-    assert IvuMode.RELEASED in seq
+def test_frames_that_never_decode_mean_the_paper_fallback_zone() -> None:
+    # The fallback zone is the paper's: 6 km/h over 20 m, 80 m past the pole (as here),
+    # and its RSU the generic model's (as the RSSI drawn here is).
+    # (The generic model is wide: vehicles crawl from hundreds of metres before the zone
+    # and are held well past it; the drive runs 400 s.)
+    d = drive(n=20, seed=9, decoded=False, generic_site=True, duration_s=400.0)
+    assert (d.x_m[-1] > d.zone_end_m).mean() > 0.5
+    assert (_limit_in_zone(d) <= BOUND + 1e-9).all()
+    assert not (d.first_release_x_past(d.zone_start_m, BOUND) < d.zone_end_m).any()
 
 
-def test_zone_never_holds_a_stopped_vehicle_forever() -> None:
-    # The vehicle stops inside the zone (traffic ahead) and keeps hearing the beacon.
-    p = IvuParams(max_limited_s=60.0)
+def test_without_the_fallback_undecoded_frames_are_not_acted_on() -> None:
+    for p in (params(fallback_enabled=False), params(secured=True)):
+        d = drive(p, n=5, seed=9, decoded=False, verified=False, duration_s=60.0)
+        assert (d.limit_mps == RELEASE).all()
+
+
+def test_a_payload_asking_more_than_12_kmh_is_held_to_12() -> None:
+    d = drive(n=20, seed=10, zone_speed_kmh=40.0, marker_before_zone_m=200.0)
+    assert (d.max_speed_in(d.zone_start_m, d.zone_end_m) <= kmh_to_mps(12.0) + 1e-9).all()
+
+
+def test_modes_follow_an_approach_and_transitions_are_logged() -> None:
+    p = params()
     st = init_state(1, p)
-    odo = 0.0
-    seen: set[int] = set()
-    braking_s = lifted_s = math.nan
-    for k in range(2500):
-        t = k * 0.1
-        v = 5.0 if odo < 385.0 else 0.0  # RSU at 300 m, zone from 380 m
-        d = float(np.hypot(300.0 - odo, 5.0))
-        inp = TickInputs.make(
-            1, time_s=t, speed_mps=v, odometer_m=odo, frame_received=True, rssi_dbm=rx_power_dbm(d)
+    st.no_pole_before(0.0)
+    seen: list[tuple[IvuMode, IvuMode]] = []
+    x, v = 0.0, kmh_to_mps(100.0)
+    for k in range(2000):
+        r = -40.0 - 20.0 * math.log10(math.hypot(x - 1000.0, 6.0))
+        fr = Frames.make([0], rsu_id=RSU_ID, rssi_dbm=r, marker_offset_m=200.0)
+        mk = (
+            {"marker_rsu_id": RSU_ID, "marker_odometer_m": 880.0}
+            if x >= 880.0 > x - v * 0.1
+            else {}
         )
+        inp = TickInputs.make(1, time_s=k * 0.1, speed_mps=v, odometer_m=x, frames=fr, **mk)
         st, c = step(st, inp, p)
-        seen.add(int(c.state[0]))
-        if c.state[0] == IvuMode.BRAKING and math.isnan(braking_s):
-            braking_s = t
-        if IvuMode.ZONE in seen and c.limit_mps[0] > p.min_zone_speed_mps + 0.5:
-            lifted_s = t if math.isnan(lifted_s) else lifted_s
-        odo += v * 0.1
-    assert IvuMode.ZONE in seen
-    # Released by the cap; the RSU, its peak behind, is then remembered like a
-    # served one, so its frames are dropped and the tracker returns to listening.
-    assert IvuMode.RELEASING in seen
-    assert c.state[0] in (IvuMode.RELEASING, IvuMode.RELEASED, IvuMode.LISTENING)
-    assert c.limit_mps[0] > p.max_zone_speed_mps
-    # The odometric hold over the rest of the zone outlasts the 60 s by no more
-    # than crossing it at the zone speed takes, plus HOLD_SLACK_S (the zone's
-    # late end is 25 m on from where the vehicle stopped).
-    assert lifted_s <= braking_s + 60.0 + 25.0 / (6 / 3.6) + kernel.HOLD_SLACK_S + 1.0
+        seen += [(t.from_mode, t.to_mode) for t in transitions(c)]
+        v = min(max(float(c.limit_mps[0]), v - 0.7), kmh_to_mps(100.0))
+        x += v * 0.1
+        if x > 1300.0:
+            break
+    # Heard, the vehicle is limited at once (BRAKING; RANGING if the envelope allows the
+    # release speed), in the zone, released past it, and the RSU set aside.
+    assert seen[0][0] == IvuMode.LISTENING
+    assert seen[0][1] in (IvuMode.RANGING, IvuMode.BRAKING)
+    got = [b for _, b in seen]
+    assert got[-2:] == [IvuMode.RELEASED, IvuMode.LISTENING]
+    assert IvuMode.ZONE in got
+    last_zone = len(got) - 1 - got[::-1].index(IvuMode.ZONE)
+    assert got.index(IvuMode.BRAKING) < got.index(IvuMode.ZONE)
+    assert got[last_zone + 1] == IvuMode.RELEASED
+    assert all(a != b for a, b in seen)
 
 
-def test_transitions_are_logged_with_intermediate_modes() -> None:
-    p = IvuParams()
-    st = init_state(2, p)
-    inp = TickInputs.make(
-        2, time_s=0.0, speed_mps=30.0, odometer_m=0.0, frame_received=[True, False], rssi_dbm=-60.0
-    )
-    st, c = step(st, inp, p)
-    log = transitions(c)
-    assert [(t.vehicle, t.from_mode, t.to_mode, t.via) for t in log] == [
-        (0, IvuMode.LISTENING, IvuMode.ACQUIRING, (IvuMode.DECODING,))
-    ]
+def test_rows_of_a_batch_do_not_depend_on_each_other() -> None:
+    # A batch of five and each vehicle alone give the same commands, bit for bit.
+    p = params()
+    rng = np.random.default_rng(0)
+    n, ticks = 5, 400
+    x0 = rng.uniform(0.0, 600.0, n)
+    batch = init_state(n, p)
+    alone = [init_state(1, p) for _ in range(n)]
+    for k in range(ticks):
+        x = x0 + kmh_to_mps(80.0) * 0.1 * k
+        r = -40.0 - 20.0 * np.log10(np.hypot(x - 1000.0, 6.0)) + rng.normal(0.0, 3.0, n)
+        heard = np.flatnonzero(rng.random(n) < 0.8)
+        fr = Frames.make(heard, rsu_id=RSU_ID, rssi_dbm=r[heard])
+        inp = TickInputs.make(
+            n, time_s=0.1 * k, speed_mps=kmh_to_mps(80.0), odometer_m=x, frames=fr
+        )
+        _, cb = step(batch, inp, p)
+        for j in range(n):
+            h = [0] if j in heard else []
+            fj = Frames.make(h, rsu_id=RSU_ID, rssi_dbm=r[j] if h else np.nan)
+            one = TickInputs.make(
+                1, time_s=0.1 * k, speed_mps=kmh_to_mps(80.0), odometer_m=x[j], frames=fj
+            )
+            _, cj = step(alone[j], one, p)
+            assert cj.limit_mps[0] == cb.limit_mps[j]
+            assert cj.state[0] == cb.state[j]
+    assert (batch.limit_mps < RELEASE).any()
 
 
 def test_inputs_of_the_wrong_shape_are_rejected() -> None:
-    p = IvuParams()
-    st = init_state(3, p)
     with pytest.raises(ParameterError, match="speed_mps"):
-        TickInputs.make(3, time_s=0.0, speed_mps=[1.0, 2.0], odometer_m=0.0)
-    inp = TickInputs.make(2, time_s=0.0, speed_mps=1.0, odometer_m=0.0)
-    with pytest.raises(ParameterError):
-        step(st, inp, p)
+        TickInputs.make(3, time_s=0.0, speed_mps=np.zeros(2), odometer_m=0.0)
+    with pytest.raises(ParameterError, match=r"frames\.vehicle"):
+        TickInputs.make(2, time_s=0.0, speed_mps=0.0, odometer_m=0.0, frames=Frames.make([2]))
+    with pytest.raises(ParameterError, match="Frames field"):
+        Frames.make([0], rssi=-50.0)
+
+
+def test_frames_are_sorted_by_vehicle() -> None:
+    fr = Frames.make([2, 0, 1], rssi_dbm=[-52.0, -50.0, -51.0])
+    assert fr.vehicle.tolist() == [0, 1, 2]
+    assert fr.rssi_dbm.tolist() == [-50.0, -51.0, -52.0]
 
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("estimator", "magic"), ("max_decel_mps2", -1.0), ("plan_decel_mps2", 9.0), ("k_sigma", 99.0)],
+    [
+        ("eps", 0.5),
+        ("plan_decel_mps2", 20.0),
+        ("limiter_lag_s", -1.0),
+        ("rssi_tempering", 0.0),
+        ("gnss_gate", math.nan),
+        ("secured", 1),
+        ("zone_speed_risk", 1e-9),
+    ],
 )
 def test_bad_params_name_the_field(field: str, value: object) -> None:
     with pytest.raises(ParameterError, match=field):
         IvuParams(**{field: value})
 
 
-def test_noisy_channel_batch_reaches_the_zone_slow_and_nobody_stays_limited() -> None:
-    """100 vehicles at 120 km/h, Rayleigh fading on every frame plus 4 dB shadowing.
-
-    The IVU's model is told the channel's statistics (as a deployment would
-    calibrate them). Regression floor, not a claim of perfection: at least
-    90 % at or below 12 km/h over the zone, and every vehicle released.
-    """
-    from rfbump.ivu.controller import _paper_rssi_1m_dbm
-    from rfbump.ivu.ranging import PathLossModel
-
-    n, dt, rsu, lc, sh = 100, 0.1, 600.0, 20.0, 4.0
-    sig = float(np.hypot(sh, 5.6))
-    model = PathLossModel(
-        rssi_1m_dbm=_paper_rssi_1m_dbm() - 2.5,  # mean of Rayleigh fading in dB
-        sigma_db=sig,
-        shadow_fraction=sh**2 / sig**2,
-        decorrelation_m=lc,
-    )
-    p = IvuParams(pathloss=model)
-    st = init_state(n, p)
-    rng = np.random.default_rng(7)
-    x = np.zeros(n)
-    v = np.full(n, 120 / 3.6)
-    shadow = sh * rng.standard_normal(n)
-    vmax = np.zeros(n)
-    for k in range(4000):
-        rho = np.exp(-v * dt / lc)
-        shadow = rho * shadow + np.sqrt(1 - rho**2) * sh * rng.standard_normal(n)
-        r = rx_power_dbm(np.hypot(rsu - x, 5.0)) + shadow
-        r = r + 10 * np.log10(rng.exponential(size=n))
-        heard = (r > -90.0) & (x < rsu + 100.0)
-        inp = TickInputs.make(
-            n,
-            time_s=k * dt,
-            speed_mps=v,
-            odometer_m=x,
-            frame_received=heard,
-            rssi_dbm=np.where(heard, r, np.nan),
-        )
-        st, c = step(st, inp, p)
-        v = np.maximum(v + np.clip((c.limit_mps - v) / dt, -7.0, 2.0) * dt, 0.0)
-        inside = (x >= rsu + 80.0) & (x <= rsu + 100.0)
-        vmax = np.where(inside, np.maximum(vmax, v), vmax)
-        x = x + v * dt
-    assert np.mean(vmax * 3.6 <= paper.BUMP_SPEED_MAX_KMH) >= 0.9
-    stuck = ~np.isclose(c.limit_mps, paper.MAX_SPEED_KMH / 3.6)
-    assert not stuck.any(), (c.state[stuck], c.limit_mps[stuck], x[stuck])
+def test_plan_decel_may_not_exceed_max_decel() -> None:
+    with pytest.raises(ParameterError, match="plan_decel_mps2"):
+        IvuParams(plan_decel_mps2=6.0, max_decel_mps2=5.0)

@@ -19,8 +19,8 @@ HERE = Path(__file__).parent
 
 def test_mode_codes_match_the_kernel() -> None:
     for mode in IvuMode:
-        assert getattr(kernel, mode.name) == int(mode)
-    assert len(IvuMode) == kernel.N_MODES
+        assert getattr(kernel, f"M_{mode.name}") == int(mode)
+    assert len({int(m) for m in IvuMode}) == len(IvuMode)
 
 
 def _run(tmp_path: Path, name: str, *, jit: bool) -> dict[str, np.ndarray]:
@@ -48,11 +48,11 @@ def test_plain_python_fallback_gives_the_compiled_results(tmp_path: Path) -> Non
             np.testing.assert_array_equal(a, b, err_msg=key)
     # The cases did exercise the branches they are named for.
     brake = int(IvuMode.BRAKING)
-    assert (compiled["fit.state"] == brake).any()
-    assert (compiled["fallback.state"] == brake).any()
-    assert (compiled["threshold.state"] == brake).any()
-    assert not (compiled["fit_depart.state"] == brake).any()
-    assert not (compiled["unserved.state"] == brake).any()
+    for name in ("radio", "marker", "gnss", "spoofed", "fallback"):
+        assert (compiled[f"{name}.state"] == brake).any(), name
+    assert compiled["spoofed.alarm"].any()
+    assert (compiled["heading.state"] == int(IvuMode.IGNORING)).any()
+    assert not (compiled["heading.state"] == brake).any()
     assert (compiled["exempt.state"] == int(IvuMode.EXEMPT)).all()
     assert (compiled["secured.state"] == int(IvuMode.LISTENING)).all()
 
