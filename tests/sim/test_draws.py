@@ -90,15 +90,16 @@ def test_a_vehicle_meets_the_same_shadowing_at_the_same_place_at_any_speed() -> 
         sel = fr["rsu_id"] == sc.rsus[0].rsu_id
         order = np.argsort(fr["x_m"][sel])
         shadow[name] = (fr["x_m"][sel][order], fr["rssi_dbm"][sel][order])
-    # Where the two drives pass within 0.2 m of each other, the power is the same
-    # (to the field's change over 0.2 m: nodes are 12.5 m apart here).
+    # Where the two drives pass within 5 cm of each other, the power is the same (to
+    # the field's change over 5 cm: near the pole it changes by up to 2.5 dB/m, so
+    # 0.2 m, the former tolerance, allowed half a decibel there).
     xs, rs = shadow["slow"]
     xf, rf = shadow["fast"]
     j = np.clip(np.searchsorted(xf, xs), 1, xf.size - 1)
     j = np.where(np.abs(xf[j - 1] - xs) < np.abs(xf[j] - xs), j - 1, j)
-    close = np.abs(xf[j] - xs) < 0.2
+    close = np.abs(xf[j] - xs) < 0.05
     assert close.sum() > 20
-    assert np.abs(rs[close] - rf[j][close]).max() < 0.3
+    assert np.abs(rs[close] - rf[j][close]).max() < 0.15
     # And the field is not flat: the drive's power wanders by decibels about its trend.
     assert np.std(np.diff(rs)) > 0.1
 

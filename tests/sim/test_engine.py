@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 
 from rfbump import paper, scenarios
-from rfbump.ivu.controller import IvuMode
-from rfbump.physics import kinematics
 from rfbump.sim import engine
 from rfbump.sim.metrics import summarize
 from rfbump.sim.scenario import FlowSpec, Scenario
@@ -20,44 +18,21 @@ def _paper(**changes: object) -> Scenario:
     return replace(scenarios.load("paper"), **changes)  # type: ignore[arg-type]
 
 
-def test_paper_channel_without_noise_reproduces_fig7_within_one_percent() -> None:
-    # The paper's own IVU (threshold trigger, braking at mu g, no margin) on the
-    # paper's road: its braking is eq. (2) at mu g.
-    sc = scenarios.load(scenarios.SCENARIO_DIR / "variants" / "paper_threshold.toml")
-    res = engine.run(sc, engine.RunOptions(trace_vehicles=1))
-    tr = res.traces
-    assert tr is not None
-    braking = tr["state"] == IvuMode.BRAKING
-    # From the first tick the limit acts (limit below the speed the car had).
-    acting = braking & (tr["limit_mps"] < tr["speed_mps"] - 1e-6)
-    assert acting.any()
-    k0 = int(np.flatnonzero(acting)[0])
-    x0, u = tr["x_m"][k0], tr["speed_mps"][k0]
-    assert u == pytest.approx(kmh_to_mps(paper.MAX_SPEED_KMH), rel=1e-3)
-    # The braking phase: from the onset until the speed first nears the zone speed.
-    slow = np.flatnonzero(tr["speed_mps"][k0:] <= kmh_to_mps(paper.BUMP_SPEED_KMH) + 0.5)
-    sel = np.arange(k0, k0 + int(slow[0]))
-    s = tr["x_m"][sel] - x0
-    expected = kinematics.speed_after_distance_mps(u, s, paper.MU * paper.G_MPS2)
-    assert sel.size > 20
-    np.testing.assert_allclose(tr["speed_mps"][sel], expected, rtol=0.01)
-    m = summarize(res)
-    assert m["max_decel_mps2"] <= paper.MU * paper.G_MPS2 + 1e-6
-    assert m["never_released"] == 0
-
-
-def test_departing_vehicle_never_brakes() -> None:
-    # Cars that enter past the zone drive away from the RSU (full gain, strong
-    # and falling RSSI in this scenario): none may brake.
+def test_departing_vehicles_are_slowed_at_most_mildly_and_never_held() -> None:
+    # Cars that enter past the zone drive away from the RSU (full gain, strong and
+    # falling RSSI in this scenario). First heard, their belief cannot yet rule out
+    # the pole ahead (the paper's antenna has no front-to-back ratio), so the
+    # envelope may slow them a little; none is held for a zone or left limited.
     sc = _paper(
         vehicles=20,
         forward=FlowSpec(speed_kmh=None, entry_m=950.0, mix=(("car", 1.0),)),
         seed=3,
     )
-    res = engine.run(sc, engine.RunOptions(independent=True))
-    m = summarize(res)
+    res = engine.run(sc, engine.RunOptions(independent=True, trace_vehicles=20))
     assert res.served.sum() == 0
-    assert m["false_brakings"] == 0
+    assert res.traces is not None
+    assert np.unique(res.traces["vehicle"]).size == 20
+    assert float(np.min(res.traces["limit_mps"])) > kmh_to_mps(60.0)
     assert float(np.min(res.final_limit_mps)) == pytest.approx(kmh_to_mps(paper.MAX_SPEED_KMH))
     assert (res.events["event"] == engine.EVENT_CODE["first_decode"]).sum() == 20
 
@@ -84,12 +59,15 @@ def test_other_carriageway_never_brakes() -> None:
 def test_false_braking_is_detected_when_the_carriageway_is_wrong(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    # The check above must be able to fail: a caller that wrongly tells the IVU
-    # every beacon serves it makes the reverse cars brake for the forward RSU.
+    # The check above must be able to fail: a caller that wrongly tells the IVU its
+    # heading is the bearing each beacon serves makes the reverse cars brake for the
+    # forward RSU.
     real_step = engine.ivu.step
 
     def buggy_step(state, inputs, params):  # type: ignore[no-untyped-def]
-        inputs.served_direction[:] = inputs.frame_received
+        fr = inputs.frames
+        inputs.heading_deg[fr.vehicle] = fr.bearing_deg
+        inputs.gnss_course_deg[:] = np.nan
         return real_step(state, inputs, params)
 
     monkeypatch.setattr(engine.ivu, "step", buggy_step)

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from rfbump import scenarios
+from rfbump.ivu.controller import IvuState
 from rfbump.radio.channel import link_table, mean_rx_power_dbm
-from rfbump.sim import engine, kernels
+from rfbump.sim import chunk, engine, kernels
 from rfbump.sim.metrics import summarize
 from rfbump.sim.scenario import Scenario
 
@@ -76,17 +77,17 @@ def test_compacting_the_window_does_not_change_results(monkeypatch: pytest.Monke
     # rows permuted); results must be exactly those without it.
     sc = _highway(40)
     opts = engine.RunOptions(independent=True, trace_vehicles=5)
-    monkeypatch.setattr(engine, "_COMPACT_MIN", 10**9)
+    monkeypatch.setattr(chunk, "_COMPACT_MIN", 10**9)
     plain = engine.run(sc, opts)
     compactions: list[int] = []
-    real = engine._permute_state
+    real = IvuState.permute
 
-    def counting(*args: Any) -> None:
+    def counting(self: IvuState, *args: Any) -> None:
         compactions.append(1)
-        real(*args)
+        real(self, *args)
 
-    monkeypatch.setattr(engine, "_COMPACT_MIN", 1)
-    monkeypatch.setattr(engine, "_permute_state", counting)
+    monkeypatch.setattr(chunk, "_COMPACT_MIN", 1)
+    monkeypatch.setattr(IvuState, "permute", counting)
     packed = engine.run(sc, opts)
     assert len(compactions) > 3
     _assert_same(plain, packed)

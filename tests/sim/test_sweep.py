@@ -21,7 +21,7 @@ vehicles = 3
 independent = true
 [grid]
 speed_kmh = [120]
-estimator = ["fit", "threshold"]
+"ivu.eps" = [1e-4, 1e-3]
 """
 
 
@@ -32,18 +32,18 @@ def test_grid_expands_to_tasks_with_distinct_seeds() -> None:
     tasks = sw.tasks()
     assert len(tasks) == 1 * 2 * 1
     assert len({t["seed"] for t in tasks}) == len(tasks)
-    assert {t["params"]["estimator"] for t in tasks} == {"fit", "threshold"}
+    assert {t["params"]["ivu.eps"] for t in tasks} == {1e-4, 1e-3}
 
 
 def test_random_mode_samples_ranges_and_choices() -> None:
     sw = parse_sweep(
-        {"mode": "random", "samples": 5, "random": {"speed_kmh": [40, 120], "estimator": ["fit"]}}
+        {"mode": "random", "samples": 5, "random": {"speed_kmh": [40, 120], "ivu.eps": [1e-3]}}
     )
     assert len(sw.points) == 5
     for p in sw.points:
         d = dict(p)
         assert 40 <= d["speed_kmh"] <= 120
-        assert d["estimator"] == "fit"
+        assert d["ivu.eps"] == 1e-3
 
 
 @pytest.mark.parametrize(
