@@ -89,8 +89,8 @@ def test_quick_flags_change_the_run(run: Callable[..., Result], tmp_path: pathli
         "4",
         "--seed",
         "9",
-        "--estimator",
-        "inversion",
+        "--positioning",
+        "rssi",
         "--out",
         str(tmp_path),
     )
@@ -177,14 +177,14 @@ def test_trace_vehicle_traces_just_that_one_and_the_same_ticks(
     among = pq.read_table(first / "traces.parquet").to_pydict()
     rows = [k for k, vid in enumerate(among["vehicle"]) if vid == 6]
     assert len(alone["time_s"]) == len(rows) > 100
-    for col in ("x_m", "limit_mps", "rssi_dbm", "ivu_rsu_m", "ivu_max_dbm", "ivu_passed_m"):
+    cols = ("x_m", "limit_mps", "rssi_dbm", "ivu_zone_low_m", "ivu_weight", "distance_estimate_m")
+    for col in cols:
         assert pytest.approx([among[col][k] for k in rows], nan_ok=True) == alone[col], col
-    # The IVU's pass detector found the pass, at or after its maximum.
-    passed = [p for p in alone["ivu_passed_m"] if p == p]
-    peak_at = [m for m in alone["ivu_max_at_m"] if m == m]
-    assert passed
-    assert peak_at
-    assert passed[-1] >= peak_at[-1]
+    # The IVU's belief placed a zone for the vehicle (its risk-quantile start, on the
+    # odometer), and that start stood ahead of it when the limit first acted.
+    zlo, odo = alone["ivu_zone_low_m"], alone["odometer_m"]
+    k0 = next(k for k, z in enumerate(zlo) if z == z)
+    assert zlo[k0] > odo[k0]
 
 
 def test_trace_vehicle_out_of_range_is_one_line(run: Callable[..., Result]) -> None:
