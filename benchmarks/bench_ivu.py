@@ -1,14 +1,16 @@
-"""Cost of the IVU controller's ``step``: ticks per second for batches of 1 and 100,000.
+"""Cost of the IVU controller's ``step``: nanoseconds per vehicle-tick, batches of 1 and n.
 
-Run: ``python benchmarks/bench_ivu.py [--ticks 50] [--json]``.
+Run: ``python benchmarks/bench_ivu.py [--ticks 50] [--n 20000] [--json]``.
 
-Each batch drives vehicles at 120 km/h toward an RSU 600 m ahead, spread
-along the approach so every state of the protocol is populated, with the
-paper's free-space RSSI plus 6 dB of scatter and a 10 Hz beacon (10 % of
-frames lost). The timed loop builds the tick's inputs and calls ``step``
-(``estimator="fit"``). Baseline, measured in the same run: the same vehicles
-stepped one at a time (a Python loop over batches of 1), which is what a
-per-vehicle object design costs.
+Each batch drives vehicles at 100 km/h toward an RSU (the generic site model:
+no site table), spread from 1.5 km before its pole to 200 m past it so that
+every mode is populated; the RSSI is the generic model's profile plus 6 dB of
+scatter, one frame a tick (10 Hz) with 10 % lost, and a marker pass for those
+that cross the marker 200 m before the zone. The timed part is ``step`` alone
+(the tick's inputs, :class:`Frames` and :class:`TickInputs`, are built before
+the clock starts and timed on their own). Baseline, measured in the same run:
+the same kind of vehicles stepped one at a time (a Python loop over batches of
+1), which is what a per-vehicle object design costs.
 """
 
 from __future__ import annotations
@@ -19,112 +21,134 @@ import time
 
 import numpy as np
 
-from rfbump.ivu.controller import IvuParams, TickInputs, init_state, step
-from rfbump.radio.link_budget import rx_power_dbm
+from rfbump.ivu import sitetable
+from rfbump.ivu.controller import Frames, IvuParams, TickInputs, init_state, step, warm_up
+
+POLE_M = 1500.0  # the pole on the road; the zone starts 80 m past it
+MARKER_M = POLE_M + 80.0 - 200.0
+DT_S = 0.1
+V_MPS = 100 / 3.6
 
 
-def _run(n: int, ticks: int, *, seed: int = 1, warmup: int = 20) -> tuple[float, np.ndarray]:
-    """Seconds per tick (median over ``ticks``) for a batch of ``n``; the final states."""
+def _profile() -> tuple[np.ndarray, np.ndarray]:
+    tab, _ = sitetable.generic_model()
+    return sitetable.u_grid(), tab[0, sitetable.T_MEAN]
+
+
+def _inputs(
+    n: int, k: int, x: np.ndarray, odo: np.ndarray, v: np.ndarray, rng: np.random.Generator
+) -> TickInputs:
+    u, mean = _profile()
+    r = np.interp(x - POLE_M, u, mean) + 6.0 * rng.standard_normal(n)
+    heard = np.flatnonzero((r > -93.0) & (rng.random(n) > 0.1))
+    fr = Frames.make(heard, rsu_id=1, rssi_dbm=r[heard], marker_offset_m=200.0)
+    crossed = (x >= MARKER_M) & (x - v * DT_S < MARKER_M)
+    return TickInputs.make(
+        n,
+        time_s=k * DT_S,
+        speed_mps=v,
+        odometer_m=odo,
+        frames=fr,
+        marker_rsu_id=np.where(crossed, 1, -1),
+        marker_odometer_m=np.where(crossed, odo - (x - MARKER_M), np.nan),
+    )
+
+
+def _run(n: int, ticks: int, *, seed: int = 1, warmup: int = 20) -> dict[str, float]:
+    """Median seconds per tick of ``step`` and of building its inputs, for a batch of ``n``."""
     p = IvuParams()
     st = init_state(n, p)
     rng = np.random.default_rng(seed)
-    x = rng.uniform(-200.0, 700.0, n)  # RSU at 600 m; some vehicles already past it
-    odo = np.zeros(n)
-    v = np.full(n, 120 / 3.6)
-    dt = 0.1
-    times = []
+    x = rng.uniform(0.0, POLE_M + 300.0, n)
+    st.no_pole_before(x.copy())  # each came onto the road where it starts
+    odo = x.copy()
+    v = np.full(n, V_MPS)
+    t_step, t_inputs = [], []
     for k in range(warmup + ticks):
-        t = k * dt
-        d = np.hypot(600.0 - x, 5.0)
-        r = rx_power_dbm(d) + 6.0 * rng.standard_normal(n)
-        rec = (r > -90.0) & (rng.random(n) > 0.1)
         t0 = time.perf_counter()
-        inp = TickInputs.make(
-            n, time_s=t, speed_mps=v, odometer_m=odo, frame_received=rec, rssi_dbm=r
-        )
-        st, c = step(st, inp, p)
+        inp = _inputs(n, k, x, odo, v, rng)
         t1 = time.perf_counter()
+        st, c = step(st, inp, p)
+        t2 = time.perf_counter()
         if k >= warmup:
-            times.append(t1 - t0)
-        v = np.clip(np.minimum(c.limit_mps, 120 / 3.6), v - 7.0 * dt, v + 2.0 * dt)
-        x += v * dt
-        odo += v * dt
-    return float(np.median(times)), st.mode.copy()
+            t_inputs.append(t1 - t0)
+            t_step.append(t2 - t1)
+        v = np.clip(np.minimum(c.limit_mps, V_MPS), v - 7.0 * DT_S, v + 2.0 * DT_S)
+        x += v * DT_S
+        odo += v * DT_S
+    return {
+        "step_s": float(np.median(t_step)),
+        "inputs_s": float(np.median(t_inputs)),
+        "modes": float(np.unique(st.mode).size),
+    }
 
 
-def _baseline(n: int, ticks: int) -> float:
-    """Seconds per tick for ``n`` vehicles stepped one by one (batches of 1)."""
+def _baseline(n: int, ticks: int, *, seed: int = 2) -> float:
+    """Median seconds per tick for ``n`` vehicles stepped one by one (batches of 1), step only."""
     p = IvuParams()
     states = [init_state(1, p) for _ in range(n)]
-    rng = np.random.default_rng(2)
-    x = rng.uniform(-200.0, 700.0, n)
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0.0, POLE_M + 300.0, n)
     times = []
     for k in range(ticks):
-        t = k * 0.1
-        r = rx_power_dbm(np.hypot(600.0 - x, 5.0)) + 6.0 * rng.standard_normal(n)
+        one = [_inputs(1, k, x[i : i + 1], x[i : i + 1], np.array([V_MPS]), rng) for i in range(n)]
         t0 = time.perf_counter()
         for i in range(n):
-            inp = TickInputs.make(
-                1,
-                time_s=t,
-                speed_mps=120 / 3.6,
-                odometer_m=float(x[i]),
-                frame_received=True,
-                rssi_dbm=float(r[i]),
-            )
-            states[i], _ = step(states[i], inp, p)
+            states[i], _ = step(states[i], one[i], p)
         times.append(time.perf_counter() - t0)
-        x += 120 / 3.6 * 0.1
+        x += V_MPS * DT_S
     return float(np.median(times))
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--ticks", type=int, default=50, help="timed ticks per batch size")
-    parser.add_argument("--n", type=int, default=100_000, help="large batch size")
+    parser.add_argument("--n", type=int, default=20_000, help="large batch size")
     parser.add_argument("--baseline-n", type=int, default=200, help="vehicles in the loop baseline")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
-    t1, _ = _run(1, args.ticks * 10)
-    tn, modes = _run(args.n, args.ticks)
+    warm_up()
+    one = _run(1, args.ticks * 10)
+    big = _run(args.n, args.ticks)
     tb = _baseline(args.baseline_n, max(3, args.ticks // 10))
-    per_vehicle_loop = tb / args.baseline_n
+    ns = 1e9
     result = {
-        "batch_1": {"ticks_per_s": 1.0 / t1, "us_per_tick": 1e6 * t1},
+        "batch_1": {"ns_per_vehicle_tick": ns * one["step_s"], "ticks_per_s": 1.0 / one["step_s"]},
         f"batch_{args.n}": {
-            "ticks_per_s": 1.0 / tn,
-            "ms_per_tick": 1e3 * tn,
-            "vehicle_steps_per_s": args.n / tn,
+            "ns_per_vehicle_tick": ns * big["step_s"] / args.n,
+            "ms_per_tick": 1e3 * big["step_s"],
+            "inputs_ns_per_vehicle_tick": ns * big["inputs_s"] / args.n,
+            "modes_populated": int(big["modes"]),
         },
         "baseline_loop_of_batches_of_1": {
             "vehicles": args.baseline_n,
-            "vehicle_steps_per_s": 1.0 / per_vehicle_loop,
+            "ns_per_vehicle_tick": ns * tb / args.baseline_n,
         },
-        "speedup_vs_loop": (args.n / tn) * per_vehicle_loop,
-        "states_populated": int(np.unique(modes).size),
+        "speedup_vs_loop": (tb / args.baseline_n) / (big["step_s"] / args.n),
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return
-    print("IVU controller step (estimator=fit), median of timed ticks")
-    print(
-        f"  batch of 1:        {result['batch_1']['ticks_per_s']:10.0f} ticks/s "
-        f"({result['batch_1']['us_per_tick']:.0f} us/tick)"
-    )
-    big = result[f"batch_{args.n}"]
-    print(
-        f"  batch of {args.n:,}: {big['ticks_per_s']:10.1f} ticks/s "
-        f"({big['ms_per_tick']:.1f} ms/tick, {big['vehicle_steps_per_s']:.3g} vehicle-steps/s)"
-    )
+    b1, bn = result["batch_1"], result[f"batch_{args.n}"]
     base = result["baseline_loop_of_batches_of_1"]
+    print("IVU controller step (belief grid + envelope), median of timed ticks")
+    print(
+        f"  batch of 1:        {b1['ns_per_vehicle_tick']:10.0f} ns/vehicle-tick "
+        f"({b1['ticks_per_s']:.0f} ticks/s)"
+    )
+    print(
+        f"  batch of {args.n:,}: {bn['ns_per_vehicle_tick']:10.0f} ns/vehicle-tick "
+        f"({bn['ms_per_tick']:.1f} ms/tick; building the inputs "
+        f"{bn['inputs_ns_per_vehicle_tick']:.0f} ns/vehicle-tick more)"
+    )
     print(
         f"  baseline, Python loop over {args.baseline_n} batches of 1: "
-        f"{base['vehicle_steps_per_s']:.3g} vehicle-steps/s"
+        f"{base['ns_per_vehicle_tick']:.0f} ns/vehicle-tick"
     )
     print(
         f"  vectorized / loop: {result['speedup_vs_loop']:.0f}x; "
-        f"states populated at the end: {result['states_populated']}"
+        f"modes populated at the end: {bn['modes_populated']}"
     )
 
 

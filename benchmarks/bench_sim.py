@@ -3,7 +3,7 @@
 A *vehicle-RSU-step* is one vehicle against one RSU for one time step with
 everything on: geometry, 3GPP highway path loss, the yagi pattern,
 Gudmundson shadowing, Rician fading, NLOSv blockage, the frame error draw,
-the IVU controller (``rfbump.ivu.controller.step``, ``fit`` estimator) and the
+the IVU controller (``rfbump.ivu.controller.step``: belief grid and envelope) and the
 vehicle dynamics. Only links the engine actually computes are counted (its
 ``vehicle_rsu_steps``); links it skipped as out of radio range are reported
 apart (``skipped_out_of_range``; 0 here: every vehicle is within range of the
@@ -137,12 +137,12 @@ def stub_controller_rate(n: int, ticks: int) -> float:
             state=np.zeros(m, dtype=np.int8),
             prev_state=np.zeros(m, dtype=np.int8),
             changed=np.zeros(m, dtype=bool),
-            entered=np.zeros(m, dtype=np.int32),
             distance_estimate_m=np.full(m, np.nan),
             distance_sigma_m=np.full(m, np.nan),
             direction=np.zeros(m, dtype=np.int8),
-            fallback=np.zeros(m, dtype=bool),
             rsu_id=np.full(m, -1, dtype=np.int64),
+            alarm=np.zeros(m, dtype=bool),
+            fallback=np.zeros(m, dtype=bool),
         )
         return state, cmd
 
