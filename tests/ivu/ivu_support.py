@@ -45,8 +45,8 @@ def generic_profile_dbm(u_m: Any, h: int = 0) -> Any:
     return np.interp(np.asarray(u_m, dtype=float), sitetable.u_grid(), tab[h, sitetable.T_MEAN])
 
 
-def site_tables(fix_sd_m: float = 0.0) -> sitetable.SiteTables:
-    """The site table of the synthetic site (and the generic model)."""
+def site_tables(fix_sd_m: float = 0.0, ids: tuple[int, ...] = (RSU_ID,)) -> sitetable.SiteTables:
+    """The site table of the synthetic site for RSUs ``ids`` (and the generic model)."""
     u = sitetable.u_grid()
     tab = np.zeros((2, 2, u.size))
     for h in range(2):
@@ -60,7 +60,7 @@ def site_tables(fix_sd_m: float = 0.0) -> sitetable.SiteTables:
     noise[sitetable.N_RANGE_BACK] = 300.0
     noise[sitetable.N_FIX_SD] = fix_sd_m
     noise[sitetable.N_FIX_SPEED] = 13.9
-    return sitetable.build([(RSU_ID, tab, noise)])
+    return sitetable.build([(i, tab, noise) for i in ids])
 
 
 def params(**kw: Any) -> IvuParams:

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from ivu_support import RSU_ID, drive, params
+from ivu_support import RSU_ID, drive, params, site_tables
 
 from rfbump.errors import ParameterError
 from rfbump.ivu.controller import (
@@ -80,6 +80,55 @@ def test_a_served_rsu_is_not_braked_for_again_once_released() -> None:
         k = int(np.argmax((d.x_m[:, j] > d.zone_end_m) & (d.limit_mps[:, j] == RELEASE)))
         assert k > 0
         assert (d.limit_mps[k:, j] == RELEASE).all()
+
+
+def test_two_zones_250_m_apart_are_both_served() -> None:
+    # Two RSUs of the same model, poles at 1000 and 1250 m, zones 80 m past each,
+    # markers 200 m before each zone; both heard at once for most of the way.
+    p = params(tables=site_tables(ids=(7, 8)))
+    n, dt = 20, 0.1
+    rng = np.random.default_rng(21)
+    st = init_state(n, p)
+    st.no_pole_before(0.0)
+    x = np.zeros(n)
+    v = np.full(n, kmh_to_mps(100.0))
+    poles = {7: 1000.0, 8: 1250.0}
+    shadow = {r: rng.normal(0.0, 3.0, n) for r in poles}
+    marked = {r: np.zeros(n, dtype=bool) for r in poles}
+    fastest = {r: np.zeros(n) for r in poles}
+    for k in range(3000):
+        veh, rid, rssi = [], [], []
+        mk_id, mk_odo = np.full(n, -1), np.full(n, np.nan)
+        for r, pole in poles.items():
+            shadow[r] = 0.99 * shadow[r] + math.sqrt(1 - 0.99**2) * rng.normal(0.0, 3.0, n)
+            y = -40.0 - 20.0 * np.log10(np.hypot(x - pole, 6.0)) + shadow[r]
+            y += rng.normal(0.0, 2.0, n)
+            heard = np.flatnonzero(y > p.detect_dbm)
+            veh += heard.tolist()
+            rid += [r] * heard.size
+            rssi += y[heard].tolist()
+            passed = ~marked[r] & (x >= pole - 120.0)
+            mk_id = np.where(passed, r, mk_id)
+            mk_odo = np.where(passed, pole - 120.0, mk_odo)
+            marked[r] |= passed
+        fr = Frames.make(veh, rsu_id=rid, rssi_dbm=rssi, marker_offset_m=200.0)
+        inp = TickInputs.make(
+            n, time_s=k * dt, speed_mps=v, odometer_m=x, frames=fr,
+            marker_rsu_id=mk_id, marker_odometer_m=mk_odo,
+        )  # fmt: skip
+        st, c = step(st, inp, p)
+        for r, pole in poles.items():
+            inside = (x >= pole + 80.0) & (x <= pole + 100.0)
+            fastest[r] = np.maximum(fastest[r], np.where(inside, v, 0.0))
+        v = np.clip(np.minimum(c.limit_mps, kmh_to_mps(100.0)), v - 0.7, v + 0.2)
+        x = x + v * dt
+        if (x > 1400.0).all():
+            break
+    assert (x > 1400.0).all()
+    for r in poles:
+        assert (fastest[r] <= ZONE + 1e-9).all(), r
+        assert (fastest[r] > 0).all(), r  # every vehicle drove through both zones
+    assert (c.limit_mps == RELEASE).all()  # and released past the second
 
 
 def test_the_other_carriageway_is_never_limited_when_the_heading_is_known() -> None:
