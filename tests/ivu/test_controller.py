@@ -73,6 +73,25 @@ def test_rule_1_the_limit_never_falls_faster_than_max_decel() -> None:
     assert (d.limit_mps < RELEASE).any()  # it did brake
 
 
+@pytest.mark.parametrize("rate_hz", [10.0, 50.0])
+def test_rule_1_holds_at_any_tick_rate(rate_hz: float) -> None:
+    # A frame strong enough that the zone could be right here: the envelope
+    # wants 0 at once; rule 1 lets the limit fall at max_decel over each tick.
+    p = IvuParams()
+    st = init_state(1, p)
+    st.no_pole_before(0.0)
+    dt = 1.0 / rate_hz
+    lims = []
+    for k in range(int(2.0 * rate_hz)):
+        fr = Frames.make([0], rsu_id=3, rssi_dbm=-45.0)
+        inp = TickInputs.make(1, time_s=k * dt, speed_mps=30.0, odometer_m=30.0 * dt * k, frames=fr)
+        _, c = step(st, inp, p)
+        lims.append(float(c.limit_mps[0]))
+    fall = -np.diff(lims) / dt
+    assert fall.max() <= p.max_decel_mps2 + 1e-6
+    assert fall.max() > 0.5 * p.max_decel_mps2  # it did brake, at about the rule's rate
+
+
 def test_a_served_rsu_is_not_braked_for_again_once_released() -> None:
     # The RSU is still heard from behind for hundreds of metres past the zone.
     d = drive(n=40, seed=4, marker_before_zone_m=200.0, stop_at_m=1500.0)

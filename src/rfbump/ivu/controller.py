@@ -359,6 +359,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
     vf[:, loop.VF_UNDECODED] = 0.0
     vf[:, loop.VF_START] = math.nan
     vf[:, loop.VF_POLES_AFTER] = -math.inf
+    vf[:, loop.VF_LAST_T] = math.nan
     return IvuState(
         SF=np.full((n, K, loop.SF_ROWS), np.nan),
         SI=si,

@@ -96,8 +96,10 @@ SF_ROWS = 23
 SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
 SI_ROWS = 8
 # Per-vehicle floats (VF) and ints (VI).
-VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER = range(4)
-VF_ROWS = 4
+VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER, VF_LAST_T = range(5)
+VF_ROWS = 5
+#: The tick assumed when the time since the last is unknown (the first) or implausible [s].
+DEFAULT_TICK_S = 0.1
 #: Frames in a row whose payload did not decode before they mean the fallback zone.
 FALLBACK_FRAMES = 20
 VI_MODE, VI_SLOT = range(2)
@@ -674,8 +676,13 @@ def step_rows(
         for q in range(IGNORED):
             if IG[i, q, IG_KIND] == IG_OTHER and s < IG[i, q, IG_UNTIL]:
                 tracking = True  # an RSU heard, known to be the other carriageway's
-        # Rule 1: never more than max_decel below what the vehicle does now.
-        floor = min(VF[i, VF_LIMIT], v) - P[P_MAXDEC] * 0.1
+        # Rule 1: never more than max_decel below what the vehicle does now,
+        # over the time since the last tick.
+        dt = t - VF[i, VF_LAST_T]
+        if not (dt > 0.0 and dt <= 1.0):
+            dt = DEFAULT_TICK_S
+        VF[i, VF_LAST_T] = t
+        floor = min(VF[i, VF_LIMIT], v) - P[P_MAXDEC] * dt
         if lim < floor:
             lim = max(floor, 0.0)
         lim = min(lim, release)
