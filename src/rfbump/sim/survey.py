@@ -628,7 +628,9 @@ _SCALARS = (
 
 
 def _profile_mapping(p: Profile) -> dict[str, Any]:
-    keep = p.frames > 0
+    # Every bin with a level, those the smoothing filled beside the driven ones
+    # included: the site table read back from the file is the one fitted in memory.
+    keep = np.isfinite(np.asarray(p.rssi_dbm))
     return {
         k: [int(v) if k == "frames" else float(v) for v in np.asarray(getattr(p, k))[keep]]
         for k in _PROFILE_KEYS
