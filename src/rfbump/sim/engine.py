@@ -52,10 +52,16 @@ from rfbump import paper
 from rfbump.errors import ParameterError, ScenarioError
 from rfbump.ivu import controller as ivu
 from rfbump.physics.vehicle import sample_speed_kmh
-from rfbump.radio.channel import blockage_std_db, link_table, radio_range_m
+from rfbump.radio.channel import (
+    ChannelParams,
+    Transmitter,
+    blockage_std_db,
+    link_table,
+    radio_range_m,
+)
 from rfbump.radio.fading import fading_db_quantile
 from rfbump.sim import draws
-from rfbump.sim.scenario import FlowSpec, Scenario
+from rfbump.sim.scenario import FlowSpec, RsuSpec, Scenario
 from rfbump.units import kmh_to_mps
 
 FloatArray = npt.NDArray[np.float64]
@@ -554,6 +560,20 @@ def site_field(
 _COMPACT_MIN = 256
 
 
+def base_seed(scenario: Scenario, replicas: int = 1) -> int:
+    """The root of the keyed draws (:mod:`rfbump.sim.draws`) that :func:`run` uses for ``scenario``.
+
+    The same generator calls as :func:`run` (the fleet, then the beacons'
+    phases in :func:`_shared`), so that a driver outside the engine (the HIL
+    rig) can give its vehicle the sensors' errors the simulator's vehicle 0
+    has: its odometer scale, its GNSS receiver's errors.
+    """
+    rng = np.random.default_rng(scenario.seed)
+    _generate(scenario, rng, replicas)
+    rng.uniform(0.0, 1.0 / scenario.channel.beacon_rate_hz, len(scenario.rsus))
+    return int(rng.integers(0, 2**63))
+
+
 def _shared(
     scenario: Scenario,
     params: Any,
@@ -570,7 +590,7 @@ def _shared(
     rsus = list(scenario.rsus)
     nr = len(rsus)
     ranges = np.array([radio_range_m(ch, r.tx) if r.enabled else 0.0 for r in rsus])
-    phase = rng.uniform(0.0, 1.0 / ch.beacon_rate_hz, nr)
+    phase = rng.uniform(0.0, 1.0 / ch.beacon_rate_hz, nr)  # (base_seed() repeats these draws)
     max_steps = int(np.ceil(scenario.max_time_s / dt))
     k = np.arange(max_steps + 1, dtype=np.float64)[:, None]
     t = k * dt
@@ -673,52 +693,65 @@ def _payload(scenario: Scenario) -> dict[str, FloatArray]:
 MARKER_EARSHOT_M = 120.0
 
 
+def marker_radio(scenario: Scenario, rsu: RsuSpec) -> tuple[ChannelParams, Transmitter]:
+    """The channel and transmitter of ``rsu``'s marker (it must have one).
+
+    Its own channel (log-distance, exponent 2; Rician fading of the marker's
+    K factor) with the scenario's receiver; the transmitter beside the served
+    carriageway, aimed across the road at its traffic. The simulator's
+    markers and the HIL rig's emulated marker link use this one model.
+    """
+    from rfbump.radio.antenna import YagiPattern
+    from rfbump.radio.fading import FadingParams
+    from rfbump.radio.pathloss import PathlossParams
+
+    m = rsu.marker
+    if m is None:
+        raise ParameterError("rsu.marker", None, f"a marker on RSU {rsu.rsu_id}")
+    ch = scenario.channel
+    mch = ChannelParams(
+        pathloss=PathlossParams(model="log_distance", exponent=2.0),
+        fading=FadingParams(model="rician", k_factor_db=m.k_factor_db),
+        frame=ch.frame,
+        detect_margin_db=ch.detect_margin_db,
+        rx_gain_dbi=ch.rx_gain_dbi,
+        rx_loss_db=ch.rx_loss_db,
+        other_losses_db=ch.other_losses_db,
+        rx_height_m=ch.rx_height_m,
+        freq_hz=ch.freq_hz,
+    )
+    tx = Transmitter(
+        x_m=rsu.marker_x_m,
+        y_m=-rsu.carriageway * m.lateral_m,
+        height_m=m.height_m,
+        boresight_deg=90.0 if rsu.carriageway > 0 else -90.0,
+        tilt_deg=0.0,
+        tx_power_dbm=m.tx_power_dbm,
+        tx_loss_db=0.0,
+        antenna=YagiPattern(
+            gain_dbi=m.gain_dbi,
+            beamwidth_deg=m.beamwidth_deg,
+            vertical_beamwidth_deg=max(m.beamwidth_deg, 60.0),
+            front_to_back_db=m.front_to_back_db,
+        ),
+    )
+    return mch, tx
+
+
 def _markers(
     scenario: Scenario, lanes: FloatArray, x_lo: float, x_hi: float
 ) -> dict[str, npt.NDArray[Any]]:
     """The markers a run simulates (``positioning = "marker"``): their radio and link tables."""
-    from rfbump.radio.antenna import YagiPattern
-    from rfbump.radio.channel import ChannelParams, Transmitter
-    from rfbump.radio.fading import FadingParams
-    from rfbump.radio.pathloss import PathlossParams
-
     specs = [
         r for r in scenario.rsus
         if scenario.positioning == "marker" and r.marker is not None and r.enabled
     ]  # fmt: skip
-    ch = scenario.channel
     tables, sig, dec = [], [], []
     fade = np.zeros(1)
     for r in specs:
         m = r.marker
         assert m is not None
-        mch = ChannelParams(
-            pathloss=PathlossParams(model="log_distance", exponent=2.0),
-            fading=FadingParams(model="rician", k_factor_db=m.k_factor_db),
-            frame=ch.frame,
-            detect_margin_db=ch.detect_margin_db,
-            rx_gain_dbi=ch.rx_gain_dbi,
-            rx_loss_db=ch.rx_loss_db,
-            other_losses_db=ch.other_losses_db,
-            rx_height_m=ch.rx_height_m,
-            freq_hz=ch.freq_hz,
-        )
-        # Beside the served carriageway, aimed across the road at its traffic.
-        tx = Transmitter(
-            x_m=r.marker_x_m,
-            y_m=-r.carriageway * m.lateral_m,
-            height_m=m.height_m,
-            boresight_deg=90.0 if r.carriageway > 0 else -90.0,
-            tilt_deg=0.0,
-            tx_power_dbm=m.tx_power_dbm,
-            tx_loss_db=0.0,
-            antenna=YagiPattern(
-                gain_dbi=m.gain_dbi,
-                beamwidth_deg=m.beamwidth_deg,
-                vertical_beamwidth_deg=max(m.beamwidth_deg, 60.0),
-                front_to_back_db=m.front_to_back_db,
-            ),
-        )
+        mch, tx = marker_radio(scenario, r)
         lo = max(x_lo, r.marker_x_m - MARKER_EARSHOT_M - 20.0)
         hi = min(x_hi, r.marker_x_m + MARKER_EARSHOT_M + 20.0)
         tables.append(link_table(mch, tx, lanes, lo, hi, scale_m=2.0))
