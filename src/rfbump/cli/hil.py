@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import pathlib
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -25,7 +25,9 @@ def _bursts(values: list[str]) -> tuple[tuple[float, float], ...]:
 
 
 def hil(
-    scenario_file: Annotated[pathlib.Path, typer.Option("--scenario-file", help="Scenario TOML.")],
+    scenario_file: Annotated[
+        str, typer.Option("--scenario-file", help="Scenario TOML file, or a shipped name.")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
     start_before_rsu: Annotated[
         float | None,
@@ -56,8 +58,31 @@ def hil(
     restart_gap: Annotated[float, typer.Option(help="Seconds between kill and restart.")] = 1.0,
     ivu_params: Annotated[
         str,
-        typer.Option(help="IVU controller parameters: the scenario's [ivu] table, or 'default'."),
+        typer.Option(
+            help="IVU parameters: 'scenario' (the simulator's: site survey, [ivu] table)"
+            " or 'default' (the controller's, generic site model)."
+        ),
     ] = "scenario",
+    positioning: Annotated[
+        str | None,
+        typer.Option(
+            help="How the IVU places zones: rssi, marker, gnss (default: the scenario's)."
+        ),
+    ] = None,
+    gnss: Annotated[
+        bool | None,
+        typer.Option(
+            "--gnss/--no-gnss",
+            help="Feed the IVU's GNSS through a real gpsd (default: with positioning gnss).",
+        ),
+    ] = None,
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare",
+            help="Also run `rfbump simulate` on the same scenario and compare the figures.",
+        ),
+    ] = False,
     keep: Annotated[
         pathlib.Path | None,
         typer.Option(help="Keep keys, configs, logs and trace.npz in this directory."),
@@ -65,6 +90,8 @@ def hil(
 ) -> None:
     """Run the hardware-in-the-loop rig: real agents, emulated channel and vehicle, in real time."""
     from rfbump.hil import Faults, run_hil
+    from rfbump.hil.compare import compare as compare_figures
+    from rfbump.hil.compare import simulate_same
 
     faults = Faults(
         drop_bursts=_bursts(drop_burst or []),
@@ -82,25 +109,59 @@ def hil(
         keep=str(keep) if keep else None,
         max_time_s=max_time,
         ivu_params=ivu_params,
+        positioning=positioning,
+        gnss=gnss,
     )
+    if compare:
+        from rfbump import scenarios
+        from rfbump.hil import hil_site
+
+        sim = simulate_same(hil_site(scenarios.load(scenario_file), positioning))
+        result["comparison"] = {
+            **compare_figures(result, sim),
+            "comparable": start_before_rsu is None,
+            "simulator": sim,
+        }
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
+    typer.echo(_text(result))
+
+
+def _text(result: dict[str, Any]) -> str:
+    """The run's figures as text (and the comparison, if any)."""
+    from rfbump.hil.compare import comparison_text
+
     h = result["hil"]
-    sz = result["speed_at_zone_kmh"]["p50"]
-    mz = result["max_speed_in_zone_kmh"]["max"]
-    typer.echo(
-        f"HIL run of {result['scenario']!r}: {h['duration_s']:.1f} s real time\n"
-        f"  speed at zone start: {'-' if sz is None else f'{sz:.2f}'} km/h"
-        f" (max in zone {'-' if mz is None else f'{mz:.2f}'} km/h)\n"
+
+    def stat(key: str, name: str, unit: str) -> str:
+        v = result[key][name]
+        return "-" if v is None else f"{v:.2f} {unit}"
+
+    rig = h["rig"]
+    lines = [
+        f"HIL run of {result['scenario']!r} ({h['positioning']}"
+        f"{', GNSS via gpsd' if h['gnss'] else ''}): {h['duration_s']:.1f} s real time",
+        f"  speed at zone start: {stat('speed_at_zone_kmh', 'p50', 'km/h')}"
+        f" (max in zone {stat('max_speed_in_zone_kmh', 'max', 'km/h')})",
+        f"  zone speed first held {stat('ivu_zone_start_error_m', 'p50', 'm')} before the zone;"
+        f" time lost {stat('time_lost_s', 'p50', 's')}",
         f"  released: {'no' if result['never_released'] else 'yes'};"
         f" false brakings: {result['false_brakings']};"
-        f" max decel {result['max_decel_mps2']:.2f} m/s^2\n"
-        f"  frames: {h['rig']['frames_from_rsu']} from RSU, {h['rig']['forwarded']} forwarded,"
-        f" {h['rig']['lost_channel']} lost in the channel, {h['rig']['dropped_burst']} dropped"
-        f" (bursts), {h['rig']['forged_sent']} forged, {h['rig']['replayed_sent']} replayed\n"
-        f"  IVU: " + ", ".join(f"{k} {v}" for k, v in sorted(h["ivu_frames"].items()))
-    )
+        f" max decel {result['max_decel_mps2']:.2f} m/s^2",
+        f"  frames: {rig['frames_from_rsu']} from RSU, {rig['forwarded']} forwarded,"
+        f" {rig['lost_channel']} lost in the channel, {rig['undecoded']} undecoded,"
+        f" {rig['dropped_burst']} dropped (bursts), {rig['forged_sent']} forged,"
+        f" {rig['replayed_sent']} replayed; marker frames {rig['marker_forwarded']} forwarded",
+        "  IVU: " + ", ".join(f"{k} {v}" for k, v in sorted(h["ivu_frames"].items())),
+    ]
+    cmp = result.get("comparison")
+    if cmp is not None:
+        lines.append("compared with `rfbump simulate` (same scenario, seed, positioning):")
+        if not cmp["comparable"]:
+            lines.append("  (not comparable: the rig started mid-road, the simulator at its start)")
+        lines.append(comparison_text(cmp))
+    return "\n".join(lines)
 
 
 def register(app: typer.Typer) -> None:
