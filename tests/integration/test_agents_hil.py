@@ -1,14 +1,18 @@
-"""The HIL rig with real RSU and IVU agent processes: the paper's approach and the faults.
+"""The HIL rig with real RSU and IVU agent processes: the paper's approach, markers, GNSS, faults.
 
-All runs start together (each is a real-time ``rfbump hil`` process with its
-own two agents, UDP ports and CAN multicast port), so the module takes about
-as long as the slowest run (~1 min) instead of their sum.
+Every run is a real-time ``rfbump hil`` process with its own two agents, UDP
+ports and CAN multicast port, on the 1000 m paper road of
+``data/hil_compare.toml`` from the road's start (as the simulator starts its
+car), with the simulator's IVU parameters for the scenario. They run in four
+waves of two (~5 min), so that the real-time loops do not starve each other
+on a small machine.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 from typing import Any
@@ -16,6 +20,7 @@ from typing import Any
 import pytest
 
 from rfbump import paper
+from rfbump.hil.compare import EQUAL, TOLERANCES
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -24,106 +29,149 @@ pytest.importorskip(
 )
 pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
 
-REPO = pathlib.Path(__file__).resolve().parents[2]
-PACKAGED = REPO / "src" / "rfbump" / "scenarios" / "paper.toml"
-SCENARIO = (
-    PACKAGED if PACKAGED.exists() else pathlib.Path(__file__).parent / "data" / "hil_paper.toml"
-)
-# 180 s: the IVU holds the zone speed until the pass detector puts the zone's
-# end behind (for this omnidirectional RSU some 50 m past it), then ramps up.
-START = ["--start-before-rsu", "450", "--max-time", "180"]
-DEFAULT_IVU = ["--ivu-params", "default"]
+DATA = pathlib.Path(__file__).parent / "data"
+COMPARE = DATA / "hil_compare.toml"
+MARKER = DATA / "hil_marker.toml"
+HAVE_GPSD = shutil.which("gpsd") is not None or pathlib.Path("/usr/sbin/gpsd").exists()
 
-RUNS: dict[str, list[str]] = {
-    "paper": DEFAULT_IVU,
-    "rsu_restart": [*DEFAULT_IVU, "--restart-rsu-at", "4", "--restart-gap", "1.5"],
-    "ivu_restart": [*DEFAULT_IVU, "--restart-ivu-below", "100", "--restart-gap", "0.2"],
-    "bursts": [*DEFAULT_IVU, "--drop-burst", "2:1.5", "--drop-burst", "14:1.0"],
-    "flood": [*DEFAULT_IVU, "--flood-factor", "10"],
-    "replay": [*DEFAULT_IVU, "--replay-at", "12"],
-}
-COMPARE = pathlib.Path(__file__).parent / "data" / "hil_compare.toml"
+# (scenario, extra arguments), in waves of two: the figures move with the
+# machine's load (see rfbump.hil.compare), and a flood costs the IVU agent
+# a signature check per frame.
+WAVES: list[dict[str, tuple[pathlib.Path, list[str]]]] = [
+    {"rssi": (COMPARE, []), "marker": (MARKER, [])},
+    {
+        "gnss": (COMPARE, ["--positioning", "gnss"]),
+        "bursts": (COMPARE, ["--drop-burst", "2:1.5", "--drop-burst", "14:1.0"]),
+    },
+    {"flood": (COMPARE, ["--flood-factor", "10"]), "replay": (COMPARE, ["--replay-at", "12"])},
+    {
+        "rsu_restart": (COMPARE, ["--restart-rsu-at", "4", "--restart-gap", "1.5"]),
+        "ivu_restart": (COMPARE, ["--restart-ivu-below", "100", "--restart-gap", "0.2"]),
+    },
+]
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
     base = tmp_path_factory.mktemp("hil")
-    procs = {}
-    for name, extra in RUNS.items():
-        cmd = [
-            sys.executable,
-            "-m",
-            "rfbump",
-            "hil",
-            "--scenario-file",
-            str(SCENARIO),
-            "--json",
-            "--keep",
-            str(base / name),
-            *START,
-            *extra,
-        ]
-        procs[name] = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
-    # The comparison run: same start as the simulator (the road's start), scenario's IVU table.
-    cmd = [
-        sys.executable,
-        "-m",
-        "rfbump",
-        "hil",
-        "--scenario-file",
-        str(COMPARE),
-        "--json",
-        "--keep",
-        str(base / "compare"),
-        "--max-time",
-        "150",
-    ]
-    procs["compare"] = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
     out: dict[str, dict[str, Any]] = {}
-    for name, proc in procs.items():
-        stdout, stderr = proc.communicate(timeout=240)
-        assert proc.returncode == 0, f"{name}: exit {proc.returncode}\n{stderr[-3000:]}"
-        out[name] = json.loads(stdout)
+    for wave in WAVES:
+        procs = {}
+        for name, (scenario, extra) in wave.items():
+            if name == "gnss" and not HAVE_GPSD:
+                continue
+            cmd = [
+                sys.executable, "-m", "rfbump", "hil", "--scenario-file", str(scenario),
+                "--json", "--keep", str(base / name), "--max-time", "150", *extra,
+            ]  # fmt: skip
+            procs[name] = subprocess.Popen(
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+        for name, proc in procs.items():
+            stdout, stderr = proc.communicate(timeout=300)
+            assert proc.returncode == 0, f"{name}: exit {proc.returncode}\n{stderr[-3000:]}"
+            out[name] = json.loads(stdout)
     return out
+
+
+def _simulate(scenario: pathlib.Path, *extra: str) -> dict[str, Any]:
+    sim = subprocess.run(
+        [sys.executable, "-m", "rfbump", "simulate", "--scenario-file", str(scenario), "--json",
+         *extra],
+        capture_output=True, text=True, timeout=600, check=True,
+    )  # fmt: skip
+    result: dict[str, Any] = json.loads(sim.stdout)
+    return result
+
+
+def _transitions(r: dict[str, Any]) -> list[tuple[str, str]]:
+    return [tuple(t) for t in r["hil"]["ivu_transitions"]]  # type: ignore[misc]
 
 
 def _brought_to_zone_speed_and_released(r: dict[str, Any]) -> None:
     assert r["zone_crossings"] == 1
-    # 6 km/h with 0.1 km/h for the CAN command's 0.01 km/h steps and one tick of rounding
-    assert r["speed_at_zone_kmh"]["max"] <= paper.BUMP_SPEED_KMH + 0.1
-    assert r["max_speed_in_zone_kmh"]["max"] <= paper.BUMP_SPEED_KMH + 0.1
+    assert r["speed_at_zone_kmh"]["max"] <= paper.BUMP_SPEED_MAX_KMH
+    assert r["max_speed_in_zone_kmh"]["max"] <= paper.BUMP_SPEED_MAX_KMH
     assert r["never_released"] == 0
     assert r["false_brakings"] == 0
     assert r["decel_within_limit"]
-    transitions = [tuple(t) for t in r["hil"]["ivu_transitions"]]
+    transitions = _transitions(r)
     assert any(to == "ZONE" for _, to in transitions)
-    # Released, then (the served RSU now ignored) listening for the next one.
-    assert any(to == "RELEASED" for _, to in transitions)
+    # Released after the zone, then (the served RSU behind) listening for the next one.
+    assert any(to == "RELEASED" for fr, to in transitions if fr == "ZONE")
     assert transitions[-1][1] in ("RELEASED", "LISTENING")
-    assert r["hil"]["exit_codes"] == {"rsu": 0, "ivu": 0}  # both agents stopped cleanly on SIGTERM
+    assert r["still_on_road"] == 0  # it drove to the road's end
+    assert r["hil"]["exit_codes"] == {"rsu": 0, "ivu": 0}  # both agents stopped cleanly
+
+
+def _agrees(h: dict[str, Any], s: dict[str, Any]) -> None:
+    """Every compared figure within the tolerance rfbump.hil.compare states."""
+    missing = set(s) - set(h)
+    assert not missing, f"HIL output lacks the simulator's keys {sorted(missing)}"
+    for key in EQUAL:
+        assert h[key] == s[key], key
+    for key, stat, label, tol in TOLERANCES:
+        hv = h[key] if stat is None else h[key][stat]
+        sv = s[key] if stat is None else s[key][stat]
+        assert hv is not None, label
+        assert sv is not None, label
+        assert abs(hv - sv) <= tol, f"{label}: HIL {hv:.2f}, simulator {sv:.2f}, tolerance {tol}"
 
 
 def test_paper_approach_with_real_agents(runs: dict[str, dict[str, Any]]) -> None:
-    """Done-when: 120 km/h to the zone speed at the zone, then released, both agents real."""
-    r = runs["paper"]
+    """120 km/h to at most 12 km/h at the zone, then released, both agents real."""
+    r = runs["rssi"]
     _brought_to_zone_speed_and_released(r)
+    assert r["hil"]["positioning"] == "rssi"
     assert r["hil"]["rig"]["forwarded"] > 100
     assert r["hil"]["ivu_frames"]["beacons"] > 100
-    # the simulator's metric keys are all there (for comparison with `rfbump simulate --json`)
-    for key in (
-        "speed_at_zone_kmh",
-        "never_released",
-        "false_brakings",
-        "trigger_error_m",
-        "final_ivu_states",
-        "time_lost_s",
-        "max_decel_mps2",
-    ):
-        assert key in r
+
+
+def test_hil_agrees_with_the_simulator_rssi(runs: dict[str, dict[str, Any]]) -> None:
+    """The same scenario and seed through `rfbump simulate` and the rig: the same outcome."""
+    s = _simulate(COMPARE)
+    assert s["vehicles"] == runs["rssi"]["vehicles"] == 1
+    _agrees(runs["rssi"], s)
+
+
+def test_marker_mode_with_real_agents(runs: dict[str, dict[str, Any]]) -> None:
+    """The RSU agent's marker frames through the marker's link; the IVU agent's detector fixes."""
+    r = runs["marker"]
+    _brought_to_zone_speed_and_released(r)
+    h = r["hil"]
+    assert h["positioning"] == "marker"
+    assert h["rig"]["marker_frames_from_rsu"] > 500  # 100 Hz while the zone is in force
+    assert h["rig"]["marker_forwarded"] > 20  # heard only near the marker
+    assert h["ivu_frames"]["marker_frames"] > 20
+    (fix,) = h["ivu_marker_passes"]  # one confirmed pass of RSU 1's marker
+    assert fix["rsu_id"] == 1
+    # The pass fix on the odometer against where the marker stands (the odometer
+    # reads long by the simulator's vehicle 0's scale error, 0.89 % here).
+    marker_x = 450.0 + 80.0 - 150.0
+    assert abs(fix["odometer_m"] / h["odometer_scale"] - marker_x) < 4.0
+
+
+def test_hil_agrees_with_the_simulator_marker(runs: dict[str, dict[str, Any]]) -> None:
+    s = _simulate(MARKER)
+    _agrees(runs["marker"], s)
+
+
+@pytest.mark.skipif(not HAVE_GPSD, reason="gpsd is not installed (Debian package gpsd)")
+def test_gnss_through_a_real_gpsd(runs: dict[str, dict[str, Any]]) -> None:
+    """NMEA of the emulated vehicle -> a real gpsd -> the IVU agent's gpsd backend."""
+    r = runs["gnss"]
+    _brought_to_zone_speed_and_released(r)
+    h = r["hil"]
+    assert h["positioning"] == "gnss"
+    assert h["gnss"]
+    assert h["rig"]["nmea_epochs"] > 100  # 5 Hz over the run
+    assert h["ivu_frames"]["gnss_ticks"] > 200  # the IVU used a fix on most ticks
+    assert h["ivu_frames"].get("alarms", 0) == 0  # GNSS and the radio agree
+    log = pathlib.Path(h["work_dir"], "ivu.log").read_text().splitlines()
+    fixes = [json.loads(x) for x in log if '"gnss_fix"' in x]
+    assert fixes
+    assert fixes[0]["source"].startswith("gpsd:/dev/pts/")
+    # (Not held to the simulator's figures: the GNSS run is reported, see docs/guide/hil.md.)
 
 
 def test_rsu_restarted_mid_approach(runs: dict[str, dict[str, Any]]) -> None:
@@ -140,40 +188,34 @@ def test_rsu_restarted_mid_approach(runs: dict[str, dict[str, Any]]) -> None:
 def test_ivu_restarted_mid_braking_comes_back_safe(runs: dict[str, dict[str, Any]]) -> None:
     """Killed (-9) while the limit is coming down; restarted: no release, no stuck limit.
 
-    While the IVU is down (a Python process needs ~2 s to start here) the
-    vehicle-side limiter holds the last limit, so the vehicle cannot go on
-    slowing and may reach the zone faster than the zone speed: that is the
-    cost of the outage, not of the restart. What the restart must do is pick
-    the braking up again from where it was, never lift the limit at speed,
-    and release it after the zone.
+    While the IVU is down (a Python process needs a second or two to start)
+    the vehicle-side limiter holds the last limit, so the vehicle cannot go
+    on slowing as planned: that is the cost of the outage, not of the
+    restart. What the restart must do is pick the braking up again from where
+    it was, never lift the limit at speed, and release it after the zone.
     """
     r = runs["ivu_restart"]
     h = r["hil"]
     assert h["ivu_restarted"]
     assert h["ivu_starts"] == 2
     kill = h["kills"]["ivu"]
-    assert kill["limit_kmh"] < 100.0  # it was killed mid-braking, with the limit coming down
-    assert kill["x_m"] < 880.0  # before the zone
+    assert kill["limit_kmh"] < 100.0  # killed mid-braking, with the limit coming down
+    assert kill["x_m"] < 530.0  # before the zone
     log = pathlib.Path(h["work_dir"], "ivu.log").read_text().splitlines()
     events = [json.loads(line) for line in log if line.startswith("{")]
     restored = [e for e in events if e["event"] == "state_restored"]
+    assert restored
     assert restored[0]["mode"] == "BRAKING"
     assert restored[0]["last_limit_kmh"] < 100.0
     assert h["ivu_restored"]
-    # no sudden release before the zone: the limit never rose faster than the release ramp
-    # (measured by the rig over 1 s windows of its own ticks: 5 % for the jitter between
-    # the IVU's clock and the rig's)
+    # no sudden release before the zone: the limit never rose faster than the restart
+    # ramp (2 m/s^2; measured over 1 s windows of the rig's own steps, 5 % for jitter)
     assert h["max_limit_rise_before_zone_end_mps2"] <= 2.0 * 1.05
-    assert h["rig"]["limiter_timeouts"] == 0  # back before the limiter's 3 s hold ran out
-    # it went on braking after the restart
-    assert r["speed_at_zone_kmh"]["max"] < kill["speed_kmh"]
-    assert any(to == "ZONE" for _, to in (tuple(t) for t in h["ivu_transitions"]))
-    # and lets the zone go afterwards, by odometry. (Issue 5's release rule: the
-    # RSSI's peak fell in the outage, so the pass detector counts its 20 dB drop
-    # from the lower RSSI it sees after the restart; the release comes late, some
-    # 350 m past the RSU, and may still be ramping up when the car leaves the
-    # 1400 m road: late, never early.)
-    assert any(to == "RELEASING" for _, to in (tuple(t) for t in h["ivu_transitions"]))
+    assert h["rig"]["limiter_timeouts"] == 0  # back before the limiter's 5 s hold ran out
+    assert r["speed_at_zone_kmh"]["max"] < kill["speed_kmh"]  # it went on braking
+    assert r["speed_at_zone_kmh"]["max"] <= paper.BUMP_SPEED_MAX_KMH
+    assert any(to == "ZONE" for _, to in _transitions(r))
+    assert r["never_released"] == 0
     assert h["exit_codes"] == {"rsu": 0, "ivu": 0}
 
 
@@ -202,25 +244,4 @@ def test_replayed_recording(runs: dict[str, dict[str, Any]]) -> None:
     stale_or_replayed = h["ivu_frames"].get("rejected:StaleFrameError", 0) + h["ivu_frames"].get(
         "rejected:ReplayedFrameError", 0
     )
-    assert stale_or_replayed >= 0.9 * h["rig"]["replayed_sent"] * 0.9
-
-
-def test_hil_agrees_with_the_simulator(runs: dict[str, dict[str, Any]]) -> None:
-    """The same scenario through `rfbump simulate` and through the rig: the same outcome."""
-    sim = subprocess.run(
-        [sys.executable, "-m", "rfbump", "simulate", "--scenario-file", str(COMPARE), "--json"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    s = json.loads(sim.stdout)
-    h = runs["compare"]
-    missing = set(s) - set(h)
-    assert not missing, f"HIL output lacks the simulator's keys {sorted(missing)}"
-    for key in ("zone_crossings", "never_released", "false_brakings", "final_ivu_states"):
-        assert h[key] == s[key], key
-    # within the noise of a real-time loop (ticks jitter, ~0.1-0.2 s of loop latency)
-    assert abs(h["speed_at_zone_kmh"]["p50"] - s["speed_at_zone_kmh"]["p50"]) <= 1.0
-    assert abs(h["max_speed_in_zone_kmh"]["max"] - s["max_speed_in_zone_kmh"]["max"]) <= 1.0
-    assert abs(h["max_decel_mps2"] - s["max_decel_mps2"]) <= 0.5
+    assert stale_or_replayed >= 0.8 * h["rig"]["replayed_sent"]

@@ -17,17 +17,17 @@ The scenario is the simulator's (:mod:`rfbump.sim.scenario`, read by
 forward carriageway and one vehicle (:mod:`rfbump.hil.site`). The IVU agent
 runs the simulator's controller parameters and site table for that scenario
 (:func:`rfbump.sim.engine.make_ivu_params`, checked before the run). Every
-tick (the scenario's ``dt_s``, real time) the rig
+step (25 ms, a whole fraction of the scenario's ``dt_s``, in real time) the rig
 
 * passes each frame the RSU agent sends through the simulator's channel
   models at the vehicle's position (:mod:`rfbump.hil.channel`), and the
   marker's frames (``positioning = "marker"``) through the marker's link;
   forwards what the vehicle would hear, with its RSSI, to the IVU agent;
-* publishes the vehicle's speed, odometer and heading on the CAN bus, reads
-  the IVU's limit commands off it through the limiter ECU's model (the last
-  command held :data:`LIMITER_HOLD_S`), and moves the vehicle: it tracks
-  ``min(desired speed, limit)`` with at most the road's :math:`\\mu g` (and
-  the class's ``max_decel_mps2``) down and ``max_accel_mps2`` up;
+* every 25 ms moves the vehicle by the simulator's longitudinal chain
+  (:mod:`rfbump.hil.vehicle`) under the limit the limiter ECU's model took
+  off the CAN bus (the last command held :data:`LIMITER_HOLD_S`), and
+  publishes its speed, odometer (with the simulator's vehicle 0's scale
+  error) and heading on the bus;
 * with GNSS (``positioning = "gnss"`` or ``--gnss``), writes the vehicle's
   NMEA to a real gpsd that the IVU agent reads (:mod:`rfbump.hil.gnss`).
 

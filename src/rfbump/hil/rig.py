@@ -1,8 +1,9 @@
 """One HIL run: the real agents, the emulated channel and vehicle, in real time.
 
 See :mod:`rfbump.hil` for the picture. :class:`Rig` owns the run's processes
-and sockets; :meth:`Rig.run` ticks at the scenario's ``dt_s`` until the
-vehicle leaves the road (or the time is up), one :meth:`Rig._tick` a tick.
+and sockets; :meth:`Rig.run` steps every :data:`SUBSTEP_S` (a whole fraction
+of the scenario's ``dt_s``) in real time until the vehicle leaves the road
+(or the time is up), one :meth:`Rig._tick` a step.
 """
 
 from __future__ import annotations
@@ -41,8 +42,13 @@ from .metrics import (
 from .site import CAN_GROUP, HilSite, check_same_controller, hil_site, write_site
 from .vehicle import Vehicle
 
-LIMITER_HOLD_S = 3.0
-"""The emulated vehicle-side limiter holds the last command this long without a new one [s]."""
+LIMITER_HOLD_S = 5.0
+"""The emulated vehicle-side limiter holds the last command this long without a new one [s].
+
+Long enough for a killed IVU agent to start again: the rebuilt agent takes
+some 3.5 s here (imports 0.8 s, its site table read from the survey file
+twice at 0.9 s each, the controller's compiled code loaded 0.5 s), more
+than the 3 s the rig allowed before."""
 STRONG_RSSI_DBM = -35.0
 """RSSI of the faults' frames: an attacker next to the vehicle [dBm]."""
 SUBSTEP_S = 0.025
@@ -209,7 +215,7 @@ class Rig:
         return self._metrics(codes)
 
     def _tick(self, t: float) -> bool:
-        """One tick at ``t`` [s]; False once the vehicle has left the road."""
+        """One step at ``t`` [s]; False once the vehicle has left the road."""
         self._restarts(t)
         self._radio(t)
         self._inject(t)
@@ -355,6 +361,7 @@ class Rig:
                 "ivu_params": self.ivu_params,
                 "max_limit_rise_before_zone_end_mps2": max_limit_rise_mps2(self.trace, site),
                 "step_s": self.h_s,
+                "odometer_scale": self.car.odometer_scale,
                 "ivu_zone_mode_entered_before_zone_m": zone_mode_entry_m(
                     site, self.x0_m, ivu_events
                 ),
