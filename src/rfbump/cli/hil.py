@@ -76,6 +76,10 @@ def hil(
             help="Feed the IVU's GNSS through a real gpsd (default: with positioning gnss).",
         ),
     ] = None,
+    ivu_tick: Annotated[
+        float | None,
+        typer.Option(help="The IVU agent's tick [s] (default: the scenario's dt_s)."),
+    ] = None,
     compare: Annotated[
         bool,
         typer.Option(
@@ -111,6 +115,7 @@ def hil(
         ivu_params=ivu_params,
         positioning=positioning,
         gnss=gnss,
+        ivu_tick_s=ivu_tick,
     )
     if compare:
         from rfbump import scenarios

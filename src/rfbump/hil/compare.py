@@ -18,10 +18,11 @@ brake and holds the zone speed later than the simulator's in every
 positioning mode: 1.7-2.3 m with the rig alone on the machine, some 5 m with
 four real-time runs sharing its two cores. It then crosses the zone start
 faster: alone 0.4 km/h (marker), 1.9 km/h (RSSI), 3.7 km/h (GNSS) above the
-simulator's 6 km/h; loaded, 5.1 km/h (RSSI). This is a systematic offset,
-not yet traced to its cause; the frames' age is the first suspect, and it
-grows with the load. Time lost and the deceleration agree closely. The
-tolerances below cover the offset seen alone with room for a loaded
+simulator's 6 km/h; loaded, 5.0-5.1 km/h (RSSI). It is the IVU agent's
+tick latency: with the agent ticking every 25 ms (``--ivu-tick 0.025``)
+the RSSI run crosses at 6.00 km/h and holds the zone speed 1.2-1.8 m
+early, as the simulator (1.75 m). Time lost and the deceleration agree
+closely. The tolerances below cover the offset seen with two runs on the
 machine; ``rfbump hil --compare`` prints the figures.
 """
 

@@ -80,6 +80,8 @@ class Rig:
         ``scenario``: the simulator's IVU parameters; ``default``: the controller's.
     gnss
         Feed the IVU's GNSS through a real gpsd (``positioning = "gnss"`` implies it).
+    ivu_tick_s
+        The IVU agent's tick [s] (default: the scenario's ``dt_s``).
     """
 
     def __init__(
@@ -92,6 +94,7 @@ class Rig:
         max_time_s: float | None = None,
         ivu_params: str = "scenario",
         gnss: bool | None = None,
+        ivu_tick_s: float | None = None,
     ) -> None:
         sc = site.scenario
         self.site = site
@@ -114,8 +117,13 @@ class Rig:
         use_gnss = site.positioning == "gnss" if gnss is None else gnss
         self.gps = GpsdFeed(work, site, self.base_seed) if use_gnss else None
         self.files = write_site(
-            work, site, ivu_params=ivu_params, gpsd_port=None if self.gps is None else self.gps.port
+            work,
+            site,
+            ivu_params=ivu_params,
+            gpsd_port=None if self.gps is None else self.gps.port,
+            ivu_tick_s=ivu_tick_s,
         )
+        self.ivu_tick_s = ivu_tick_s or sc.dt_s
         check_same_controller(work, self.files)
         self.rsu = AgentProcess("rsu", work / "rsu.toml", work / "rsu.log")
         self.ivu = AgentProcess("ivu", work / "ivu.toml", work / "ivu.log")
@@ -361,6 +369,7 @@ class Rig:
                 "ivu_params": self.ivu_params,
                 "max_limit_rise_before_zone_end_mps2": max_limit_rise_mps2(self.trace, site),
                 "step_s": self.h_s,
+                "ivu_tick_s": self.ivu_tick_s,
                 "odometer_scale": self.car.odometer_scale,
                 "ivu_zone_mode_entered_before_zone_m": zone_mode_entry_m(
                     site, self.x0_m, ivu_events
@@ -416,6 +425,7 @@ def run_hil(
     ivu_params: str = "scenario",
     positioning: str | None = None,
     gnss: bool | None = None,
+    ivu_tick_s: float | None = None,
 ) -> dict[str, Any]:
     """Run the rig on a scenario (a file or a shipped name); return the metrics.
 
@@ -437,6 +447,7 @@ def run_hil(
             max_time_s=max_time_s,
             ivu_params=ivu_params,
             gnss=gnss,
+            ivu_tick_s=ivu_tick_s,
         )
         result = rig.run()
         if keep:

@@ -231,9 +231,18 @@ def _settings(site: HilSite) -> str:
 
 
 def write_site(
-    work: pathlib.Path, site: HilSite, *, ivu_params: str = "scenario", gpsd_port: int | None = None
+    work: pathlib.Path,
+    site: HilSite,
+    *,
+    ivu_params: str = "scenario",
+    gpsd_port: int | None = None,
+    ivu_tick_s: float | None = None,
 ) -> SiteFiles:
-    """Provision keys and write the RSU's and IVU's configs for this run."""
+    """Provision keys and write the RSU's and IVU's configs for this run.
+
+    ``ivu_tick_s``: the IVU agent's tick [s] (default: the scenario's ``dt_s``,
+    the simulator's controller rate).
+    """
     from rfbump.sim import toml_out
     from rfbump.sim.survey import survey_mapping
 
@@ -278,7 +287,7 @@ def write_site(
     (work / "ivu.toml").write_text(
         "[ivu]\n"
         f'trust_roots = ["{keys.root_public}"]\nstate_dir = "{work / "ivu-state"}"\n'
-        f"tick_s = {float(sc.dt_s)!r}\nroad_start = true\n{survey_line}"
+        f"tick_s = {float(ivu_tick_s or sc.dt_s)!r}\nroad_start = true\n{survey_line}"
         f'\n[radio]\nbackend = "udp"\nbind_address = "127.0.0.1"\nport = {ports["ivu"]}\n'
         f'\n[vehicle]\nsource = "can"\n{bus}'
         f'\n[limiter]\nbackend = "can"\n{bus}'
