@@ -304,3 +304,53 @@ def test_bad_params_name_the_field(field: str, value: object) -> None:
 def test_plan_decel_may_not_exceed_max_decel() -> None:
     with pytest.raises(ParameterError, match="plan_decel_mps2"):
         IvuParams(plan_decel_mps2=6.0, max_decel_mps2=5.0)
+
+
+def test_a_frame_is_placed_where_it_was_heard() -> None:
+    # The same frames, once at the tick's odometer and once heard 3 m before
+    # it (a receiver whose frames arrive between ticks): the pole, and the
+    # distance to the zone, move back by those 3 m.
+    p = params()
+    rng = np.random.default_rng(5)
+    pole = 900.0
+    dists = []
+    for back in (None, 3.0):
+        st = init_state(1, p)
+        st.no_pole_before(0.0)
+        d = math.nan
+        for k in range(260):
+            x = 3.0 * k
+            rssi = float(np.interp(x - pole, [-900, -300, -100, -20, 0], [-95, -80, -70, -58, -50]))
+            fields = {"rsu_id": RSU_ID, "rssi_dbm": rssi + rng.normal(0.0, 0.5)}
+            if back is not None:
+                fields["odometer_m"] = x - back
+            inp = TickInputs.make(
+                1, time_s=0.1 * k, speed_mps=30.0, odometer_m=x, frames=Frames.make([0], **fields)
+            )
+            _, c = step(st, inp, p)
+            d = float(c.distance_estimate_m[0])
+        dists.append(d)
+        rng = np.random.default_rng(5)  # the same noise for both
+    assert math.isfinite(dists[0])
+    assert dists[0] - dists[1] == pytest.approx(3.0, abs=0.75)
+
+
+def test_a_frame_odometer_equal_to_the_tick_changes_nothing() -> None:
+    p = params()
+    outs = []
+    for given in (False, True):
+        st = init_state(1, p)
+        st.no_pole_before(0.0)
+        lims = []
+        for k in range(120):
+            x = 3.0 * k
+            fields = {"rsu_id": RSU_ID, "rssi_dbm": -90.0 + 0.1 * k}
+            if given:
+                fields["odometer_m"] = x
+            inp = TickInputs.make(
+                1, time_s=0.1 * k, speed_mps=30.0, odometer_m=x, frames=Frames.make([0], **fields)
+            )
+            _, c = step(st, inp, p)
+            lims.append((float(c.limit_mps[0]), float(c.distance_estimate_m[0])))
+        outs.append(lims)
+    assert outs[0] == outs[1]

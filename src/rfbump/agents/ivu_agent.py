@@ -389,6 +389,7 @@ class _Frame:
     rssi_dbm: float
     decoded: bool
     beacon: p.Beacon | None = None
+    odometer_m: float = _NAN  # where it was heard (the last reading carried on)
 
 
 class IvuAgent:
@@ -632,7 +633,8 @@ class IvuAgent:
             self._reject(type(exc).__name__, msg.timestamp_s, str(exc))
             if not self.config.secured and math.isfinite(msg.rssi_dbm):
                 # The paper's fallback: heard, not decoded (the controller counts them).
-                self._frames.append(_Frame(-1, msg.rssi_dbm, False))
+                odo = self._odometer_at(msg.timestamp_s)
+                self._frames.append(_Frame(-1, msg.rssi_dbm, False, None, odo))
             return
         except (VerificationError, ParameterError) as exc:
             self._reject(type(exc).__name__, msg.timestamp_s, str(exc))
@@ -672,7 +674,8 @@ class IvuAgent:
         if not math.isfinite(msg.rssi_dbm):
             self.counts["beacons_without_rssi"] += 1  # the controller ranges on the RSSI
             return
-        self._frames.append(_Frame(beacon.rsu_id, msg.rssi_dbm, True, beacon))
+        odo = self._odometer_at(msg.timestamp_s)
+        self._frames.append(_Frame(beacon.rsu_id, msg.rssi_dbm, True, beacon, odo))
 
     def _frames_input(self) -> ctl.Frames:
         frames, self._frames = self._frames, []
@@ -701,6 +704,7 @@ class IvuAgent:
             bearing_deg=col(lambda f: payload(f, "bearing_deg")),
             zone_lat_deg=col(lambda f: payload(f, "zone_lat_deg")),
             zone_lon_deg=col(lambda f: payload(f, "zone_lon_deg")),
+            odometer_m=col(lambda f: f.odometer_m),
         )
 
     # -- one tick -------------------------------------------------------------------------

@@ -407,6 +407,8 @@ class Frames:
     (NaN: no marker); ``bearing_deg``: of the served direction of travel
     (NaN: unknown); ``zone_lat_deg``/``zone_lon_deg``: the zone start (NaN:
     not announced). Payload fields are read only where ``decoded``.
+    ``odometer_m``: where each frame was heard (None, or NaN: at the tick's
+    odometer; a receiver whose frames arrive between ticks gives it).
     """
 
     vehicle: IntArray
@@ -421,6 +423,7 @@ class Frames:
     bearing_deg: FloatArray
     zone_lat_deg: FloatArray
     zone_lon_deg: FloatArray
+    odometer_m: FloatArray | None = None
 
     @classmethod
     def empty(cls) -> Frames:
@@ -438,14 +441,19 @@ class Frames:
             "bearing_deg": np.nan, "zone_lat_deg": np.nan, "zone_lon_deg": np.nan,
         }  # fmt: skip
         for k in fields_:
-            if k not in defaults:
-                raise ParameterError("Frames field", k, ", ".join(sorted(defaults)))
+            if k not in defaults and k != "odometer_m":
+                names = ", ".join(sorted([*defaults, "odometer_m"]))
+                raise ParameterError("Frames field", k, names)
         values = {k: _arr(fields_.get(k, d), m, FRAME_DTYPES[k], k) for k, d in defaults.items()}
+        odo = None
+        if "odometer_m" in fields_:
+            odo = _arr(fields_["odometer_m"], m, np.float64, "odometer_m")
         if m > 1 and (np.diff(v) < 0).any():
             order = np.argsort(v, kind="stable")
             v = v[order]
             values = {k: a[order] for k, a in values.items()}
-        return cls(vehicle=v, **values)
+            odo = None if odo is None else odo[order]
+        return cls(vehicle=v, **values, odometer_m=odo)
 
 
 @dataclass
@@ -581,11 +589,12 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
     o_alarm = np.empty(n, dtype=np.bool_)
     o_fb = np.empty(n, dtype=np.bool_)
     tb = params.tables
+    f_odo = fr.odometer_m if fr.odometer_m is not None else np.full(fr.rssi_dbm.shape, np.nan)
     loop.step_rows(
         n, inputs.time_s, inputs.speed_mps, inputs.odometer_m, inputs.exempt, inputs.heading_deg,
         _first_index(fr.vehicle, n), fr.rsu_id, fr.rssi_dbm, fr.decoded, fr.verified,
         kmh_to_mps(fr.zone_speed_kmh), fr.zone_length_m, fr.zone_offset_m, fr.marker_offset_m,
-        fr.bearing_deg, fr.zone_lat_deg, fr.zone_lon_deg,
+        fr.bearing_deg, fr.zone_lat_deg, fr.zone_lon_deg, f_odo,
         inputs.marker_rsu_id, inputs.marker_odometer_m,
         inputs.gnss_valid, inputs.gnss_lat_deg, inputs.gnss_lon_deg, inputs.gnss_sigma_m,
         inputs.gnss_course_deg, inputs.gnss_time_s,

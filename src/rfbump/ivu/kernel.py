@@ -550,7 +550,7 @@ def _slot_limit(SF: Any, SI: Any, P: Any, i: int, k: int, s: float, v: float) ->
 def step_rows(
     n: int, t_s: Any, v_mps: Any, odo_m: Any, exempt: Any, heading: Any,
     f_first: Any, f_rsu: Any, f_rssi: Any, f_dec: Any, f_ver: Any, f_vz: Any, f_len: Any,
-    f_off: Any, f_mark: Any, f_bear: Any, f_lat: Any, f_lon: Any,
+    f_off: Any, f_mark: Any, f_bear: Any, f_lat: Any, f_lon: Any, f_odo: Any,
     mk_rsu: Any, mk_odo: Any,
     g_valid: Any, g_lat: Any, g_lon: Any, g_sigma: Any, g_course: Any, g_t: Any,
     P: Any, tab: Any, noise: Any, ids: Any,
@@ -615,7 +615,9 @@ def step_rows(
                                f_off[f], f_len[f], vz, f_mark[f], f_bear[f], f_lat[f],
                                f_lon[f], VF[i, VF_START], VF[i, VF_POLES_AFTER], tab,
                                P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
-            _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t, f_rssi[f])
+            # Where the frame was heard (a receiver between ticks says), else here.
+            s_f = s if math.isnan(f_odo[f]) else min(f_odo[f], s)
+            _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, f_rssi[f])
         # 2-3. silences, markers and GNSS
         gnss_live = g_valid[i] and g_sigma[i] <= P[P_G_MAXSIG] and not math.isnan(g_lat[i])
         for k in range(SLOTS):
