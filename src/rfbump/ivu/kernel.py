@@ -546,6 +546,53 @@ def _slot_limit(SF: Any, SI: Any, P: Any, i: int, k: int, s: float, v: float) ->
     return min(bound, target)
 
 
+@jit_inline
+def _frame(
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, IG: Any, tmp: Any, P: Any,
+    tab: Any, noise: Any, ids: Any, i: int, s: float, t: float, rid: int, dec: bool,
+    vz: float, length: float, off: float, mark: float, bear: float, lat: float, lon: float,
+    s_f: float, rssi: float,
+) -> None:  # fmt: skip
+    """One frame of vehicle ``i``: to its RSU's slot (opened the first time), its RSSI an update.
+
+    A frame whose payload did not decode counts towards the fallback zone;
+    :data:`FALLBACK_FRAMES` of them in a row open the fallback slot.
+    """
+    generic = ids.shape[0] - 1
+    if not dec:
+        VF[i, VF_UNDECODED] += 1.0
+        if P[P_FALLBACK] <= 0 or VF[i, VF_UNDECODED] < FALLBACK_FRAMES:
+            return
+        rid = FALLBACK_ID
+    else:
+        VF[i, VF_UNDECODED] = 0.0
+        kf = _slot_of(SI, i, FALLBACK_ID)
+        if kf >= 0:
+            _free(SI, i, kf)  # a payload decodes after all: its own slot takes over
+    if rid != FALLBACK_ID and _ignored(IG, i, rid, s):
+        return
+    k = _slot_of(SI, i, rid)
+    if k < 0:
+        k = _free_slot(SF, SI, i, s)
+        row = generic
+        for r in range(generic):
+            if ids[r] == rid:
+                row = r
+                break
+        if rid == FALLBACK_ID:
+            _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, generic,
+                       P[P_FB_OFFSET], P[P_FB_LENGTH], P[P_FB_SPEED], math.nan,
+                       math.nan, math.nan, math.nan, VF[i, VF_START],
+                       VF[i, VF_POLES_AFTER], tab, P[P_DETECT], P[P_RX_SD],
+                       tmp)  # fmt: skip
+        else:
+            vz = min(max(vz, 0.0), P[P_VZ_MAX])
+            _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, row,
+                       off, length, vz, mark, bear, lat, lon, VF[i, VF_START],
+                       VF[i, VF_POLES_AFTER], tab, P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
+    _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, rssi)
+
+
 @jit_nrt_free
 def step_rows(
     n: int, t_s: Any, v_mps: Any, odo_m: Any, exempt: Any, heading: Any,
@@ -564,7 +611,6 @@ def step_rows(
     ``f_first[i]:f_first[i + 1]``.
     """
     release = P[P_RELEASE]
-    generic = ids.shape[0] - 1
     for i in range(n):
         s = odo_m[i]
         t = t_s[i]
@@ -582,42 +628,11 @@ def step_rows(
         for f in range(f_first[i], f_first[i + 1]):
             if P[P_SECURED] > 0 and not f_ver[f]:
                 continue
-            rid = f_rsu[f]
-            if not f_dec[f]:
-                VF[i, VF_UNDECODED] += 1.0
-                if P[P_FALLBACK] <= 0 or VF[i, VF_UNDECODED] < FALLBACK_FRAMES:
-                    continue
-                rid = FALLBACK_ID
-            else:
-                VF[i, VF_UNDECODED] = 0.0
-                kf = _slot_of(SI, i, FALLBACK_ID)
-                if kf >= 0:
-                    _free(SI, i, kf)  # a payload decodes after all: its own slot takes over
-            if rid != FALLBACK_ID and _ignored(IG, i, rid, s):
-                continue
-            k = _slot_of(SI, i, rid)
-            if k < 0:
-                k = _free_slot(SF, SI, i, s)
-                row = generic
-                for r in range(generic):
-                    if ids[r] == rid:
-                        row = r
-                        break
-                if rid == FALLBACK_ID:
-                    _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, generic,
-                               P[P_FB_OFFSET], P[P_FB_LENGTH], P[P_FB_SPEED], math.nan,
-                               math.nan, math.nan, math.nan, VF[i, VF_START],
-                               VF[i, VF_POLES_AFTER], tab, P[P_DETECT], P[P_RX_SD],
-                               tmp)  # fmt: skip
-                else:
-                    vz = min(max(f_vz[f], 0.0), P[P_VZ_MAX])
-                    _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, row,
-                               f_off[f], f_len[f], vz, f_mark[f], f_bear[f], f_lat[f],
-                               f_lon[f], VF[i, VF_START], VF[i, VF_POLES_AFTER], tab,
-                               P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
             # Where the frame was heard (a receiver between ticks says), else here.
             s_f = s if math.isnan(f_odo[f]) else min(f_odo[f], s)
-            _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, f_rssi[f])
+            _frame(SF, SI, HF, GP, GM, GF, VF, IG, tmp, P, tab, noise, ids, i, s, t,
+                   f_rsu[f], f_dec[f], f_vz[f], f_len[f], f_off[f], f_mark[f], f_bear[f],
+                   f_lat[f], f_lon[f], s_f, f_rssi[f])  # fmt: skip
         # 2-3. silences, markers and GNSS
         gnss_live = g_valid[i] and g_sigma[i] <= P[P_G_MAXSIG] and not math.isnan(g_lat[i])
         for k in range(SLOTS):
