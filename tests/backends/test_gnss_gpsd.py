@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import shutil
 import signal
 import socket
@@ -24,6 +23,7 @@ from rfbump.backends.gnss import UERE_M, GnssRules, apply_rules, open_gnss
 from rfbump.backends.gnss_gpsd import GpsdDecoder
 from rfbump.backends.nmea_out import DriveSample, nmea_log
 from rfbump.errors import GnssError, ParameterError
+from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range
 
 NOW = 700.0
 Z1 = 1.959963984540054  # the 97.5 % quantile of the standard normal
@@ -235,35 +235,6 @@ def test_watch_request_and_reconnect(fake_gpsd: Any, wait: Callable[..., bool]) 
 # --- a real gpsd, started by gpsfake ---------------------------------------------------------
 
 
-def _port_outside_the_ephemeral_range() -> int:
-    """A free loopback port below Linux's ephemeral range (32768-60999).
-
-    gpsfake takes a moment to start gpsd on the port it is given; a port
-    from the ephemeral range could meanwhile go to some process's outgoing
-    connection (other test suites run on this machine at the same time).
-    """
-    rng = random.Random()
-    for _ in range(100):
-        port = rng.randrange(20000, 32000)
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return port
-    raise AssertionError("no free loopback port in 20000-32000")
-
-
-def _gpsd_answers(port: int) -> bool:
-    """Whether a gpsd listens there: it greets every client with a VERSION report."""
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=1.0) as s:
-            s.settimeout(2.0)
-            return b'"class":"VERSION"' in s.recv(4096)
-    except OSError:
-        return False
-
-
 def _stop(p: subprocess.Popen[bytes]) -> None:
     """End gpsfake and the gpsd it spawned (its own process group)."""
     if p.poll() is None:
@@ -289,7 +260,7 @@ def gpsfake(
     def start(log: Path) -> tuple[int, subprocess.Popen[bytes]]:
         env = {**os.environ, "TMPDIR": str(tmp_path)}  # gpsfake's control socket goes here
         for _ in range(3):  # a port taken meanwhile makes gpsd exit: take another
-            port = _port_outside_the_ephemeral_range()
+            port = port_outside_the_ephemeral_range()
             # -n: gpsd reads the log at once; -c: 10 ms between sentences; no -1, so the
             # log plays in a loop and an epoch missed before the client watched comes again.
             cmd = [exe, "-q", "-n", "-c", "0.01", "-P", str(port), str(log)]
@@ -298,8 +269,8 @@ def gpsfake(
                     cmd, stdout=subprocess.DEVNULL, stderr=err, env=env, start_new_session=True
                 )
             procs.append(p)
-            wait(lambda p=p, port=port: p.poll() is not None or _gpsd_answers(port), 60.0)
-            if p.poll() is None and _gpsd_answers(port):
+            wait(lambda p=p, port=port: p.poll() is not None or gpsd_answers(port), 60.0)
+            if p.poll() is None and gpsd_answers(port):
                 return port, p
             _stop(p)
         raise AssertionError(f"gpsfake did not start gpsd: {errors.read_text()}")

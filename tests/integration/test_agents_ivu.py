@@ -12,10 +12,8 @@ import dataclasses
 import math
 import os
 import pathlib
-import random
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -39,6 +37,7 @@ from rfbump.backends.gnss import FixedSource
 from rfbump.backends.nmea_out import DriveSample, nmea_log
 from rfbump.backends.radio import RadioBus, RadioMessage
 from rfbump.errors import ConfigError
+from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range
 from rfbump.ivu import kernel
 from rfbump.ivu.geometry import offset
 from rfbump.ivu.limiter import SimLimiter
@@ -306,28 +305,6 @@ def test_a_usable_fix_feeds_the_controller_a_poor_one_counts_as_none(site: Site)
             assert agent.position() is None  # nor is it the verifier's position
 
 
-def _port_outside_the_ephemeral_range() -> int:
-    rng = random.Random()
-    for _ in range(100):
-        port = rng.randrange(20000, 32000)
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return port
-    raise AssertionError("no free loopback port in 20000-32000")
-
-
-def _gpsd_answers(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=1.0) as s:
-            s.settimeout(2.0)
-            return b'"class":"VERSION"' in s.recv(4096)
-    except OSError:
-        return False
-
-
 @pytest.fixture
 def gpsfake(tmp_path: pathlib.Path) -> Iterator[Callable[[pathlib.Path], int]]:
     """``gpsfake`` playing a log to a real gpsd on a free loopback port; stopped afterwards."""
@@ -338,7 +315,7 @@ def gpsfake(tmp_path: pathlib.Path) -> Iterator[Callable[[pathlib.Path], int]]:
 
     def start(log: pathlib.Path) -> int:
         for _ in range(3):  # a port taken meanwhile makes gpsd exit: take another
-            port = _port_outside_the_ephemeral_range()
+            port = port_outside_the_ephemeral_range()
             with (tmp_path / "gpsfake.err").open("ab") as err:
                 proc = subprocess.Popen(
                     [exe, "-q", "-n", "-c", "0.02", "-P", str(port), str(log)],
@@ -348,7 +325,7 @@ def gpsfake(tmp_path: pathlib.Path) -> Iterator[Callable[[pathlib.Path], int]]:
             procs.append(proc)
             deadline = time.monotonic() + 60.0
             while time.monotonic() < deadline and proc.poll() is None:
-                if _gpsd_answers(port):
+                if gpsd_answers(port):
                     return port
                 time.sleep(0.1)
         raise AssertionError(

@@ -52,8 +52,13 @@ def gpsd_available() -> str | None:
     )
 
 
-def _port_outside_the_ephemeral_range() -> int:
-    """A free loopback TCP port below Linux's ephemeral range (gpsd takes a moment to bind)."""
+def port_outside_the_ephemeral_range() -> int:
+    """A free loopback TCP port below Linux's ephemeral range (32768-60999).
+
+    gpsd (or gpsfake) takes a moment to bind the port it is given; a port from
+    the ephemeral range could meanwhile go to some process's outgoing
+    connection.
+    """
     rng = random.Random()
     for _ in range(200):
         port = rng.randrange(20000, 32000)
@@ -66,7 +71,7 @@ def _port_outside_the_ephemeral_range() -> int:
     raise AgentError("no free loopback port in 20000-32000 for gpsd")
 
 
-def _gpsd_answers(port: int) -> bool:
+def gpsd_answers(port: int) -> bool:
     """Whether a gpsd listens there: it greets every client with a VERSION report."""
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=1.0) as s:
@@ -88,7 +93,7 @@ class GpsdFeed:
         self.site = site
         self.spec = site.scenario.gnss
         self.seed = seed
-        self.port = _port_outside_the_ephemeral_range()
+        self.port = port_outside_the_ephemeral_range()
         self.proc: subprocess.Popen[bytes] | None = None
         self._master = self._slave = -1
         self._epochs = self._valid_epochs = 0
@@ -121,7 +126,7 @@ class GpsdFeed:
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 break
-            if _gpsd_answers(self.port):
+            if gpsd_answers(self.port):
                 return
             time.sleep(0.1)
         tail = (self.work / "gpsd.log").read_text(errors="replace")[-1000:]
