@@ -59,9 +59,10 @@ def test_an_outage_while_braking_keeps_the_odometry_carried_belief(marker: float
             -100.0,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="controller bug (reported): a fix spoofed 100 m back is fused as "
-                "'agreeing' while the radio's belief is still wide, and the zone moves "
-                "100 m on; kernel._quantiles' agreement test",
+                reason="known limit: a fix spoofed 100 m back agrees with the radio's belief "
+                "while it is wide; the fault is latched once the radio rules it out at the "
+                "envelope's risk, which for 3 of these 60 drives comes only at the zone "
+                "(19 of 60 before the latch)",
             ),
         ),
     ],

@@ -477,15 +477,16 @@ def _quantiles(
     t_lo = bf.quantile(HF, GP, i, k, 0, qt)
     t_hi = bf.quantile(HF, GP, i, k, 0, 1.0 - qt)
     p_med = bf.quantile(HF, GP, i, k, 0, 0.5)
-    SI[i, k, SI_ALARM] = 0
     fused = False
     if gnss_live and bf.gnss_settled(GF, i, k, t, P[P_G_FAULT_S]):
         # Its own deviation, and what a fault under the gate could move it (in quadrature).
         sd = math.sqrt(max(GF[i, k, bf.GF_PZZ], 1e-6) + P[P_G_UNDETECTED] ** 2)
         pg = GF[i, k, bf.GF_Z] - off  # the pole, as GNSS puts it
-        # Agreement: the grid gives the GNSS's 5-sigma interval a fair share of its mass.
+        # Agreement: the grid does not rule out the GNSS's 5-sigma interval at the
+        # envelope's own risk. A disagreement is a fault, latched for the slot: a
+        # spoofer that the radio caught once is not believed again on this zone.
         agree = bf.mass_between(HF, GP, i, k, 0, pg - 5.0 * sd - 2.0, pg + 5.0 * sd + 2.0)
-        if agree > 1e-6:
+        if agree > P[P_EPS] and SI[i, k, SI_ALARM] == 0:
             lo = bf.product_quantile(HF, GP, i, k, 0, q, pg, sd)
             hi = bf.product_quantile(HF, GP, i, k, 0, 1.0 - q, pg, sd)
             if not (math.isnan(lo) or math.isnan(hi)):
