@@ -23,9 +23,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("planner",),  # site planning (marker placement reads the IVU's parameters)
     ("sim",),  # the simulator, the site generator, the survey, evaluation
     ("scenarios",),  # the shipped scenario files and their loader
-    ("reporting", "simio", "report", "sumo"),  # reports and the SUMO co-simulation
+    ("report", "sumo"),  # reports, run outputs and the SUMO co-simulation
     ("backends",),  # the outside world: radios, CAN, GNSS
-    ("agents", "rsu", "hil"),  # the runtime: RSU and IVU agents, the HIL rig
+    ("agents", "rsu", "hil"),  # the runtime: both agents, the RSU's logic, the HIL rig
     ("server",),  # the management server
     ("cli", "__main__"),  # the command line
 )

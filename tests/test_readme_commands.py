@@ -23,8 +23,8 @@ README = ROOT / "README.md"
 
 #: Commands run for real, as the README writes them: quick, and only writing
 #: into the current folder (the test's temporary one).
-#: Pages linked before they land: docs/guide/hil.md is written on another branch.
-PENDING_PAGES = frozenset({"docs/guide/hil.md"})
+#: Pages linked before they land (none now).
+PENDING_PAGES: frozenset[str] = frozenset()
 RUN_FOR_REAL = ("reproduce", "link-budget", "plan", "sites", "simulate --list-scenarios")
 #: Sub-commands that take a second word (a command group).
 GROUPS = ("beacon", "rsu", "ivu", "user")

@@ -152,7 +152,7 @@ def test_bad_input_is_one_line_and_exit_2(
 
 
 def test_shares_print_as_percentages_that_never_round_a_failure_up() -> None:
-    from rfbump.simio import fmt_share, summary_rows
+    from rfbump.report.simio import fmt_share, summary_rows
 
     assert fmt_share(1.0) == "100 %"
     assert fmt_share(0.99995) == "99.99 %"  # one failure in 20,000 is not 100 %

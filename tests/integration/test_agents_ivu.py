@@ -27,15 +27,15 @@ from rfbump import protocol as p
 from rfbump.agents.common import JsonLog, StopFlag
 from rfbump.agents.ivu_agent import IvuAgent, IvuConfig
 from rfbump.agents.provision import provision_site
-from rfbump.agents.vehicle_bus import (
+from rfbump.backends.gnss import FixedSource
+from rfbump.backends.nmea_out import DriveSample, nmea_log
+from rfbump.backends.radio import RadioBus, RadioMessage
+from rfbump.backends.vehicle_bus import (
     VEHICLE_STATE_ID,
     FixedSpeedVehicle,
     decode_vehicle_state,
     encode_vehicle_state,
 )
-from rfbump.backends.gnss import FixedSource
-from rfbump.backends.nmea_out import DriveSample, nmea_log
-from rfbump.backends.radio import RadioBus, RadioMessage
 from rfbump.errors import ConfigError
 from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range
 from rfbump.ivu import kernel

@@ -8,7 +8,7 @@ import pytest
 
 from rfbump import paper
 from rfbump.report.claims import compute_claims, table1
-from rfbump.reporting import Document, write_csv
+from rfbump.report.document import Document, write_csv
 
 
 def test_every_claim_is_computed_once() -> None:

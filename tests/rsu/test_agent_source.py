@@ -7,8 +7,8 @@ import pathlib
 
 import pytest
 
+from rfbump.agents.rsu_agent import LocalFileSource
 from rfbump.errors import SettingsError, SettingsMissingError
-from rfbump.rsu.agent import LocalFileSource
 
 
 def _touch(path: pathlib.Path, text: str, mtime_ns: int) -> None:

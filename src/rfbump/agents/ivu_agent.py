@@ -18,7 +18,7 @@ is the user's guide. Every tick (``tick_s``, 0.1 s) it
    never raised: junk, floods and forgeries must not stop the agent. A
    beacon with ``enabled = false`` or ``test_mode`` is counted, not used;
 2. reads the vehicle's speed, odometer and heading
-   (:mod:`rfbump.agents.vehicle_bus`) and, if configured, the latest GNSS
+   (:mod:`rfbump.backends.vehicle_bus`) and, if configured, the latest GNSS
    fix (:func:`rfbump.backends.gnss.open_gnss`; a missing or unusable fix
    counts as no GNSS), asks the marker detector for a confirmed pass
    (:func:`rfbump.ivu.marker.tick`) and runs the same
@@ -110,9 +110,9 @@ from rfbump.agents.common import (
     section,
     take,
 )
-from rfbump.agents.vehicle_bus import VehicleReading, VehicleSource, open_vehicle
 from rfbump.backends.gnss import GnssFix, GnssSource, gnss_class
 from rfbump.backends.radio import RadioBus, RadioMessage, open_radio
+from rfbump.backends.vehicle_bus import VehicleReading, VehicleSource, open_vehicle
 from rfbump.errors import (
     AgentError,
     BackendError,

@@ -73,11 +73,11 @@ def run_demo(out: pathlib.Path, modes: tuple[str, ...] = MODES) -> pathlib.Path:
     from rfbump import scenarios
     from rfbump.cli.reproduce import run_reproduce
     from rfbump.cli.simulate import print_summary, run_scenario
-    from rfbump.reporting import Document
+    from rfbump.report.document import Document
+    from rfbump.report.simio import write_run
     from rfbump.sim import engine
     from rfbump.sim.evaluate import site_metrics
     from rfbump.sim.metrics import summarize
-    from rfbump.simio import write_run
 
     out.mkdir(parents=True, exist_ok=True)
     repro = run_reproduce(out / "reproduce", as_json=False)

@@ -23,9 +23,9 @@ def build_settings_source(
     """The settings source for this run: the server, else the local settings file (or none).
 
     The management server's sync client plugs in here (``--server``): it is a
-    :class:`rfbump.rsu.agent.SettingsSource` like the local file.
+    :class:`rfbump.agents.rsu_agent.SettingsSource` like the local file.
     """
-    from rfbump.rsu.agent import LocalFileSource, NoSettingsSource, RsuConfig
+    from rfbump.agents.rsu_agent import LocalFileSource, NoSettingsSource, RsuConfig
 
     assert isinstance(config, RsuConfig)
     if credentials is not None or server is not None:  # issue 7: the server's sync client
@@ -52,7 +52,7 @@ def run(
     ] = None,
 ) -> None:
     """Run the RSU agent: signed beacons, certificate frames, status, JSON-lines logs."""
-    from rfbump.rsu.agent import RsuAgent, RsuConfig, SettingsSource
+    from rfbump.agents.rsu_agent import RsuAgent, RsuConfig, SettingsSource
 
     cfg = RsuConfig.from_file(config)
     source = build_settings_source(cfg, server, credentials)
@@ -67,7 +67,7 @@ def status(
     as_json: Annotated[bool, typer.Option("--json", help="Print the status as JSON.")] = False,
 ) -> None:
     """Show the last status the agent wrote (health, settings, beacons, battery)."""
-    from rfbump.rsu.agent import RsuConfig, read_status
+    from rfbump.agents.rsu_agent import RsuConfig, read_status
 
     st = read_status(RsuConfig.from_file(config))
     if as_json:
@@ -96,8 +96,8 @@ def status(
 
 def _server_source(config: object, server: str | None, credentials: pathlib.Path | None) -> object:
     """The server-backed settings source (``--server`` / ``--credentials``)."""
+    from rfbump.agents.rsu_agent import RsuConfig
     from rfbump.errors import CredentialsError
-    from rfbump.rsu.agent import RsuConfig
     from rfbump.rsu.sync import Credentials, make_server_source
 
     assert isinstance(config, RsuConfig)

@@ -50,7 +50,7 @@ def print_summary(summary: dict[str, Any], title: str) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from rfbump.simio import summary_rows
+    from rfbump.report.simio import summary_rows
 
     table = Table(title=title)
     table.add_column("figure")
@@ -151,7 +151,7 @@ def register(app: typer.Typer) -> None:
             show_progress=True,
         )
         if out is not None:
-            from rfbump.simio import write_run
+            from rfbump.report.simio import write_run
 
             paths = write_run(res, summary, out)
             summary["report"] = str(paths["report"])

@@ -100,7 +100,7 @@ def register(app: typer.Typer) -> None:
         """Drive a site a few times and fit its site table from what the drives recorded."""
         from rfbump import scenarios
         from rfbump.cli._common import check_range
-        from rfbump.reporting import write_text_atomic
+        from rfbump.report.document import write_text_atomic
         from rfbump.sim.survey import survey_mapping, survey_site
         from rfbump.sim.toml_out import dumps
 

@@ -91,8 +91,8 @@ def write_sweep(
     """Write sweep.parquet, summary.json, the plots and report.html; return the report."""
     import numpy as np
 
-    from rfbump.reporting import Document, matplotlib_agg, write_text_atomic
-    from rfbump.simio import fmt_share, write_parquet
+    from rfbump.report.document import Document, matplotlib_agg, write_text_atomic
+    from rfbump.report.simio import fmt_share, write_parquet
 
     out.mkdir(parents=True, exist_ok=True)
     keys: list[str] = []

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from rfbump import protocol as p
-from rfbump.agents.vehicle_bus import VEHICLE_STATE_ID, encode_vehicle_state
 from rfbump.backends.radio import open_radio
+from rfbump.backends.vehicle_bus import VEHICLE_STATE_ID, encode_vehicle_state
 from rfbump.errors import AgentError, ParameterError
 from rfbump.sim import engine, sensors
 from rfbump.units import kmh_to_mps, mps_to_kmh

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from rfbump import paper
-from rfbump.reporting import Document, matplotlib_agg, write_text_atomic
+from rfbump.report.document import Document, matplotlib_agg, write_text_atomic
 
 #: How many of the worst sites are written out (scenario and survey).
 WORST_WRITTEN = 5
@@ -194,8 +194,8 @@ def write_evaluation(
     out: pathlib.Path,
 ) -> dict[str, pathlib.Path]:
     """Write every file of an evaluation into ``out`` (see the module docstring)."""
+    from rfbump.report.simio import write_parquet
     from rfbump.sim.sites import draw_site
-    from rfbump.simio import write_parquet
 
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, pathlib.Path] = {}
@@ -262,7 +262,7 @@ def write_site(site: Any, out: pathlib.Path, *, survey: bool, drives: int = 3) -
     """
     from dataclasses import replace
 
-    from rfbump.reporting import write_text_atomic
+    from rfbump.report.document import write_text_atomic
     from rfbump.sim.evaluate import survey_for
     from rfbump.sim.survey import survey_mapping
     from rfbump.sim.toml_out import dumps, scenario_toml

@@ -16,7 +16,7 @@ import numpy as np
 from rfbump import paper
 from rfbump.physics import kinematics
 from rfbump.radio import link_budget
-from rfbump.reporting import matplotlib_agg
+from rfbump.report.document import matplotlib_agg
 from rfbump.units import kmh_to_mps, mps_to_kmh
 
 _BOX = {"boxstyle": "round,pad=0.3", "fc": "white", "ec": "0.6", "alpha": 0.92}

@@ -17,7 +17,7 @@ from rfbump.planner import plan_site
 from rfbump.radio import link_budget
 from rfbump.report import figures
 from rfbump.report.claims import STATUS_DIFFERS, ClaimResult, compute_claims, table1
-from rfbump.reporting import Document, write_csv, write_text_atomic
+from rfbump.report.document import Document, write_csv, write_text_atomic
 from rfbump.units import kmh_to_mps
 
 CLAIM_FIELDS = (

@@ -8,7 +8,7 @@ An empty schedule means "always active".
 Outside its windows the RSU keeps beaconing, with ``enabled = False``
 ------------------------------------------------------------------------
 We chose an explicit, signed *disabled* beacon (at a reduced rate, see
-:class:`rfbump.rsu.agent.RsuConfig`) over falling silent, because:
+:class:`rfbump.agents.rsu_agent.RsuConfig`) over falling silent, because:
 
 * silence is ambiguous: an IVU (and the road authority's monitoring) cannot
   tell a switched-off zone from a dead, jammed or stolen RSU; a signed

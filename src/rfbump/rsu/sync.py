@@ -450,7 +450,7 @@ def make_server_source(
 ) -> Any:
     """The agent's settings source backed by the server (``rfbump rsu run --server``).
 
-    Returns a :class:`rfbump.rsu.agent.SettingsSource` (imported here, when the
+    Returns a :class:`rfbump.agents.rsu_agent.SettingsSource` (imported here, when the
     agent is in use). The agent calls ``poll`` every ``settings_poll_s``; it
     makes one :meth:`ServerSync.sync` call per poll interval the server
     suggests (``poll_interval_s`` in its answers, 10 s by default; until the
@@ -466,7 +466,7 @@ def make_server_source(
     """
     import httpx
 
-    from rfbump.rsu.agent import SettingsSource
+    from rfbump.agents.rsu_agent import SettingsSource
 
     class ServerSettingsSource(SettingsSource):
         name = "server"

@@ -7,7 +7,7 @@ import math
 import pathlib
 from typing import Any
 
-from rfbump.reporting import Document, matplotlib_agg, write_text_atomic
+from rfbump.report.document import Document, matplotlib_agg, write_text_atomic
 from rfbump.sumo.runner import ArmResult, Prepared
 
 ARM_LABEL = {

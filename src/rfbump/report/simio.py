@@ -16,7 +16,7 @@ import numpy as np
 
 from rfbump import paper
 from rfbump.errors import BackendUnavailableError
-from rfbump.reporting import Document, matplotlib_agg, write_text_atomic
+from rfbump.report.document import Document, matplotlib_agg, write_text_atomic
 from rfbump.sim.engine import EVENT_NAMES, SimResult
 from rfbump.units import mps_to_kmh
 
