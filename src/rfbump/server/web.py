@@ -75,19 +75,28 @@ def _ago(ms: int | None, now: int) -> str:
     return f"{s // 86400} d ago"
 
 
-def make_router() -> APIRouter:
-    """The dashboard's routes (templates loaded when the router is made)."""
-    templates = Jinja2Templates(directory=str(TEMPLATES_DIR))
-    templates.env.globals.update(
-        fmt_time=_fmt_time, ago=_ago, state_labels=STATE_LABELS, weekdays=WEEKDAYS
-    )
-    router = APIRouter(include_in_schema=False)
+class _Ui:
+    """What the dashboard's routes share: the templates, the static files, the pages."""
 
-    def cfg_of(request: Request) -> ServerSettings:
+    def __init__(self) -> None:
+        self.templates = Jinja2Templates(directory=str(TEMPLATES_DIR))
+        self.templates.env.globals.update(
+            fmt_time=_fmt_time, ago=_ago, state_labels=STATE_LABELS, weekdays=WEEKDAYS
+        )
+        # The page's script and style (the CSP allows nothing inline).
+        self.static = {
+            "style.css": ("text/css; charset=utf-8", (TEMPLATES_DIR / "style.css").read_bytes()),
+            "dashboard.js": (
+                "text/javascript; charset=utf-8",
+                (TEMPLATES_DIR / "dashboard.js").read_bytes(),
+            ),
+        }
+
+    def cfg_of(self, request: Request) -> ServerSettings:
         cfg: ServerSettings = request.app.state.settings
         return cfg
 
-    def session_user(request: Request) -> tuple[Principal, str] | None:
+    def session_user(self, request: Request) -> tuple[Principal, str] | None:
         token = request.cookies.get(SESSION_COOKIE)
         if not token:
             return None
@@ -95,160 +104,29 @@ def make_router() -> APIRouter:
             p = services.principal_from_token(db, token, "session")
         return (p, token) if p is not None else None
 
-    def render(request: Request, name: str, status_code: int = 200, **ctx: Any) -> Response:
-        return templates.TemplateResponse(request, name, ctx, status_code=status_code)
+    def render(self, request: Request, name: str, status_code: int = 200, **ctx: Any) -> Response:
+        return self.templates.TemplateResponse(request, name, ctx, status_code=status_code)
 
-    def login_redirect() -> Response:
+    def login_redirect(self) -> Response:
         return RedirectResponse("/login", status_code=303)
 
-    def check_csrf(request: Request, token: str, presented: str) -> None:
-        if not security.csrf_ok(cfg_of(request).secret_key, token, presented):
+    def check_csrf(self, request: Request, token: str, presented: str) -> None:
+        if not security.csrf_ok(self.cfg_of(request).secret_key, token, presented):
             raise HTTPException(403, "CSRF check failed: reload the page and try again")
 
-    # --- the page's script and style (the CSP allows nothing inline) ---------------
-
-    static = {
-        "style.css": ("text/css; charset=utf-8", (TEMPLATES_DIR / "style.css").read_bytes()),
-        "dashboard.js": (
-            "text/javascript; charset=utf-8",
-            (TEMPLATES_DIR / "dashboard.js").read_bytes(),
-        ),
-    }
-
-    @router.get("/static/{name}")
-    def static_file(name: str) -> Response:
-        if name not in static:
-            raise HTTPException(404, "no such file")
-        media_type, body = static[name]
-        return Response(body, media_type=media_type, headers={"cache-control": "max-age=300"})
-
-    # --- login / logout ---------------------------------------------------------
-
-    def login_page(request: Request, error: str | None = None, status_code: int = 200) -> Response:
+    def login_page(
+        self, request: Request, error: str | None = None, status_code: int = 200
+    ) -> Response:
         nonce = secrets.token_urlsafe(16)
-        csrf = security.csrf_token(cfg_of(request).secret_key, nonce)
-        resp = render(request, "login.html", status_code, csrf=csrf, error=error, user=None)
+        csrf = security.csrf_token(self.cfg_of(request).secret_key, nonce)
+        resp = self.render(request, "login.html", status_code, csrf=csrf, error=error, user=None)
         resp.set_cookie(
             NONCE_COOKIE, nonce, httponly=True, secure=True, samesite="strict", path="/login"
         )
         return resp
 
-    @router.get("/login")
-    def login_get(request: Request) -> Response:
-        return login_page(request)
-
-    @router.post("/login")
-    def login_post(
-        request: Request,
-        username: str = Form(..., max_length=64),
-        password: str = Form(..., max_length=1024),
-        csrf: str = Form("", max_length=128),
-    ) -> Response:
-        nonce = request.cookies.get(NONCE_COOKIE, "")
-        if not security.csrf_ok(cfg_of(request).secret_key, nonce, csrf):
-            return login_page(request, "The form expired; please try again.", 403)
-        if not _USERNAME.fullmatch(username):
-            return login_page(
-                request, "A user name is letters, digits and . _ @ - only.", status_code=422
-            )
-        client = request.client.host if request.client else "unknown"
-        known = request.cookies.get(DEVICE_COOKIE)
-        with request.app.state.sessionmaker() as db:
-            try:
-                result = services.authenticate(
-                    db, cfg_of(request), username, password, client, "session", known
-                )
-            except services.RateLimitedError as exc:
-                return login_page(request, f"Too many failed logins: {exc}.", 429)
-        if result is None:
-            return login_page(request, "Wrong user name or password.", 401)
-        token = result.token
-        resp = RedirectResponse("/", status_code=303)
-        resp.set_cookie(  # this browser logged in to this account: failures of others spare it
-            DEVICE_COOKIE,
-            result.device_token,
-            max_age=400 * 86400,
-            httponly=True,
-            secure=True,
-            samesite="strict",
-            path="/login",
-        )
-        resp.set_cookie(
-            SESSION_COOKIE,
-            token,
-            max_age=int(cfg_of(request).token_ttl_s),
-            httponly=True,
-            secure=True,
-            samesite="lax",
-            path="/",
-        )
-        resp.delete_cookie(NONCE_COOKIE, path="/login")
-        return resp
-
-    @router.post("/logout")
-    def logout(request: Request, csrf: str = Form("", max_length=128)) -> Response:
-        su = session_user(request)
-        if su is None:
-            return login_redirect()
-        principal, token = su
-        check_csrf(request, token, csrf)
-        if principal.token_hash:
-            with request.app.state.sessionmaker() as db:
-                services.revoke_token(db, principal.token_hash, principal.actor)
-        resp = login_redirect()
-        resp.delete_cookie(SESSION_COOKIE, path="/")
-        return resp
-
-    # --- fleet ------------------------------------------------------------------
-
-    @router.get("/")
-    def fleet_page(request: Request, q: str = "", state: str = "") -> Response:
-        su = session_user(request)
-        if su is None:
-            return login_redirect()
-        principal, token = su
-        cfg = cfg_of(request)
-        now = now_ms()
-        with request.app.state.sessionmaker() as db:
-            rows = [
-                (services.rsu_out(r, s, cfg, now), s, services.alarms_for(r, s, cfg, now))
-                for r, s in services.fleet(db)
-            ]
-        counts: dict[str, int] = {}
-        for out, _s, _a in rows:
-            counts[out.state] = counts.get(out.state, 0) + 1
-        pending = sum(1 for out, _s, _a in rows if not out.in_sync)
-        alarms = sum(len(a) for _o, _s, a in rows)
-        ql = q.strip().lower()
-        shown = [
-            row
-            for row in rows
-            if (
-                not ql
-                or ql in row[0].name.lower()
-                or ql in row[0].road.lower()
-                or ql == str(row[0].id)
-            )
-            and (not state or row[0].state == state or (state == "pending" and not row[0].in_sync))
-        ]
-        return render(
-            request,
-            "fleet.html",
-            user=principal,
-            csrf=security.csrf_token(cfg.secret_key, token),
-            rows=shown,
-            total=len(rows),
-            counts=counts,
-            pending=pending,
-            alarm_count=alarms,
-            q=q,
-            state=state,
-            now=now,
-        )
-
-    # --- one RSU -------------------------------------------------------------------
-
     def rsu_page(
+        self,
         request: Request,
         principal: Principal,
         token: str,
@@ -259,13 +137,13 @@ def make_router() -> APIRouter:
         status_code: int = 200,
         saved: bool = False,
     ) -> Response:
-        cfg = cfg_of(request)
+        cfg = self.cfg_of(request)
         now = now_ms()
         with request.app.state.sessionmaker() as db:
             rsu = db.get(Rsu, rsu_id)
             sh = db.get(Shadow, rsu_id)
             if rsu is None or sh is None:
-                return render(
+                return self.render(
                     request,
                     "notfound.html",
                     404,
@@ -325,7 +203,7 @@ def make_router() -> APIRouter:
             y_min=0,
             color="#e08a00",
         )
-        return render(
+        return self.render(
             request,
             "rsu.html",
             status_code,
@@ -347,68 +225,8 @@ def make_router() -> APIRouter:
             now=now,
         )
 
-    @router.get("/rsus/{rsu_id}")
-    def rsu_get(request: Request, rsu_id: WebRsuId, saved: int = 0) -> Response:
-        su = session_user(request)
-        if su is None:
-            return login_redirect()
-        return rsu_page(request, su[0], su[1], rsu_id, saved=bool(saved))
-
-    @router.post("/rsus/{rsu_id}/settings")
-    async def rsu_post(request: Request, rsu_id: WebRsuId) -> Response:
-        su = session_user(request)
-        if su is None:
-            return login_redirect()
-        principal, token = su
-        form = await request.form()
-        check_csrf(request, token, str(form.get("csrf", "")))
-        if ROLE_RANK[principal.role or "viewer"] < ROLE_RANK["operator"]:
-            raise HTTPException(403, "changing settings needs the operator role")
-        doc, version = _parse_settings_form(form)
-        try:
-            new = SettingsIn(**doc)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            where = ".".join(str(p) for p in err["loc"])
-            return rsu_page(
-                request,
-                principal,
-                token,
-                rsu_id,
-                error=f"{where}: {err['msg']}",
-                form=doc,
-                status_code=422,
-            )
-        with request.app.state.sessionmaker() as db:
-            rsu = db.get(Rsu, rsu_id)
-            if rsu is None:
-                raise HTTPException(404, f"no RSU with id {rsu_id}")
-            try:
-                services.set_desired(
-                    db, rsu, new, principal.actor, version, cfg_of(request).max_zone_distance_m
-                )
-            except SettingsRejectedError as exc:
-                db.rollback()
-                return rsu_page(
-                    request, principal, token, rsu_id, error=str(exc), form=doc, status_code=422
-                )
-            except services.VersionConflictError as exc:
-                db.rollback()
-                return rsu_page(
-                    request,
-                    principal,
-                    token,
-                    rsu_id,
-                    error=f"Someone else changed these settings meanwhile ({exc}); "
-                    "review them and save again.",
-                    status_code=409,
-                )
-            db.commit()
-        return RedirectResponse(f"/rsus/{rsu_id}?saved=1", status_code=303)
-
-    # --- accounts (admins) -----------------------------------------------------------
-
     def users_page(
+        self,
         request: Request,
         principal: Principal,
         token: str,
@@ -419,73 +237,30 @@ def make_router() -> APIRouter:
     ) -> Response:
         with request.app.state.sessionmaker() as db:
             users = list(db.scalars(select(User).order_by(User.id)))
-        return render(
+        return self.render(
             request,
             "users.html",
             status_code,
             user=principal,
-            csrf=security.csrf_token(cfg_of(request).secret_key, token),
+            csrf=security.csrf_token(self.cfg_of(request).secret_key, token),
             users=users,
             roles=ROLES,
             message=message,
             error=error,
         )
 
-    def admin_form(request: Request, form: Any) -> tuple[Principal, str] | Response:
+    def admin_form(self, request: Request, form: Any) -> tuple[Principal, str] | Response:
         """The admin posting ``form`` (CSRF checked), or where to send anyone else."""
-        su = session_user(request)
+        su = self.session_user(request)
         if su is None:
-            return login_redirect()
+            return self.login_redirect()
         principal, token = su
-        check_csrf(request, token, str(form.get("csrf", "")))
+        self.check_csrf(request, token, str(form.get("csrf", "")))
         if principal.role != "admin":
             raise HTTPException(403, "managing accounts needs the admin role")
         return principal, token
 
-    @router.get("/users")
-    def users_get(request: Request) -> Response:
-        su = session_user(request)
-        if su is None:
-            return login_redirect()
-        if su[0].role != "admin":
-            raise HTTPException(403, "managing accounts needs the admin role")
-        return users_page(request, su[0], su[1])
-
-    @router.post("/users")
-    async def users_create(request: Request) -> Response:
-        form = await request.form()
-        who = admin_form(request, form)
-        if isinstance(who, Response):
-            return who
-        principal, token = who
-        try:
-            body = UserCreate(
-                username=str(form.get("username", "")),
-                password=str(form.get("password", "")),
-                role=str(form.get("role", "")),  # type: ignore[arg-type]
-            )
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            where = ".".join(str(p) for p in err["loc"])
-            return users_page(
-                request, principal, token, error=f"{where}: {err['msg']}", status_code=422
-            )
-        cfg = cfg_of(request)
-        with request.app.state.sessionmaker() as db:
-            if db.scalar(select(User.id).where(User.username == body.username)) is not None:
-                return users_page(
-                    request, principal, token, error=f"user {body.username!r} exists",
-                    status_code=409,
-                )  # fmt: skip
-            services.create_user(
-                db, body.username, body.password, body.role, principal.actor, cfg.argon2_cost
-            )
-            db.commit()
-        return users_page(
-            request, principal, token, message=f"Created {body.role} {body.username}."
-        )
-
-    def apply_change(db: Any, cfg: ServerSettings, user: User, action: str, form: Any,
+    def apply_change(self, db: Any, cfg: ServerSettings, user: User, action: str, form: Any,
                      actor: str) -> str:  # fmt: skip
         """One change of the Users page to ``user``; its description."""
         name = user.username
@@ -507,29 +282,286 @@ def make_router() -> APIRouter:
             return f"Deleted {name}."
         raise services.AccountError(f"no such change: {action[:20]!r}", 404)
 
+
+def _static_routes(router: APIRouter, ui: _Ui) -> None:
+    """The page's script and style."""
+    # --- the page's script and style (the CSP allows nothing inline) ---------------
+
+    @router.get("/static/{name}")
+    def static_file(name: str) -> Response:
+        if name not in ui.static:
+            raise HTTPException(404, "no such file")
+        media_type, body = ui.static[name]
+        return Response(body, media_type=media_type, headers={"cache-control": "max-age=300"})
+
+
+def _login_routes(router: APIRouter, ui: _Ui) -> None:
+    """Login and logout."""
+    # --- login / logout ---------------------------------------------------------
+
+    @router.get("/login")
+    def login_get(request: Request) -> Response:
+        return ui.login_page(request)
+
+    @router.post("/login")
+    def login_post(
+        request: Request,
+        username: str = Form(..., max_length=64),
+        password: str = Form(..., max_length=1024),
+        csrf: str = Form("", max_length=128),
+    ) -> Response:
+        nonce = request.cookies.get(NONCE_COOKIE, "")
+        if not security.csrf_ok(ui.cfg_of(request).secret_key, nonce, csrf):
+            return ui.login_page(request, "The form expired; please try again.", 403)
+        if not _USERNAME.fullmatch(username):
+            return ui.login_page(
+                request, "A user name is letters, digits and . _ @ - only.", status_code=422
+            )
+        client = request.client.host if request.client else "unknown"
+        known = request.cookies.get(DEVICE_COOKIE)
+        with request.app.state.sessionmaker() as db:
+            try:
+                result = services.authenticate(
+                    db, ui.cfg_of(request), username, password, client, "session", known
+                )
+            except services.RateLimitedError as exc:
+                return ui.login_page(request, f"Too many failed logins: {exc}.", 429)
+        if result is None:
+            return ui.login_page(request, "Wrong user name or password.", 401)
+        token = result.token
+        resp = RedirectResponse("/", status_code=303)
+        resp.set_cookie(  # this browser logged in to this account: failures of others spare it
+            DEVICE_COOKIE,
+            result.device_token,
+            max_age=400 * 86400,
+            httponly=True,
+            secure=True,
+            samesite="strict",
+            path="/login",
+        )
+        resp.set_cookie(
+            SESSION_COOKIE,
+            token,
+            max_age=int(ui.cfg_of(request).token_ttl_s),
+            httponly=True,
+            secure=True,
+            samesite="lax",
+            path="/",
+        )
+        resp.delete_cookie(NONCE_COOKIE, path="/login")
+        return resp
+
+    @router.post("/logout")
+    def logout(request: Request, csrf: str = Form("", max_length=128)) -> Response:
+        su = ui.session_user(request)
+        if su is None:
+            return ui.login_redirect()
+        principal, token = su
+        ui.check_csrf(request, token, csrf)
+        if principal.token_hash:
+            with request.app.state.sessionmaker() as db:
+                services.revoke_token(db, principal.token_hash, principal.actor)
+        resp = ui.login_redirect()
+        resp.delete_cookie(SESSION_COOKIE, path="/")
+        return resp
+
+
+def _fleet_routes(router: APIRouter, ui: _Ui) -> None:
+    """The fleet page."""
+    # --- fleet ------------------------------------------------------------------
+
+    @router.get("/")
+    def fleet_page(request: Request, q: str = "", state: str = "") -> Response:
+        su = ui.session_user(request)
+        if su is None:
+            return ui.login_redirect()
+        principal, token = su
+        cfg = ui.cfg_of(request)
+        now = now_ms()
+        with request.app.state.sessionmaker() as db:
+            rows = [
+                (services.rsu_out(r, s, cfg, now), s, services.alarms_for(r, s, cfg, now))
+                for r, s in services.fleet(db)
+            ]
+        counts: dict[str, int] = {}
+        for out, _s, _a in rows:
+            counts[out.state] = counts.get(out.state, 0) + 1
+        pending = sum(1 for out, _s, _a in rows if not out.in_sync)
+        alarms = sum(len(a) for _o, _s, a in rows)
+        ql = q.strip().lower()
+        shown = [
+            row
+            for row in rows
+            if (
+                not ql
+                or ql in row[0].name.lower()
+                or ql in row[0].road.lower()
+                or ql == str(row[0].id)
+            )
+            and (not state or row[0].state == state or (state == "pending" and not row[0].in_sync))
+        ]
+        return ui.render(
+            request,
+            "fleet.html",
+            user=principal,
+            csrf=security.csrf_token(cfg.secret_key, token),
+            rows=shown,
+            total=len(rows),
+            counts=counts,
+            pending=pending,
+            alarm_count=alarms,
+            q=q,
+            state=state,
+            now=now,
+        )
+
+
+def _rsu_routes(router: APIRouter, ui: _Ui) -> None:
+    """One RSU's page and its settings form."""
+    # --- one RSU -------------------------------------------------------------------
+
+    @router.get("/rsus/{rsu_id}")
+    def rsu_get(request: Request, rsu_id: WebRsuId, saved: int = 0) -> Response:
+        su = ui.session_user(request)
+        if su is None:
+            return ui.login_redirect()
+        return ui.rsu_page(request, su[0], su[1], rsu_id, saved=bool(saved))
+
+    @router.post("/rsus/{rsu_id}/settings")
+    async def rsu_post(request: Request, rsu_id: WebRsuId) -> Response:
+        su = ui.session_user(request)
+        if su is None:
+            return ui.login_redirect()
+        principal, token = su
+        form = await request.form()
+        ui.check_csrf(request, token, str(form.get("csrf", "")))
+        if ROLE_RANK[principal.role or "viewer"] < ROLE_RANK["operator"]:
+            raise HTTPException(403, "changing settings needs the operator role")
+        doc, version = _parse_settings_form(form)
+        try:
+            new = SettingsIn(**doc)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            return ui.rsu_page(
+                request,
+                principal,
+                token,
+                rsu_id,
+                error=f"{where}: {err['msg']}",
+                form=doc,
+                status_code=422,
+            )
+        with request.app.state.sessionmaker() as db:
+            rsu = db.get(Rsu, rsu_id)
+            if rsu is None:
+                raise HTTPException(404, f"no RSU with id {rsu_id}")
+            try:
+                services.set_desired(
+                    db, rsu, new, principal.actor, version, ui.cfg_of(request).max_zone_distance_m
+                )
+            except SettingsRejectedError as exc:
+                db.rollback()
+                return ui.rsu_page(
+                    request, principal, token, rsu_id, error=str(exc), form=doc, status_code=422
+                )
+            except services.VersionConflictError as exc:
+                db.rollback()
+                return ui.rsu_page(
+                    request,
+                    principal,
+                    token,
+                    rsu_id,
+                    error=f"Someone else changed these settings meanwhile ({exc}); "
+                    "review them and save again.",
+                    status_code=409,
+                )
+            db.commit()
+        return RedirectResponse(f"/rsus/{rsu_id}?saved=1", status_code=303)
+
+
+def _users_routes(router: APIRouter, ui: _Ui) -> None:
+    """The accounts page (admins)."""
+    # --- accounts (admins) -----------------------------------------------------------
+
+    @router.get("/users")
+    def users_get(request: Request) -> Response:
+        su = ui.session_user(request)
+        if su is None:
+            return ui.login_redirect()
+        if su[0].role != "admin":
+            raise HTTPException(403, "managing accounts needs the admin role")
+        return ui.users_page(request, su[0], su[1])
+
+    @router.post("/users")
+    async def users_create(request: Request) -> Response:
+        form = await request.form()
+        who = ui.admin_form(request, form)
+        if isinstance(who, Response):
+            return who
+        principal, token = who
+        try:
+            body = UserCreate(
+                username=str(form.get("username", "")),
+                password=str(form.get("password", "")),
+                role=str(form.get("role", "")),  # type: ignore[arg-type]
+            )
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            return ui.users_page(
+                request, principal, token, error=f"{where}: {err['msg']}", status_code=422
+            )
+        cfg = ui.cfg_of(request)
+        with request.app.state.sessionmaker() as db:
+            if db.scalar(select(User.id).where(User.username == body.username)) is not None:
+                return ui.users_page(
+                    request, principal, token, error=f"user {body.username!r} exists",
+                    status_code=409,
+                )  # fmt: skip
+            services.create_user(
+                db, body.username, body.password, body.role, principal.actor, cfg.argon2_cost
+            )
+            db.commit()
+        return ui.users_page(
+            request, principal, token, message=f"Created {body.role} {body.username}."
+        )
+
     @router.post("/users/{user_id}/{action}")
     async def users_change(request: Request, user_id: WebUserId, action: str) -> Response:
         form = await request.form()
-        who = admin_form(request, form)
+        who = ui.admin_form(request, form)
         if isinstance(who, Response):
             return who
         principal, token = who
         with request.app.state.sessionmaker() as db:
             try:
                 user = services.user_by_id(db, user_id)
-                done = apply_change(db, cfg_of(request), user, action, form, principal.actor)
+                done = ui.apply_change(db, ui.cfg_of(request), user, action, form, principal.actor)
             except services.AccountError as exc:
                 db.rollback()
-                return users_page(request, principal, token, error=str(exc), status_code=exc.status)
+                return ui.users_page(
+                    request, principal, token, error=str(exc), status_code=exc.status
+                )
             except ValidationError as exc:
                 db.rollback()
                 error = f"password: {exc.errors()[0]['msg']}"
-                return users_page(request, principal, token, error=error, status_code=422)
+                return ui.users_page(request, principal, token, error=error, status_code=422)
             db.commit()
-        if session_user(request) is None:  # an admin who demoted or disabled themselves
-            return login_redirect()
-        return users_page(request, principal, token, message=done)
+        if ui.session_user(request) is None:  # an admin who demoted or disabled themselves
+            return ui.login_redirect()
+        return ui.users_page(request, principal, token, message=done)
 
+
+def make_router() -> APIRouter:
+    """The dashboard's routes (templates loaded when the router is made)."""
+    ui = _Ui()
+    router = APIRouter(include_in_schema=False)
+    _static_routes(router, ui)
+    _login_routes(router, ui)
+    _fleet_routes(router, ui)
+    _rsu_routes(router, ui)
+    _users_routes(router, ui)
     return router
 
 
