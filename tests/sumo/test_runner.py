@@ -12,7 +12,7 @@ import pytest
 
 from rfbump.errors import ParameterError
 from rfbump.ivu.controller import Frames, IvuMode, IvuParams, TickInputs, init_state, step
-from rfbump.ivu.kernel import VI_SLOT
+from rfbump.ivu.kernel import VF_LAST_T, VI_SLOT
 from rfbump.radio.channel import ChannelParams, Transmitter, mean_rx_power_dbm
 from rfbump.radio.fading import FadingParams
 from rfbump.sim.scenario import RsuSpec
@@ -192,6 +192,11 @@ def test_idle_rows_are_the_controllers_fixed_point() -> None:
                 # (0) becomes "none" (-1); nothing but IvuState.binding() reads it.
                 assert after["VI"][0, VI_SLOT] == -1
                 after["VI"][0, VI_SLOT] = before["VI"][0, VI_SLOT]
+            # The row's clock (the last tick's time, for rule 1) is the one thing a
+            # tick always moves; a skipped tick leaves it behind, and rule 1 then
+            # reads the gap as the longer tick it was.
+            assert after["VF"][0, VF_LAST_T] == k * 0.1
+            after["VF"][0, VF_LAST_T] = before["VF"][0, VF_LAST_T]
             for name, arr in after.items():
                 np.testing.assert_array_equal(arr, before[name], err_msg=name)
         else:
