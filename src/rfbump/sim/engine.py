@@ -849,6 +849,176 @@ def _worker_chunk(args: tuple[dict[str, Any], int]) -> dict[str, Any]:
     return _run_chunk(_WORKER_SHARED, args[0], args[1])
 
 
+def _merge_chunks(
+    results: list[dict[str, Any]], n: int, nr: int, release_mps: float, max_steps: int,
+    n_trace: int, record_frames: bool,
+) -> dict[str, Any]:  # fmt: skip
+    """The chunks' outputs as whole-run arrays (each vehicle belongs to exactly one chunk)."""
+    exit_s = np.full(n, np.nan)
+    final_limit = np.full(n, np.nan)
+    final_speed = np.full(n, np.nan)
+    limit = np.full(n, release_mps)
+    peak_decel = np.zeros(n)
+    peak_demand = np.zeros(n)
+    peak_jerk = np.zeros(n)
+    final_state = np.full(n, -1, dtype=np.int64)
+    false_brakings = np.zeros(n, dtype=np.int64)
+    collided = np.zeros(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    active = np.zeros(n, dtype=bool)
+    per_rsu = {k: np.full((n, nr), np.nan) for k in ("zone_v", "zone_vmax", "zone_t")}
+    per_rsu.update({k: np.full((n, nr), np.nan) for k in ("trig_x", "trig_v", "ivu_err")})
+    hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
+    ticks = np.zeros(max(max_steps, 0), dtype=bool)
+    pair_steps = 0
+    skipped_steps = 0
+    for res in results:
+        g = res["gid"]
+        fl = res["F"]
+        exit_s[g] = fl["exit_s"]
+        final_limit[g] = fl["final_limit"]
+        final_speed[g] = fl["final_speed"]
+        limit[g] = fl["limit"]
+        peak_decel[g] = fl["peak_decel"]
+        peak_demand[g] = fl["peak_demand"]
+        peak_jerk[g] = fl["peak_jerk"]
+        it = res["I"]
+        final_state[g] = it["final_state"]
+        false_brakings[g] = it["false_brakings"]
+        collided[g] = it["collided"]
+        done[g] = it["done"]
+        active[g] = it["active"]
+        for key, arr in res["R"].items():
+            per_rsu[key][g] = arr
+        hist += res["hist"]
+        ticks |= res["active_ticks"]
+        pair_steps += int(res["pairs"])
+        skipped_steps += int(res["skipped"])
+    ev_parts = [r["events"] for r in results]
+    events = {k: np.concatenate([p[k] for p in ev_parts]) for k in EVENT_KEYS}
+    order = np.lexsort((events["vehicle"], events["phase"], events["time_s"]))
+    events = {k: v[order] for k, v in events.items() if k != "phase"}
+    traces = None
+    if n_trace:
+        parts = [r["traces"] for r in results if r["traces"] is not None]
+        traces = {k: np.concatenate([p[k] for p in parts]) for k in TRACE_KEYS}
+        order = np.lexsort((traces["vehicle"], traces["time_s"]))
+        traces = {k: v[order] for k, v in traces.items()}
+    frames = None
+    if record_frames and n_trace:
+        fparts = [r["frames"] for r in results if r["frames"] is not None]
+        frames = {k: np.concatenate([p[k] for p in fparts]) for k in FRAME_KEYS}
+        order = np.lexsort((frames["rsu_id"], frames["vehicle"], frames["time_s"]))
+        frames = {k: v[order] for k, v in frames.items()}
+
+    return {
+        "exit_s": exit_s,
+        "final_limit": final_limit,
+        "final_speed": final_speed,
+        "limit": limit,
+        "peak_decel": peak_decel,
+        "peak_demand": peak_demand,
+        "peak_jerk": peak_jerk,
+        "final_state": final_state,
+        "false_brakings": false_brakings,
+        "collided": collided,
+        "done": done,
+        "active": active,
+        "per_rsu": per_rsu,
+        "hist": hist,
+        "ticks": ticks,
+        "pair_steps": pair_steps,
+        "skipped_steps": skipped_steps,
+        "events": events,
+        "traces": traces,
+        "frames": frames,
+    }
+
+
+def _per_vehicle(scenario: Scenario, fleet: Any, dt: float) -> dict[str, Any]:
+    """Each vehicle's class figures (mass, drag, power, limits, actuator lag, exemption)."""
+    names = tuple(scenario.classes)
+    classes = [scenario.classes[c] for c in names]
+    cls = fleet.cls
+
+    def per_class(attr: str) -> FloatArray:
+        values: FloatArray = np.array([float(getattr(c, attr)) for c in classes])[cls]
+        return values
+
+    lag = per_class("actuator_lag_s")
+    with np.errstate(divide="ignore"):
+        alpha = np.where(lag > 0, -np.expm1(-dt / np.where(lag > 0, lag, 1.0)), 1.0)
+    return {
+        "mass": per_class("mass_kg"),
+        "cda": per_class("drag_area_m2"),
+        "crr": per_class("rolling_resistance"),
+        "power_w": per_class("power_kw") * 1e3,
+        "a_max": per_class("max_accel_mps2"),
+        "alpha": alpha,
+        "length": per_class("length_m"),
+        "brake_max": np.minimum(per_class("max_decel_mps2"), scenario.friction * paper.G_MPS2),
+        "exempt": np.array([c.exempt for c in classes])[cls],
+    }
+
+
+def _trace_mask(n: int, opts: RunOptions) -> npt.NDArray[np.bool_]:
+    """The vehicles traced tick by tick: the first ``trace_vehicles`` and ``trace_ids``."""
+    trace_mask = np.zeros(n, dtype=np.bool_)
+    trace_mask[: n if opts.trace_vehicles < 0 else min(opts.trace_vehicles, n)] = True
+    for vid in opts.trace_ids:
+        if not 0 <= int(vid) < n:
+            raise ParameterError("trace_ids", vid, f"vehicle numbers 0..{n - 1}")
+        trace_mask[int(vid)] = True
+    return trace_mask
+
+
+def _run_chunks(
+    sh: Any, inputs: Any, n_chunks: int, workers: int, progress: Callable[[float], None] | None
+) -> list[dict[str, Any]]:
+    """Step every chunk, here or in ``workers`` spawned processes (in order either way)."""
+    results: list[dict[str, Any]] = []
+    if workers == 1 or n_chunks == 1:
+        for c, (ci, _) in enumerate(inputs):
+
+            def sub_progress(f: float, c: int = c) -> None:
+                assert progress is not None
+                progress((c + f) / n_chunks)
+
+            results.append(_run_chunk(sh, ci, c, sub_progress if progress else None))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(
+            max_workers=min(workers, n_chunks),
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(sh,),
+        ) as pool:
+            for res in pool.map(_worker_chunk, inputs):
+                results.append(res)
+                if progress is not None:
+                    progress(len(results) / n_chunks)
+
+    return results
+
+
+def _trigger_error(
+    trig_x: FloatArray, trig_v: FloatArray, zone_start: FloatArray, zone_speed: FloatArray,
+    d: FloatArray, design_decel: float,
+) -> FloatArray:  # fmt: skip
+    """Room left at each braking start beyond what braking at ``design_decel`` needs [m]."""
+    with np.errstate(invalid="ignore"):
+        need = np.where(
+            np.isfinite(trig_v) & (trig_v > zone_speed[None, :]),
+            (trig_v**2 - np.minimum(zone_speed, 1e9)[None, :] ** 2) / (2.0 * design_decel),
+            0.0,
+        )
+        avail = (zone_start[None, :] - trig_x) * d[:, None]
+        trig_err: FloatArray = np.where(np.isfinite(trig_x), avail - need, np.nan)
+    return trig_err
+
+
 def run(
     scenario: Scenario,
     options: RunOptions | None = None,
@@ -902,26 +1072,8 @@ def run(
         spawn = fleet.spawn
         leader = fleet.leader
     names = tuple(scenario.classes)
-    classes = [scenario.classes[c] for c in names]
     cls = fleet.cls
-
-    def per_class(attr: str) -> FloatArray:
-        return np.array([float(getattr(c, attr)) for c in classes])[cls]
-
-    lag = per_class("actuator_lag_s")
-    with np.errstate(divide="ignore"):
-        alpha = np.where(lag > 0, -np.expm1(-dt / np.where(lag > 0, lag, 1.0)), 1.0)
-    per_vehicle = {
-        "mass": per_class("mass_kg"),
-        "cda": per_class("drag_area_m2"),
-        "crr": per_class("rolling_resistance"),
-        "power_w": per_class("power_kw") * 1e3,
-        "a_max": per_class("max_accel_mps2"),
-        "alpha": alpha,
-        "length": per_class("length_m"),
-        "brake_max": np.minimum(per_class("max_decel_mps2"), scenario.friction * paper.G_MPS2),
-        "exempt": np.array([c.exempt for c in classes])[cls],
-    }
+    per_vehicle = _per_vehicle(scenario, fleet, dt)
     exempt = per_vehicle["exempt"]
     rsus = list(scenario.rsus)
     nr = len(rsus)
@@ -937,12 +1089,7 @@ def run(
     )
     release_mps = kmh_to_mps(scenario.release_speed_kmh)
     design_decel = paper.MU * paper.G_MPS2
-    trace_mask = np.zeros(n, dtype=np.bool_)
-    trace_mask[: n if opts.trace_vehicles < 0 else min(opts.trace_vehicles, n)] = True
-    for vid in opts.trace_ids:
-        if not 0 <= int(vid) < n:
-            raise ParameterError("trace_ids", vid, f"vehicle numbers 0..{n - 1}")
-        trace_mask[int(vid)] = True
+    trace_mask = _trace_mask(n, opts)
     only = np.unique(np.asarray(opts.only, dtype=np.int64))
     if only.size:
         if not opts.independent:
@@ -954,103 +1101,19 @@ def run(
         chunk_idx = _chunks(leader, opts.chunk_vehicles)
     n_trace = int(trace_mask[only].sum()) if only.size else int(trace_mask.sum())
     lanes = scenario_lanes(scenario)
-    sh = _shared(
-        scenario,
-        params,
-        fleet,
-        rng,
-        trace_mask,
-        len(chunk_idx),
-        opts.jit,
-        opts.record_frames,
-        opts.oracle,
-    )
+    sh = _shared(scenario, params, fleet, rng, trace_mask, len(chunk_idx), opts.jit,
+                 opts.record_frames, opts.oracle)  # fmt: skip
     inputs = (
         (_chunk_input(idx, fleet, spawn, leader, per_vehicle, served, lanes), c)
         for c, idx in enumerate(chunk_idx)
     )
 
-    results: list[dict[str, Any]] = []
-    if opts.workers == 1 or len(chunk_idx) == 1:
-        for c, (ci, _) in enumerate(inputs):
-
-            def sub_progress(f: float, c: int = c) -> None:
-                assert progress is not None
-                progress((c + f) / len(chunk_idx))
-
-            results.append(_run_chunk(sh, ci, c, sub_progress if progress else None))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(
-            max_workers=min(opts.workers, len(chunk_idx)),
-            mp_context=mp.get_context("spawn"),
-            initializer=_worker_init,
-            initargs=(sh,),
-        ) as pool:
-            for res in pool.map(_worker_chunk, inputs):
-                results.append(res)
-                if progress is not None:
-                    progress(len(results) / len(chunk_idx))
+    results = _run_chunks(sh, inputs, len(chunk_idx), opts.workers, progress)
 
     # Merge the chunks (each vehicle belongs to exactly one).
-    exit_s = np.full(n, np.nan)
-    final_limit = np.full(n, np.nan)
-    final_speed = np.full(n, np.nan)
-    limit = np.full(n, release_mps)
-    peak_decel = np.zeros(n)
-    peak_demand = np.zeros(n)
-    peak_jerk = np.zeros(n)
-    final_state = np.full(n, -1, dtype=np.int64)
-    false_brakings = np.zeros(n, dtype=np.int64)
-    collided = np.zeros(n, dtype=bool)
-    done = np.zeros(n, dtype=bool)
-    active = np.zeros(n, dtype=bool)
-    per_rsu = {k: np.full((n, nr), np.nan) for k in ("zone_v", "zone_vmax", "zone_t")}
-    per_rsu.update({k: np.full((n, nr), np.nan) for k in ("trig_x", "trig_v", "ivu_err")})
-    hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
-    ticks = np.zeros(max(sh.max_steps, 0), dtype=bool)
-    pair_steps = 0
-    skipped_steps = 0
-    for res in results:
-        g = res["gid"]
-        fl = res["F"]
-        exit_s[g] = fl["exit_s"]
-        final_limit[g] = fl["final_limit"]
-        final_speed[g] = fl["final_speed"]
-        limit[g] = fl["limit"]
-        peak_decel[g] = fl["peak_decel"]
-        peak_demand[g] = fl["peak_demand"]
-        peak_jerk[g] = fl["peak_jerk"]
-        it = res["I"]
-        final_state[g] = it["final_state"]
-        false_brakings[g] = it["false_brakings"]
-        collided[g] = it["collided"]
-        done[g] = it["done"]
-        active[g] = it["active"]
-        for key, arr in res["R"].items():
-            per_rsu[key][g] = arr
-        hist += res["hist"]
-        ticks |= res["active_ticks"]
-        pair_steps += int(res["pairs"])
-        skipped_steps += int(res["skipped"])
-    ev_parts = [r["events"] for r in results]
-    events = {k: np.concatenate([p[k] for p in ev_parts]) for k in EVENT_KEYS}
-    order = np.lexsort((events["vehicle"], events["phase"], events["time_s"]))
-    events = {k: v[order] for k, v in events.items() if k != "phase"}
-    traces = None
-    if n_trace:
-        parts = [r["traces"] for r in results if r["traces"] is not None]
-        traces = {k: np.concatenate([p[k] for p in parts]) for k in TRACE_KEYS}
-        order = np.lexsort((traces["vehicle"], traces["time_s"]))
-        traces = {k: v[order] for k, v in traces.items()}
-    frames = None
-    if opts.record_frames and n_trace:
-        fparts = [r["frames"] for r in results if r["frames"] is not None]
-        frames = {k: np.concatenate([p[k] for p in fparts]) for k in FRAME_KEYS}
-        order = np.lexsort((frames["rsu_id"], frames["vehicle"], frames["time_s"]))
-        frames = {k: v[order] for k, v in frames.items()}
+    m = _merge_chunks(results, n, nr, release_mps, sh.max_steps, n_trace, opts.record_frames)
+    exit_s, final_limit, final_state = m["exit_s"], m["final_limit"], m["final_state"]
+    limit, done, active, per_rsu = m["limit"], m["done"], m["active"], m["per_rsu"]
 
     # Vehicles still on the road at the end: their state as it is.
     still = ~done
@@ -1059,14 +1122,7 @@ def run(
     limited_at_end &= active
     trig_v = per_rsu["trig_v"]
     trig_x = per_rsu["trig_x"]
-    with np.errstate(invalid="ignore"):
-        need = np.where(
-            np.isfinite(trig_v) & (trig_v > zone_speed[None, :]),
-            (trig_v**2 - np.minimum(zone_speed, 1e9)[None, :] ** 2) / (2.0 * design_decel),
-            0.0,
-        )
-        avail = (zone_start[None, :] - trig_x) * d[:, None]
-        trig_err = np.where(np.isfinite(trig_x), avail - need, np.nan)
+    trig_err = _trigger_error(trig_x, trig_v, zone_start, zone_speed, d, design_decel)
     if progress is not None:
         progress(1.0)
     path = np.where(np.isfinite(exit_s), np.abs(fleet.exit - fleet.entry), np.nan)
@@ -1082,14 +1138,14 @@ def run(
         exit_s=exit_s,
         path_m=path,
         final_limit_mps=final_limit,
-        final_speed_mps=final_speed,
+        final_speed_mps=m["final_speed"],
         final_state=final_state,
         limited_at_end=limited_at_end,
-        peak_decel_mps2=peak_decel,
-        peak_demand_decel_mps2=peak_demand,
-        peak_jerk_mps3=peak_jerk,
-        collided=collided,
-        false_brakings=false_brakings,
+        peak_decel_mps2=m["peak_decel"],
+        peak_demand_decel_mps2=m["peak_demand"],
+        peak_jerk_mps3=m["peak_jerk"],
+        collided=m["collided"],
+        false_brakings=m["false_brakings"],
         served=served,
         zone_speed_mps=per_rsu["zone_v"],
         zone_max_speed_mps=per_rsu["zone_vmax"],
@@ -1097,15 +1153,15 @@ def run(
         trigger_m=trig_x,
         trigger_speed_mps=trig_v,
         trigger_error_m=trig_err,
-        ranging_hist=hist,
+        ranging_hist=m["hist"],
         ivu_zone_error_m=per_rsu["ivu_err"],
-        steps=int(ticks.sum()),
-        vehicle_rsu_steps=pair_steps,
-        events=events,
-        traces=traces,
+        steps=int(m["ticks"].sum()),
+        vehicle_rsu_steps=m["pair_steps"],
+        events=m["events"],
+        traces=m["traces"],
         state_names=_state_names(),
-        skipped_vehicle_rsu_steps=skipped_steps,
-        frames=frames,
+        skipped_vehicle_rsu_steps=m["skipped_steps"],
+        frames=m["frames"],
     )
     return _subset(result, only) if only.size else result
 
