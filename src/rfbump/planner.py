@@ -94,6 +94,35 @@ class SitePlan:
         return d
 
 
+def _checked_decel(
+    speed_mps: float, mu: float, g_mps2: float, decel_mps2: float | None, bump_speed_mps: float,
+    trigger_rssi_dbm: float, acquisition_s: float, comfort_decel_mps2: float,
+) -> tuple[float, float]:  # fmt: skip
+    """:func:`plan_site`'s inputs checked; returns (friction limit, demanded deceleration)."""
+    for name, value in (
+        ("speed_mps", speed_mps),
+        ("bump_speed_mps", bump_speed_mps),
+        ("g_mps2", g_mps2),
+        ("comfort_decel_mps2", comfort_decel_mps2),
+    ):
+        if not math.isfinite(value) or value <= 0.0:
+            raise ParameterError(name, value, "a finite number > 0")
+    kinematics.check_mu(mu)
+    if bump_speed_mps > speed_mps:
+        raise ParameterError(
+            "bump_speed_mps", bump_speed_mps, f"at most the approach speed ({speed_mps:g} m/s)"
+        )
+    if not math.isfinite(trigger_rssi_dbm):
+        raise ParameterError("trigger_rssi_dbm", trigger_rssi_dbm, "a finite number [dBm]")
+    if not math.isfinite(acquisition_s) or acquisition_s < 0.0:
+        raise ParameterError("acquisition_s", acquisition_s, "a finite number >= 0 [s]")
+    friction = kinematics.effective_decel_mps2(mu, g_mps2)
+    decel = friction if decel_mps2 is None else decel_mps2
+    if not math.isfinite(decel) or decel <= 0.0:
+        raise ParameterError("decel_mps2", decel, "a finite number > 0")
+    return friction, decel
+
+
 def plan_site(
     speed_mps: float,
     *,
@@ -140,27 +169,10 @@ def plan_site(
         For a non-finite or out-of-range input, or a bump speed above the
         approach speed.
     """
-    for name, value in (
-        ("speed_mps", speed_mps),
-        ("bump_speed_mps", bump_speed_mps),
-        ("g_mps2", g_mps2),
-        ("comfort_decel_mps2", comfort_decel_mps2),
-    ):
-        if not math.isfinite(value) or value <= 0.0:
-            raise ParameterError(name, value, "a finite number > 0")
-    kinematics.check_mu(mu)
-    if bump_speed_mps > speed_mps:
-        raise ParameterError(
-            "bump_speed_mps", bump_speed_mps, f"at most the approach speed ({speed_mps:g} m/s)"
-        )
-    if not math.isfinite(trigger_rssi_dbm):
-        raise ParameterError("trigger_rssi_dbm", trigger_rssi_dbm, "a finite number [dBm]")
-    if not math.isfinite(acquisition_s) or acquisition_s < 0.0:
-        raise ParameterError("acquisition_s", acquisition_s, "a finite number >= 0 [s]")
-    friction = kinematics.effective_decel_mps2(mu, g_mps2)
-    decel = friction if decel_mps2 is None else decel_mps2
-    if not math.isfinite(decel) or decel <= 0.0:
-        raise ParameterError("decel_mps2", decel, "a finite number > 0")
+    friction, decel = _checked_decel(
+        speed_mps, mu, g_mps2, decel_mps2, bump_speed_mps, trigger_rssi_dbm, acquisition_s,
+        comfort_decel_mps2,
+    )  # fmt: skip
 
     brake_m = kinematics.braking_distance_m(speed_mps, decel, bump_speed_mps)
     trigger_m = link_budget.distance_for_rx_power_m(trigger_rssi_dbm, params)
