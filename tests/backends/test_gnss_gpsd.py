@@ -9,7 +9,6 @@ import json
 import math
 import os
 import shutil
-import signal
 import socket
 import subprocess
 from collections.abc import Callable, Iterator
@@ -23,7 +22,7 @@ from rfbump.backends.gnss import UERE_M, GnssRules, apply_rules, open_gnss
 from rfbump.backends.gnss_gpsd import GpsdDecoder
 from rfbump.backends.nmea_out import DriveSample, nmea_log
 from rfbump.errors import GnssError, ParameterError
-from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range
+from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range, stop_process_group
 
 NOW = 700.0
 Z1 = 1.959963984540054  # the 97.5 % quantile of the standard normal
@@ -237,13 +236,7 @@ def test_watch_request_and_reconnect(fake_gpsd: Any, wait: Callable[..., bool]) 
 
 def _stop(p: subprocess.Popen[bytes]) -> None:
     """End gpsfake and the gpsd it spawned (its own process group)."""
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGTERM)
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(timeout=10)
+    stop_process_group(p)
 
 
 @pytest.fixture

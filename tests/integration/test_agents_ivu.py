@@ -13,7 +13,6 @@ import math
 import os
 import pathlib
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -37,7 +36,7 @@ from rfbump.backends.vehicle_bus import (
     encode_vehicle_state,
 )
 from rfbump.errors import ConfigError
-from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range
+from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range, stop_process_group
 from rfbump.ivu import kernel
 from rfbump.ivu.geometry import offset
 from rfbump.ivu.limiter import SimLimiter
@@ -334,13 +333,7 @@ def gpsfake(tmp_path: pathlib.Path) -> Iterator[Callable[[pathlib.Path], int]]:
 
     yield start
     for proc in procs:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
+        stop_process_group(proc)
 
 
 def test_a_relayed_beacon_is_refused_by_the_gnss_position(

@@ -81,6 +81,20 @@ def gpsd_answers(port: int) -> bool:
         return False
 
 
+def stop_process_group(p: subprocess.Popen[bytes]) -> None:
+    """End a process started in its own group (gpsd, gpsfake and what it spawned).
+
+    SIGTERM, then SIGKILL if it has not ended within 10 s.
+    """
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+
+
 class GpsdFeed:
     """gpsd on a pty, and the NMEA of the emulated vehicle written to it."""
 
@@ -189,14 +203,8 @@ class GpsdFeed:
 
     def stop(self) -> None:
         """Stop gpsd and close the pty."""
-        p = self.proc
-        if p is not None and p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
+        if self.proc is not None:
+            stop_process_group(self.proc)
         for fd in (self._master, self._slave):
             if fd >= 0:
                 os.close(fd)

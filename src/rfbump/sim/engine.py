@@ -849,6 +849,16 @@ def _worker_chunk(args: tuple[dict[str, Any], int]) -> dict[str, Any]:
     return _run_chunk(_WORKER_SHARED, args[0], args[1])
 
 
+def _joined(
+    results: list[dict[str, Any]], name: str, keys: tuple[str, ...], by: tuple[str, ...]
+) -> dict[str, Any]:
+    """The chunks' ``name`` tables as one, sorted by ``by`` (the last key first)."""
+    parts = [r[name] for r in results if r[name] is not None]
+    table = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+    order = np.lexsort(tuple(table[k] for k in by))
+    return {k: v[order] for k, v in table.items()}
+
+
 def _merge_chunks(
     results: list[dict[str, Any]], n: int, nr: int, release_mps: float, max_steps: int,
     n_trace: int, record_frames: bool,
@@ -894,22 +904,12 @@ def _merge_chunks(
         ticks |= res["active_ticks"]
         pair_steps += int(res["pairs"])
         skipped_steps += int(res["skipped"])
-    ev_parts = [r["events"] for r in results]
-    events = {k: np.concatenate([p[k] for p in ev_parts]) for k in EVENT_KEYS}
-    order = np.lexsort((events["vehicle"], events["phase"], events["time_s"]))
-    events = {k: v[order] for k, v in events.items() if k != "phase"}
-    traces = None
-    if n_trace:
-        parts = [r["traces"] for r in results if r["traces"] is not None]
-        traces = {k: np.concatenate([p[k] for p in parts]) for k in TRACE_KEYS}
-        order = np.lexsort((traces["vehicle"], traces["time_s"]))
-        traces = {k: v[order] for k, v in traces.items()}
+    events = _joined(results, "events", EVENT_KEYS, ("vehicle", "phase", "time_s"))
+    events.pop("phase")
+    traces = _joined(results, "traces", TRACE_KEYS, ("vehicle", "time_s")) if n_trace else None
     frames = None
     if record_frames and n_trace:
-        fparts = [r["frames"] for r in results if r["frames"] is not None]
-        frames = {k: np.concatenate([p[k] for p in fparts]) for k in FRAME_KEYS}
-        order = np.lexsort((frames["rsu_id"], frames["vehicle"], frames["time_s"]))
-        frames = {k: v[order] for k, v in frames.items()}
+        frames = _joined(results, "frames", FRAME_KEYS, ("rsu_id", "vehicle", "time_s"))
 
     return {
         "exit_s": exit_s,
