@@ -288,12 +288,34 @@ _FORM_OK = {"enabled": "on", "zone_speed_kmh": "8", "zone_length_m": "20", "zone
             "marker_rate_hz": "100"}  # fmt: skip
 
 
+def _forms_for_this_database(client: TestClient) -> dict[str, list[str]]:
+    """The forms' paths for the database as the earlier tests left it.
+
+    The schema-driven tests before this one may have deleted the admin (then
+    re-created under a new id) or RSU 1: the forms then aim at the admin's id as
+    it is now and at an RSU 1 made again, so that their values reach the checks
+    instead of a 404.
+    """
+    from sqlalchemy import select
+
+    from rfbump.server.models import User
+
+    headers = _restore_admin(client)
+    if client.get("/api/v1/rsus/1", headers=headers).status_code == 404:
+        r = client.post("/api/v1/rsus", json={"id": 1, "name": "km 1"}, headers=headers)
+        assert r.status_code == 201, r.text
+    with client.app.state.sessionmaker() as db:
+        admin_id = db.scalar(select(User.id).where(User.username == "admin"))
+    return {p.replace("/users/1/", f"/users/{admin_id}/"): f for p, f in _FORM_FIELDS.items()}
+
+
 def test_hostile_values_through_the_dashboards_forms(
     served: dict[str, Any], capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Every form of the dashboard, each field hostile in turn: never a 5xx, nothing invalid
     stored (the session and its CSRF token are real, so the values reach the checks)."""
     client = TestClient(served["client"].app, base_url="https://testserver")
+    forms = _forms_for_this_database(client)
     nonlocal_csrf = [_session(client)]
     seen: dict[int, int] = {}
 
@@ -302,13 +324,13 @@ def test_hostile_values_through_the_dashboards_forms(
     @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck),
               database=None, derandomize=True)  # fmt: skip
     @given(
-        path=st.sampled_from(sorted(_FORM_FIELDS)),
+        path=st.sampled_from(sorted(forms)),
         hostile=st.dictionaries(st.sampled_from(sorted({f for v in _FORM_FIELDS.values()
                                                         for f in v})), form_values(),
                                 min_size=1, max_size=3),
     )  # fmt: skip
     def run(path: str, hostile: dict[str, str]) -> None:
-        fields = {k: v for k, v in _FORM_OK.items() if k in _FORM_FIELDS[path] or path != "/login"}
+        fields = {k: v for k, v in _FORM_OK.items() if k in forms[path] or path != "/login"}
         form = {**fields, "csrf": nonlocal_csrf[0], **hostile}
         if path == "/login":
             client.get("/login")
