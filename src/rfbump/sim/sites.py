@@ -331,6 +331,20 @@ def _g(spec: SiteSpec, rng: np.random.Generator, table: str, key: str) -> Any:
     return spec.get(table, key).draw(rng)
 
 
+#: The marker's and the receivers' fields drawn as they are, in the order drawn.
+MARKER_DRAWN = ("height_m", "tx_power_dbm", "gain_dbi", "beamwidth_deg", "rate_hz",
+                "shadowing_db", "decorrelation_m", "k_factor_db")  # fmt: skip
+GNSS_DRAWN = ("white_m", "bias_m", "bias_tau_s", "multipath_per_min", "multipath_m",
+              "multipath_s", "outage_share")  # fmt: skip
+
+
+def _drawn(
+    spec: SiteSpec, rng: np.random.Generator, table: str, keys: tuple[str, ...]
+) -> dict[str, float]:
+    """One draw of each of ``keys`` from the spec's ``table``, in order."""
+    return {k: float(_g(spec, rng, table, k)) for k in keys}
+
+
 def _lane_offsets(lanes: int, width: float, median: float, sign: float) -> tuple[float, ...]:
     return tuple(sign * (median / 2.0 + width * (i + 0.5)) for i in range(lanes))
 
@@ -609,14 +623,7 @@ def _equipment(
         m = MarkerSpec(
             distance_m=need + float(_g(spec, rng, "marker", "extra_m")),
             lateral_m=outer + float(_g(spec, rng, "marker", "setback_m")),
-            height_m=float(_g(spec, rng, "marker", "height_m")),
-            tx_power_dbm=float(_g(spec, rng, "marker", "tx_power_dbm")),
-            gain_dbi=float(_g(spec, rng, "marker", "gain_dbi")),
-            beamwidth_deg=float(_g(spec, rng, "marker", "beamwidth_deg")),
-            rate_hz=float(_g(spec, rng, "marker", "rate_hz")),
-            shadowing_db=float(_g(spec, rng, "marker", "shadowing_db")),
-            decorrelation_m=float(_g(spec, rng, "marker", "decorrelation_m")),
-            k_factor_db=float(_g(spec, rng, "marker", "k_factor_db")),
+            **_drawn(spec, rng, "marker", MARKER_DRAWN),
         )
         rsus.append(replace(r, marker=m if has else None))
     n_out = int(_g(spec, rng, "gnss", "outages"))
@@ -625,16 +632,7 @@ def _equipment(
         length = float(_g(spec, rng, "gnss", "outage_m"))
         start = float(rng.uniform(0.0, max(sc.road_length_m - length, 1.0)))
         outages.append((start, start + length))
-    gnss = GnssSpec(
-        white_m=float(_g(spec, rng, "gnss", "white_m")),
-        bias_m=float(_g(spec, rng, "gnss", "bias_m")),
-        bias_tau_s=float(_g(spec, rng, "gnss", "bias_tau_s")),
-        multipath_per_min=float(_g(spec, rng, "gnss", "multipath_per_min")),
-        multipath_m=float(_g(spec, rng, "gnss", "multipath_m")),
-        multipath_s=float(_g(spec, rng, "gnss", "multipath_s")),
-        outage_share=float(_g(spec, rng, "gnss", "outage_share")),
-        outages=tuple(sorted(outages)),
-    )
+    gnss = GnssSpec(**_drawn(spec, rng, "gnss", GNSS_DRAWN), outages=tuple(sorted(outages)))
     channel = replace(sc.channel, receiver_sd_db=float(_g(spec, rng, "fleet", "receiver_sd_db")))
     return {
         "rsus": tuple(rsus),
