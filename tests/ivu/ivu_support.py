@@ -136,8 +136,8 @@ def drive(
     """Run the controller on a scripted drive past the synthetic site.
 
     ``marker_before_zone_m``: a marker that far before the zone start (NaN:
-    none); its detector reports the pass with a normal error of
-    ``marker_sd_m``. ``heading`` -1 drives the other carriageway (from beyond
+    none); its detector reports the pass, on either carriageway, with a normal
+    error of ``marker_sd_m``. ``heading`` -1 drives the other carriageway (from beyond
     the zone towards the pole). ``gnss``: "none"; "heading" (the vehicle
     knows its heading, no position); or "fix" (a fix every tick from
     ``gnss_from_s`` to ``gnss_until_s``, 1.5 m of white error drawn from its
@@ -197,13 +197,15 @@ def drive(
             zone_lon_deg=ZONE_LON,
         )
         extra: dict[str, Any] = {}
-        if math.isfinite(mark) and heading == 1:
-            passed = (~marked) & (x >= marker_x)
+        if math.isfinite(mark):
+            # Aimed across the road, the marker is passed on either carriageway.
+            passed = (~marked) & ((x >= marker_x) if heading == 1 else (x <= marker_x))
             if passed.any():
                 # The pass, at the odometer where the vehicle was level with the marker.
                 err = rng.standard_normal(n) * marker_sd_m
                 extra["marker_rsu_id"] = np.where(passed, RSU_ID, -1)
-                extra["marker_odometer_m"] = np.where(passed, odo - (x - marker_x) + err, np.nan)
+                back = (x - marker_x) * heading  # driven since level with it
+                extra["marker_odometer_m"] = np.where(passed, odo - back + err, np.nan)
                 marked |= passed
         if gnss == "fix" and gnss_from_s <= t < gnss_until_s:
             along = x - zone_start + gnss_offset_m + 1.5 * rng_gnss.standard_normal(n)

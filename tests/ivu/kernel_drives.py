@@ -24,6 +24,8 @@ CASES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "gnss": ({}, {"gnss": "fix", "marker_before_zone_m": 200.0}),
     "spoofed": ({}, {"gnss": "fix", "gnss_offset_m": 100.0}),
     "other": ({}, {"heading": -1}),
+    "other_marker": ({}, {"heading": -1, "marker_before_zone_m": 200.0}),
+    "reopened": ({}, {"marker_before_zone_m": 200.0, "receiver_offset_db": -15.0}),
     "heading": ({}, {"heading": -1, "gnss": "heading"}),
     "fallback": ({}, {"decoded": False, "generic_site": True}),
     "secured": ({"secured": True}, {"verified": False}),

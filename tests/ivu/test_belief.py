@@ -152,6 +152,25 @@ def test_a_fix_far_from_a_confident_belief_is_still_believed() -> None:
     assert bf.quantile(HF, GP, 0, 0, 0, 0.5) == pytest.approx(500.0, abs=0.7)
 
 
+def test_a_fix_doubts_the_carriageway_by_the_rssi_failure_rate() -> None:
+    # RSSI says the other carriageway, 1 - 1e-12; the weights it gives are as wrong
+    # as its position belief when it fails: w0 <- (1 - f) w0 + f / 2.
+    HF = np.zeros((1, 1, 2, bf.HF_ROWS))
+    HF[0, 0, :, bf.HF_ALIVE] = 1.0
+    HF[0, 0, 0, bf.HF_LOGW] = math.log(1e-12)
+    HF[0, 0, 1, bf.HF_LOGW] = math.log1p(-1e-12)
+    bf.doubt(HF, 0, 0)
+    f = bf.RSSI_FAILURE
+    w0 = (1 - f) * 1e-12 + f / 2
+    assert math.exp(HF[0, 0, 0, bf.HF_LOGW]) == pytest.approx(w0, rel=1e-12)
+    assert math.exp(HF[0, 0, 1, bf.HF_LOGW]) == pytest.approx(1 - w0, rel=1e-12)
+    # A hypothesis already dropped stays dropped: the other's weight is left alone.
+    HF[0, 0, 1, bf.HF_ALIVE] = 0.0
+    HF[0, 0, 0, bf.HF_LOGW] = 0.0
+    bf.doubt(HF, 0, 0)
+    assert HF[0, 0, 0, bf.HF_LOGW] == 0.0
+
+
 def test_silence_takes_down_the_cells_that_say_the_rsu_would_be_heard() -> None:
     HF, GP, GM = _grid()
     # At odometer 500 cell j (pole at 5 + 10 j) hears -52.5 - 5 j dBm by the line profile.

@@ -167,6 +167,25 @@ def test_the_other_carriageway_without_a_heading_is_slowed_at_most_mildly() -> N
     assert (d.state == int(IvuMode.IGNORING)).any(axis=0).all()
 
 
+def test_the_other_carriageway_passing_the_marker_is_slowed_at_most_mildly() -> None:
+    # The marker, aimed across the road, gives a fix on both carriageways: on the
+    # other one it reopens the RSU already set aside, but at the weight its belief
+    # had (doubted by the RSSI's failure rate) and the fix then rules the zone out.
+    d = drive(n=40, seed=5, heading=-1, marker_before_zone_m=200.0, duration_s=80.0)
+    assert d.limit_mps.min() > kmh_to_mps(60.0)
+    assert (d.limit_mps[-1] == RELEASE).all()
+
+
+def test_a_receiver_that_sounds_like_the_other_carriageway_still_stops_at_the_marker() -> None:
+    # 15 dB weaker than the survey's receiver (5 deviations of the offset the model
+    # allows): its RSSI is the other carriageway's (15 dB down), and a third of them set
+    # the RSU aside on it. The marker's fix is evidence the RSSI did not have: it
+    # brings the zone back, 200 m out, in time to brake.
+    d = drive(n=20, seed=11, marker_before_zone_m=200.0, receiver_offset_db=-15.0, stop_at_m=1300.0)
+    assert (d.state == int(IvuMode.IGNORING)).any(axis=0).mean() > 0.25
+    assert (d.max_speed_in(d.zone_start_m, d.zone_end_m) <= ZONE + 1e-9).all()
+
+
 def test_an_exempt_vehicle_is_never_limited() -> None:
     d = drive(n=10, seed=7, exempt=True)
     assert (d.limit_mps == RELEASE).all()

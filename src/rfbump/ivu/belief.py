@@ -42,7 +42,9 @@ Marker fix (:func:`fix_update`)
     The marker's pass detector says the vehicle was level with the marker
     at odometer :math:`s_f`, within :math:`\\sigma_f`: a Student-t
     likelihood of :math:`s_f - p - c_h` (:math:`c_h` the marker's offset
-    from the pole under hypothesis :math:`h`).
+    from the pole under hypothesis :math:`h`), after the belief and the
+    carriageway's weights are mixed with the chance that RSSI misled them
+    (:func:`fix_window`, :func:`doubt`).
 
 GNSS is a separate Kalman filter per RSU (:func:`gnss_update`: the zone
 start on the odometer, the odometer's scale error and the receiver's
@@ -348,6 +350,22 @@ def fix_window(
     flat = RSSI_FAILURE * dg / max(span_m, dg)
     for j in range(CELLS):
         GP[i, k, h, j] = (1.0 - RSSI_FAILURE) * m_in * GP[i, k, h, j] + flat
+
+
+@jit_inline
+def doubt(HF: Any, i: int, k: int) -> None:
+    r"""Before a fix: the carriageway's weights mixed with the chance that RSSI got them wrong.
+
+    The weights :math:`w_h` come from RSSI as the position belief does, and are
+    as wrong when it is (:data:`RSSI_FAILURE`, as in :func:`fix_window`): then
+    the carriageway is at its prior, even. :math:`w_0 \leftarrow (1 - f) w_0 + f / 2`
+    (when both hypotheses are still held).
+    """
+    if HF[i, k, 0, HF_ALIVE] <= 0 or HF[i, k, 1, HF_ALIVE] <= 0:
+        return
+    w = (1.0 - RSSI_FAILURE) * math.exp(HF[i, k, 0, HF_LOGW]) + 0.5 * RSSI_FAILURE
+    HF[i, k, 0, HF_LOGW] = math.log(w)
+    HF[i, k, 1, HF_LOGW] = math.log(1.0 - w)
 
 
 @jit_inline

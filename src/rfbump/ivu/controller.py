@@ -360,6 +360,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
     vf[:, loop.VF_START] = math.nan
     vf[:, loop.VF_POLES_AFTER] = -math.inf
     vf[:, loop.VF_LAST_T] = math.nan
+    vf[:, loop.VF_PEND_ID] = math.nan
     return IvuState(
         SF=np.full((n, K, loop.SF_ROWS), np.nan),
         SI=si,
@@ -369,7 +370,7 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
         GF=np.zeros((n, K, bf.GF_ROWS)),
         VF=vf,
         VI=np.zeros((n, loop.VI_ROWS), dtype=np.int64),
-        IG=np.tile(np.array([-1.0, -math.inf, 0.0]), (n, loop.IGNORED, 1)),
+        IG=np.tile(np.array([-1.0, -math.inf, 0.0, 0.5]), (n, loop.IGNORED, 1)),
     )
 
 

@@ -17,7 +17,10 @@ tick:
    down the cells that say it would be heard
    (:func:`rfbump.ivu.belief.silence_update`). A marker's pass (from the marker detector,
    :mod:`rfbump.ivu.marker`) updates its RSU's slot
-   (:func:`rfbump.ivu.belief.fix_update`).
+   (:func:`rfbump.ivu.belief.fix_update`), doubting first what RSSI had
+   concluded (:func:`rfbump.ivu.belief.doubt`); a pass for an RSU without a
+   slot (set aside on RSSI alone, or not yet heard) waits for its next
+   frame, which reopens the slot with it (:func:`_pend`).
 3. **GNSS.** A usable fix (valid, accurate enough) is projected onto each
    slot's zone axis and feeds that slot's two-state filter
    (:func:`rfbump.ivu.belief.gnss_update`); its course, against the zone's
@@ -60,10 +63,11 @@ from rfbump.jit import jit_inline, jit_nrt_free
 SLOTS = 8
 #: RSUs set aside per vehicle (passed, or the other carriageway's), and the rows of
 #: IG (shape (n, IGNORED, IG_ROWS)): the RSU's id, the odometer until which its
-#: frames are ignored (out of its earshot), and why (IG_PASSED, IG_OTHER).
+#: frames are ignored (out of its earshot), why (IG_PASSED, IG_OTHER), and the
+#: weight its belief gave the served carriageway then.
 IGNORED = 8
-IG_ID, IG_UNTIL, IG_KIND = range(3)
-IG_ROWS = 3
+IG_ID, IG_UNTIL, IG_KIND, IG_W = range(4)
+IG_ROWS = 4
 IG_PASSED, IG_OTHER = 0.0, 1.0
 #: The fallback slot's RSU id (frames whose payload did not decode).
 FALLBACK_ID = -2
@@ -96,8 +100,12 @@ SF_ROWS = 23
 SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
 SI_ROWS = 8
 # Per-vehicle floats (VF) and ints (VI).
-VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER, VF_LAST_T = range(5)
-VF_ROWS = 5
+# VF_PEND_*: a marker's fix for an RSU without a slot (none heard yet, or set aside):
+# its id (NaN: none), the odometer at the fix, the fix's deviation and the weight
+# the served carriageway had when its RSU was set aside (NaN: never tracked).
+(VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER, VF_LAST_T, VF_PEND_ID, VF_PEND_ODO,
+ VF_PEND_SIG, VF_PEND_W) = range(9)  # fmt: skip
+VF_ROWS = 9
 #: The tick assumed when the time since the last is unknown (the first) or implausible [s].
 DEFAULT_TICK_S = 0.1
 #: Frames in a row whose payload did not decode before they mean the fallback zone.
@@ -245,6 +253,7 @@ def _set_aside(SF: Any, SI: Any, IG: Any, i: int, k: int, s: float, kind: float)
     IG[i, q_use, IG_ID] = rid
     IG[i, q_use, IG_UNTIL] = s + SF[i, k, SF_RANGE]
     IG[i, q_use, IG_KIND] = kind
+    IG[i, q_use, IG_W] = SF[i, k, SF_W]
     _free(SI, i, k)
 
 
@@ -361,6 +370,46 @@ def _unseen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, P: Any, i: in
 
 
 @jit_inline
+def _pend(VF: Any, SI: Any, IG: Any, i: int, rid: int, fix_s: float, sigma: float,
+          s: float) -> None:  # fmt: skip
+    """A marker's fix for RSU ``rid``, which has no slot: kept until its beacon is heard.
+
+    Its RSU may have been set aside (passed, or the other carriageway's) on
+    RSSI alone, or not heard yet; the fix is new evidence, so the RSU's frames
+    are no longer ignored and the next one opens its slot with the fix
+    (:func:`_reopen`).
+    """
+    if _slot_of(SI, i, rid) >= 0:
+        return
+    VF[i, VF_PEND_ID] = rid
+    VF[i, VF_PEND_ODO] = fix_s
+    VF[i, VF_PEND_SIG] = sigma
+    VF[i, VF_PEND_W] = math.nan
+    for q in range(IGNORED):
+        if IG[i, q, IG_ID] == rid and s < IG[i, q, IG_UNTIL]:
+            VF[i, VF_PEND_W] = IG[i, q, IG_W]
+            IG[i, q, IG_UNTIL] = -math.inf
+
+
+@jit_inline
+def _reopen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, VF: Any, tmp: Any, i: int,
+            k: int) -> None:  # fmt: skip
+    """Slot ``k`` just opened for the RSU of a pending fix: the fix, and the weight it had.
+
+    The served carriageway's weight is what it was when the RSU was set
+    aside, doubted as at any fix (:func:`rfbump.ivu.belief.doubt`); even if it was never
+    tracked.
+    """
+    w = VF[i, VF_PEND_W]
+    if not math.isnan(w) and HF[i, k, 0, bf.HF_ALIVE] > 0 and HF[i, k, 1, bf.HF_ALIVE] > 0:
+        w = min(max(w, 0.0), 1.0)
+        HF[i, k, 0, bf.HF_LOGW] = math.log(w) if w > 0.0 else -745.0
+        HF[i, k, 1, bf.HF_LOGW] = math.log(1.0 - w) if w < 1.0 else -745.0
+    _marker(SF, SI, HF, GP, GM, tmp, i, k, VF[i, VF_PEND_ODO], VF[i, VF_PEND_SIG])
+    VF[i, VF_PEND_ID] = math.nan
+
+
+@jit_inline
 def _marker(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, i: int, k: int, fix_s: float,
     sigma: float,
@@ -376,6 +425,7 @@ def _marker(
     if math.isnan(mark) or math.isnan(fix_s) or SI[i, k, SI_MARKED] == 1:
         return
     c = SF[i, k, SF_OFF] - mark  # the marker, from the pole along the served direction
+    bf.doubt(HF, i, k)
     e0 = 0.0
     e1 = 0.0
     for h in range(2):
@@ -548,6 +598,26 @@ def _slot_limit(SF: Any, SI: Any, P: Any, i: int, k: int, s: float, v: float) ->
 
 
 @jit_inline
+def _row_of(ids: Any, rid: int) -> int:
+    """The site table's row of RSU ``rid`` (the last, the generic model's, if not surveyed)."""
+    generic = int(ids.shape[0] - 1)
+    for r in range(generic):
+        if ids[r] == rid:
+            return r
+    return generic
+
+
+@jit_inline
+def _fix_sigma(P: Any, noise: Any, row: int, v: float) -> float:
+    """A marker fix's deviation [m]: the design's, or the survey's if worse, grown with speed.
+
+    (Faster than the survey drove, fewer frames fall in the marker's beam.)
+    """
+    nr = noise[row]
+    return float(max(P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0))))
+
+
+@jit_inline
 def _frame(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, IG: Any, tmp: Any, P: Any,
     tab: Any, noise: Any, ids: Any, i: int, s: float, t: float, rid: int, dec: bool,
@@ -575,11 +645,7 @@ def _frame(
     k = _slot_of(SI, i, rid)
     if k < 0:
         k = _free_slot(SF, SI, i, s)
-        row = generic
-        for r in range(generic):
-            if ids[r] == rid:
-                row = r
-                break
+        row = _row_of(ids, rid)
         if rid == FALLBACK_ID:
             _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, generic,
                        P[P_FB_OFFSET], P[P_FB_LENGTH], P[P_FB_SPEED], math.nan,
@@ -591,6 +657,8 @@ def _frame(
             _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, row,
                        off, length, vz, mark, bear, lat, lon, VF[i, VF_START],
                        VF[i, VF_POLES_AFTER], tab, P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
+            if VF[i, VF_PEND_ID] == rid:
+                _reopen(SF, SI, HF, GP, GM, VF, tmp, i, k)
     _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, rssi)
 
 
@@ -642,13 +710,8 @@ def step_rows(
             if SI[i, k, SI_ID] != FALLBACK_ID:
                 _silence(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t)
             if mk_rsu[i] == SI[i, k, SI_ID]:
-                # The fix's deviation: the design's, or the survey's if worse, the
-                # survey's grown with speed (fewer frames in the beam).
-                nr = noise[SI[i, k, SI_ROW]]
-                sig = max(
-                    P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0))
-                )
-                _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i], sig)
+                _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i],
+                        _fix_sigma(P, noise, SI[i, k, SI_ROW], v))  # fmt: skip
             _unseen(SF, SI, HF, GP, GM, tmp, P, i, k, s)
             if gnss_live:
                 # The odometer when the fix was taken (it is up to an epoch old).
@@ -657,6 +720,9 @@ def step_rows(
                       g_course[i])  # fmt: skip
             elif not math.isnan(heading[i]):
                 _gnss(SF, SI, HF, GF, P, i, k, s, t, math.nan, math.nan, math.nan, heading[i])
+        if mk_rsu[i] >= 0:
+            _pend(VF, SI, IG, i, mk_rsu[i], mk_odo[i],
+                  _fix_sigma(P, noise, _row_of(ids, mk_rsu[i]), v), s)  # fmt: skip
         # 4. envelope
         lim = release
         bind = -1
