@@ -6,10 +6,14 @@ pole at 1000 m; a fix every tick with 1.5 m of white error, or a spoofed one.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from ivu_support import drive, params
 
+from rfbump.ivu import belief as bf
+from rfbump.ivu import kernel
 from rfbump.ivu.controller import IvuMode
 from rfbump.units import kmh_to_mps
 
@@ -23,18 +27,43 @@ def _limit_in_zone(d) -> np.ndarray:
     return np.where(inside, d.limit_mps, 0.0).max(axis=0)
 
 
-def test_an_outage_leaves_the_radio_belief_as_odometry_carried_it() -> None:
-    # GNSS for the first 16 s (to 444 m: the RSU heard, its zone's filter not yet
-    # settled), then none. GNSS is the grid's to fuse with, never to change: with the
-    # outage the commands are exactly those of the same drive that knew only its heading.
-    outage = drive(n=N, seed=11, gnss="fix", gnss_until_s=16.0, gnss_seed=99)
+def test_an_outage_before_the_filter_settles_leaves_the_radio_belief() -> None:
+    # GNSS for the first 6 s (to 167 m), less than the 8 s (gnss_fault_s) its filter
+    # takes to settle, then none. A filter that never settled is the grid's to fuse
+    # with, never to change: for the vehicles that heard the RSU meanwhile, the
+    # commands are exactly those of the same drive that knew only its heading.
+    outage = drive(n=N, seed=11, gnss="fix", gnss_until_s=6.0, gnss_seed=99)
     heading = drive(n=N, seed=11, gnss="heading")
-    k0 = 160
-    assert (outage.state[:k0] == int(IvuMode.RANGING)).any(axis=0).all()  # tracked with GNSS
+    heard = (outage.state[:60] == int(IvuMode.RANGING)).any(axis=0)
+    assert heard.mean() > 0.7
     assert outage.limit_mps.shape == heading.limit_mps.shape
-    np.testing.assert_array_equal(outage.limit_mps, heading.limit_mps)
-    np.testing.assert_array_equal(outage.zone_lo_m, heading.zone_lo_m)
+    np.testing.assert_array_equal(outage.limit_mps[:, heard], heading.limit_mps[:, heard])
+    np.testing.assert_array_equal(outage.zone_lo_m[:, heard], heading.zone_lo_m[:, heard])
     assert (_limit_in_zone(outage) <= BOUND + 1e-9).all()
+
+
+def test_a_settled_filter_carries_the_zone_through_an_outage() -> None:
+    # A receiver 8 dB weaker than the survey's misleads the radio's belief: with GNSS
+    # lost 250 m before the zone and the radio alone from there, 14 of these 40 drives
+    # crossed the zone above 12 km/h. A filter that had settled keeps its zone start
+    # on the odometer (the odometer's scale error is one of its states): none of the
+    # vehicles whose filter had settled does.
+    n, until = 40, 30.0
+    settled = np.zeros(n, dtype=bool)
+
+    def probe(k: int, st: Any, c: Any) -> None:
+        if k == round(until / 0.1) - 1:  # the last tick with GNSS
+            for i in range(n):
+                mine = st.SI[i, :, kernel.SI_ID] >= 0
+                settled[i] = bool((st.GF[i, mine, bf.GF_SETTLED] > 0).any())
+
+    d = drive(
+        n=n, seed=13, gnss="fix", gnss_until_s=until, gnss_seed=98, receiver_offset_db=-8.0,
+        probe=probe,
+    )  # fmt: skip
+    assert settled.sum() >= 10
+    fast = d.max_speed_in(d.zone_start_m, d.zone_end_m) > kmh_to_mps(12.0)
+    assert not (fast & settled).any()
 
 
 @pytest.mark.parametrize("marker", [np.nan, 200.0])

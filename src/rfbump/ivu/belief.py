@@ -522,10 +522,10 @@ def regrid(HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, tmp: Any) -> bool:
 # the odometer, the odometer's scale error, the receiver's bias along the axis -- and its
 # covariance (upper triangle), the last epoch's time, epochs rejected and used, the time
 # the filter last began to agree with its epochs, and since when epochs have been
-# rejected in a row (NaN: none).
+# rejected in a row (NaN: none), and whether it has settled since it (re)started.
 (GF_Z, GF_D, GF_B, GF_PZZ, GF_PZD, GF_PZB, GF_PDD, GF_PDB, GF_PBB, GF_T, GF_REJECTED,
- GF_ACCEPTED, GF_SINCE, GF_REJ_SINCE) = range(14)  # fmt: skip
-GF_ROWS = 14
+ GF_ACCEPTED, GF_SINCE, GF_REJ_SINCE, GF_SETTLED) = range(15)  # fmt: skip
+GF_ROWS = 15
 #: The zone start's prior deviation before the first GNSS epoch [m].
 GNSS_PRIOR_M = 1e4
 
@@ -563,6 +563,7 @@ def _gnss_start(
     GF[i, k, GF_ACCEPTED] = 1.0
     GF[i, k, GF_SINCE] = t
     GF[i, k, GF_REJ_SINCE] = math.nan
+    GF[i, k, GF_SETTLED] = 0.0
 
 
 @jit_inline
@@ -600,12 +601,13 @@ def gnss_update(
     Integrity (a receiver's multipath jumps, a spoofer's step): an epoch
     whose innovation is beyond ``gate`` standard deviations is not used
     (counted in ``GF_REJECTED``), so a jump moves nothing while it lasts;
-    the filter counts as settled (:func:`gnss_settled`) only once it has
-    agreed with every epoch for ``fault_s``, longer than a jump lasts, so
-    that it was not started on one; and epochs rejected for longer than
-    ``fault_s`` in a row mean the filter itself is wrong: it starts again
-    from the epoch. An epoch already seen (the same time) is skipped.
-    Returns whether the epoch was used.
+    the filter counts as settled (:func:`gnss_settled`) once it has agreed
+    with every epoch for ``fault_s``, longer than a jump lasts, so that it
+    was not started on one, and stays so (an epoch rejected moved nothing,
+    and an outage leaves its zone start where odometry carries it); epochs
+    rejected for longer than ``fault_s`` in a row mean the filter itself is
+    wrong: it starts again from the epoch, unsettled. An epoch already seen
+    (the same time) is skipped. Returns whether the epoch was used.
     """
     if not math.isnan(GF[i, k, GF_T]) and t <= GF[i, k, GF_T]:
         return False
@@ -656,14 +658,19 @@ def gnss_update(
     GF[i, k, GF_PDB] = pdb - hd * hb * inv
     GF[i, k, GF_PBB] = pbb - hb * hb * inv
     GF[i, k, GF_ACCEPTED] += 1.0
+    if t - GF[i, k, GF_SINCE] >= fault_s:
+        GF[i, k, GF_SETTLED] = 1.0
     return True
 
 
 @jit_inline
-def gnss_settled(GF: Any, i: int, k: int, t: float, fault_s: float) -> bool:
-    """Whether the slot's GNSS filter has agreed with every epoch for ``fault_s`` up to ``t``."""
-    since = GF[i, k, GF_SINCE]
-    return not math.isnan(since) and t - since >= fault_s and not math.isnan(GF[i, k, GF_Z])
+def gnss_settled(GF: Any, i: int, k: int) -> bool:
+    """Whether the slot's GNSS filter has settled since it last started.
+
+    (Settled: at an epoch, it had agreed with every epoch for ``fault_s``;
+    see :func:`gnss_update`.)
+    """
+    return GF[i, k, GF_SETTLED] > 0.0 and not math.isnan(GF[i, k, GF_Z])
 
 
 # Coefficients of Acklam's rational approximation of the normal quantile

@@ -502,12 +502,11 @@ def _quantiles(
     P: Any,
     i: int,
     k: int,
-    gnss_live: bool,
-    t: float,
 ) -> None:
     """The slot's zone start and end at both risks (the envelope's and the target's).
 
-    GNSS fused or not; the odometer's error added in quadrature (:func:`_spread`).
+    GNSS fused once its filter has settled (and through its outages and rejected
+    epochs since), or not; the odometer's error added in quadrature (:func:`_spread`).
     """
     w = math.exp(HF[i, k, 0, bf.HF_LOGW]) if HF[i, k, 0, bf.HF_ALIVE] > 0 else 0.0
     SF[i, k, SF_W] = w
@@ -528,7 +527,7 @@ def _quantiles(
     t_hi = bf.quantile(HF, GP, i, k, 0, 1.0 - qt)
     p_med = bf.quantile(HF, GP, i, k, 0, 0.5)
     fused = False
-    if gnss_live and bf.gnss_settled(GF, i, k, t, P[P_G_FAULT_S]):
+    if bf.gnss_settled(GF, i, k):
         # Its own deviation, and what a fault under the gate could move it (in quadrature).
         sd = math.sqrt(max(GF[i, k, bf.GF_PZZ], 1e-6) + P[P_G_UNDETECTED] ** 2)
         pg = GF[i, k, bf.GF_Z] - off  # the pole, as GNSS puts it
@@ -744,7 +743,7 @@ def step_rows(
                 _free(SI, i, k)
                 continue
             if SI[i, k, SI_DIRTY] == 1:
-                _quantiles(SF, SI, HF, GP, GF, P, i, k, gnss_live, g_t[i])
+                _quantiles(SF, SI, HF, GP, GF, P, i, k)
                 SI[i, k, SI_DIRTY] = 0
             cand = _slot_limit(SF, SI, P, i, k, s, v)
             if SI[i, k, SI_DONE] == 1:
