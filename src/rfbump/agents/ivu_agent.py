@@ -1,5 +1,8 @@
 """The in-vehicle unit's agent: radio, GNSS and vehicle bus -> controller ``step`` -> limiter.
 
+Kept as one file (over 800 lines): the tick below, from radio to limiter, acts on one
+state in one order; its steps read top to bottom as the list says.
+
 ``rfbump ivu run --config ivu.toml`` runs :class:`IvuAgent`; ``docs/guide/agents.md``
 is the user's guide. Every tick (``tick_s``, 0.1 s) it
 

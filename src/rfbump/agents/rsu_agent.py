@@ -1,5 +1,8 @@
 """The roadside unit's agent: settings + schedule -> signed beacons -> radio.
 
+Kept as one file (over 800 lines): the agent's loop, settings, schedule, status and send
+path act on one state, in one order a reader follows top to bottom.
+
 ``rfbump rsu run --config rsu.toml`` runs :class:`RsuAgent`. Each loop it
 
 * polls its settings source (a local file here; the management server's sync

@@ -1,5 +1,9 @@
 """``rfbump beacon``: keys, certificates, and beacon frames from the command line.
 
+Kept as one file (over 800 lines): the subcommands share their key, certificate,
+geometry and receiver options and the way they report a bad one; apart, each would
+repeat them.
+
 Subcommands::
 
     rfbump beacon keygen --out rsu.pem                 # P-256 key pair (private file mode 0600)

@@ -1,5 +1,8 @@
 """Ranging and direction: how far the RSU is, and whether the vehicle approaches it.
 
+Kept as one file (over 800 lines): the three estimators share one path-loss model and
+the paper's filter, and are compared side by side (:mod:`rfbump.ivu.replay`).
+
 Three estimators share one path-loss model (:class:`PathLossModel`); the
 first two are the paper's and stay as references (the controller,
 :mod:`rfbump.ivu.controller`, ranges with its own belief), the third is this

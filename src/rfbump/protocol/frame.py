@@ -1,5 +1,8 @@
 r"""The rfbump frame format: layout, raw and physical values, the codec.
 
+Kept as one file (over 800 lines): the wire format is one specification; its layout
+tables, bounds and codec are read, and tested against golden vectors, together.
+
 Every frame starts with a 3-byte header and ends with a 2-byte CRC
 (CRC-16/CCITT-FALSE, big-endian, over every byte before it; see
 :mod:`rfbump.protocol.crc`). All integers are big-endian (network order).

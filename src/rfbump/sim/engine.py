@@ -1,5 +1,8 @@
 """The simulation engine: radio, IVU controller and vehicle dynamics, chunk by chunk.
 
+Kept as one file (over 800 lines): the arrays a run shares with its workers, the
+chunking and the merge of their results are one data layout.
+
 One tick (fixed step :math:`\\Delta t`, 0.1 s by default), for every vehicle
 on the road (structure of arrays):
 

@@ -1,9 +1,13 @@
 """Fused per-vehicle loops of the engine's tick: radio links in range, channel, dynamics.
 
+Kept as one file (over 800 lines): the tick's compiled loops share the engine's column
+layouts and the helpers Numba inlines into them; one module is compiled and cached as
+one.
+
 The engine (:mod:`rfbump.sim.engine`) calls, for one chunk of vehicles and one
 tick, :func:`select_pairs` (which vehicle-RSU links are within radio range),
 :func:`channel` (the received frames and the one each IVU keeps), the IVU
-controller (NumPy, :func:`rfbump.ivu.controller.step`, not here) and
+controller (compiled, :func:`rfbump.ivu.controller.step`, not here) and
 :func:`post_tick` (events, car-following, limiter, vehicle model, kinematics,
 zone book-keeping). Each is one pass over the chunk instead of dozens of NumPy
 expressions, each allocating and walking whole arrays.

@@ -1,5 +1,9 @@
 """Simulation scenarios: a validated, frozen description of one run.
 
+Kept as one file (over 800 lines): the scenario's dataclasses and their parser are one
+contract, the TOML keys the parser names in its errors being the fields; neither changes
+without the other.
+
 A scenario comes from a TOML file (parsed at the edge, see
 :func:`rfbump.scenarios.load`) or from code; :func:`parse_scenario` turns the
 file's mapping into a :class:`Scenario`, naming the file, the key and the

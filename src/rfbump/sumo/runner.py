@@ -1,5 +1,8 @@
 """Run one arm of the co-simulation in-process through libsumo.
 
+Kept as one file (over 800 lines): every arm runs the same loop over libsumo, with the
+same detectors and figures; the arms differ only in how they command speed.
+
 Arms, all on the same network, demand and seeds:
 
 ``none``
@@ -990,6 +993,62 @@ class _Physical:
             self.site[g] += 1
 
 
+def _check_arm(prep: Prepared, arm: str) -> None:
+    """Refuse an unknown arm, and the physical bump on a user's network (it has no bump edge)."""
+    if arm not in ARMS:
+        raise ParameterError("arm", arm, " | ".join(ARMS))
+    if arm == "physical" and prep.site is not None:
+        raise ParameterError(
+            "--arm",
+            arm,
+            "none | rf | rf_school on a user network (the physical bump "
+            "needs the generated road's bump edge)",
+        )
+
+
+def _along_site(
+    ls: Any, ids: list[str], gidx: IntArray, odo: FloatArray, fleet: _Fleet, edge: str,
+    bump_m: float,
+) -> FloatArray:  # fmt: skip
+    """On a user's network: each vehicle's distance past the bump site (NaN before its edge).
+
+    A vehicle on the site's edge anchors its odometer there (its lane position
+    against the bump's); from then on its odometer, less the anchor, is the
+    distance along the carriageway.
+    """
+    k = len(ids)
+    get_road = ls.vehicle.getRoadID
+    on = np.fromiter((r == edge for r in map(get_road, ids)), dtype=bool, count=k)
+    if on.any():
+        lane_pos = np.array([ls.vehicle.getLanePosition(ids[i]) for i in np.flatnonzero(on)])
+        fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + bump_m
+    along: FloatArray = odo - fleet.anchor_m[gidx]
+    return along
+
+
+def _timing(
+    loop_s: float, loop_cpu_s: float, in_sumo_s: float, in_sumo_cpu_s: float, steps: int,
+    veh_steps: int, rf: _RfControl | None,
+) -> dict[str, float]:  # fmt: skip
+    """The wall-clock split of an arm's loop, for benchmarks/bench_sumo.py only.
+
+    (Not a metric: it differs between runs. ``loop_cpu_s``: this process's CPU
+    time in the loop, which other jobs on a shared machine do not inflate.)
+    """
+    return {
+        "loop_s": loop_s,
+        "loop_cpu_s": loop_cpu_s,
+        "in_sumo_s": in_sumo_s,
+        "in_rfbump_s": loop_s - in_sumo_s,
+        "in_sumo_cpu_s": in_sumo_cpu_s,
+        "in_rfbump_cpu_s": loop_cpu_s - in_sumo_cpu_s,
+        "steps": float(steps),
+        "vehicle_steps": float(veh_steps),
+        "ivu_ticks_skipped": float(rf.steps_skipped if rf is not None else 0),
+        "in_ivu_step_s": rf.step_s if rf is not None else 0.0,
+    }
+
+
 def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = True) -> ArmResult:
     """Run one arm to completion (every vehicle arrived, or the drain cap).
 
@@ -1002,15 +1061,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     ParameterError
         Unknown arm.
     """
-    if arm not in ARMS:
-        raise ParameterError("arm", arm, " | ".join(ARMS))
-    if arm == "physical" and prep.site is not None:
-        raise ParameterError(
-            "--arm",
-            arm,
-            "none | rf | rf_school on a user network (the physical bump "
-            "needs the generated road's bump edge)",
-        )
+    _check_arm(prep, arm)
     ls = _libsumo()
     sc = prep.scenario
     arm_dir = prep.out_dir / arm
@@ -1054,7 +1105,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
         observe = kn.observe
         veh = ls.vehicle
         get_p, get_s = veh.getPosition, veh.getSpeed
-        get_d, get_road, get_lane_pos = veh.getDistance, veh.getRoadID, veh.getLanePosition
+        get_d = veh.getDistance
         chain = itertools.chain.from_iterable
         nan1 = np.full(1, np.nan)
         gidx = np.zeros(0, dtype=np.int64)
@@ -1113,37 +1164,16 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
             v = np.fromiter(map(get_s, ids), dtype=np.float64, count=k)
             if user:
                 odo = np.fromiter(map(get_d, ids), dtype=np.float64, count=k)
-                on = np.fromiter((r == site_edge for r in map(get_road, ids)), dtype=bool, count=k)
-                if on.any():
-                    lane_pos = np.array([get_lane_pos(ids[i]) for i in np.flatnonzero(on)])
-                    fleet.anchor_m[gidx[on]] = odo[on] - lane_pos + site_bump
-                along = odo - fleet.anchor_m[gidx]  # NaN until it reaches the RSU's edge
+                along = _along_site(ls, ids, gidx, odo, fleet, site_edge, site_bump)
             else:
                 along = odo = nan1
             if departed or obs_tail is None:
                 # The fleet's tables and the pool may have grown: observe's
                 # arguments after the step's own (built once, not every step).
-                obs_tail = (
-                    not user,
-                    road_len,
-                    dt,
-                    fleet.FF,
-                    fleet.FI,
-                    starts,
-                    zone_len,
-                    bump_len,
-                    rec.lo,
-                    PROFILE_BIN_M,
-                    rec.speed_sum,
-                    rec.speed_n,
-                    HARD_BRAKE_MPS2,
-                    rf is not None,
-                    PF,
-                    PI,
-                    frame,
-                    lanes_y,
-                    rf.idle if rf is not None else no_rows,
-                )
+                obs_tail = (not user, road_len, dt, fleet.FF, fleet.FI, starts, zone_len,
+                            bump_len, rec.lo, PROFILE_BIN_M, rec.speed_sum, rec.speed_n,
+                            HARD_BRAKE_MPS2, rf is not None, PF, PI, frame, lanes_y,
+                            rf.idle if rf is not None else no_rows)  # fmt: skip
             hard, present, busy = observe(k, gidx, xy, v, along, odo, *obs_tail)
             rec.hard_events += hard
             if rf is not None and present:
@@ -1160,22 +1190,7 @@ def run_arm(prep: Prepared, arm: str, *, ssm: bool = True, skip_idle: bool = Tru
     loop_s = time.perf_counter() - wall0
     loop_cpu_s = time.process_time() - cpu0
     result = _collect(prep, arm, arm_dir, rec, fleet, rf, phys, ssm)
-    # Wall-clock split of the loop, for benchmarks/bench_sumo.py only (not a
-    # metric: it differs between runs).
-    result.timing_s = {
-        "loop_s": loop_s,
-        # this process's CPU time in the loop: what other jobs on a shared
-        # machine do not inflate (they still share its caches)
-        "loop_cpu_s": loop_cpu_s,
-        "in_sumo_s": in_sumo_s,
-        "in_rfbump_s": loop_s - in_sumo_s,
-        "in_sumo_cpu_s": in_sumo_cpu_s,
-        "in_rfbump_cpu_s": loop_cpu_s - in_sumo_cpu_s,
-        "steps": float(steps),
-        "vehicle_steps": float(veh_steps),
-        "ivu_ticks_skipped": float(rf.steps_skipped if rf is not None else 0),
-        "in_ivu_step_s": rf.step_s if rf is not None else 0.0,
-    }
+    result.timing_s = _timing(loop_s, loop_cpu_s, in_sumo_s, in_sumo_cpu_s, steps, veh_steps, rf)
     if rf is not None:
         result.commands = list(rf.commands)
     return result

@@ -1,5 +1,8 @@
 """What a SUMO co-simulation runs: road, RSUs, demand, the physical bump.
 
+Kept as one file (over 800 lines): the co-simulation's scenario dataclasses and their
+parser are one contract, as in :mod:`rfbump.sim.scenario`.
+
 The scenario is parsed and validated at the edge (here) into frozen
 dataclasses; everything downstream (network and demand generation, the
 runner) takes only these. Speeds are km/h in the file and m/s inside.
