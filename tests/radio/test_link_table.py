@@ -11,9 +11,9 @@ from rfbump.radio.channel import (
     link_table,
     mean_rx_power_dbm,
 )
-from rfbump.radio.fading import rician_k_linear, rician_los_scatter
+from rfbump.radio.fading import fading_db_quantile, rician_k_linear, rician_los_scatter
 from rfbump.radio.pathloss import highway_blockage_mean_std_db, highway_los_probability
-from rfbump.sim import kernels
+from rfbump.sim import draws, kernels
 
 
 def _lookup(tab, lane: int, x: np.ndarray, col: int = 0) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -49,16 +49,39 @@ def test_table_carries_the_3gpp_blockage_terms() -> None:
     assert blockage_std_db(ch) == std == 4.0
 
 
-def _second_frame(n: int) -> tuple[np.ndarray, ...]:
-    """The channel kernel's second-frame buffers (two strongest per row, then the frame)."""
-    f = np.zeros(n)
-    i = np.zeros(n, dtype=np.int64)
-    return (np.zeros((n, 2), dtype=np.int64), np.zeros((n, 2)), f.copy(), i, f.copy(), f.copy(), f)
+def _links(
+    tab,
+    x,
+    lane,
+    *,
+    sigma_db=0.0,
+    decorrelation_m=20.0,
+    node_m=2.5,
+    fade=np.zeros(1),
+    block_std_db=0.0,
+    receiver_sd_db=0.0,
+    seed=5,
+    tick=3,
+):  # type: ignore[no-untyped-def]
+    """The engine's link kernel on one RSU (index 0) and vehicles at ``x`` (ids 0..n-1)."""
+    n = x.size
+    R = np.full((kernels.R_ROWS, 1, n), np.nan)
+    rssi, dec = np.zeros(n), np.zeros(n, dtype=np.bool_)
+    kernels.links(
+        n, np.arange(n), np.zeros(n, dtype=np.int64), x, lane, np.arange(n, dtype=np.int64),
+        np.ones(n, dtype=np.int64), tick, seed,
+        np.array([tab.u0]), np.array([tab.du]), np.array([tab.scale_m]), np.array([tab.x_tx_m]),
+        tab.values[None], np.array([tab.values.shape[1]]), np.zeros((1, 1, 1)), 0.0, 1.0, R,
+        sigma_db, decorrelation_m, node_m, fade, block_std_db, receiver_sd_db,
+        -1e9, -200.0, 0.01, np.zeros(2), rssi, dec,
+    )  # fmt: skip
+    return rssi, dec, R
 
 
-def test_kernel_channel_is_the_channel_model() -> None:
-    # Same draws in, the kernel's received power is the radio modules' formula:
-    # median + Gudmundson shadowing + fading - NLOSv blockage.
+def test_kernel_links_is_the_channel_model() -> None:
+    # The engine's received power is the radio modules' formula: median +
+    # Gudmundson shadowing + the receiver's offset - NLOSv blockage, with the
+    # kernel's keyed draws (rfbump.sim.draws) as the draws.
     sc = scenarios.load("highway")
     ch = sc.channel
     rsu = sc.rsus[0]
@@ -68,80 +91,56 @@ def test_kernel_channel_is_the_channel_model() -> None:
     n = 2000
     x = rng.uniform(0.0, 2400.0, n)
     lane = rng.integers(0, 2, n)
-    prev_x = x - rng.uniform(0.5, 4.0, n)
-    prev_s = rng.normal(0.0, 3.0, n)
-    R = np.zeros((kernels.R_ROWS, 1, n))
-    R[kernels.R_SHADOW, 0] = prev_s
-    R[kernels.R_SHADOW_X, 0] = np.where(np.arange(n) % 5 == 0, np.nan, prev_x)
-    z, fade, ub, zb, ud = (
-        rng.standard_normal(n),
-        rng.normal(0, 2, n),
-        rng.random(n),
-        rng.standard_normal(n),
-        rng.random(n),
-    )
-    out = {k: np.zeros(n) for k in ("rssi", "zs", "zl", "zo", "score")}
-    flags = {k: np.zeros(n, dtype=np.bool_) for k in ("got", "dec", "served")}
-    rid = np.zeros(n, dtype=np.int64)
-    best = np.zeros(n, dtype=np.int64)
-    modes = np.zeros(12, dtype=np.bool_)
-    kernels.channel(
-        0, n, n, np.arange(n), np.zeros(n, dtype=np.int64), x, lane,
-        np.array([tab.u0]), np.array([tab.du]), np.array([tab.scale_m]), np.array([tab.x_tx_m]),
-        tab.values[None], np.array([tab.values.shape[1]]), R,
-        ch.shadowing_db, ch.decorrelation_m, np.stack([z, zb]), np.stack([ud, ub]), 0,
-        kernels.FADE_GAIN, -1, 0.0, 0.0, 10.0 ** (fade / 10.0), blockage_std_db(ch), 1, 1,
-        -1e9, -200.0, 0.01, np.zeros(2),
-        np.full(n, -1), np.zeros(n, dtype=np.int8), modes, modes,
-        np.array([11]), np.array([6.0]), np.array([20.0]), np.array([80.0]), np.array([1]),
-        np.ones(n), out["score"], best, flags["got"], out["rssi"], flags["dec"],
-        out["zs"], out["zl"], out["zo"], rid, flags["served"], *_second_frame(n),
+    seed, tick, node, sd_rx = 5, 3, 2.5, 2.0
+    rssi, dec, R = _links(
+        tab, x, lane, sigma_db=ch.shadowing_db, decorrelation_m=ch.decorrelation_m, node_m=node,
+        block_std_db=blockage_std_db(ch), receiver_sd_db=sd_rx, seed=seed, tick=tick,
     )  # fmt: skip
+    key = draws.key
+    g = np.arange(n)
+    # Shadowing: an AR(1) over nodes `node` m apart, interpolated between two.
+    j = np.floor(x / node)
+    rho = np.exp(-node / ch.decorrelation_m)
+    nodes = j.astype(np.int64)
+
+    def shadow_z(step: int) -> np.ndarray:
+        pairs = zip(g, nodes + step, strict=True)
+        return np.array([draws.normal(key(seed, i, draws.P_SHADOW, k)) for i, k in pairs])
+
+    z0, z1 = shadow_z(0), shadow_z(1)
+    a = ch.shadowing_db * z0
+    b = rho * a + ch.shadowing_db * np.sqrt(1 - rho * rho) * z1
+    s = a + (b - a) * (x / node - j)
+    offset = sd_rx * np.array([draws.normal(key(seed, i, draws.P_RECEIVER, 0)) for i in g])
     y = lanes[lane]
-    first = np.arange(n) % 5 == 0
-    rho = np.where(first, 0.0, np.exp(-np.abs(x - prev_x) / ch.decorrelation_m))
-    s = rho * prev_s + ch.shadowing_db * np.sqrt(1 - rho * rho) * z
     d3 = np.hypot(np.hypot(x - rsu.tx.x_m, y - rsu.tx.y_m), ch.rx_height_m - rsu.tx.height_m)
-    nlos = ub >= highway_los_probability(d3)
+    u_los = np.array([draws.uniform(key(seed, i, draws.P_BLOCK_LOS, tick)) for i in g])
+    z_b = np.array([draws.normal(key(seed, i, draws.P_BLOCK_LOSS, tick)) for i in g])
+    nlos = u_los >= highway_los_probability(d3)
     mean_b, std_b = highway_blockage_mean_std_db(d3, ch.pathloss.blockage)
-    block = np.where(nlos, np.maximum(mean_b + std_b * zb, 0.0), 0.0)
-    expected = mean_rx_power_dbm(ch, rsu.tx, x, y) + s + fade - block
-    np.testing.assert_allclose(R[kernels.R_SHADOW, 0], s, atol=1e-12)
-    assert flags["got"].all()
-    np.testing.assert_allclose(out["rssi"], expected, atol=0.05)
-    assert flags["dec"].all()  # PER table of zeros: every received frame decodes
-    assert (rid == 11).all()
-    assert flags["served"].all()
+    block = np.where(nlos, np.maximum(mean_b + std_b * z_b, 0.0), 0.0)
+    expected = mean_rx_power_dbm(ch, rsu.tx, x, y) + s + offset - block
+    np.testing.assert_allclose(R[kernels.R_SHADOW, 0], a, atol=1e-12)
+    assert nlos.any()
+    assert (~nlos).any()
+    np.testing.assert_allclose(rssi, expected, atol=0.05)
+    assert dec.all()  # PER table of zeros: every received frame decodes
 
 
-def test_kernel_rician_fading_is_the_fading_model() -> None:
+def test_kernel_fading_is_the_fading_model() -> None:
+    # The fading the kernel draws is the fading module's distribution (Rician, the
+    # highway's K): its quantiles, and a mean power of 1.
     sc = scenarios.load("highway")
     ch = sc.channel
     rsu = sc.rsus[0]
     tab = link_table(ch, rsu.tx, np.array([-1.75]), 0.0, 2400.0)
-    rng = np.random.default_rng(4)
-    n = 500
-    x = rng.uniform(0.0, 2400.0, n)
-    z = rng.standard_normal((2, n))
+    n = 20_000
+    x = np.random.default_rng(4).uniform(0.0, 2400.0, n)
+    fade = draws.quantile_table(lambda u: fading_db_quantile(ch.fading, u))
+    rssi, _, _ = _links(tab, x, np.zeros(n, dtype=np.int64), fade=fade)
+    db = rssi - mean_rx_power_dbm(ch, rsu.tx, x, np.full(n, -1.75))
+    q = np.array([0.01, 0.1, 0.5, 0.9, 0.99])
+    np.testing.assert_allclose(np.quantile(db, q), fading_db_quantile(ch.fading, q), atol=0.3)
+    assert np.mean(10.0 ** (db / 10.0)) == pytest.approx(1.0, abs=0.03)
     los, scatter = rician_los_scatter(rician_k_linear(ch.fading))
-    rssi = np.zeros(n)
-    got = np.zeros(n, dtype=np.bool_)
-    modes = np.zeros(12, dtype=np.bool_)
-    kernels.channel(
-        0, n, n, np.arange(n), np.zeros(n, dtype=np.int64), x, np.zeros(n, dtype=np.int64),
-        np.array([tab.u0]), np.array([tab.du]), np.array([tab.scale_m]), np.array([tab.x_tx_m]),
-        tab.values[None], np.array([tab.values.shape[1]]), np.zeros((kernels.R_ROWS, 1, n)),
-        0.0, 20.0, z, np.ones((1, n)), -1, kernels.FADE_RICIAN, 0, los, scatter, np.zeros(0),
-        0.0, -1, -1, -1e9, -200.0, 0.01, np.zeros(2),
-        np.full(n, -1), np.zeros(n, dtype=np.int8), modes, modes,
-        np.array([11]), np.array([6.0]), np.array([20.0]), np.array([80.0]), np.array([1]),
-        np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), got, rssi,
-        np.zeros(n, dtype=np.bool_), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_), *_second_frame(n),
-    )  # fmt: skip
-    gain = (los + scatter * z[0]) ** 2 + (scatter * z[1]) ** 2
-    expected = mean_rx_power_dbm(ch, rsu.tx, x, np.full(n, -1.75)) + 10.0 * np.log10(gain)
-    assert got.all()
-    np.testing.assert_allclose(rssi, expected, atol=0.02)
-    # And those coefficients are the fading module's: mean power 1.
     assert los**2 + 2 * scatter**2 == pytest.approx(1.0)

@@ -10,7 +10,6 @@ import pytest
 
 from rfbump import scenarios
 from rfbump.ivu.controller import IvuState
-from rfbump.radio.channel import link_table, mean_rx_power_dbm
 from rfbump.sim import chunk, engine, kernels
 from rfbump.sim.metrics import summarize
 from rfbump.sim.scenario import Scenario
@@ -128,69 +127,38 @@ def test_links_out_of_range_are_counted_as_skipped() -> None:
     assert two.skipped_vehicle_rsu_steps == one.vehicle_rsu_steps
 
 
-def _keep(rx_a: float, rx_b: float, mode: int, order: tuple[int, int]) -> tuple[int, int, float]:
-    """RSU (0 = A, 1 = B) whose frame a vehicle tracking A keeps, A and B heard,
-    and the id and power of the second frame it gets."""
-    sc = scenarios.load("two_rsus")
-    ch = sc.channel
-    lanes = np.array([-1.75])
-    tabs = [link_table(ch, r.tx, lanes, 0.0, 2200.0) for r in sc.rsus]
-    npts = max(t.values.shape[1] for t in tabs)
-    vals = np.zeros((2, 1, npts, 3))
-    for i, t in enumerate(tabs):
-        vals[i, :, : t.values.shape[1]] = t.values
-    x = np.array([900.0])
-    # Fading draws set each link's power: rx = median + fade.
-    med = [float(mean_rx_power_dbm(ch, r.tx, x, np.array([-1.75]))[0]) for r in sc.rsus]
-    want = {0: rx_a, 1: rx_b}
-    pair_r = np.array(order, dtype=np.int64)
-    fade = np.array([want[r] - med[r] for r in order])
-    best = np.zeros(1, dtype=np.int64)
-    out = {k: np.zeros(1) for k in ("rssi", "zs", "zl", "zo", "score")}
-    flags = {k: np.zeros(1, dtype=np.bool_) for k in ("got", "dec", "served")}
-    rid = np.zeros(1, dtype=np.int64)
-    second = {k: np.zeros(1) for k in ("rssi", "zs", "zl", "zo")}
-    rid2 = np.zeros(1, dtype=np.int64)
-    tracking = np.zeros(12, dtype=np.bool_)
-    tracking[[1, 2, 4, 5, 6, 7]] = True
-    ignoring = np.zeros(12, dtype=np.bool_)
-    ignoring[[3, 9, 10]] = True
-    ids = np.array([r.rsu_id for r in sc.rsus], dtype=np.int64)
-    kernels.channel(
-        0, 1, 2, np.zeros(2, dtype=np.int64), pair_r, x, np.zeros(1, dtype=np.int64),
-        np.array([t.u0 for t in tabs]), np.array([t.du for t in tabs]),
-        np.array([t.scale_m for t in tabs]), np.array([t.x_tx_m for t in tabs]), vals,
-        np.array([t.values.shape[1] for t in tabs]), np.zeros((kernels.R_ROWS, 2, 1)),
-        0.0, 20.0, np.zeros((0, 2)), np.ones((1, 2)), -1, kernels.FADE_GAIN, -1, 0.0, 0.0,
-        10.0 ** (fade / 10.0), 0.0, -1, -1,
-        -1e9, -200.0, 0.01, np.zeros(2),
-        np.array([ids[0]]), np.array([mode], dtype=np.int8), tracking, ignoring,
-        ids, np.array([6.0, 6.0]), np.array([20.0, 20.0]), np.array([80.0, 80.0]),
-        np.array([1, 1]), np.ones(1), out["score"], best, flags["got"], out["rssi"],
-        flags["dec"], out["zs"], out["zl"], out["zo"], rid, flags["served"],
-        np.zeros((1, 2), dtype=np.int64), np.zeros((1, 2)), second["rssi"], rid2,
-        second["zs"], second["zl"], second["zo"],
+def test_every_frame_heard_reaches_the_controller_with_its_payload() -> None:
+    # Two RSUs heard by vehicle 0, one by vehicle 2, one link not detected (NaN): the
+    # controller gets every detected frame, in vehicle order, each with its own RSU's
+    # payload; per vehicle the strongest frame and how many.
+    pair_v = np.array([0, 0, 1, 2], dtype=np.int64)
+    pair_r = np.array([0, 1, 0, 1], dtype=np.int64)
+    pair_rssi = np.array([-80.0, -60.0, np.nan, -70.0])
+    pair_dec = np.array([True, False, True, True])
+    ids = np.array([11, 12], dtype=np.int64)
+    vz, length, off = np.array([6.0, 9.0]), np.array([20.0, 25.0]), np.array([80.0, 90.0])
+    mark, bear = np.array([200.0, np.nan]), np.array([90.0, 270.0])
+    lat, lon = np.array([6.5, 6.6]), np.array([3.4, 3.5])
+    m = 8
+    out_i = np.zeros(m, dtype=np.int64)
+    out_r = np.zeros(m, dtype=np.int64)
+    out_dec = np.zeros(m, dtype=np.bool_)
+    out_f = {k: np.zeros(m) for k in ("rssi", "vz", "len", "off", "mark", "bear", "lat", "lon")}
+    best = np.full(3, np.nan)
+    count = np.zeros(3, dtype=np.int64)
+    got = kernels.frames_of(
+        0, 4, pair_v, pair_r, pair_rssi, pair_dec, ids, vz, length, off, mark, bear, lat, lon,
+        out_i, out_r, out_f["rssi"], out_dec, out_f["vz"], out_f["len"], out_f["off"],
+        out_f["mark"], out_f["bear"], out_f["lat"], out_f["lon"], best, count,
     )  # fmt: skip
-    assert flags["got"][0]
-    assert second["zs"][0] == 6.0
-    assert second["zl"][0] == 20.0
-    assert second["zo"][0] == 80.0
-    return int(best[0]), int(rid2[0]), float(second["rssi"][0])
-
-
-@pytest.mark.parametrize("order", [(0, 1), (1, 0)])
-def test_the_tracked_rsu_wins_over_a_stronger_one_in_any_order(order: tuple[int, int]) -> None:
-    acquiring, ignoring = 2, 10
-    ids = [r.rsu_id for r in scenarios.load("two_rsus").rsus]
-    # The frame not kept is the second frame, with its own power.
-    best, second, rx = _keep(-80.0, -60.0, acquiring, order)
-    assert (best, second) == (0, ids[1])
-    assert rx == pytest.approx(-60.0)
-    # An RSU the IVU ignores comes last, even when it is the strongest.
-    best, second, rx = _keep(-60.0, -80.0, ignoring, order)
-    assert (best, second) == (1, ids[0])
-    assert rx == pytest.approx(-60.0)
-    # Not tracking anything: the strongest.
-    best, second, rx = _keep(-60.0, -80.0, 0, order)
-    assert (best, second) == (0, ids[1])
-    assert rx == pytest.approx(-80.0)
+    assert got == 3
+    np.testing.assert_array_equal(out_i[:3], [0, 0, 2])
+    np.testing.assert_array_equal(out_r[:3], [11, 12, 12])
+    np.testing.assert_array_equal(out_f["rssi"][:3], [-80.0, -60.0, -70.0])
+    np.testing.assert_array_equal(out_dec[:3], [True, False, True])
+    np.testing.assert_array_equal(out_f["vz"][:3], [6.0, 9.0, 9.0])
+    np.testing.assert_array_equal(out_f["off"][:3], [80.0, 90.0, 90.0])
+    np.testing.assert_array_equal(out_f["mark"][:3], [200.0, np.nan, np.nan])
+    np.testing.assert_array_equal(out_f["lat"][:3], [6.5, 6.6, 6.6])
+    np.testing.assert_array_equal(best, [-60.0, np.nan, -70.0])
+    np.testing.assert_array_equal(count, [2, 0, 1])

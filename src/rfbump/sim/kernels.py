@@ -1,12 +1,9 @@
 """Fused per-vehicle loops of the engine's tick: radio links in range, channel, dynamics.
 
-Kept as one file (over 800 lines): the tick's compiled loops share the engine's column
-layouts and the helpers Numba inlines into them; one module is compiled and cached as
-one.
-
 The engine (:mod:`rfbump.sim.engine`) calls, for one chunk of vehicles and one
 tick, :func:`select_pairs` (which vehicle-RSU links are within radio range),
-:func:`channel` (the received frames and the one each IVU keeps), the IVU
+:func:`links` (each link's received power, detection and decoding),
+:func:`frames_of` (the frames, as the controller takes them), the IVU
 controller (compiled, :func:`rfbump.ivu.controller.step`, not here) and
 :func:`post_tick` (events, car-following, limiter, vehicle model, kinematics,
 zone book-keeping). Each is one pass over the chunk instead of dozens of NumPy
@@ -20,8 +17,9 @@ vehicles; install ``rfbump[sim]`` for more). :data:`HAVE_NUMBA` says which.
 Per-vehicle quantities live in the rows of three 2-D arrays, one column per
 vehicle slot of the chunk: ``F`` (float64, rows named ``F_*``), ``I`` (int64,
 rows ``I_*``) and ``R`` (float64, shape ``(rows, rsus, slots)``, rows ``R_*``).
-The random draws come from the chunk's seeded Generator (NumPy), drawn by the
-engine in blocks and passed in.
+The radio's random draws are keyed (:mod:`rfbump.sim.draws`): each is a
+function of the run's seed, the vehicle, the RSU, what it is for and where or
+when, so a vehicle meets the same channel whatever else is on the road.
 """
 
 from __future__ import annotations
@@ -72,12 +70,6 @@ EV_EXITED = 128
 EV_ZONE = 256
 ZB_ENTERED = 1
 ZB_LEFT = 2
-# How the channel kernel gets its fading: none; Rician (Rayleigh: K = 0) from
-# two normals per link; a drawn power gain per link (Nakagami).
-FADE_NONE = 0
-FADE_RICIAN = 1
-FADE_GAIN = 2
-
 # A limit this close above a zone's speed holds it [m/s] (0.5 km/h).
 HELD_TOL_MPS = 0.5 / 3.6
 
@@ -119,204 +111,6 @@ def select_pairs(
             else:
                 skipped += 1
     return n, skipped
-
-
-@_jit
-def channel(
-    lo: int,
-    hi: int,
-    n_pairs: int,
-    pair_v: Any,
-    pair_r: Any,
-    x: Any,
-    lane: Any,
-    tab_u0: Any,
-    tab_du: Any,
-    tab_scale: Any,
-    tab_xtx: Any,
-    tab_vals: Any,
-    tab_npts: Any,
-    R: Any,
-    sigma_db: float,
-    decorrelation_m: float,
-    normals: Any,
-    uniforms: Any,
-    row_shadow: int,
-    fade_kind: int,
-    row_fade: int,
-    fade_los: float,
-    fade_scatter: float,
-    fade_gain: Any,
-    block_std_db: float,
-    row_block_z: int,
-    row_block_u: int,
-    detect_dbm: float,
-    per_lo_dbm: float,
-    per_step_db: float,
-    per_tab: Any,
-    tracked: Any,
-    mode: Any,
-    tracking_tab: Any,
-    ignoring_tab: Any,
-    rsu_ids: Any,
-    rsu_zone_speed_kmh: Any,
-    rsu_zone_length_m: Any,
-    rsu_zone_offset_m: Any,
-    rsu_cw: Any,
-    direction: Any,
-    score: Any,
-    best_r: Any,
-    out_got: Any,
-    out_rssi: Any,
-    out_dec: Any,
-    out_zs: Any,
-    out_zl: Any,
-    out_zo: Any,
-    out_rid: Any,
-    out_served: Any,
-    top_r: Any,
-    top_rx: Any,
-    out_rssi2: Any,
-    out_rid2: Any,
-    out_zs2: Any,
-    out_zl2: Any,
-    out_zo2: Any,
-) -> None:
-    """Received power of every link, frame detection and decoding, and the frames kept.
-
-    For link :math:`p` (vehicle :math:`i`, RSU :math:`r`), see
-    :mod:`rfbump.radio.channel`:
-
-    .. math::
-        P = \\bar P_r(x_i, \\mathrm{lane}_i) + S + F - B, \\qquad
-        S \\leftarrow \\rho S + \\sigma\\sqrt{1 - \\rho^2}\\, z, \\;
-        \\rho = e^{-|\\Delta x|/d_c}
-
-    with :math:`\\bar P` interpolated in the RSU's :class:`~rfbump.radio.channel.LinkTable`,
-    :math:`F = 10\\log_{10}|h|^2` the fading (:mod:`rfbump.radio.fading`: Rician
-    from the normals of rows ``row_fade`` and ``row_fade + 1``, or the gains
-    ``fade_gain``), :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)`
-    when the link is drawn NLOSv (:math:`u_B \\ge P_{LOS}(d)`, TR 37.885 6.2.1).
-    The frame is received when :math:`P \\ge` ``detect_dbm`` and decoded when
-    also :math:`u \\ge \\mathrm{PER}(P)` (``per_tab``, :mod:`rfbump.radio.per`).
-    Draws: ``normals`` (rows: shadowing ``row_shadow``, fading, blockage
-    ``row_block_z``) and ``uniforms`` (row 0: decoding, ``row_block_u``: LOS),
-    one column per link.
-    Each vehicle keeps one frame: from the RSU its IVU tracks, else the
-    strongest; an RSU it ignores comes last. It also keeps a second frame
-    (``out_*2``): the strongest other decoded frame from an RSU of its own
-    carriageway (``top_r``/``top_rx``: the two strongest such, per vehicle).
-    Outputs are per slot.
-    """
-    for i in range(lo, hi):
-        best_r[i] = -1
-        score[i] = -np.inf
-        top_r[i, 0] = -1
-        top_r[i, 1] = -1
-        top_rx[i, 0] = -np.inf
-        top_rx[i, 1] = -np.inf
-    n_per = per_tab.shape[0]
-    for p in range(n_pairs):
-        i = pair_v[p]
-        r = pair_r[p]
-        # Median power from the table (uniform in u = asinh((x - x_tx) / L)).
-        u = math.asinh((x[i] - tab_xtx[r]) / tab_scale[r])
-        pos = (u - tab_u0[r]) / tab_du[r]
-        k = math.floor(pos)
-        if k < 0:
-            k = 0
-            f = 0.0
-        elif k >= tab_npts[r] - 1:
-            k = tab_npts[r] - 2
-            f = 1.0
-        else:
-            f = pos - k
-        ln = lane[i]
-        rx = tab_vals[r, ln, k, 0] * (1.0 - f) + tab_vals[r, ln, k + 1, 0] * f
-        if sigma_db > 0.0:
-            prev = R[R_SHADOW_X, r, i]
-            rho = 0.0 if math.isnan(prev) else math.exp(-abs(x[i] - prev) / decorrelation_m)
-            z = normals[row_shadow, p]
-            s = rho * R[R_SHADOW, r, i] + sigma_db * math.sqrt(1.0 - rho * rho) * z
-            R[R_SHADOW, r, i] = s
-            R[R_SHADOW_X, r, i] = x[i]
-            rx += s
-        if fade_kind == FADE_RICIAN:
-            re = fade_los + fade_scatter * normals[row_fade, p]
-            im = fade_scatter * normals[row_fade + 1, p]
-            rx += 10.0 * math.log10(max(re * re + im * im, 1e-12))
-        elif fade_kind == FADE_GAIN:
-            rx += 10.0 * math.log10(max(fade_gain[p], 1e-12))
-        if block_std_db > 0.0:
-            p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
-            if uniforms[row_block_u, p] >= p_los:
-                mb = tab_vals[r, ln, k, 2] * (1.0 - f) + tab_vals[r, ln, k + 1, 2] * f
-                loss = mb + block_std_db * normals[row_block_z, p]
-                if loss > 0.0:
-                    rx -= loss
-        if not rx >= detect_dbm:
-            continue
-        q = (rx - per_lo_dbm) / per_step_db
-        if q <= 0.0:
-            per = per_tab[0]
-        elif q >= n_per - 1:
-            per = per_tab[n_per - 1]
-        else:
-            kq = int(q)
-            fq = q - kq
-            per = per_tab[kq] * (1.0 - fq) + per_tab[kq + 1] * fq
-        decoded = uniforms[0, p] >= per
-        if decoded and rsu_cw[r] == direction[i]:
-            if rx > top_rx[i, 0]:
-                top_r[i, 1] = top_r[i, 0]
-                top_rx[i, 1] = top_rx[i, 0]
-                top_r[i, 0] = r
-                top_rx[i, 0] = rx
-            elif rx > top_rx[i, 1]:
-                top_r[i, 1] = r
-                top_rx[i, 1] = rx
-        sc = rx
-        if tracked[i] == rsu_ids[r]:
-            if tracking_tab[mode[i]]:
-                sc += 1e6
-            if ignoring_tab[mode[i]]:
-                sc -= 1e6
-        if sc > score[i]:
-            score[i] = sc
-            best_r[i] = r
-            out_rssi[i] = rx
-            out_dec[i] = decoded
-    for i in range(lo, hi):
-        r = best_r[i]
-        if r < 0:
-            out_got[i] = False
-            out_rssi[i] = np.nan
-            out_dec[i] = False
-            out_zs[i] = np.nan
-            out_zl[i] = np.nan
-            out_zo[i] = np.nan
-            out_rid[i] = -1
-            out_served[i] = False
-        else:
-            out_got[i] = True
-            out_zs[i] = rsu_zone_speed_kmh[r]
-            out_zl[i] = rsu_zone_length_m[r]
-            out_zo[i] = rsu_zone_offset_m[r]
-            out_rid[i] = rsu_ids[r]
-            out_served[i] = rsu_cw[r] == direction[i]
-        r2 = top_r[i, 0] if top_r[i, 0] != r else top_r[i, 1]
-        if r2 < 0:
-            out_rssi2[i] = np.nan
-            out_rid2[i] = -1
-            out_zs2[i] = np.nan
-            out_zl2[i] = np.nan
-            out_zo2[i] = np.nan
-        else:
-            out_rssi2[i] = top_rx[i, 0] if top_r[i, 0] == r2 else top_rx[i, 1]
-            out_rid2[i] = rsu_ids[r2]
-            out_zs2[i] = rsu_zone_speed_kmh[r2]
-            out_zl2[i] = rsu_zone_length_m[r2]
-            out_zo2[i] = rsu_zone_offset_m[r2]
 
 
 @_jit
@@ -463,118 +257,6 @@ def links(
             per = per_tab[kq] * (1.0 - fp) + per_tab[kq + 1] * fp
         out_rssi[p] = rx
         out_dec[p] = dr.uniform(dr.key(seed, g, b + dr.P_DECODE, tick)) >= per
-
-
-@_jit
-def pick_frames(
-    lo: int,
-    hi: int,
-    n_pairs: int,
-    pair_v: Any,
-    pair_r: Any,
-    pair_rssi: Any,
-    pair_dec: Any,
-    tracked: Any,
-    mode: Any,
-    tracking_tab: Any,
-    ignoring_tab: Any,
-    rsu_ids: Any,
-    rsu_zone_speed_kmh: Any,
-    rsu_zone_length_m: Any,
-    rsu_zone_offset_m: Any,
-    rsu_cw: Any,
-    direction: Any,
-    score: Any,
-    best_r: Any,
-    out_got: Any,
-    out_rssi: Any,
-    out_dec: Any,
-    out_zs: Any,
-    out_zl: Any,
-    out_zo: Any,
-    out_rid: Any,
-    out_served: Any,
-    top_r: Any,
-    top_rx: Any,
-    out_rssi2: Any,
-    out_rid2: Any,
-    out_zs2: Any,
-    out_zl2: Any,
-    out_zo2: Any,
-) -> None:
-    """The one or two frames of the tick each vehicle's IVU gets (from :func:`links`' links).
-
-    Each vehicle keeps one frame: from the RSU its IVU tracks, else the
-    strongest; an RSU it ignores comes last. It also keeps a second frame
-    (``out_*2``): the strongest other decoded frame from an RSU of its own
-    carriageway (``top_r``/``top_rx``: the two strongest such, per vehicle).
-    Outputs are per slot.
-    """
-    for i in range(lo, hi):
-        best_r[i] = -1
-        score[i] = -np.inf
-        top_r[i, 0] = -1
-        top_r[i, 1] = -1
-        top_rx[i, 0] = -np.inf
-        top_rx[i, 1] = -np.inf
-    for p in range(n_pairs):
-        rx = pair_rssi[p]
-        if math.isnan(rx):
-            continue
-        i = pair_v[p]
-        r = pair_r[p]
-        decoded = pair_dec[p]
-        if decoded and rsu_cw[r] == direction[i]:
-            if rx > top_rx[i, 0]:
-                top_r[i, 1] = top_r[i, 0]
-                top_rx[i, 1] = top_rx[i, 0]
-                top_r[i, 0] = r
-                top_rx[i, 0] = rx
-            elif rx > top_rx[i, 1]:
-                top_r[i, 1] = r
-                top_rx[i, 1] = rx
-        sc = rx
-        if tracked[i] == rsu_ids[r]:
-            if tracking_tab[mode[i]]:
-                sc += 1e6
-            if ignoring_tab[mode[i]]:
-                sc -= 1e6
-        if sc > score[i]:
-            score[i] = sc
-            best_r[i] = r
-            out_rssi[i] = rx
-            out_dec[i] = decoded
-    for i in range(lo, hi):
-        r = best_r[i]
-        if r < 0:
-            out_got[i] = False
-            out_rssi[i] = np.nan
-            out_dec[i] = False
-            out_zs[i] = np.nan
-            out_zl[i] = np.nan
-            out_zo[i] = np.nan
-            out_rid[i] = -1
-            out_served[i] = False
-        else:
-            out_got[i] = True
-            out_zs[i] = rsu_zone_speed_kmh[r]
-            out_zl[i] = rsu_zone_length_m[r]
-            out_zo[i] = rsu_zone_offset_m[r]
-            out_rid[i] = rsu_ids[r]
-            out_served[i] = rsu_cw[r] == direction[i]
-        r2 = top_r[i, 0] if top_r[i, 0] != r else top_r[i, 1]
-        if r2 < 0:
-            out_rssi2[i] = np.nan
-            out_rid2[i] = -1
-            out_zs2[i] = np.nan
-            out_zl2[i] = np.nan
-            out_zo2[i] = np.nan
-        else:
-            out_rssi2[i] = top_rx[i, 0] if top_r[i, 0] == r2 else top_rx[i, 1]
-            out_rid2[i] = rsu_ids[r2]
-            out_zs2[i] = rsu_zone_speed_kmh[r2]
-            out_zl2[i] = rsu_zone_length_m[r2]
-            out_zo2[i] = rsu_zone_offset_m[r2]
 
 
 @_jit
