@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from rfbump.jit import HAVE_NUMBA
+from rfbump.jit import HAVE_NUMBA, jit_inline
 from rfbump.jit import jit as _jit
 from rfbump.sim import draws as dr
 
@@ -259,6 +259,113 @@ def links(
         out_dec[p] = dr.uniform(dr.key(seed, g, b + dr.P_DECODE, tick)) >= per
 
 
+@jit_inline
+def _target(
+    R: Any, i: int, xs: float, ds: float, zone_start: Any, zone_end: Any
+) -> tuple[int, float]:
+    """The zone vehicle ``i`` approaches: the nearest served zone whose end is still ahead.
+
+    Returns its RSU index and the distance to its start (index 0, inf: none).
+    """
+    target = 0
+    tdist = np.inf
+    for r in range(zone_start.shape[0]):
+        if R[R_SERVED, r, i] > 0.0 and (zone_end[r] - xs) * ds > 0.0:
+            dz = (zone_start[r] - xs) * ds
+            if dz < tdist:
+                tdist = dz
+                target = r
+    return target, tdist
+
+
+@jit_inline
+def _idm(
+    vs: float, desired: float, a_max: float, has_lead: bool, gap: float, dv: float,
+    delta: float, jam_m: float, headway_s: float, comfort_mps2: float,
+) -> float:  # fmt: skip
+    """The IDM acceleration (:mod:`rfbump.physics.idm`) [m/s^2]; ``gap``, ``dv`` to the leader."""
+    ratio = vs / max(desired, 0.1)
+    if delta == 4.0:  # the usual exponent: two products instead of pow
+        ratio *= ratio
+        a_idm = 1.0 - ratio * ratio
+    else:
+        a_idm = 1.0 - ratio**delta
+    if has_lead:
+        s_star = jam_m + max(
+            0.0, vs * headway_s + vs * dv / (2.0 * math.sqrt(a_max * comfort_mps2))
+        )
+        a_idm -= (s_star / max(gap, _MIN_GAP_M)) ** 2
+    return a_idm * a_max
+
+
+@jit_inline
+def _zones(
+    R: Any, zbits: Any, i: int, xs: float, x_new: float, vs: float, v_new: float, ds: float,
+    t: float, dt: float, zone_start: Any, zone_end: Any,
+) -> int:  # fmt: skip
+    """Vehicle ``i``'s zone crossings this tick (``xs`` to ``x_new``): entries, speeds, exits.
+
+    At an entry the speed and time are interpolated at the zone start; inside, the
+    highest speed is kept. Sets ``zbits`` per RSU; returns :data:`EV_ZONE` if any.
+    """
+    evb = 0
+    for r in range(zone_start.shape[0]):
+        if R[R_SERVED, r, i] <= 0.0:
+            continue
+        zb = 0
+        s0 = (xs - zone_start[r]) * ds
+        s1 = (x_new - zone_start[r]) * ds
+        if s0 < 0.0 and s1 >= 0.0:
+            frac = -s0 / max(s1 - s0, 1e-12)
+            R[R_ZONE_V, r, i] = vs + (v_new - vs) * frac
+            R[R_ZONE_T, r, i] = t - dt + frac * dt
+            zb |= ZB_ENTERED
+        e1 = (x_new - zone_end[r]) * ds
+        if s1 >= 0.0 and e1 <= 0.0:
+            cur = R[R_ZONE_VMAX, r, i]
+            if math.isnan(cur) or v_new > cur:
+                R[R_ZONE_VMAX, r, i] = v_new
+        e0 = (xs - zone_end[r]) * ds
+        if e0 < 0.0 and e1 >= 0.0:
+            zb |= ZB_LEFT
+        zbits[r, i] = zb
+        if zb != 0:
+            evb |= EV_ZONE
+    return evb
+
+
+@jit_inline
+def _episode(
+    R: Any,
+    I: Any,  # noqa: E741 - the int64 rows, as in the module docstring
+    i: int, live: bool, limiting: bool, lim: float, vs: float, xs: float, has_target: bool,
+    target: int, at_speed_mps: float, margin_mps: float,
+) -> int:  # fmt: skip
+    """Vehicle ``i``'s braking episode this tick: begun, going on, or ended; its event bits.
+
+    An episode: the IVU brakes or holds a zone, or its limit holds the vehicle
+    below the speed it had. Its onset is the trigger (a zone ahead) or a false
+    braking (none); its end a release.
+    """
+    evb = 0
+    acting = (limiting and lim < vs - at_speed_mps) or lim < vs - margin_mps
+    was = I[I_BINDING, i] != 0
+    now = live and (acting or (was and limiting))
+    if now and not was:
+        if has_target:
+            if math.isnan(R[R_TRIG_X, target, i]):
+                R[R_TRIG_X, target, i] = xs
+                R[R_TRIG_V, target, i] = vs
+                evb |= EV_TRIGGER
+        else:
+            I[I_FALSE_BRAKINGS, i] += 1
+            evb |= EV_FALSE_BRAKING
+    if live and was and not now:
+        evb |= EV_RELEASED
+    I[I_BINDING, i] = 1 if now else 0
+    return evb
+
+
 @_jit
 def post_tick(
     lo: int,
@@ -310,7 +417,6 @@ def post_tick(
     Leaders are read before anyone moves (positions and speeds are committed
     at the end), as in a vectorized step.
     """
-    nr = zone_start.shape[0]
     n_hist = hist.shape[0]
     for i in range(lo, hi):
         j = i - lo
@@ -332,15 +438,7 @@ def post_tick(
             I[I_SEEN_DIR, i] = 1
         xs = F[F_X, i]
         ds = F[F_DIR, i]
-        # The zone approached: nearest served zone whose end is still ahead.
-        target = 0
-        tdist = np.inf
-        for r in range(nr):
-            if R[R_SERVED, r, i] > 0.0 and (zone_end[r] - xs) * ds > 0.0:
-                dz = (zone_start[r] - xs) * ds
-                if dz < tdist:
-                    tdist = dz
-                    target = r
+        target, tdist = _target(R, i, xs, ds, zone_start, zone_end)
         has_target = tdist < np.inf and tdist <= ranges[target]
         I[I_TARGET, i] = target
         F[F_TDIST, i] = tdist if has_target else np.nan
@@ -361,22 +459,10 @@ def post_tick(
         ls = I[I_LEADER, i]
         has_lead = ls >= 0 and ls < hi and I[I_DONE, ls] == 0
         a_max = F[F_AMAX, i]
-        v0 = max(F[F_DESIRED, i], 0.1)
-        ratio = vs / v0
-        if idm_delta == 4.0:  # the usual exponent: two products instead of pow
-            ratio *= ratio
-            a_idm = 1.0 - ratio * ratio
-        else:
-            a_idm = 1.0 - ratio**idm_delta
-        gap = np.inf
-        if has_lead:
-            gap = (F[F_X, ls] - xs) * ds - F[F_LENGTH, ls]
-            dv = vs - F[F_V, ls]
-            s_star = idm_jam_m + max(
-                0.0, vs * idm_headway_s + vs * dv / (2.0 * math.sqrt(a_max * idm_comfort_mps2))
-            )
-            a_idm -= (s_star / max(gap, _MIN_GAP_M)) ** 2
-        a_idm *= a_max
+        gap = (F[F_X, ls] - xs) * ds - F[F_LENGTH, ls] if has_lead else np.inf
+        dv = vs - F[F_V, ls] if has_lead else 0.0
+        a_idm = _idm(vs, F[F_DESIRED, i], a_max, has_lead, gap, dv, idm_delta, idm_jam_m,
+                     idm_headway_s, idm_comfort_mps2)  # fmt: skip
         demand = min(a_idm, (lim - vs) / limiter_tau_s)
         mass = F[F_MASS, i]
         traction = min(a_max, F[F_POWER, i] / (mass * max(vs, 1.0)))
@@ -405,47 +491,10 @@ def post_tick(
             x_new = xs
         F[F_ODO, i] += abs(x_new - xs)
 
-        # Braking episodes: the IVU brakes or holds a zone, or its limit holds
-        # the vehicle below the speed it had.
-        limiting = limiting_tab[code]
-        acting = (limiting and lim < vs - limit_at_speed_mps) or lim < vs - binding_margin_mps
-        was = I[I_BINDING, i] != 0
-        now = live and (acting or (was and limiting))
-        if now and not was:
-            if has_target:
-                if math.isnan(R[R_TRIG_X, target, i]):
-                    R[R_TRIG_X, target, i] = xs
-                    R[R_TRIG_V, target, i] = vs
-                    evb |= EV_TRIGGER
-            else:
-                I[I_FALSE_BRAKINGS, i] += 1
-                evb |= EV_FALSE_BRAKING
-        if live and was and not now:
-            evb |= EV_RELEASED
-        I[I_BINDING, i] = 1 if now else 0
+        evb |= _episode(R, I, i, live, limiting_tab[code], lim, vs, xs, has_target, target,
+                        limit_at_speed_mps, binding_margin_mps)  # fmt: skip
         if live:
-            for r in range(nr):
-                if R[R_SERVED, r, i] <= 0.0:
-                    continue
-                zb = 0
-                s0 = (xs - zone_start[r]) * ds
-                s1 = (x_new - zone_start[r]) * ds
-                if s0 < 0.0 and s1 >= 0.0:
-                    frac = -s0 / max(s1 - s0, 1e-12)
-                    R[R_ZONE_V, r, i] = vs + (v_new - vs) * frac
-                    R[R_ZONE_T, r, i] = t - dt + frac * dt
-                    zb |= ZB_ENTERED
-                e1 = (x_new - zone_end[r]) * ds
-                if s1 >= 0.0 and e1 <= 0.0:
-                    cur = R[R_ZONE_VMAX, r, i]
-                    if math.isnan(cur) or v_new > cur:
-                        R[R_ZONE_VMAX, r, i] = v_new
-                e0 = (xs - zone_end[r]) * ds
-                if e0 < 0.0 and e1 >= 0.0:
-                    zb |= ZB_LEFT
-                zbits[r, i] = zb
-                if zb != 0:
-                    evb |= EV_ZONE
+            evb |= _zones(R, zbits, i, xs, x_new, vs, v_new, ds, t, dt, zone_start, zone_end)
             if (x_new - F[F_EXIT, i]) * ds >= 0.0:
                 evb |= EV_EXITED
                 F[F_EXIT_S, i] = t
