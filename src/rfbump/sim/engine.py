@@ -867,18 +867,14 @@ def _merge_chunks(
     n_trace: int, record_frames: bool,
 ) -> dict[str, Any]:  # fmt: skip
     """The chunks' outputs as whole-run arrays (each vehicle belongs to exactly one chunk)."""
-    exit_s = np.full(n, np.nan)
-    final_limit = np.full(n, np.nan)
-    final_speed = np.full(n, np.nan)
-    limit = np.full(n, release_mps)
-    peak_decel = np.zeros(n)
-    peak_demand = np.zeros(n)
-    peak_jerk = np.zeros(n)
-    final_state = np.full(n, -1, dtype=np.int64)
-    false_brakings = np.zeros(n, dtype=np.int64)
-    collided = np.zeros(n, dtype=bool)
-    done = np.zeros(n, dtype=bool)
-    active = np.zeros(n, dtype=bool)
+    # Each chunk's per-vehicle "F" and "I" fields, and their value for a vehicle no
+    # chunk ran (the dtype follows the fill: float, int64 or bool).
+    fills: dict[str, Any] = {
+        "exit_s": np.nan, "final_limit": np.nan, "final_speed": np.nan, "limit": release_mps,
+        "peak_decel": 0.0, "peak_demand": 0.0, "peak_jerk": 0.0, "final_state": -1,
+        "false_brakings": 0, "collided": False, "done": False, "active": False,
+    }  # fmt: skip
+    out = {k: np.full(n, v) for k, v in fills.items()}
     per_rsu = {k: np.full((n, nr), np.nan) for k in ("zone_v", "zone_vmax", "zone_t")}
     per_rsu.update({k: np.full((n, nr), np.nan) for k in ("trig_x", "trig_v", "ivu_err")})
     hist = np.zeros(int(RANGING_MAX_M / RANGING_BIN_M) + 1, dtype=np.int64)
@@ -887,20 +883,9 @@ def _merge_chunks(
     skipped_steps = 0
     for res in results:
         g = res["gid"]
-        fl = res["F"]
-        exit_s[g] = fl["exit_s"]
-        final_limit[g] = fl["final_limit"]
-        final_speed[g] = fl["final_speed"]
-        limit[g] = fl["limit"]
-        peak_decel[g] = fl["peak_decel"]
-        peak_demand[g] = fl["peak_demand"]
-        peak_jerk[g] = fl["peak_jerk"]
-        it = res["I"]
-        final_state[g] = it["final_state"]
-        false_brakings[g] = it["false_brakings"]
-        collided[g] = it["collided"]
-        done[g] = it["done"]
-        active[g] = it["active"]
+        for part in ("F", "I"):
+            for key, arr in res[part].items():
+                out[key][g] = arr
         for key, arr in res["R"].items():
             per_rsu[key][g] = arr
         hist += res["hist"]
@@ -915,18 +900,7 @@ def _merge_chunks(
         frames = _joined(results, "frames", FRAME_KEYS, ("rsu_id", "vehicle", "time_s"))
 
     return {
-        "exit_s": exit_s,
-        "final_limit": final_limit,
-        "final_speed": final_speed,
-        "limit": limit,
-        "peak_decel": peak_decel,
-        "peak_demand": peak_demand,
-        "peak_jerk": peak_jerk,
-        "final_state": final_state,
-        "false_brakings": false_brakings,
-        "collided": collided,
-        "done": done,
-        "active": active,
+        **out,
         "per_rsu": per_rsu,
         "hist": hist,
         "ticks": ticks,
