@@ -67,7 +67,7 @@ from rfbump.sumo.runner import (
     prepare,
     run_arm,
 )
-from rfbump.sumo.scenario import Demand, Road, SumoScenario
+from rfbump.sumo.scenario import Demand, Road, cosim_plan, two_way_road
 
 # name: (how the replay reads the vehicles: "" | "getters" | "subscriptions", queue detectors)
 REPLAYS = {
@@ -164,15 +164,17 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     ssm = not args.no_ssm
-    sc = SumoScenario(
-        name="bench",
-        road=Road(length_m=args.length, bump_position_m=args.length - 500.0),
-        demand=replace(
-            Demand(),
-            duration_s=args.duration,
-            eastbound_vph=0.6 * args.vph,
-            westbound_vph=0.4 * args.vph,
-        ),
+    sc = cosim_plan(
+        two_way_road(
+            name="bench",
+            road=Road(length_m=args.length, bump_position_m=args.length - 500.0),
+            demand=replace(
+                Demand(),
+                duration_s=args.duration,
+                eastbound_vph=0.6 * args.vph,
+                westbound_vph=0.4 * args.vph,
+            ),
+        )
     )
     runs = ("cosim", *REPLAYS, "plain")
     best = dict.fromkeys(runs, float("inf"))

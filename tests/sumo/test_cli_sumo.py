@@ -23,11 +23,22 @@ name = "cli"
 seed = 3
 [road]
 length_m = 700.0
-bump_position_m = 350.0
-[demand]
+[road.forward]
+lanes = 2
+[road.reverse]
+lanes = 2
+[[rsus]]
+x_m = 270.0                     # the zone (and the bump site) at 350 m
+[traffic]
+vehicles = 20
+[traffic.forward]
+share = 0.5
+flow_vph = 300.0
+[traffic.reverse]
+share = 0.5
+flow_vph = 300.0
+[sumo]
 duration_s = 60.0
-eastbound_vph = 600.0
-westbound_vph = 600.0
 """
 
 
@@ -67,11 +78,19 @@ def test_bad_scenario_is_one_line_and_exit_2(tmp_path: pathlib.Path) -> None:
 
 def test_unknown_key_is_named(tmp_path: pathlib.Path) -> None:
     scen = tmp_path / "bad.toml"
-    scen.write_text("[demand]\nflow = 3\n", encoding="utf-8")
+    scen.write_text(SMALL + "flow = 3\n", encoding="utf-8")
     proc = _run("--scenario-file", str(scen), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2
-    assert "demand" in proc.stderr
-    assert "flow" in proc.stderr
+    assert f"{scen}: sumo: unknown key(s) flow" in proc.stderr
+    assert proc.stderr.count("\n") == 1  # one line, no traceback
+
+
+def test_the_former_file_format_is_named(tmp_path: pathlib.Path) -> None:
+    scen = tmp_path / "old.toml"
+    scen.write_text("[demand]\nduration_s = 60.0\n", encoding="utf-8")
+    proc = _run("--scenario-file", str(scen), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert "demand: a table of the co-simulation's former file format" in proc.stderr
 
 
 def test_unknown_arm_is_rejected(tmp_path: pathlib.Path) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rfbump import paper
-from rfbump.sumo.scenario import Demand, Road, Rsu, SumoScenario
+from rfbump.sumo.scenario import Demand, Road, Rsu, Schedule, SumoScenario, cosim_plan, two_way_road
 
 pytestmark = pytest.mark.sumo
 
@@ -29,23 +29,33 @@ needs_channel = pytest.mark.skipif(
 )
 
 
-def _scenario(seed: int = 7, penetration: float = 0.7) -> SumoScenario:
+def _scenario(
+    seed: int = 7,
+    penetration: float = 0.7,
+    duration_s: float = 300.0,
+    road: Road | None = None,
+    rsus: tuple[Rsu, ...] = (Rsu(antenna="yagi"),),
+    schedule: Schedule | None = None,
+) -> SumoScenario:
     # A yagi (20 dB front to back): with the "paper" antenna, 15 dBi toward
     # every vehicle, the two carriageways' RSSI profiles are alike and the IVU
     # cannot tell the other carriageway by RSSI; it brakes most of its
     # equipped vehicles too (in the simulator as well as here).
-    return SumoScenario(
-        name="test",
-        seed=seed,
-        road=Road(length_m=900.0, bump_position_m=450.0),
-        rsus=(Rsu(antenna="yagi"),),
-        demand=replace(
-            Demand(),
-            duration_s=300.0,
-            eastbound_vph=1400.0,
-            westbound_vph=1000.0,
-            penetration=penetration,
-        ),
+    return cosim_plan(
+        two_way_road(
+            name="test",
+            seed=seed,
+            road=road or Road(length_m=900.0, bump_position_m=450.0),
+            rsus=rsus,
+            demand=replace(
+                Demand(),
+                duration_s=duration_s,
+                eastbound_vph=1400.0,
+                westbound_vph=1000.0,
+                penetration=penetration,
+            ),
+            schedule=schedule,
+        )
     )
 
 
@@ -178,10 +188,8 @@ def test_network_is_the_simulators_road_frame(prep: Prepared) -> None:
     """SUMO's lanes lie where the site's simulator scenario has them (RSSI uses that frame)."""
     import sumolib
 
-    from rfbump.sumo.scenario import site_scenario
-
     net = sumolib.net.readNet(str(prep.network_file))
-    sim = site_scenario(prep.scenario)
+    sim = prep.scenario.sim
     for edge, lanes in (("eb_0", sim.lanes_forward_m), ("wb_0", sim.lanes_reverse_m)):
         ys = sorted(round(lane.getShape()[0][1], 2) for lane in net.getEdge(edge).getLanes())
         assert ys == pytest.approx(sorted(lanes))
@@ -193,11 +201,9 @@ def test_network_is_the_simulators_road_frame(prep: Prepared) -> None:
 @needs_channel
 def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
     """The IVU is skipped only in ticks with no frame where every row is idle."""
-    from rfbump.sumo.scenario import Schedule
-
-    sc = replace(
-        _scenario(seed=4),
-        demand=replace(_scenario().demand, duration_s=150.0),
+    sc = _scenario(
+        seed=4,
+        duration_s=150.0,
         # on air for the first 40 s only: afterwards the IVUs fall idle (those
         # holding a zone or braking once their release or beacon timeout came)
         schedule=Schedule(start_clock_s=14 * 3600.0 - 40.0),
@@ -217,14 +223,14 @@ def test_skipping_idle_ticks_changes_nothing(tmp_path: pathlib.Path) -> None:
 @pytest.fixture(scope="module")
 def two_sites(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
     """Two RSUs on the eastbound carriageway, zones 250 m apart."""
-    sc = replace(
-        _scenario(seed=5),
+    sc = _scenario(
+        seed=5,
+        duration_s=60.0,
         road=Road(length_m=1300.0, bump_position_m=600.0, more_bump_positions_m=(850.0,)),
         rsus=(
             Rsu(bump_position_m=600.0, antenna="yagi"),
             Rsu(bump_position_m=850.0, antenna="yagi"),
         ),
-        demand=replace(_scenario().demand, duration_s=60.0),
     )
     return prepare(sc, tmp_path_factory.mktemp("two_sites"))
 
@@ -272,7 +278,7 @@ def user_net(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
     from rfbump.sumo.network import draw_demand, write_network, write_routes
     from rfbump.sumo.runner import prepare_user_network
 
-    sc = replace(_scenario(seed=11), demand=replace(_scenario().demand, duration_s=150.0))
+    sc = _scenario(seed=11, duration_s=150.0)
     files = tmp_path_factory.mktemp("user_files")
     layout = write_network(sc, files)
     routes = write_routes(sc, draw_demand(sc), files, layout)
@@ -357,7 +363,7 @@ def test_cosim_and_engine_agree_on_a_single_vehicle_drive(tmp_path: pathlib.Path
     from rfbump.sim import engine
     from rfbump.sumo.network import DemandVehicle, write_network, write_routes
     from rfbump.sumo.runner import PROFILE_BIN_M, PROFILE_RANGE_M
-    from rfbump.sumo.scenario import load_scenario, site_scenario
+    from rfbump.sumo.scenario import load_scenario
 
     root = pathlib.Path(__file__).resolve().parents[2]
     sc = load_scenario(root / "scenarios" / "paper.toml")
@@ -371,7 +377,7 @@ def test_cosim_and_engine_agree_on_a_single_vehicle_drive(tmp_path: pathlib.Path
         scenario=sc, out_dir=tmp_path, layout=layout, routes_file=routes, vehicles={"e0": car}
     )
     co = run_arm(prep, "rf")
-    sim = site_scenario(sc)
+    sim = sc.sim
     en = engine.run(sim, engine.RunOptions(trace_vehicles=1))
     assert en.vehicles == 1
     # speed over position relative to the zone start, in the co-simulation's bins

@@ -420,12 +420,14 @@ def test_speed_derived_quantities_are_sumos_own(tmp_path: pathlib.Path) -> None:
     junction (the bump site's two on this road), which has no extent along x.
     """
     from rfbump.sumo.runner import _libsumo, _sumo_args, prepare
-    from rfbump.sumo.scenario import Demand, Road, SumoScenario
+    from rfbump.sumo.scenario import Demand, Road, cosim_plan, two_way_road
 
-    sc = SumoScenario(
-        name="derive",
-        road=Road(length_m=900.0, bump_position_m=450.0),
-        demand=replace(Demand(), duration_s=60.0, eastbound_vph=2000.0, westbound_vph=1500.0),
+    sc = cosim_plan(
+        two_way_road(
+            name="derive",
+            road=Road(length_m=900.0, bump_position_m=450.0),
+            demand=replace(Demand(), duration_s=60.0, eastbound_vph=2000.0, westbound_vph=1500.0),
+        )
     )
     prep = prepare(sc, tmp_path)
     ls = _libsumo()

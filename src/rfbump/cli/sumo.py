@@ -18,7 +18,9 @@ def register(app: typer.Typer) -> None:
     @app.command("sumo")
     def sumo(
         scenario_file: pathlib.Path = typer.Option(
-            ..., "--scenario-file", help="Scenario TOML (see rfbump.sumo.scenario)."
+            ...,
+            "--scenario-file",
+            help="Scenario TOML or shipped name; [sumo] adds what only SUMO needs.",
         ),
         arm: str = typer.Option(
             "all", "--arm", help="none | physical | rf | rf_school | all (every arm)."
@@ -45,8 +47,6 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
     ) -> None:
         """Co-simulate the arms in SUMO (libsumo) on the same demand and seeds; write a report."""
-        from dataclasses import replace
-
         from rfbump.errors import ParameterError
         from rfbump.sumo.report import json_safe, markdown_table, served_groups, write_report
         from rfbump.sumo.runner import (
@@ -64,7 +64,7 @@ def register(app: typer.Typer) -> None:
         if seed is not None:
             scenario = scenario.with_seed(seed)
         if penetration is not None:
-            scenario = replace(scenario, demand=replace(scenario.demand, penetration=penetration))
+            scenario = scenario.with_penetration(penetration)
         if net is None:
             if routes is not None or rsu_edge is not None:
                 raise ParameterError("--routes/--rsu-edge", "given", "only together with --net")

@@ -8,6 +8,8 @@ A scenario comes from a TOML file (parsed at the edge, see
 :func:`rfbump.scenarios.load`) or from code; :func:`parse_scenario` turns the
 file's mapping into a :class:`Scenario`, naming the file, the key and the
 allowed values of anything wrong (:class:`rfbump.errors.ScenarioError`).
+The same file drives the simulator, the SUMO co-simulation (which also reads
+its ``[sumo]`` table, :mod:`rfbump.sim.cosim`) and the HIL rig.
 
 Geometry
 --------
@@ -36,6 +38,7 @@ from rfbump.radio.channel import ChannelParams, Transmitter
 from rfbump.radio.fading import FADING_MODELS, FadingParams
 from rfbump.radio.pathloss import PATHLOSS_MODELS, PathlossParams
 from rfbump.radio.per import FrameErrorModel
+from rfbump.sim.cosim import CosimSpec, parse_cosim
 
 CARRIAGEWAYS = {"forward": 1, "reverse": -1}
 SIDES = ("right", "left")
@@ -270,6 +273,7 @@ class Scenario:
     bearing_deg: float = DEFAULT_SITE[2]
     gnss: GnssSpec = field(default_factory=GnssSpec)
     odometer_scale_sd: float = 0.005
+    sumo: CosimSpec = field(default_factory=CosimSpec)
 
     def __post_init__(self) -> None:
         if self.positioning not in POSITIONING:
@@ -659,6 +663,7 @@ _TOP_KEYS = {
     "site",
     "gnss",
     "odometer_scale_sd",
+    "sumo",
 }
 
 
@@ -753,6 +758,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
             bearing_deg=_num(site, "bearing_deg", DEFAULT_SITE[2], source, "site"),
             gnss=gnss,
             odometer_scale_sd=_num(data, "odometer_scale_sd", 0.005, source, ""),
+            sumo=parse_cosim(_table(data.get("sumo", {}), source, "sumo"), source),
         )
     except ParameterError as exc:
         raise _fail(

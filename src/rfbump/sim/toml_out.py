@@ -18,6 +18,7 @@ from typing import Any
 
 from rfbump.physics.vehicle import DEFAULT_CLASSES, VehicleClass
 from rfbump.radio.antenna import YagiPattern
+from rfbump.sim.cosim import CosimSpec
 from rfbump.sim.scenario import FlowSpec, RsuSpec, Scenario
 
 _BARE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
@@ -253,6 +254,28 @@ def scenario_mapping(sc: Scenario) -> dict[str, Any]:
         out["gnss"] = gnss
     if sc.odometer_scale_sd != 0.005:
         out["odometer_scale_sd"] = sc.odometer_scale_sd
+    sumo = _cosim(sc.sumo)
+    if sumo:
+        out["sumo"] = sumo
+    return out
+
+
+def _hhmm(seconds: float) -> str:
+    minutes = round(seconds / 60.0)
+    return f"{minutes // 60:02d}:{minutes % 60:02d}"
+
+
+def _cosim(spec: CosimSpec) -> dict[str, Any]:
+    """The ``[sumo]`` table of ``spec``: the keys that differ from the defaults."""
+    default = CosimSpec()
+    out = _dataclass_diff(spec, default, skip=("bump", "schedule", "classes"))
+    out.update(_dataclass_diff(spec.bump, default.bump))
+    if spec.classes:
+        out["classes"] = [dict(c) for c in spec.classes]
+    if spec.schedule.start_clock_s != default.schedule.start_clock_s:
+        out["start_clock"] = _hhmm(spec.schedule.start_clock_s)
+    if spec.schedule.school_hours != default.schedule.school_hours:
+        out["school_hours"] = [f"{_hhmm(a)}-{_hhmm(b)}" for a, b in spec.schedule.school_hours]
     return out
 
 

@@ -68,7 +68,7 @@ from rfbump.sumo.network import (
     write_queue_detectors,
     write_routes,
 )
-from rfbump.sumo.scenario import SumoScenario, VehicleClass, site_scenario
+from rfbump.sumo.scenario import SumoScenario, VehicleClass
 from rfbump.units import kmh_to_mps, mps_to_kmh
 
 ARMS = ("none", "physical", "rf", "rf_school")
@@ -639,7 +639,7 @@ def _rsu_lanes_y(prep: Prepared, ls: Any) -> list[float]:
 class _RfControl:
     """The IVU of every equipped vehicle, fed by the channel models.
 
-    Built from the site's simulator scenario (:func:`site_scenario`) exactly
+    Built from the site's simulator scenario (``SumoScenario.sim``) exactly
     as the simulator builds it: the controller's parameters, the site table
     from a commissioning survey included, from
     :func:`rfbump.sim.engine.make_ivu_params` (``[ivu] calibration``: by
@@ -675,7 +675,7 @@ class _RfControl:
         self.ls = ls
         self.fleet = fleet
         self.school_only = school_only
-        sim = site_scenario(prep.scenario)
+        sim = prep.scenario.sim
         if sim.positioning != "rssi":  # (SumoScenario refuses it already)
             raise ScenarioError(
                 f"{sim.positioning!r} is not modelled in the co-simulation; allowed: rssi",

@@ -1,65 +1,25 @@
-"""What a SUMO co-simulation runs: road, RSUs, demand, the physical bump.
+"""The SUMO co-simulation's view of a scenario: its road, RSUs and demand.
 
-Kept as one file (over 800 lines): the co-simulation's scenario dataclasses and their
-parser are one contract, as in :mod:`rfbump.sim.scenario`.
+The co-simulation reads the same scenario files as the simulator and the
+hardware-in-the-loop rig (:mod:`rfbump.sim.scenario`, loaded by
+:func:`rfbump.scenarios.load`), with an optional ``[sumo]`` table for what
+only it needs (the share of vehicles with an IVU, SUMO's step, the demand's
+duration and vehicle types, the physical bump, the school-hours clock:
+:mod:`rfbump.sim.cosim`). :func:`cosim_plan` derives from that one scenario
+the frozen plan the network builder and the runner take
+(:class:`SumoScenario`): a straight two-way road with both carriageways
+(forward = eastbound, reverse = westbound), its bump sites, the RSUs at
+them and Poisson demand per carriageway. The radios, the channel and the
+IVU stay the scenario's own (``SumoScenario.sim``), built exactly as
+``rfbump simulate`` builds them. Speeds are km/h in files and m/s inside.
 
-The scenario is parsed and validated at the edge (here) into frozen
-dataclasses; everything downstream (network and demand generation, the
-runner) takes only these. Speeds are km/h in the file and m/s inside.
+:func:`two_way_road` goes the other way for code (tests, benchmarks): it
+writes a generated road (a :class:`Road`, its :class:`Rsu` s and a
+:class:`Demand`) as one scenario, and ``cosim_plan(two_way_road(...))``
+gives that road back.
 
-The file format is TOML::
-
-    seed = 1
-
-    [road]
-    length_m = 1200.0          # straight two-way road, both carriageways
-    lanes_per_direction = 2
-    speed_limit_kmh = 100.0
-    bump_position_m = 700.0    # bump site, from the west end
-    physical_bump_length_m = 4.0
-    # westbound_bump_position_m = 400.0   # optional: its own site for westbound
-
-    [[rsu]]                    # one RSU per served carriageway
-    carriageway = "eastbound"  # or "westbound"
-    before_bump_m = 80.0       # paper: 80 m before the bump site
-    zone_speed_kmh = 6.0
-    zone_length_m = 20.0
-    schedule = "always"        # the rf_school arm uses school_hours regardless
-    height_m = 1.5
-    antenna = "paper"          # or "yagi" (the 20-degree pattern with its floors)
-
-    [demand]
-    duration_s = 300.0
-    eastbound_vph = 900.0      # Poisson arrivals per carriageway
-    westbound_vph = 600.0
-    penetration = 1.0          # share of vehicles with an IVU
-    classes = [                # vehicle mix (shares sum to 1)
-      { name = "car", share = 0.7 },
-      { name = "minibus", share = 0.2 },
-      { name = "truck", share = 0.1 },
-    ]
-
-    [physical_bump]
-    crossing_speed_median_kmh = 12.0   # log-normal crossing speed
-    crossing_speed_gsd = 1.4           # geometric standard deviation
-    crossing_speed_min_kmh = 4.0
-    crossing_speed_max_kmh = 30.0
-
-    [schedule]
-    start_clock = "13:58"      # simulated clock at t = 0 (local): school ends at 14:00
-    school_hours = ["07:00-14:00"]
-
-    [sumo]
-    step_length_s = 0.1
-
-    [ivu]                      # optional: the simulator's [ivu] table
-    calibration = "site"       # the site table from a commissioning survey (the default)
-    # survey = "site.toml"     # a survey file; else one is driven in the simulator
-
-A simulator scenario (H5's ``scenarios/*.toml``) with a ``[sumo]`` table is
-accepted too: see :func:`load_scenario`. The co-simulation positions by RSSI
-(the simulator's ``positioning = "rssi"``); a simulator scenario asking for
-``"marker"`` or ``"gnss"`` is refused.
+The co-simulation positions by RSSI (the simulator's ``positioning =
+"rssi"``); a scenario asking for ``"marker"`` or ``"gnss"`` is refused.
 """
 
 from __future__ import annotations
@@ -68,23 +28,37 @@ import dataclasses
 import itertools
 import math
 import pathlib
-import tomllib
-from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from rfbump import paper
 from rfbump.errors import ParameterError, ScenarioError
+from rfbump.sim.cosim import CosimSpec, PhysicalBump, Schedule
+from rfbump.sim.scenario import Scenario
 from rfbump.units import kmh_to_mps
 
+__all__ = [
+    "DEFAULT_CLASSES",
+    "Demand",
+    "PhysicalBump",
+    "Road",
+    "Rsu",
+    "Schedule",
+    "SumoScenario",
+    "VehicleClass",
+    "cosim_plan",
+    "load_scenario",
+    "two_way_road",
+]
+
 CARRIAGEWAYS = ("eastbound", "westbound")
-SCHEDULES = ("always", "school")
 #: The simulator's ``positioning`` modes the co-simulation models.
 POSITIONING = ("rssi",)
 # "paper": the full 15 dBi toward the vehicle, as the paper's eq. (4) assumes
 # (no pattern floor); "yagi": rfbump's 20-degree yagi pattern with its
 # front-to-back and side-lobe floors.
 ANTENNAS = ("paper", "yagi")
+SUMO_LANE_WIDTH_M = 3.2  # netconvert's default lane width
 
 
 @dataclass(frozen=True)
@@ -250,7 +224,6 @@ class Rsu:
     before_bump_m: float = paper.RSU_BEFORE_BUMP_M
     zone_speed_kmh: float = paper.BUMP_SPEED_KMH
     zone_length_m: float = paper.ZONE_LENGTH_M
-    schedule: str = "always"
     lateral_offset_m: float = 1.0
     height_m: float = 1.5
     antenna: str = "paper"
@@ -267,8 +240,6 @@ class Rsu:
             )
         if not (5.0 <= self.zone_length_m <= 200.0):
             raise ParameterError("rsu.zone_length_m", self.zone_length_m, "[5, 200] m")
-        if self.schedule not in SCHEDULES:
-            raise ParameterError("rsu.schedule", self.schedule, " or ".join(SCHEDULES))
         if self.antenna not in ANTENNAS:
             raise ParameterError("rsu.antenna", self.antenna, " or ".join(ANTENNAS))
         if not (0.3 <= self.height_m <= 20.0):
@@ -306,100 +277,28 @@ class Demand:
 
 
 @dataclass(frozen=True)
-class PhysicalBump:
-    """The physical bump's crossing speed distribution.
+class SumoScenario:
+    """The co-simulation's plan of one scenario (see the module docstring).
 
-    Each vehicle's crossing speed is log-normal,
-    :math:`v = v_{50} \\cdot \\mathrm{gsd}^{Z}`, :math:`Z \\sim N(0, 1)`,
-    clipped to ``[min, max]`` [km/h]. The defaults (median 12 km/h, 90 %
-    between about 7 and 21 km/h) are an assumption for a steep, unsigned
-    Nigerian road bump, below the 15-25 km/h reported for engineered humps.
+    Built by :func:`cosim_plan`, never read from a file: ``sim`` is the
+    scenario, ``road``, ``rsus`` and ``demand`` what SUMO is given of it.
     """
 
-    crossing_speed_median_kmh: float = 12.0
-    crossing_speed_gsd: float = 1.4
-    crossing_speed_min_kmh: float = 4.0
-    crossing_speed_max_kmh: float = 30.0
-
-    def __post_init__(self) -> None:
-        if not (2.0 <= self.crossing_speed_median_kmh <= 40.0):
-            raise ParameterError(
-                "physical_bump.crossing_speed_median_kmh",
-                self.crossing_speed_median_kmh,
-                "[2, 40] km/h",
-            )
-        if not (1.0 <= self.crossing_speed_gsd <= 3.0):
-            raise ParameterError(
-                "physical_bump.crossing_speed_gsd", self.crossing_speed_gsd, "[1, 3]"
-            )
-        if not (
-            1.0
-            <= self.crossing_speed_min_kmh
-            <= self.crossing_speed_median_kmh
-            <= self.crossing_speed_max_kmh
-            <= 60.0
-        ):
-            raise ParameterError(
-                "physical_bump.crossing_speed_min_kmh/max_kmh",
-                (self.crossing_speed_min_kmh, self.crossing_speed_max_kmh),
-                "1 <= min <= median <= max <= 60 km/h",
-            )
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """Clock of the simulation and the school-hours windows (local time)."""
-
-    start_clock_s: float = 13.0 * 3600.0 + 58.0 * 60.0
-    school_hours: tuple[tuple[float, float], ...] = ((7.0 * 3600.0, 14.0 * 3600.0),)
-
-    def __post_init__(self) -> None:
-        if not (0.0 <= self.start_clock_s < 86400.0):
-            raise ParameterError("schedule.start_clock", self.start_clock_s, "00:00..23:59")
-        for start, end in self.school_hours:
-            if not (0.0 <= start < end <= 86400.0):
-                raise ParameterError("schedule.school_hours", (start, end), "start < end")
-
-    def active(self, time_s: float) -> bool:
-        """Whether simulated time ``time_s`` [s from t = 0] falls in school hours."""
-        clock = (self.start_clock_s + time_s) % 86400.0
-        return any(start <= clock < end for start, end in self.school_hours)
-
-
-@dataclass(frozen=True)
-class SumoScenario:
-    """A complete co-simulation scenario (see the module docstring)."""
-
-    name: str = "default"
-    seed: int = 1
+    sim: Scenario
     road: Road = field(default_factory=Road)
     rsus: tuple[Rsu, ...] = field(default_factory=lambda: (Rsu(),))
     demand: Demand = field(default_factory=Demand)
-    physical_bump: PhysicalBump = field(default_factory=PhysicalBump)
-    schedule: Schedule = field(default_factory=Schedule)
-    step_length_s: float = 0.1
-    # The simulator's scenario of the same site (rfbump.sim.scenario.Scenario)
-    # when the file is in the simulator's format; None: derived from this one
-    # by site_scenario(). The IVU, the RSUs' radios and the channel are built
-    # from it exactly as the simulator builds them.
-    sim: Any = None
-    # The [ivu] table: the simulator's [ivu] keys (calibration, survey and
-    # the fields of rfbump.ivu.controller.IvuParams).
-    ivu: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        positioning = getattr(self.sim, "positioning", "rssi")
-        if positioning not in POSITIONING:
+        if self.sim.positioning not in POSITIONING:
             raise ParameterError(
                 "positioning",
-                positioning,
+                self.sim.positioning,
                 " | ".join(POSITIONING) + " (the co-simulation positions by RSSI only: "
                 "it does not model markers or GNSS receivers)",
             )
         if not (0 <= self.seed < 2**31):
             raise ParameterError("seed", self.seed, "[0, 2^31)")
-        if not (0.01 <= self.step_length_s <= 1.0):
-            raise ParameterError("sumo.step_length_s", self.step_length_s, "[0.01, 1] s")
         seen = set()
         road = self.road
         for rsu in self.rsus:
@@ -426,6 +325,32 @@ class SumoScenario:
                     "rsu.before_bump_m", rsu.before_bump_m, f"at most {room - 20.0:g} m (the road)"
                 )
 
+    @property
+    def name(self) -> str:
+        """The scenario's name."""
+        return self.sim.name
+
+    @property
+    def seed(self) -> int:
+        """The scenario's seed (demand, radio, IVU draws)."""
+        return self.sim.seed
+
+    @property
+    def physical_bump(self) -> PhysicalBump:
+        """The physical bump's crossing speeds (``[sumo]``)."""
+        return self.sim.sumo.bump
+
+    @property
+    def schedule(self) -> Schedule:
+        """The clock and school hours of the ``rf_school`` arm (``[sumo]``)."""
+        return self.sim.sumo.schedule
+
+    @property
+    def step_length_s(self) -> float:
+        """SUMO's step [s] (``[sumo] step_length_s``, else the scenario's ``dt_s``)."""
+        step = self.sim.sumo.step_length_s
+        return self.sim.dt_s if step is None else step
+
     def rsu_site_m(self, rsu: Rsu) -> float:
         """West edge x of the bump site ``rsu`` protects [m]."""
         if rsu.bump_position_m is not None:
@@ -435,8 +360,11 @@ class SumoScenario:
 
     def with_seed(self, seed: int) -> SumoScenario:
         """The same scenario with another seed."""
-        sim = None if self.sim is None else replace(self.sim, seed=seed)
-        return replace(self, seed=seed, sim=sim)
+        return cosim_plan(replace(self.sim, seed=seed))
+
+    def with_penetration(self, share: float) -> SumoScenario:
+        """The same scenario with another share of vehicles with an IVU, in [0, 1]."""
+        return cosim_plan(replace(self.sim, sumo=replace(self.sim.sumo, penetration=share)))
 
 
 # Vehicle classes of the co-simulation -> the simulator's class of the same kind.
@@ -450,40 +378,59 @@ SIM_CLASS = {
 }
 
 
-def site_scenario(scenario: SumoScenario) -> Any:
-    """The simulator's scenario (:class:`rfbump.sim.scenario.Scenario`) of this site.
+def _class_table(c: VehicleClass) -> tuple[tuple[str, Any], ...]:
+    """A vehicle class as its ``[sumo] classes`` table: name, share and what differs."""
+    base = DEFAULT_CLASSES.get(c.name)
+    items: list[tuple[str, Any]] = [("name", c.name), ("share", c.share)]
+    for f in dataclasses.fields(VehicleClass):
+        if f.name in ("name", "share"):
+            continue
+        value = getattr(c, f.name)
+        if base is None or value != getattr(base, f.name):
+            items.append((f.name, value))
+    return tuple(items)
 
-    For a file in the simulator's format it is that file's own scenario; for
-    the co-simulation's format it is derived: the same road (the simulator's
-    x along the road, y lateral, forward = eastbound with lanes at
-    :math:`y = -(i + 1/2) w`), each RSU's transmitter where the SUMO network
-    puts it (``lateral_offset_m`` beyond the outer lane, ``before_bump_m``
-    before its bump site, the yagi facing the traffic it serves), the
-    default channel, the demand's flows and mix, and ``[ivu]`` as the
-    simulator's ``[ivu]`` table. The co-simulation builds the IVU's
-    parameters from it with :func:`rfbump.sim.engine.make_ivu_params` (the
-    site table from a commissioning survey of this scenario, by default), so
-    both drivers give the same site the same IVU.
+
+def two_way_road(
+    *,
+    name: str = "default",
+    seed: int = 1,
+    road: Road | None = None,
+    rsus: tuple[Rsu, ...] | None = None,
+    demand: Demand | None = None,
+    physical_bump: PhysicalBump | None = None,
+    schedule: Schedule | None = None,
+    step_length_s: float = 0.1,
+    ivu: dict[str, Any] | None = None,
+) -> Scenario:
+    """A generated two-way road as one scenario (the inverse of :func:`cosim_plan`).
+
+    The simulator's x along the road, y lateral, forward = eastbound with
+    lanes at :math:`y = -(i + 1/2) w`; each RSU's transmitter
+    ``lateral_offset_m`` beyond the outer lane, ``before_bump_m`` before its
+    bump site, the yagi facing the traffic it serves; the default channel;
+    the demand's flows and mix; what only SUMO needs in ``[sumo]``.
     """
-    if scenario.sim is not None:
-        return scenario.sim
     from rfbump.radio.antenna import YagiPattern
     from rfbump.radio.channel import ChannelParams, Transmitter
     from rfbump.sim.scenario import FlowSpec, RsuSpec
-    from rfbump.sim.scenario import Scenario as SimScenario
 
-    road = scenario.road
+    road = road or Road()
+    rsus = (Rsu(),) if rsus is None else rsus
+    demand = demand or Demand()
     w = road.lane_width_m
     n = road.lanes_per_direction
+    plan_ = SumoScenario(sim=Scenario(), road=road, rsus=rsus, demand=demand)  # validates
     specs = []
-    for k, rsu in enumerate(scenario.rsus):
+    for k, rsu in enumerate(rsus):
         east = rsu.carriageway == "eastbound"
         cw = 1 if east else -1
-        site = scenario.rsu_site_m(rsu)
-        if east:
-            x = site - rsu.before_bump_m
-        else:
-            x = site + road.physical_bump_length_m + rsu.before_bump_m
+        site = plan_.rsu_site_m(rsu)
+        x = (
+            site - rsu.before_bump_m
+            if east
+            else site + road.physical_bump_length_m + rsu.before_bump_m
+        )
         pattern = (
             YagiPattern(front_to_back_db=0.0, side_lobe_db=0.0)
             if rsu.antenna == "paper"
@@ -506,7 +453,6 @@ def site_scenario(scenario: SumoScenario) -> Any:
                 zone_offset_m=rsu.before_bump_m,
             )
         )
-    demand = scenario.demand
     mix = tuple((SIM_CLASS.get(c.name, "car"), c.share) for c in demand.classes if c.share > 0.0)
     total_vph = demand.eastbound_vph + demand.westbound_vph
 
@@ -514,10 +460,10 @@ def site_scenario(scenario: SumoScenario) -> Any:
         share = vph / total_vph if total_vph > 0 else 0.0
         return FlowSpec(share=share, flow_vph=max(vph / n, 1.0), mix=mix or (("car", 1.0),))
 
-    return SimScenario(
-        name=scenario.name,
-        seed=scenario.seed,
-        dt_s=scenario.step_length_s,
+    return Scenario(
+        name=name,
+        seed=seed,
+        dt_s=step_length_s,
         max_time_s=demand.duration_s,
         road_length_m=road.length_m,
         lanes_forward_m=tuple(-(i + 0.5) * w for i in range(n)),
@@ -528,26 +474,18 @@ def site_scenario(scenario: SumoScenario) -> Any:
         forward=flow(demand.eastbound_vph),
         reverse=flow(demand.westbound_vph),
         release_speed_kmh=paper.MAX_SPEED_KMH,
-        ivu=dict(scenario.ivu),
+        ivu=dict(ivu or {}),
+        sumo=CosimSpec(
+            penetration=demand.penetration,
+            step_length_s=step_length_s,
+            speed_limit_kmh=road.speed_limit_kmh,
+            duration_s=demand.duration_s,
+            classes=tuple(_class_table(c) for c in demand.classes),
+            physical_bump_length_m=road.physical_bump_length_m,
+            bump=physical_bump or PhysicalBump(),
+            schedule=schedule or Schedule(),
+        ),
     )
-
-
-def _clock_s(text: str, key: str, file: str) -> float:
-    try:
-        hours, minutes = text.split(":")
-        value = int(hours) * 3600.0 + int(minutes) * 60.0
-    except ValueError as exc:
-        raise ScenarioError(f"expected HH:MM, got {text!r}", file=file, key=key) from exc
-    if not (0.0 <= value <= 86400.0):
-        raise ScenarioError(f"expected HH:MM within a day, got {text!r}", file=file, key=key)
-    return value
-
-
-def _table(data: dict[str, Any], key: str, file: str) -> dict[str, Any]:
-    value = data.get(key, {})
-    if not isinstance(value, dict):
-        raise ScenarioError("expected a table", file=file, key=key)
-    return value
 
 
 def _build(cls: type, table: dict[str, Any], key: str, file: str) -> Any:
@@ -561,237 +499,79 @@ def _build(cls: type, table: dict[str, Any], key: str, file: str) -> Any:
         raise ScenarioError(str(exc), file=file, key=key) from exc
 
 
-def _classes(items: Any, file: str) -> tuple[VehicleClass, ...]:
-    if not isinstance(items, list) or not items:
-        raise ScenarioError("expected a non-empty list of classes", file=file, key="demand.classes")
-    out = []
-    for item in items:
-        if not isinstance(item, dict) or "name" not in item:
-            raise ScenarioError("each class needs at least a name", file=file, key="demand.classes")
-        base = DEFAULT_CLASSES.get(item["name"])
-        fields = dict(item)
+def _classes(spec: CosimSpec, mix: dict[str, float], file: str) -> tuple[VehicleClass, ...]:
+    """SUMO's vehicle types: ``[sumo] classes``, else the traffic mix's counterparts."""
+    if not spec.classes:
+        out = []
+        for name, share in sorted(mix.items()):
+            if name not in DEFAULT_CLASSES:
+                raise ScenarioError(
+                    f"class {name!r} has no SUMO counterpart (known: {', '.join(DEFAULT_CLASSES)});"
+                    " name SUMO's types in [sumo] classes",
+                    file=file,
+                    key="traffic.mix",
+                )
+            out.append(replace(DEFAULT_CLASSES[name], share=share))
+        return tuple(out)
+    built = []
+    for i, items in enumerate(spec.classes):
+        fields_ = dict(items)
+        key = f"sumo.classes[{i}]"
+        base = DEFAULT_CLASSES.get(fields_["name"])
         if base is None:
-            missing = sorted(set(VehicleClass.__dataclass_fields__) - set(fields) - {"exempt"})
+            missing = sorted(set(VehicleClass.__dataclass_fields__) - set(fields_) - {"exempt"})
             if missing:
                 raise ScenarioError(
-                    f"class {item['name']!r} is not built in; give {', '.join(missing)}",
+                    f"class {fields_['name']!r} is not built in "
+                    f"(built in: {', '.join(DEFAULT_CLASSES)}); give {', '.join(missing)}",
                     file=file,
-                    key="demand.classes",
+                    key=key,
                 )
-            out.append(_build(VehicleClass, fields, "demand.classes", file))
+            built.append(_build(VehicleClass, fields_, key, file))
         else:
-            unknown = sorted(set(fields) - set(VehicleClass.__dataclass_fields__))
+            unknown = sorted(set(fields_) - set(VehicleClass.__dataclass_fields__))
             if unknown:
-                raise ScenarioError(
-                    f"unknown key(s) {', '.join(unknown)}", file=file, key="demand.classes"
-                )
-            out.append(replace(base, **fields))
-    return tuple(out)
+                raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key=key)
+            built.append(replace(base, **fields_))
+    return tuple(built)
 
 
-def parse_scenario(data: dict[str, Any], *, name: str, file: str = "<scenario>") -> SumoScenario:
-    """Validate a parsed TOML document into a :class:`SumoScenario`.
-
-    Raises
-    ------
-    ScenarioError
-        A missing, unknown or ill-typed key (named in the message).
-    ParameterError
-        A value outside its allowed range (named in the message).
-    """
-    known = {"seed", "name", "road", "rsu", "demand", "physical_bump", "schedule", "sumo", "ivu"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file)
-    road = _build(Road, _table(data, "road", file), "road", file)
-    rsu_items = data.get("rsu", [{}])
-    if not isinstance(rsu_items, list):
-        raise ScenarioError("expected [[rsu]] tables", file=file, key="rsu")
-    rsus = tuple(_build(Rsu, item, "rsu", file) for item in rsu_items)
-    demand_table = dict(_table(data, "demand", file))
-    if "classes" in demand_table:
-        demand_table["classes"] = _classes(demand_table["classes"], file)
-    demand = _build(Demand, demand_table, "demand", file)
-    bump = _build(PhysicalBump, _table(data, "physical_bump", file), "physical_bump", file)
-    sched_table = _table(data, "schedule", file)
-    unknown = sorted(set(sched_table) - {"start_clock", "school_hours"})
-    if unknown:
-        raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="schedule")
-    sched_kwargs: dict[str, Any] = {}
-    if "start_clock" in sched_table:
-        sched_kwargs["start_clock_s"] = _clock_s(
-            str(sched_table["start_clock"]), "schedule.start_clock", file
-        )
-    if "school_hours" in sched_table:
-        windows = []
-        for item in sched_table["school_hours"]:
-            try:
-                start, end = str(item).split("-")
-            except ValueError as exc:
-                raise ScenarioError(
-                    f"expected HH:MM-HH:MM, got {item!r}", file=file, key="schedule.school_hours"
-                ) from exc
-            windows.append(
-                (
-                    _clock_s(start, "schedule.school_hours", file),
-                    _clock_s(end, "schedule.school_hours", file),
-                )
-            )
-        sched_kwargs["school_hours"] = tuple(windows)
-    schedule = Schedule(**sched_kwargs)
-    sumo_table = _table(data, "sumo", file)
-    unknown = sorted(set(sumo_table) - {"step_length_s"})
-    if unknown:
-        raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="sumo")
-    ivu_table = dict(_table(data, "ivu", file))
-    seed = data.get("seed", 1)
-    if not isinstance(seed, int):
-        raise ScenarioError("expected an integer", file=file, key="seed")
-    return SumoScenario(
-        name=str(data.get("name", name)),
-        seed=seed,
-        road=road,
-        rsus=rsus,
-        demand=demand,
-        physical_bump=bump,
-        schedule=schedule,
-        step_length_s=float(sumo_table.get("step_length_s", 0.1)),
-        ivu=ivu_table,
-    )
-
-
-def load_scenario(path: str | pathlib.Path) -> SumoScenario:
-    """Read and validate a scenario TOML file.
-
-    Raises
-    ------
-    ScenarioError
-        The file is missing, not TOML, or does not validate.
-    """
-    p = pathlib.Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read: {exc.strerror}", file=str(p)) from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"not valid TOML: {exc}", file=str(p)) from exc
-    if SIM_FORMAT_KEYS & set(data):
-        scenario = from_sim_toml(data, file=str(p))
-    else:
-        scenario = parse_scenario(data, name=p.stem, file=str(p))
-    check_ivu(scenario, file=str(p))
-    return scenario
-
-
-def check_ivu(scenario: SumoScenario, file: str = "<scenario>") -> Any:
-    """Build the IVU's parameters as the simulator does (and so validate ``[ivu]``).
-
-    Raises
-    ------
-    ScenarioError
-        ``[ivu]`` names an unknown field or a value out of range.
-    """
-    from rfbump.sim.engine import make_ivu_params
-
-    try:
-        return make_ivu_params(site_scenario(scenario))
-    except ScenarioError as exc:
-        if exc.file is not None:
-            raise
-        raise ScenarioError(str(exc), file=file) from exc
-
-
-# Keys only the simulator's scenario format (rfbump.sim.scenario) has.
-SIM_FORMAT_KEYS = {"rsus", "traffic", "channel", "dt_s", "max_time_s", "vehicles"}
-_SIM_SUMO_KEYS = {
-    "penetration",
-    "step_length_s",
-    "speed_limit_kmh",
-    "start_clock",
-    "school_hours",
-    "crossing_speed_median_kmh",
-    "crossing_speed_gsd",
-    "physical_bump_length_m",
-}
-
-
-def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScenario:
-    """Map a simulator scenario (issue 5's format) onto a SUMO scenario.
-
-    The simulator's own parser (:func:`rfbump.sim.scenario.parse_scenario`)
-    validates the file; an optional ``[sumo]`` table adds what only the
-    co-simulation needs (``penetration``, ``step_length_s``,
-    ``speed_limit_kmh``, ``start_clock``, ``school_hours``, the physical
-    bump's ``crossing_speed_median_kmh``, ``crossing_speed_gsd`` and
-    ``physical_bump_length_m``). The mapping:
-
-    - road length and lanes per carriageway (the larger of the two), forward
-      = eastbound, reverse = westbound;
-    - each RSU's bump site is its zone start (``x_m`` plus or minus
-      ``zone_offset_m``): a carriageway's first site is its own, further
-      sites (a second RSU on a carriageway, as in ``two_rsus.toml``) span the
-      road (a physical bump there on both carriageways); the radios, the
-      channel and the IVU stay the simulator's (:func:`site_scenario`);
-    - the demand: the flow per lane times the lanes, per carriageway, for as
-      long as it takes to send ``vehicles`` vehicles on average; the class mix
-      of both carriageways weighted by their shares;
-    - the ``[ivu]`` table goes to the controller's parameters unchanged.
-
-    Raises
-    ------
-    ScenarioError
-        The file does not validate, or uses what the co-simulation cannot
-        represent (two RSUs announcing the same zone, an unknown class).
-    """
-    from rfbump.sim.scenario import parse_scenario as parse_sim
-
-    doc = dict(data)
-    extra = doc.pop("sumo", {})
-    if not isinstance(extra, dict):
-        raise ScenarioError("expected a table", file=file, key="sumo")
-    unknown = sorted(set(extra) - _SIM_SUMO_KEYS)
-    if unknown:
-        raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key="sumo")
-    sim = parse_sim(doc, source=file)
-    if sim.positioning not in POSITIONING:
-        raise ScenarioError(
-            f"{sim.positioning!r} is not modelled in the co-simulation, which positions by "
-            f"RSSI only; allowed: {', '.join(POSITIONING)}",
-            file=file,
-            key="positioning",
-        )
+def _rsus_and_road(sim: Scenario, file: str) -> tuple[list[Rsu], Road]:
+    """Each RSU's bump site (its zone start) and the road carrying them."""
+    spec = sim.sumo
     lanes = max(len(sim.lanes_forward_m), len(sim.lanes_reverse_m), 1)
     # SUMO's lanes where the simulator's are: lane centres at (i + 1/2) w.
     offsets = [abs(y) for y in sim.lanes_forward_m + sim.lanes_reverse_m]
     lane_width = min(max(2.0 * min(offsets), 2.5), 4.5) if offsets else SUMO_LANE_WIDTH_M
-    bump_len = float(extra.get("physical_bump_length_m", 4.0))
+    bump_len = spec.physical_bump_length_m
     rsus: list[Rsu] = []
     bump_x: dict[str, list[float]] = {"eastbound": [], "westbound": []}
-    for spec in sim.rsus:
-        cw = "eastbound" if spec.carriageway > 0 else "westbound"
-        start = spec.zone_start_m
+    for rs in sim.rsus:
+        cw = "eastbound" if rs.carriageway > 0 else "westbound"
+        start = rs.zone_start_m
         site = start if cw == "eastbound" else start - bump_len
         if any(math.isclose(site, x) for x in bump_x[cw]):
             same = ", ".join(
                 str(r.rsu_id)
                 for r in sim.rsus
-                if r.carriageway == spec.carriageway and math.isclose(r.zone_start_m, start)
+                if r.carriageway == rs.carriageway and math.isclose(r.zone_start_m, start)
             )
             raise ScenarioError(
                 f"RSUs {same} announce the same zone on one carriageway", file=file, key="rsus"
             )
         bump_x[cw].append(site)
-        lateral = max(abs(spec.tx.y_m) - lanes * lane_width, 0.0)
+        lateral = max(abs(rs.tx.y_m) - lanes * lane_width, 0.0)
+        pattern = rs.tx.antenna
+        flat = pattern.front_to_back_db == 0.0 and pattern.side_lobe_db == 0.0
         rsus.append(
             Rsu(
                 carriageway=cw,
-                before_bump_m=spec.zone_offset_m,
-                zone_speed_kmh=spec.zone_speed_kmh,
-                zone_length_m=spec.zone_length_m,
+                before_bump_m=rs.zone_offset_m,
+                zone_speed_kmh=rs.zone_speed_kmh,
+                zone_length_m=rs.zone_length_m,
                 lateral_offset_m=min(lateral, 20.0),
-                height_m=min(max(spec.tx.height_m, 0.3), 20.0),
+                height_m=min(max(rs.tx.height_m, 0.3), 20.0),
+                antenna="paper" if flat else "yagi",
                 bump_position_m=site,
             )
         )
@@ -803,67 +583,114 @@ def from_sim_toml(data: dict[str, Any], *, file: str = "<scenario>") -> SumoScen
     west = west_sites[0] if west_sites else east
     more = sorted(set(east_sites[1:] + west_sites[1:]) - {east, west})
     speeds = [f.speed_kmh for f in (sim.forward, sim.reverse) if f.speed_kmh is not None]
+    limit = spec.speed_limit_kmh
     road = Road(
         length_m=sim.road_length_m,
         lanes_per_direction=lanes,
-        speed_limit_kmh=float(extra.get("speed_limit_kmh", max(speeds) if speeds else 100.0)),
+        speed_limit_kmh=limit if limit is not None else (max(speeds) if speeds else 100.0),
         bump_position_m=east,
         physical_bump_length_m=bump_len,
         westbound_bump_position_m=None if west == east else west,
         lane_width_m=lane_width,
         more_bump_positions_m=tuple(more),
     )
-    n_f = len(sim.lanes_forward_m)
-    n_r = len(sim.lanes_reverse_m)
-    east_vph = sim.forward.flow_vph * n_f if sim.forward.share > 0 else 0.0
-    west_vph = sim.reverse.flow_vph * n_r if sim.reverse.share > 0 else 0.0
-    total_vph = east_vph + west_vph
-    if total_vph <= 0.0:
-        raise ScenarioError("no traffic on either carriageway", file=file, key="traffic")
-    duration = max(10.0, sim.vehicles / total_vph * 3600.0)
-    mix: dict[str, float] = {}
-    for flow, vph in ((sim.forward, east_vph), (sim.reverse, west_vph)):
-        total = sum(w for _, w in flow.mix) or 1.0
-        for name, w in flow.mix:
-            mix[name] = mix.get(name, 0.0) + vph / total_vph * w / total
-    classes = []
-    for name, share in sorted(mix.items()):
-        if name not in DEFAULT_CLASSES:
+    return rsus, road
+
+
+def cosim_plan(sim: Scenario, *, file: str = "<scenario>") -> SumoScenario:
+    """The co-simulation's plan of a scenario (the module docstring says what it takes).
+
+    - road length and lanes per carriageway (the larger of the two), forward
+      = eastbound, reverse = westbound;
+    - each RSU's bump site is its zone start (``x_m`` plus or minus
+      ``zone_offset_m``): a carriageway's first site is its own, further
+      sites (a second RSU on a carriageway, as in ``two_rsus.toml``) span the
+      road (a physical bump there on both carriageways);
+    - the demand: the flow per lane times the lanes, per carriageway, for
+      ``[sumo] duration_s`` or as long as it takes to send ``vehicles``
+      vehicles on average; ``[sumo] classes``, else the class mix of both
+      carriageways weighted by their shares.
+
+    Raises
+    ------
+    ScenarioError
+        What the co-simulation cannot represent (two RSUs announcing the same
+        zone, a class with no SUMO counterpart, a mode other than RSSI), or a
+        plan out of range, named with ``file``.
+    """
+    if sim.positioning not in POSITIONING:
+        raise ScenarioError(
+            f"{sim.positioning!r} is not modelled in the co-simulation, which positions by "
+            f"RSSI only; allowed: {', '.join(POSITIONING)}",
+            file=file,
+            key="positioning",
+        )
+    try:
+        rsus, road = _rsus_and_road(sim, file)
+        n_f = len(sim.lanes_forward_m)
+        n_r = len(sim.lanes_reverse_m)
+        east_vph = sim.forward.flow_vph * n_f if sim.forward.share > 0 else 0.0
+        west_vph = sim.reverse.flow_vph * n_r if sim.reverse.share > 0 else 0.0
+        total_vph = east_vph + west_vph
+        if total_vph <= 0.0:
+            raise ScenarioError("no traffic on either carriageway", file=file, key="traffic")
+        duration = sim.sumo.duration_s
+        if duration is None:
+            duration = max(10.0, sim.vehicles / total_vph * 3600.0)
+        mix: dict[str, float] = {}
+        for flow, vph in ((sim.forward, east_vph), (sim.reverse, west_vph)):
+            total = sum(w for _, w in flow.mix) or 1.0
+            for name, w in flow.mix:
+                mix[name] = mix.get(name, 0.0) + vph / total_vph * w / total
+        demand = Demand(
+            duration_s=duration,
+            eastbound_vph=east_vph,
+            westbound_vph=west_vph,
+            penetration=sim.sumo.penetration,
+            classes=_classes(sim.sumo, mix, file),
+        )
+        return SumoScenario(sim=sim, road=road, rsus=tuple(rsus), demand=demand)
+    except ParameterError as exc:
+        raise ScenarioError(
+            f"{exc.value!r} is out of range for the co-simulation: allowed {exc.allowed}",
+            file=file,
+            key=exc.name,
+        ) from exc
+
+
+# Top-level tables of the co-simulation's former file format (before the one scenario format).
+_FORMER_KEYS = ("rsu", "demand", "physical_bump", "schedule")
+
+
+def load_scenario(path: str | pathlib.Path) -> SumoScenario:
+    """Read a scenario (a file, or a shipped scenario's name) and plan its co-simulation.
+
+    Raises
+    ------
+    ScenarioError
+        The file is missing, not TOML, does not validate, or cannot be co-simulated.
+    """
+    from rfbump.scenarios import load
+    from rfbump.sim.engine import make_ivu_params
+
+    try:
+        sim = load(path)
+    except ScenarioError as exc:
+        top = (exc.key or "").split(".")[0]
+        if top in _FORMER_KEYS:
             raise ScenarioError(
-                f"class {name!r} has no SUMO counterpart (known: {', '.join(DEFAULT_CLASSES)})",
-                file=file,
-                key="traffic.mix",
-            )
-        classes.append(replace(DEFAULT_CLASSES[name], share=share))
-    demand = Demand(
-        duration_s=duration,
-        eastbound_vph=east_vph,
-        westbound_vph=west_vph,
-        penetration=float(extra.get("penetration", 1.0)),
-        classes=tuple(classes),
-    )
-    sched = parse_scenario(
-        {
-            "schedule": {k: extra[k] for k in ("start_clock", "school_hours") if k in extra},
-        },
-        name=sim.name,
-        file=file,
-    ).schedule
-    bump = PhysicalBump(
-        crossing_speed_median_kmh=float(extra.get("crossing_speed_median_kmh", 12.0)),
-        crossing_speed_gsd=float(extra.get("crossing_speed_gsd", 1.4)),
-    )
-    return SumoScenario(
-        name=sim.name,
-        seed=sim.seed,
-        road=road,
-        rsus=tuple(rsus),
-        demand=demand,
-        physical_bump=bump,
-        schedule=sched,
-        step_length_s=float(extra.get("step_length_s", sim.dt_s)),
-        sim=sim,
-    )
-
-
-SUMO_LANE_WIDTH_M = 3.2  # netconvert's default lane width
+                "a table of the co-simulation's former file format; rfbump sumo now reads "
+                "the simulator's scenario format, with a [sumo] table for SUMO's own keys (see "
+                "docs/guide/sumo.md and src/rfbump/sumo/scenarios/highway.toml)",
+                file=exc.file,
+                key=exc.key,
+            ) from exc
+        raise
+    plan_ = cosim_plan(sim, file=str(path))
+    try:
+        make_ivu_params(sim)  # validates [ivu] as the simulator does
+    except ScenarioError as exc:
+        if exc.file is not None:
+            raise
+        raise ScenarioError(str(exc), file=str(path)) from exc
+    return plan_
