@@ -173,3 +173,31 @@ def test_dense_traffic_with_long_trucks_enters_the_road_without_collisions() -> 
     assert m["vehicles"] == 120
     assert m["collisions"] == 0
     assert m["max_decel_mps2"] <= m["decel_limit_mps2"] + 1e-9
+
+
+def test_a_marker_not_yet_passed_keeps_the_zone_beyond_it() -> None:
+    """The marker's silence counts against every pole that would have given a fix by now.
+
+    On the shipped highway (markers 210 m before the zones) with a detector that all but
+    never misses, the envelope's zone start before a vehicle's marker fix, 250-600 m out,
+    stays beyond the marker less its confirmation reach (19 m) and one of the grid's
+    coarse cells (about 50 m). It used to be folded into the grid once per stretch and
+    smeared back behind the marker by resampling: zones 5 m ahead, whatever the miss rate.
+    """
+    sc = scenarios.load("highway").with_overrides(vehicles=30, positioning="marker")
+    sc = sc.with_overrides(ivu={**dict(sc.ivu), "marker_miss_prob": 1e-6})
+    t = {k: np.asarray(v) for k, v in engine.run(
+        sc, engine.RunOptions(independent=True, trace_vehicles=30)
+    ).traces.items()}  # fmt: skip
+    nearest = []
+    for v in np.unique(t["vehicle"]):
+        m = t["vehicle"] == v
+        fixed = np.flatnonzero(np.isfinite(t["marker_fix"][m]))
+        end = fixed[0] if len(fixed) else int(m.sum())
+        ahead = t["ivu_zone_low_m"][m][:end]
+        out = t["true_distance_m"][m][:end]
+        sel = np.isfinite(ahead) & (out > 250.0) & (out < 600.0)
+        if sel.any():
+            nearest.append(ahead[sel].min())
+    assert len(nearest) >= 25
+    assert min(nearest) >= 210.0 - 19.0 - 50.0

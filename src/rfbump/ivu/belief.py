@@ -306,13 +306,14 @@ def never_heard_update(
 def unseen_update(
     HF: Any, GP: Any, i: int, k: int, h: int, lo: float, hi: float, miss: float
 ) -> float:
-    """Update with a marker not yet passed: no fix though the pole may be in ``(lo, hi]``.
+    """The marker not yet passed: no fix though the pole may be in ``(lo, hi]``.
 
     A cell whose pole would have put the marker's confirmed pass behind the
     vehicle by now is as likely as a missed pass: its probability is
-    multiplied by ``miss`` (the detector's miss rate), once, as the
-    threshold sweeps over it (the caller passes the stretch swept since the
-    last tick; a cell partly swept takes its swept share). Returns the log
+    multiplied by ``miss`` (the detector's miss rate); a cell partly in the
+    span takes its share. The caller applies it to the grid as it is at each
+    use and undoes it after (the span grows with the odometer; folded into the
+    grid once per stretch, resampling would smear it back). Returns the log
     evidence.
     """
     g0 = HF[i, k, h, HF_G0]

@@ -1,5 +1,9 @@
 """The IVU's compiled tick: sensors into beliefs, beliefs into one safety envelope.
 
+Kept as one file (over 800 lines): the tick and the helpers Numba inlines into it share
+one state layout (the rows of SI, SF, VF and IG below); the equations live in
+:mod:`rfbump.ivu.belief`.
+
 One pass over the vehicles of a batch (:func:`step_rows`, Numba when the
 ``sim`` extra is installed, the same Python otherwise). Per vehicle, per
 tick:
@@ -341,32 +345,25 @@ def _silence(
 
 
 @jit_inline
-def _unseen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, P: Any, i: int, k: int,
-            s: float) -> None:  # fmt: skip
-    """No fix yet from the slot's marker: the poles that would have given one by now lose.
+def _unseen_span(
+    SF: Any, SI: Any, HF: Any, P: Any, i: int, k: int, s: float
+) -> tuple[float, float]:
+    """Poles ``(lo, hi]`` that would have given a marker fix by odometer ``s``, yet gave none.
 
     The pass is confirmed :data:`rfbump.ivu.marker.CONFIRM_M` past the
     marker (after the smoother's lag, and the fix's error): a pole ``p``
-    would have given a fix by odometer ``s`` if ``s - reach > p + c``. Only
-    this carriageway's belief, and its weight is left alone: a missed marker
-    must not make the other carriageway likelier.
+    would have given a fix by ``s`` if ``s - reach > p + c``, since the slot
+    opened (``SF_UNSEEN``; before it, a pass goes to :func:`_pend`). Empty
+    once the slot has its fix, or where its RSU has no marker.
     """
     mark = SF[i, k, SF_MARK]
     if P[P_MK_MISS] <= 0.0 or math.isnan(mark) or SI[i, k, SI_MARKED] == 1:
-        return
+        return 0.0, 0.0
     if HF[i, k, 0, bf.HF_ALIVE] <= 0:
-        return
+        return 0.0, 0.0
     reach = mk.CONFIRM_M + mk.SMOOTH_M + 10.0 * P[P_MK_SIGMA] + 2.0
     c = SF[i, k, SF_OFF] - mark
-    lo = SF[i, k, SF_UNSEEN] - reach - c
-    hi = s - reach - c
-    if hi - lo < 1.0:
-        return
-    bf.unseen_update(HF, GP, i, k, 0, lo, hi, P[P_MK_MISS])
-    bf.normalize(GP, i, k, 0)
-    bf.regrid(HF, GP, GM, i, k, 0, tmp)
-    SF[i, k, SF_UNSEEN] = s
-    SI[i, k, SI_DIRTY] = 1
+    return SF[i, k, SF_UNSEEN] - reach - c, s - reach - c
 
 
 @jit_inline
@@ -502,9 +499,16 @@ def _quantiles(
     P: Any,
     i: int,
     k: int,
+    s: float,
+    tmp: Any,
 ) -> None:
     """The slot's zone start and end at both risks (the envelope's and the target's).
 
+    The belief is the grid times the marker's silence (:func:`_unseen_span`,
+    :func:`rfbump.ivu.belief.unseen_update`), applied here to the grid as it
+    is now and undone afterwards: the silence is a step in the pole at a place
+    that moves with the odometer, which the grid's resampling would smear if it
+    were folded in once (mass resampled behind the step was never taken down).
     GNSS fused once its filter has settled (and through its outages and rejected
     epochs since), or not; the odometer's error added in quadrature (:func:`_spread`).
     """
@@ -517,6 +521,13 @@ def _quantiles(
         SF[i, k, SF_ZEND_T] = -math.inf
         SF[i, k, SF_ZMED] = math.nan
         return
+    lo_u, hi_u = _unseen_span(SF, SI, HF, P, i, k, s)
+    silent = hi_u - lo_u >= 1.0
+    if silent:
+        for j in range(bf.CELLS):
+            tmp[j] = GP[i, k, 0, j]
+        bf.unseen_update(HF, GP, i, k, 0, lo_u, hi_u, P[P_MK_MISS])
+        bf.normalize(GP, i, k, 0)
     q = P[P_EPS] / w
     qt = min(P[P_TARGET] / w, 0.5)
     off = SF[i, k, SF_OFF]
@@ -566,6 +577,9 @@ def _quantiles(
     SF[i, k, SF_ZEND] = p_med + off + length + _spread(p_hi, p_med, ze, end_carry)
     SF[i, k, SF_ZEND_T] = p_med + off + length + _spread(t_hi, p_med, zt, end_carry)
     SF[i, k, SF_ZSD] = (p_hi - p_lo) / 2.0
+    if silent:
+        for j in range(bf.CELLS):
+            GP[i, k, 0, j] = tmp[j]
 
 
 @jit_inline
@@ -711,7 +725,9 @@ def step_rows(
             if mk_rsu[i] == SI[i, k, SI_ID]:
                 _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i],
                         _fix_sigma(P, noise, SI[i, k, SI_ROW], v))  # fmt: skip
-            _unseen(SF, SI, HF, GP, GM, tmp, P, i, k, s)
+            lo_u, hi_u = _unseen_span(SF, SI, HF, P, i, k, s)
+            if hi_u - lo_u >= 1.0:
+                SI[i, k, SI_DIRTY] = 1  # the marker's silence grows with every metre
             if gnss_live:
                 # The odometer when the fix was taken (it is up to an epoch old).
                 s_fix = s - v * min(max(t - g_t[i], 0.0), 2.0)
@@ -743,7 +759,7 @@ def step_rows(
                 _free(SI, i, k)
                 continue
             if SI[i, k, SI_DIRTY] == 1:
-                _quantiles(SF, SI, HF, GP, GF, P, i, k)
+                _quantiles(SF, SI, HF, GP, GF, P, i, k, s, tmp)
                 SI[i, k, SI_DIRTY] = 0
             cand = _slot_limit(SF, SI, P, i, k, s, v)
             if SI[i, k, SI_DONE] == 1:
