@@ -20,6 +20,7 @@ from rfbump.sim.scenario import parse_scenario as parse_sim
 from rfbump.sumo.ivu_pool import IvuPool
 from rfbump.sumo.network import draw_demand
 from rfbump.sumo.scenario import (
+    DEFAULT_CLASSES,
     Demand,
     PhysicalBump,
     Road,
@@ -54,7 +55,7 @@ def test_the_shipped_file_is_one_scenario_for_every_driver() -> None:
     sim = load(SHIPPED)
     assert load_scenario(SHIPPED).sim == sim
     assert sim.sumo.penetration == 0.7
-    assert sim.sumo.classes[1] == (("name", "minibus"), ("share", 0.2))
+    assert sim.sumo.classes[1] == replace(DEFAULT_CLASSES["minibus"], share=0.2)
     # written back as TOML ([sumo] included) it reads back the same
     assert parse_sim(tomllib.loads(scenario_toml(sim)), source="x") == sim
 
@@ -129,15 +130,18 @@ def test_bad_sumo_tables_are_named(table: dict, key: str) -> None:
 @pytest.mark.parametrize(
     ("classes", "match"),
     [
-        ([{"name": "tuktuk", "share": 1.0}], "tuktuk.*is not built in"),
-        ([{"name": "car", "share": 0.5}], "sum of shares"),
+        ([{"name": "tuktuk", "share": 1.0}], r"sumo\.classes\[0\].*tuktuk.*is not built in"),
+        ([{"name": "car", "share": 0.5}], r"sumo\.classes \(sum of shares\)"),
         ([{"name": "car", "share": 1.0, "wheels": 3}], r"sumo\.classes\[0\].*wheels"),
+        ([{"name": "car", "share": 1.0, "length_m": "4.5"}], r"sumo\.classes\[0\].*length_m"),
+        ([{"name": "car", "share": 1.5}], r"sumo\.classes\.car\.share"),
+        ([{"name": "car", "share": 1.0, "exempt": 1}], r"sumo\.classes\[0\].*exempt"),
     ],
 )
-def test_sumo_classes_are_checked_by_the_co_simulation(classes: list, match: str) -> None:
-    sim = parse_sim({"sumo": {"classes": classes}}, source="f.toml")
+def test_sumo_classes_are_checked_where_the_file_is_read(classes: list, match: str) -> None:
+    """Every driver reads [sumo], so a bad vehicle type is named whoever reads the file."""
     with pytest.raises(ScenarioError, match=match):
-        cosim_plan(sim, file="f.toml")
+        parse_sim({"sumo": {"classes": classes}}, source="f.toml")
 
 
 def test_a_class_of_ones_own_is_a_whole_vtype() -> None:
@@ -151,10 +155,14 @@ def test_a_class_of_ones_own_is_a_whole_vtype() -> None:
         "decel_mps2": 6.0,
         "max_speed_kmh": 90.0,
     }
-    plan = cosim_plan(parse_sim({"sumo": {"classes": [okada]}}, source="f.toml"))
+    sim = parse_sim({"sumo": {"classes": [okada]}}, source="f.toml")
+    plan = cosim_plan(sim)
     assert [(c.name, c.vclass, c.length_m) for c in plan.demand.classes] == [
         ("okada", "motorcycle", 2.0)
     ]
+    from rfbump.sim.toml_out import scenario_toml
+
+    assert parse_sim(tomllib.loads(scenario_toml(sim)), source="x") == sim  # written back
 
 
 def test_the_former_file_format_is_refused_with_a_pointer(tmp_path: pathlib.Path) -> None:

@@ -26,18 +26,77 @@ what the simulator has no use for, all optional::
 
 The simulator and the rig ignore the table; :mod:`rfbump.sumo.scenario`
 turns the whole scenario into the co-simulation's road and demand. The
-vehicle types are SUMO's (``rfbump.sumo.scenario.DEFAULT_CLASSES``, or a
-class of your own with every vType field); their names are checked there.
+vehicle types are SUMO's (:data:`DEFAULT_CLASSES`, or a class of your own
+with every field of :class:`VehicleClass`), checked here like every key.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from rfbump.errors import ParameterError, ScenarioError
+
+
+@dataclass(frozen=True)
+class VehicleClass:
+    """One class of the vehicle mix and how SUMO models it.
+
+    Attributes
+    ----------
+    name
+        Class name (``car``, ``minibus``, ``truck``, ``emergency``).
+    share
+        Share of the demand, in [0, 1].
+    vclass
+        SUMO vehicle class.
+    emission_class
+        SUMO emission class (HBEFA4, computed by the emission device).
+    length_m, accel_mps2, decel_mps2, max_speed_kmh
+        SUMO vType parameters [m], [m/s^2], [m/s^2], [km/h].
+    exempt
+        Emergency vehicles: the IVU does not limit them.
+    """
+
+    name: str
+    share: float
+    vclass: str
+    emission_class: str
+    length_m: float
+    accel_mps2: float
+    decel_mps2: float
+    max_speed_kmh: float
+    exempt: bool = False
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.share <= 1.0):
+            raise ParameterError(f"sumo.classes.{self.name}.share", self.share, "[0, 1]")
+
+
+# Defaults for the classes a Nigerian highway carries: cars, minibuses (the
+# 'danfo', a diesel light commercial van) and rigid trucks. Emission classes
+# are HBEFA 4 as shipped with SUMO.
+DEFAULT_CLASSES: dict[str, VehicleClass] = {
+    "car": VehicleClass("car", 0.7, "passenger", "HBEFA4/PC_petrol_Euro-4", 4.5, 2.6, 4.5, 180.0),
+    "minibus": VehicleClass(
+        "minibus", 0.2, "bus", "HBEFA4/LCV_diesel_N1-III_Euro-4", 5.0, 1.8, 4.0, 110.0
+    ),
+    "truck": VehicleClass(
+        "truck", 0.1, "truck", "HBEFA4/RT_gt20-26t_Euro-IV_EGR", 12.0, 1.3, 4.0, 100.0
+    ),
+    "emergency": VehicleClass(
+        "emergency", 0.0, "emergency", "HBEFA4/PC_diesel_Euro-4", 5.0, 2.6, 4.5, 180.0, True
+    ),
+    "bus": VehicleClass(
+        "bus", 0.0, "bus", "HBEFA4/Coach_Std_le18t_Euro-IV_SCR", 12.0, 1.2, 4.0, 100.0
+    ),
+    "motorcycle": VehicleClass(
+        "motorcycle", 0.0, "motorcycle", "HBEFA4/MC_4S_le250cc_Euro-2", 2.2, 3.0, 6.0, 110.0
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -99,17 +158,13 @@ class Schedule:
 
 @dataclass(frozen=True)
 class CosimSpec:
-    """The ``[sumo]`` table (see the module docstring); ``None``: derived from the scenario.
-
-    ``classes`` keeps each class's table as written, as ``(key, value)``
-    pairs; :mod:`rfbump.sumo.scenario` builds SUMO's vehicle types from it.
-    """
+    """The ``[sumo]`` table (see the module docstring); ``None`` or ``()``: derived."""
 
     penetration: float = 1.0
     step_length_s: float | None = None
     speed_limit_kmh: float | None = None
     duration_s: float | None = None
-    classes: tuple[tuple[tuple[str, Any], ...], ...] = ()
+    classes: tuple[VehicleClass, ...] = ()
     physical_bump_length_m: float = 4.0
     bump: PhysicalBump = field(default_factory=PhysicalBump)
     schedule: Schedule = field(default_factory=Schedule)
@@ -125,6 +180,9 @@ class CosimSpec:
         for name, value, lo, hi, unit in checks:
             if value is not None and not (lo <= value <= hi):
                 raise ParameterError(f"sumo.{name}", value, f"[{lo:g}, {hi:g}]{unit}")
+        total = sum(c.share for c in self.classes)
+        if self.classes and not math.isclose(total, 1.0, abs_tol=1e-6):
+            raise ParameterError("sumo.classes (sum of shares)", total, "1.0")
 
 
 _NUMBERS = (
@@ -160,20 +218,50 @@ def _number(table: Mapping[str, Any], key: str, source: str) -> float:
     return float(v)
 
 
-def _classes(items: Any, source: str) -> tuple[tuple[tuple[str, Any], ...], ...]:
+def _classes(items: Any, source: str) -> tuple[VehicleClass, ...]:
     if not isinstance(items, list) or not items:
         raise ScenarioError(
             "expected a non-empty list of { name = ..., share = ... } tables",
             file=source,
             key="sumo.classes",
         )
+    fields = {f.name: f for f in dataclasses.fields(VehicleClass)}
     out = []
     for i, item in enumerate(items):
+        key = f"sumo.classes[{i}]"
         if not isinstance(item, Mapping) or not isinstance(item.get("name"), str):
+            raise ScenarioError("each class is a table with at least a name", file=source, key=key)
+        unknown = sorted(set(item) - set(fields))
+        if unknown:
             raise ScenarioError(
-                "each class is a table with at least a name", file=source, key=f"sumo.classes[{i}]"
+                f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(fields)}",
+                file=source,
+                key=key,
             )
-        out.append(tuple(item.items()))
+        for k, v in item.items():
+            kind = str(fields[k].type)
+            ok = (
+                isinstance(v, str)
+                if kind == "str"
+                else isinstance(v, bool)
+                if kind == "bool"
+                else not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+            )
+            if not ok:
+                raise ScenarioError(f"{k}: expected a {kind}, got {v!r}", file=source, key=key)
+        base = DEFAULT_CLASSES.get(item["name"])
+        if base is None:
+            missing = sorted(set(fields) - set(item) - {"exempt"})
+            if missing:
+                raise ScenarioError(
+                    f"class {item['name']!r} is not built in "
+                    f"(built in: {', '.join(DEFAULT_CLASSES)}); give {', '.join(missing)}",
+                    file=source,
+                    key=key,
+                )
+            out.append(VehicleClass(**item))
+        else:
+            out.append(dataclasses.replace(base, **item))
     return tuple(out)
 
 
@@ -212,8 +300,8 @@ def parse_cosim(table: Mapping[str, Any], source: str) -> CosimSpec:
                 )
             pairs.append(tuple(clock_s(e, "sumo.school_hours", source) for e in ends))
         sched_kw["school_hours"] = tuple(pairs)
-    classes = _classes(table["classes"], source) if "classes" in table else ()
     try:
+        classes = _classes(table["classes"], source) if "classes" in table else ()
         return CosimSpec(
             bump=PhysicalBump(**bump_kw),
             schedule=Schedule(**sched_kw),

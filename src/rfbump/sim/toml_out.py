@@ -18,6 +18,7 @@ from typing import Any
 
 from rfbump.physics.vehicle import DEFAULT_CLASSES, VehicleClass
 from rfbump.radio.antenna import YagiPattern
+from rfbump.sim import cosim
 from rfbump.sim.cosim import CosimSpec
 from rfbump.sim.scenario import FlowSpec, RsuSpec, Scenario
 
@@ -265,13 +266,26 @@ def _hhmm(seconds: float) -> str:
     return f"{minutes // 60:02d}:{minutes % 60:02d}"
 
 
+def _vtype(c: cosim.VehicleClass) -> dict[str, Any]:
+    """A SUMO vehicle type as its ``[sumo] classes`` table: name, share and what differs."""
+    base = cosim.DEFAULT_CLASSES.get(c.name)
+    out: dict[str, Any] = {"name": c.name, "share": c.share}
+    if base is None:  # a type of one's own: every field (exempt only when it is)
+        out.update({f.name: getattr(c, f.name) for f in fields(c) if f.name != "exempt"})
+        if c.exempt:
+            out["exempt"] = True
+    else:
+        out.update(_dataclass_diff(c, base, skip=("name", "share")))
+    return out
+
+
 def _cosim(spec: CosimSpec) -> dict[str, Any]:
     """The ``[sumo]`` table of ``spec``: the keys that differ from the defaults."""
     default = CosimSpec()
     out = _dataclass_diff(spec, default, skip=("bump", "schedule", "classes"))
     out.update(_dataclass_diff(spec.bump, default.bump))
     if spec.classes:
-        out["classes"] = [dict(c) for c in spec.classes]
+        out["classes"] = [_vtype(c) for c in spec.classes]
     if spec.schedule.start_clock_s != default.schedule.start_clock_s:
         out["start_clock"] = _hhmm(spec.schedule.start_clock_s)
     if spec.schedule.school_hours != default.schedule.school_hours:

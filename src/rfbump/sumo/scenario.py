@@ -24,7 +24,6 @@ The co-simulation positions by RSSI (the simulator's ``positioning =
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import pathlib
@@ -33,7 +32,7 @@ from typing import Any
 
 from rfbump import paper
 from rfbump.errors import ParameterError, ScenarioError
-from rfbump.sim.cosim import CosimSpec, PhysicalBump, Schedule
+from rfbump.sim.cosim import DEFAULT_CLASSES, CosimSpec, PhysicalBump, Schedule, VehicleClass
 from rfbump.sim.scenario import Scenario
 from rfbump.units import kmh_to_mps
 
@@ -59,64 +58,6 @@ POSITIONING = ("rssi",)
 # front-to-back and side-lobe floors.
 ANTENNAS = ("paper", "yagi")
 SUMO_LANE_WIDTH_M = 3.2  # netconvert's default lane width
-
-
-@dataclass(frozen=True)
-class VehicleClass:
-    """One class of the vehicle mix and how SUMO models it.
-
-    Attributes
-    ----------
-    name
-        Class name (``car``, ``minibus``, ``truck``, ``emergency``).
-    share
-        Share of the demand, in [0, 1].
-    vclass
-        SUMO vehicle class.
-    emission_class
-        SUMO emission class (HBEFA4, computed by the emission device).
-    length_m, accel_mps2, decel_mps2, max_speed_kmh
-        SUMO vType parameters [m], [m/s^2], [m/s^2], [km/h].
-    exempt
-        Emergency vehicles: the IVU does not limit them.
-    """
-
-    name: str
-    share: float
-    vclass: str
-    emission_class: str
-    length_m: float
-    accel_mps2: float
-    decel_mps2: float
-    max_speed_kmh: float
-    exempt: bool = False
-
-    def __post_init__(self) -> None:
-        if not (0.0 <= self.share <= 1.0):
-            raise ParameterError(f"demand.classes.{self.name}.share", self.share, "[0, 1]")
-
-
-# Defaults for the classes a Nigerian highway carries: cars, minibuses (the
-# 'danfo', a diesel light commercial van) and rigid trucks. Emission classes
-# are HBEFA 4 as shipped with SUMO.
-DEFAULT_CLASSES: dict[str, VehicleClass] = {
-    "car": VehicleClass("car", 0.7, "passenger", "HBEFA4/PC_petrol_Euro-4", 4.5, 2.6, 4.5, 180.0),
-    "minibus": VehicleClass(
-        "minibus", 0.2, "bus", "HBEFA4/LCV_diesel_N1-III_Euro-4", 5.0, 1.8, 4.0, 110.0
-    ),
-    "truck": VehicleClass(
-        "truck", 0.1, "truck", "HBEFA4/RT_gt20-26t_Euro-IV_EGR", 12.0, 1.3, 4.0, 100.0
-    ),
-    "emergency": VehicleClass(
-        "emergency", 0.0, "emergency", "HBEFA4/PC_diesel_Euro-4", 5.0, 2.6, 4.5, 180.0, True
-    ),
-    "bus": VehicleClass(
-        "bus", 0.0, "bus", "HBEFA4/Coach_Std_le18t_Euro-IV_SCR", 12.0, 1.2, 4.0, 100.0
-    ),
-    "motorcycle": VehicleClass(
-        "motorcycle", 0.0, "motorcycle", "HBEFA4/MC_4S_le250cc_Euro-2", 2.2, 3.0, 6.0, 110.0
-    ),
-}
 
 
 @dataclass(frozen=True)
@@ -378,19 +319,6 @@ SIM_CLASS = {
 }
 
 
-def _class_table(c: VehicleClass) -> tuple[tuple[str, Any], ...]:
-    """A vehicle class as its ``[sumo] classes`` table: name, share and what differs."""
-    base = DEFAULT_CLASSES.get(c.name)
-    items: list[tuple[str, Any]] = [("name", c.name), ("share", c.share)]
-    for f in dataclasses.fields(VehicleClass):
-        if f.name in ("name", "share"):
-            continue
-        value = getattr(c, f.name)
-        if base is None or value != getattr(base, f.name):
-            items.append((f.name, value))
-    return tuple(items)
-
-
 def two_way_road(
     *,
     name: str = "default",
@@ -480,7 +408,7 @@ def two_way_road(
             step_length_s=step_length_s,
             speed_limit_kmh=road.speed_limit_kmh,
             duration_s=demand.duration_s,
-            classes=tuple(_class_table(c) for c in demand.classes),
+            classes=tuple(demand.classes),
             physical_bump_length_m=road.physical_bump_length_m,
             bump=physical_bump or PhysicalBump(),
             schedule=schedule or Schedule(),
@@ -488,52 +416,21 @@ def two_way_road(
     )
 
 
-def _build(cls: type, table: dict[str, Any], key: str, file: str) -> Any:
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key=key)
-    try:
-        return cls(**table)
-    except TypeError as exc:
-        raise ScenarioError(str(exc), file=file, key=key) from exc
-
-
 def _classes(spec: CosimSpec, mix: dict[str, float], file: str) -> tuple[VehicleClass, ...]:
     """SUMO's vehicle types: ``[sumo] classes``, else the traffic mix's counterparts."""
-    if not spec.classes:
-        out = []
-        for name, share in sorted(mix.items()):
-            if name not in DEFAULT_CLASSES:
-                raise ScenarioError(
-                    f"class {name!r} has no SUMO counterpart (known: {', '.join(DEFAULT_CLASSES)});"
-                    " name SUMO's types in [sumo] classes",
-                    file=file,
-                    key="traffic.mix",
-                )
-            out.append(replace(DEFAULT_CLASSES[name], share=share))
-        return tuple(out)
-    built = []
-    for i, items in enumerate(spec.classes):
-        fields_ = dict(items)
-        key = f"sumo.classes[{i}]"
-        base = DEFAULT_CLASSES.get(fields_["name"])
-        if base is None:
-            missing = sorted(set(VehicleClass.__dataclass_fields__) - set(fields_) - {"exempt"})
-            if missing:
-                raise ScenarioError(
-                    f"class {fields_['name']!r} is not built in "
-                    f"(built in: {', '.join(DEFAULT_CLASSES)}); give {', '.join(missing)}",
-                    file=file,
-                    key=key,
-                )
-            built.append(_build(VehicleClass, fields_, key, file))
-        else:
-            unknown = sorted(set(fields_) - set(VehicleClass.__dataclass_fields__))
-            if unknown:
-                raise ScenarioError(f"unknown key(s) {', '.join(unknown)}", file=file, key=key)
-            built.append(replace(base, **fields_))
-    return tuple(built)
+    if spec.classes:
+        return spec.classes
+    out = []
+    for name, share in sorted(mix.items()):
+        if name not in DEFAULT_CLASSES:
+            raise ScenarioError(
+                f"class {name!r} has no SUMO counterpart (known: {', '.join(DEFAULT_CLASSES)});"
+                " name SUMO's types in [sumo] classes",
+                file=file,
+                key="traffic.mix",
+            )
+        out.append(replace(DEFAULT_CLASSES[name], share=share))
+    return tuple(out)
 
 
 def _rsus_and_road(sim: Scenario, file: str) -> tuple[list[Rsu], Road]:
