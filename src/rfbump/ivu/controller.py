@@ -138,8 +138,9 @@ class IvuParams:
     marker_miss_prob
         The chance that the detector misses a marker's pass [-]: how much a
         pass not yet seen counts against the vehicle being past the marker
-        (0: not at all). 0.02, above the rate the simulated survey cars
-        met on development sites (2 passes missed of 177).
+        (0: not at all). 0.02, above the rate measured on the 16 development
+        sites (41 of 6,525 passes, 0.63 %, at most 0.81 % at 95 %:
+        ``scripts/marker_miss_rate.py``).
     gnss_bias_m, gnss_bias_tau_s
         A consumer receiver's slowly wandering bias: its deviation [m] and
         correlation time [s] (multipath and atmosphere; 2 m, 60 s).
