@@ -136,6 +136,9 @@ def test_bad_sumo_tables_are_named(table: dict, key: str) -> None:
         ([{"name": "car", "share": 1.0, "length_m": "4.5"}], r"sumo\.classes\[0\].*length_m"),
         ([{"name": "car", "share": 1.5}], r"sumo\.classes\.car\.share"),
         ([{"name": "car", "share": 1.0, "exempt": 1}], r"sumo\.classes\[0\].*exempt"),
+        ([{"name": "car", "share": 1.0, "length_m": -2.0}], r"sumo\.classes\.car\.length_m"),
+        ([{"name": "car", "share": 1.0, "max_speed_kmh": 1e9}], r"car\.max_speed_kmh"),
+        ([{"name": "car", "share": 1.0, "accel_mps2": float("nan")}], r"accel_mps2"),
     ],
 )
 def test_sumo_classes_are_checked_where_the_file_is_read(classes: list, match: str) -> None:

@@ -72,8 +72,18 @@ class VehicleClass:
     exempt: bool = False
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.share <= 1.0):
-            raise ParameterError(f"sumo.classes.{self.name}.share", self.share, "[0, 1]")
+        if not self.name or not self.vclass or not self.emission_class:
+            raise ParameterError("sumo.classes.name", self.name, "a name, vclass, emission_class")
+        checks = (
+            ("share", self.share, 0.0, 1.0),
+            ("length_m", self.length_m, 0.5, 30.0),
+            ("accel_mps2", self.accel_mps2, 0.1, 10.0),
+            ("decel_mps2", self.decel_mps2, 0.1, 15.0),
+            ("max_speed_kmh", self.max_speed_kmh, 5.0, 300.0),
+        )
+        for key, value, lo, hi in checks:
+            if not (lo <= value <= hi):
+                raise ParameterError(f"sumo.classes.{self.name}.{key}", value, f"[{lo:g}, {hi:g}]")
 
 
 # Defaults for the classes a Nigerian highway carries: cars, minibuses (the
