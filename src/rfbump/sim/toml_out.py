@@ -19,7 +19,6 @@ from typing import Any
 from rfbump.physics.vehicle import DEFAULT_CLASSES, VehicleClass
 from rfbump.radio.antenna import YagiPattern
 from rfbump.sim import cosim
-from rfbump.sim.cosim import CosimSpec
 from rfbump.sim.scenario import FlowSpec, RsuSpec, Scenario
 
 _BARE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
@@ -279,9 +278,9 @@ def _vtype(c: cosim.VehicleClass) -> dict[str, Any]:
     return out
 
 
-def _cosim(spec: CosimSpec) -> dict[str, Any]:
+def _cosim(spec: cosim.CosimSpec) -> dict[str, Any]:
     """The ``[sumo]`` table of ``spec``: the keys that differ from the defaults."""
-    default = CosimSpec()
+    default = cosim.CosimSpec()
     out = _dataclass_diff(spec, default, skip=("bump", "schedule", "classes"))
     out.update(_dataclass_diff(spec.bump, default.bump))
     if spec.classes:

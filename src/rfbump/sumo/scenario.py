@@ -124,6 +124,45 @@ class Road:
                     "none repeated",
                 )
 
+    def site_of(self, rsu: Rsu) -> float:
+        """West edge x of the bump site ``rsu`` protects [m]."""
+        if rsu.bump_position_m is not None:
+            return rsu.bump_position_m
+        return self.bump_position_m if rsu.carriageway == "eastbound" else self.westbound_bump_m
+
+    def check_rsus(self, rsus: tuple[Rsu, ...]) -> None:
+        """Each RSU at one of its carriageway's bump sites, one per site, with room before it.
+
+        Raises
+        ------
+        ParameterError
+            Naming the RSU's key.
+        """
+        seen = set()
+        for rsu in rsus:
+            site = self.site_of(rsu)
+            sites = self.sites_m(rsu.carriageway)
+            if not any(math.isclose(site, x) for x in sites):
+                raise ParameterError(
+                    "rsu.bump_position_m",
+                    site,
+                    f"a bump site of the {rsu.carriageway} carriageway: {list(sites)}",
+                )
+            if (rsu.carriageway, site) in seen:
+                raise ParameterError(
+                    "rsu.bump_position_m", site, f"one RSU per bump site ({rsu.carriageway})"
+                )
+            seen.add((rsu.carriageway, site))
+            room = (
+                site
+                if rsu.carriageway == "eastbound"
+                else self.length_m - site - self.physical_bump_length_m
+            )
+            if rsu.before_bump_m + 20.0 > room:
+                raise ParameterError(
+                    "rsu.before_bump_m", rsu.before_bump_m, f"at most {room - 20.0:g} m (the road)"
+                )
+
     def sites_m(self, carriageway: str) -> tuple[float, ...]:
         """West edges x of a carriageway's bump sites, ascending [m]."""
         first = self.bump_position_m if carriageway == "eastbound" else self.westbound_bump_m
@@ -240,31 +279,7 @@ class SumoScenario:
             )
         if not (0 <= self.seed < 2**31):
             raise ParameterError("seed", self.seed, "[0, 2^31)")
-        seen = set()
-        road = self.road
-        for rsu in self.rsus:
-            site = self.rsu_site_m(rsu)
-            sites = road.sites_m(rsu.carriageway)
-            if not any(math.isclose(site, x) for x in sites):
-                raise ParameterError(
-                    "rsu.bump_position_m",
-                    site,
-                    f"a bump site of the {rsu.carriageway} carriageway: {list(sites)}",
-                )
-            if (rsu.carriageway, site) in seen:
-                raise ParameterError(
-                    "rsu.bump_position_m", site, f"one RSU per bump site ({rsu.carriageway})"
-                )
-            seen.add((rsu.carriageway, site))
-            room = (
-                site
-                if rsu.carriageway == "eastbound"
-                else road.length_m - site - road.physical_bump_length_m
-            )
-            if rsu.before_bump_m + 20.0 > room:
-                raise ParameterError(
-                    "rsu.before_bump_m", rsu.before_bump_m, f"at most {room - 20.0:g} m (the road)"
-                )
+        self.road.check_rsus(self.rsus)
 
     @property
     def name(self) -> str:
@@ -294,10 +309,7 @@ class SumoScenario:
 
     def rsu_site_m(self, rsu: Rsu) -> float:
         """West edge x of the bump site ``rsu`` protects [m]."""
-        if rsu.bump_position_m is not None:
-            return rsu.bump_position_m
-        road = self.road
-        return road.bump_position_m if rsu.carriageway == "eastbound" else road.westbound_bump_m
+        return self.road.site_of(rsu)
 
     def with_seed(self, seed: int) -> SumoScenario:
         """The same scenario with another seed."""
@@ -348,12 +360,12 @@ def two_way_road(
     demand = demand or Demand()
     w = road.lane_width_m
     n = road.lanes_per_direction
-    plan_ = SumoScenario(sim=Scenario(), road=road, rsus=rsus, demand=demand)  # validates
+    road.check_rsus(rsus)
     specs = []
     for k, rsu in enumerate(rsus):
         east = rsu.carriageway == "eastbound"
         cw = 1 if east else -1
-        site = plan_.rsu_site_m(rsu)
+        site = road.site_of(rsu)
         x = (
             site - rsu.before_bump_m
             if east
