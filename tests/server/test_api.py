@@ -100,14 +100,22 @@ def test_retention_shorter_than_the_rate_limit_window_is_refused() -> None:
         load_settings(login_window_s=600.0, login_retention_s=60.0)
 
 
-def test_tokens_expire(make_client) -> None:
+def test_tokens_expire(make_client, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The server's clock, held still and then moved past the token's lifetime: a
+    # wall-clock sleep made this depend on how long the login's password hash took
+    # (over a second on a loaded machine, and the token had expired before its use).
+    from rfbump.server import services
+
+    clock = [services.now_ms()]
+    monkeypatch.setattr(services, "now_ms", lambda: clock[0])
     client = make_client(token_ttl_s=1.0)
     r = client.post(
         "/api/v1/auth/login", json={"username": "admin", "password": "admin-password-for-tests"}
     )
     headers = {"Authorization": f"Bearer {r.json()['access_token']}"}
+    clock[0] += 900
     assert client.get("/api/v1/me", headers=headers).status_code == 200
-    time.sleep(1.2)
+    clock[0] += 300
     assert client.get("/api/v1/me", headers=headers).status_code == 401
 
 
