@@ -140,11 +140,16 @@ def test_bad_input_is_one_line_and_exit_2(
         ("simulate", "--channel", "okumura"),
         ("simulate", "--estimator", "guess"),
         ("simulate", "--speed-kmh", "-5"),
+        ("simulate", "--vehicles", "0"),  # was a traceback from the engine
+        ("simulate", "--seed", "-1"),  # was numpy's ValueError
+        ("simulate", "--seed", str(2**63)),
     ):
         r = run(*args)
         assert r.returncode == 2, (args, r.stderr)
         assert "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "traffic.vehicles" in run("simulate", "--vehicles", "0").stderr
+    assert "seed = -1" in run("simulate", "--seed", "-1").stderr
     r = run("simulate", "--scenario-file", str(bad))
     assert str(bad) in r.stderr
     assert "channel.fading" in r.stderr

@@ -51,6 +51,7 @@ def _write(tmp_path: pathlib.Path, text: str) -> pathlib.Path:
         ('[[rsus]]\ncarriageway = "up"\n', ["rsus[0].carriageway", "forward", "reverse"]),
         ("[traffic.forward]\nmix = { tank = 1.0 }\n", ["traffic.forward.mix.tank", "car"]),
         ("[vehicles.car]\nmax_decel_mps2 = 40\n", ["vehicles.car.max_decel_mps2", "[0.5, 15]"]),
+        ("[traffic]\nvehicles = 0\n", ["traffic.vehicles", "[1, 1e8]"]),
         ("[idm]\ntime_headway_s = 0\n", ["idm.time_headway_s", "[0.1, 10]"]),
     ],
 )

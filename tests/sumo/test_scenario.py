@@ -98,6 +98,9 @@ def test_a_generated_road_survives_the_round_trip() -> None:
         (lambda: Rsu(carriageway="north"), "rsu.carriageway"),
         (lambda: Demand(penetration=1.5), "demand.penetration"),
         (lambda: Demand(classes=(replace(Demand().classes[0], share=0.5),)), "sum of shares"),
+        # No vehicle at all (the simulator's side of the plan would have none to drive).
+        (lambda: Demand(eastbound_vph=0.0, westbound_vph=0.0), "demand: vehicles in all"),
+        (lambda: Demand(duration_s=10.0, eastbound_vph=100.0, westbound_vph=0.0), "vehicles in"),
     ],
 )
 def test_out_of_range_parts_are_named(build: Callable[[], object], name: str) -> None:

@@ -298,8 +298,10 @@ class Scenario:
             v = getattr(self, name)
             if not (lo <= v <= hi):
                 raise ParameterError(name, v, f"[{lo:g}, {hi:g}]")
-        if not (0 <= self.vehicles <= 100_000_000):
-            raise ParameterError("traffic.vehicles", self.vehicles, "[0, 1e8]")
+        if not (1 <= self.vehicles <= 100_000_000):  # none would leave nothing to measure
+            raise ParameterError("traffic.vehicles", self.vehicles, "[1, 1e8]")
+        if not (0 <= self.seed < 2**63):  # what numpy's generators take
+            raise ParameterError("seed", self.seed, "[0, 2^63)")
         if not self.lanes_forward_m and not self.lanes_reverse_m:
             raise ParameterError("road.lanes", 0, "at least one lane on some carriageway")
         for flow, lanes, name in (

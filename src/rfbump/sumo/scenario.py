@@ -247,6 +247,13 @@ class Demand:
             value = getattr(self, name)
             if not (0.0 <= value <= 4000.0):
                 raise ParameterError(f"demand.{name}", value, "[0, 4000] veh/h")
+        expected = (self.eastbound_vph + self.westbound_vph) * self.duration_s / 3600.0
+        if round(expected) < 1:
+            raise ParameterError(
+                "demand: vehicles in all, (eastbound_vph + westbound_vph) x duration_s / 3600",
+                expected,
+                "at least one (above 0.5)",
+            )
         if not (0.0 <= self.penetration <= 1.0):
             raise ParameterError("demand.penetration", self.penetration, "[0, 1]")
         if not self.classes:
