@@ -23,12 +23,13 @@ import math
 import numpy as np
 
 from rfbump.sim import engine
+from rfbump.sim.scenario import Scenario
 from rfbump.sim.sites import draw_sites, load_site_spec
 
 
-def site_passes(today: object, vehicles: int) -> tuple[int, int]:
+def site_passes(today: Scenario, vehicles: int) -> tuple[int, int]:
     """(passes, missed) on one site's scenario, marker mode, each vehicle alone."""
-    sc = today.with_overrides(vehicles=vehicles, positioning="marker")  # type: ignore[attr-defined]
+    sc = today.with_overrides(vehicles=vehicles, positioning="marker")
     marks = [
         (r.rsu_id, r.zone_start_m - r.carriageway * r.marker.distance_m, r.carriageway)
         for r in sc.rsus

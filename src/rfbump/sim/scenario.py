@@ -730,9 +730,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     site = _table(data.get("site", {}), source, "site")
     _check_keys(site, {"lat_deg", "lon_deg", "bearing_deg"}, source, "site")
     gnss = _parse_gnss(_table(data.get("gnss", {}), source, "gnss"), source)
-    seed = _int(data, "seed", 1, source, "")
-    if not (0 <= seed < 2**63):
-        raise _fail(source, "seed", f"{seed} is out of range: allowed [0, 2^63)")
+    seed = _int(data, "seed", 1, source, "")  # its range: Scenario checks it
     try:
         return Scenario(
             name=name,

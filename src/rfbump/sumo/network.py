@@ -299,7 +299,7 @@ def write_queue_detectors(
                 [
                     r.zone_length_m
                     for r in scenario.rsus
-                    if r.carriageway == cw and math.isclose(scenario.rsu_site_m(r), site_x)
+                    if r.carriageway == cw and math.isclose(road.site_of(r), site_x)
                 ]
                 + [road.physical_bump_length_m]
             )

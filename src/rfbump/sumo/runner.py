@@ -195,7 +195,7 @@ class Prepared:
         length = sc.road.length_m
         for r in sc.rsus:
             code = CW_CODE[r.carriageway]
-            lo = sc.rsu_site_m(r)
+            lo = sc.road.site_of(r)
             along = lo if r.carriageway == "eastbound" else length - lo - self.bump_length_m
             j = int(np.argmin(np.abs(starts[code] - along)))
             zones[code, j] = r.zone_length_m

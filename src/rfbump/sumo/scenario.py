@@ -314,10 +314,6 @@ class SumoScenario:
         step = self.sim.sumo.step_length_s
         return self.sim.dt_s if step is None else step
 
-    def rsu_site_m(self, rsu: Rsu) -> float:
-        """West edge x of the bump site ``rsu`` protects [m]."""
-        return self.road.site_of(rsu)
-
     def with_seed(self, seed: int) -> SumoScenario:
         """The same scenario with another seed."""
         return cosim_plan(replace(self.sim, seed=seed))
