@@ -337,6 +337,13 @@ def test_a_marker_frame_counts_only_while_a_fresh_beacon_announces_it(
         verifier.process(p.MarkerFrame(8, 150.0, 3).to_bytes(), T0_MS + 10)
     with pytest.raises(errors.UnannouncedMarkerError):  # the announcement is 2 s old
         verifier.process(marker, T0_MS + 2001)
+    # a marker group's lead announces the zone MARKER_LEAD_M further; nothing else does
+    lead = p.MarkerFrame(7, 150.0 + p.MARKER_LEAD_M, 4)
+    assert verifier.process(lead.to_bytes(), T0_MS + 10) == lead
+    assert verifier.is_lead(lead)
+    assert not verifier.is_lead(p.MarkerFrame(7, 150.0, 5))
+    with pytest.raises(errors.UnannouncedMarkerError):
+        verifier.process(p.MarkerFrame(7, 150.0 + 2 * p.MARKER_LEAD_M, 6).to_bytes(), T0_MS + 10)
     # a beacon without a marker withdraws the announcement
     later = make_beacon(seq=101, time_ms=T0_MS + 100)
     verifier.verify(p.encode_beacon(later, signer), T0_MS + 100)

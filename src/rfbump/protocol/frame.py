@@ -121,7 +121,8 @@ beside the road a known distance before the zone) about 100 times a second::
 
 A marker frame is not signed (at 100 Hz from a coin-cell-sized transmitter a
 signature costs too much); a receiver acts on it only while a beacon of its
-RSU, verified and fresh, announces a marker at the same distance.
+RSU, verified and fresh, announces a marker at the same distance, or (a
+group's lead marker) :data:`MARKER_LEAD_M` further.
 
 Certificate (127 bytes)::
 
@@ -308,6 +309,12 @@ BEARING_RAW_MAX: Final = 35999
 BEARING_RAW_BOTH: Final = 0xFFFF
 MARKER_RAW_NONE: Final = 0xFFFF
 MARKER_RAW_MAX: Final = 0xFFFE  # 6553.4 m
+#: A marker group's lead marker stands this far before the marker the beacon
+#: announces (along the served direction) and its frames say so: a vehicle on
+#: the served carriageway passes the lead first, one on the other carriageway
+#: last, so the order of the two passes gives the direction of travel, as a
+#: balise group does for a train [m].
+MARKER_LEAD_M: Final = 10.0
 TIME_MOD_MS: Final = 1 << 16  # a geometry frame's time, modulo this [ms]
 U16_MAX: Final = 0xFFFF
 U32_MAX: Final = 0xFFFF_FFFF

@@ -51,7 +51,9 @@ beacon's (5b). A geometry frame never changes a secured beacon.
 
 A marker frame is unsigned; it is accepted only while the last beacon
 accepted from its RSU, at most ``max_age_ms`` old, announces a marker at the
-same distance (:class:`~rfbump.errors.UnannouncedMarkerError` otherwise). A
+same distance, or a marker group's lead marker
+(:data:`~rfbump.protocol.frame.MARKER_LEAD_M` further;
+:class:`~rfbump.errors.UnannouncedMarkerError` otherwise). A
 compact beacon's announcement does not replace a fresh secured one.
 
 The verifier keeps state (certificates, revocations, the last sequence number
@@ -96,6 +98,7 @@ from rfbump.protocol.crypto import (
     verify_signature,
 )
 from rfbump.protocol.frame import (
+    MARKER_LEAD_M,
     MARKER_RAW_NONE,
     TYPE_NAME,
     U48_MAX,
@@ -515,11 +518,20 @@ class Verifier:
             table.popitem(last=False)
         return geometry
 
+    def is_lead(self, marker: MarkerFrame) -> bool:
+        """Whether an accepted marker frame is its group's lead (:data:`MARKER_LEAD_M` out)."""
+        entry = self._markers.get(marker.rsu_id)
+        if entry is None or entry[0] == MARKER_RAW_NONE:
+            return False
+        return round(marker.distance_m * 10) == entry[0] + round(MARKER_LEAD_M * 10)
+
     def _check_marker(self, marker: MarkerFrame, now_ms: int) -> MarkerFrame:
         entry = self._markers.get(marker.rsu_id)
         fresh = entry is not None and now_ms - entry[1] <= self.tolerances.max_age_ms
         announced = entry[0] if entry is not None and fresh else MARKER_RAW_NONE
-        if announced != round(marker.distance_m * 10):
+        said_raw = round(marker.distance_m * 10)
+        lead_raw = round(MARKER_LEAD_M * 10)
+        if announced == MARKER_RAW_NONE or said_raw not in (announced, announced + lead_raw):
             said = None if announced == MARKER_RAW_NONE else announced / 10
             raise UnannouncedMarkerError(marker.rsu_id, marker.distance_m, said)
         return marker
