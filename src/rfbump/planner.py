@@ -301,8 +301,15 @@ class MarkerPlan:
     margin_m: float
     marker_before_zone_m: float
 
+    @property
+    def lead_before_zone_m(self) -> float:
+        """Where the marker group's lead stands, before the zone start [m]."""
+        from rfbump.protocol.frame import MARKER_LEAD_M
+
+        return self.marker_before_zone_m + MARKER_LEAD_M
+
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {**asdict(self), "lead_before_zone_m": self.lead_before_zone_m}
 
 
 #: The fix's spread and the odometer's over the marker's distance, allowed for [m].

@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 
 from rfbump import paper
+from rfbump import protocol as p
 from rfbump.hil.compare import EQUAL, TOLERANCES
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -143,12 +144,14 @@ def test_marker_mode_with_real_agents(runs: dict[str, dict[str, Any]]) -> None:
     assert h["rig"]["marker_frames_from_rsu"] > 500  # 100 Hz while the zone is in force
     assert h["rig"]["marker_forwarded"] > 20  # heard only near the marker
     assert h["ivu_frames"]["marker_frames"] > 20
-    (fix,) = h["ivu_marker_passes"]  # one confirmed pass of RSU 1's marker
-    assert fix["rsu_id"] == 1
-    # The pass fix on the odometer against where the marker stands (the odometer
+    # One confirmed pass of each of RSU 1's group: its lead first (the served direction).
+    lead, fix = h["ivu_marker_passes"]
+    assert (lead["rsu_id"], lead["lead"], fix["rsu_id"], fix["lead"]) == (1, True, 1, False)
+    # The pass fixes on the odometer against where the markers stand (the odometer
     # reads long by the simulator's vehicle 0's scale error, 0.89 % here).
     marker_x = 450.0 + 80.0 - 150.0
     assert abs(fix["odometer_m"] / h["odometer_scale"] - marker_x) < 4.0
+    assert abs(lead["odometer_m"] / h["odometer_scale"] - (marker_x - p.MARKER_LEAD_M)) < 4.0
 
 
 def test_hil_agrees_with_the_simulator_marker(runs: dict[str, dict[str, Any]]) -> None:

@@ -37,6 +37,7 @@ from rfbump.backends.vehicle_bus import (
 )
 from rfbump.errors import ConfigError
 from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range, stop_process_group
+from rfbump.ivu import belief as bf
 from rfbump.ivu import kernel
 from rfbump.ivu.geometry import offset
 from rfbump.ivu.limiter import SimLimiter
@@ -277,6 +278,36 @@ def test_a_marker_pass_becomes_the_controllers_marker_input(site: Site) -> None:
     k = _slot(agent, 3)
     assert agent.state.SI[0, k, kernel.SI_MARKED] == 1  # the belief took the fix
     assert agent.state.SF[0, k, kernel.SF_MARK] == pytest.approx(150.0)
+
+
+def test_a_marker_groups_two_passes_each_reach_the_controller(site: Site) -> None:
+    """The group's lead (its frames say 160 m) peaks 10 m before the marker (150 m)."""
+    agent = site.agent(vehicle=FixedSpeedVehicle(speed_kmh=54.0))  # 15 m/s
+    site.heard(agent, site.signer.certificate_frame())
+    agent.tick(site.clock.t)
+    t0 = site.clock.t
+    seq = 0
+    for tick in range(1, 120):
+        site.clock.t = t0 + 0.1 * tick
+        site.heard(agent, site.beacon(marker_distance_m=150.0), -75.0)
+        for j in range(10):
+            tf = t0 + 0.1 * (tick - 1) + 0.01 * j
+            for peak, distance in ((50.0, 150.0 + p.MARKER_LEAD_M), (60.0, 150.0)):
+                u = 15.0 * (tf - t0) - peak
+                rssi = -55.0 - 0.08 * u * u
+                if rssi > -95.0:
+                    seq += 1
+                    frame = p.MarkerFrame(3, distance, seq % 65536).to_bytes()
+                    agent.handle(RadioMessage(frame, rssi, tf))
+        agent.tick(site.clock.t)
+    passes = [e for e in _events(site.tmp / "ivu.log") if e["event"] == "marker_pass"]
+    assert [(e["rsu_id"], e["lead"]) for e in passes] == [(3, True), (3, False)]
+    assert [e["odometer_m"] for e in passes] == [pytest.approx(50.0, abs=1.0),
+                                                 pytest.approx(60.0, abs=1.0)]  # fmt: skip
+    k = _slot(agent, 3)
+    assert agent.state.SI[0, k, kernel.SI_MARKED] == 2  # the belief took both fixes
+    # In the served order: the served carriageway, beyond doubt.
+    assert math.exp(agent.state.HF[0, k, 0, bf.HF_LOGW]) > 0.99
 
 
 # --- GNSS ------------------------------------------------------------------------------------

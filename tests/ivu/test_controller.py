@@ -178,11 +178,13 @@ def test_the_other_carriageway_passing_the_marker_is_slowed_at_most_mildly() -> 
 
 def test_a_receiver_that_sounds_like_the_other_carriageway_still_stops_at_the_marker() -> None:
     # 15 dB weaker than the survey's receiver (5 deviations of the offset the model
-    # allows): its RSSI is the other carriageway's (15 dB down), and a third of them set
-    # the RSU aside on it. The marker's fix is evidence the RSSI did not have: it
-    # brings the zone back, 200 m out, in time to brake.
+    # allows): its RSSI is the other carriageway's (15 dB down). The marker's fix, 200 m
+    # out, is evidence the RSSI did not have. Before the radio's evidence was bounded
+    # after a fix (kernel._radio_reweigh), the frames that followed set the RSU aside
+    # again for 7 of these 20 vehicles on their way from the marker to the zone; now
+    # none, and every one meets the zone at its speed.
     d = drive(n=20, seed=11, marker_before_zone_m=200.0, receiver_offset_db=-15.0, stop_at_m=1300.0)
-    assert (d.state == int(IvuMode.IGNORING)).any(axis=0).mean() > 0.25
+    assert not (d.state == int(IvuMode.IGNORING)).any()
     assert (d.max_speed_in(d.zone_start_m, d.zone_end_m) <= ZONE + 1e-9).all()
 
 

@@ -201,3 +201,37 @@ def test_a_marker_not_yet_passed_keeps_the_zone_beyond_it() -> None:
             nearest.append(ahead[sel].min())
     assert len(nearest) >= 25
     assert min(nearest) >= 210.0 - 19.0 - 50.0
+
+
+def test_a_marker_group_is_two_transmitters_passed_in_the_order_of_travel() -> None:
+    """Each RSU's marker and its lead 10 m further out; each carriageway meets them in turn."""
+    from rfbump.protocol.frame import MARKER_LEAD_M
+
+    sc = scenarios.load("highway").with_overrides(vehicles=12, positioning="marker")
+    lanes = engine.scenario_lanes(sc)
+    m = engine._markers(sc, lanes, 0.0, sc.road_length_m)
+    rsus = [r for r in sc.rsus if r.marker is not None and r.enabled]
+    assert m["marker_x"].size == 2 * len(rsus)
+    for r in rsus:
+        rows = np.flatnonzero(m["marker_rsu"] == r.rsu_id)
+        lead = rows[m["marker_lead"][rows]]
+        own = rows[~m["marker_lead"][rows]]
+        assert m["marker_x"][own] == pytest.approx(r.marker_x_m)
+        assert m["marker_x"][lead] == pytest.approx(r.marker_x_m - r.carriageway * MARKER_LEAD_M)
+    res = engine.run(sc, engine.RunOptions(independent=True, trace_vehicles=12))
+    t = {k: np.asarray(v) for k, v in res.traces.items()}
+    served = {r.rsu_id: r.carriageway for r in rsus}
+    orders = set()
+    for v in np.unique(t["vehicle"]):
+        sel = (t["vehicle"] == v) & (t["marker_rsu"] >= 0)
+        for rid in np.unique(t["marker_rsu"][sel]):
+            leads = t["marker_lead"][sel & (t["marker_rsu"] == rid)]
+            if leads.size == 2:
+                on_served = int(res.direction[v]) == served[int(rid)]
+                orders.add((on_served, tuple(bool(x) for x in leads)))
+    # The served carriageway passes the lead first, the other the marker first.
+    assert orders == {(True, (True, False)), (False, (False, True))}
+    # Without its lead, a marker is one transmitter.
+    single = [replace(r, marker=replace(r.marker, lead=False)) if r.marker else r for r in sc.rsus]
+    alone = sc.with_overrides(rsus=tuple(single))
+    assert engine._markers(alone, lanes, 0.0, sc.road_length_m)["marker_x"].size == len(rsus)

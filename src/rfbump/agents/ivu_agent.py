@@ -14,7 +14,8 @@ is the user's guide. Every tick (``tick_s``, 0.1 s) it
    cache, a revocation is applied and logged, a geometry frame is kept by
    the verifier for its RSU's compact beacons (which it pairs as the
    protocol module says), a marker frame goes to the marker pass detector
-   (:func:`rfbump.ivu.marker.frame`, at the odometer of its arrival), and
+   (:func:`rfbump.ivu.marker.frame`, at the odometer of its arrival; one
+   follower per transmitter, a group's lead told by its distance), and
    a beacon becomes one of the tick's frames for the controller
    (:class:`rfbump.ivu.controller.Frames`: its RSSI and payload, with the
    zone's geometry). Anything that fails is counted by reason and dropped,
@@ -648,7 +649,9 @@ class IvuAgent:
             self.counts["marker_frames"] += 1
             odo = self._odometer_at(msg.timestamp_s)
             if math.isfinite(msg.rssi_dbm) and math.isfinite(odo):
-                mk.frame(self.markers, 0, int(result.rsu_id), float(msg.rssi_dbm), odo)
+                # The detector follows each transmitter: a group's two share their RSU.
+                key = 2 * int(result.rsu_id) + int(self.verifier.is_lead(result))
+                mk.frame(self.markers, 0, key, float(msg.rssi_dbm), odo)
             else:
                 self.counts["marker_frames_unplaced"] += 1
         elif isinstance(result, p.GeometryFrame):
@@ -786,11 +789,12 @@ class IvuAgent:
         if self.config.road_start and self.first_boot and self.ticks == 0:
             self.state.listening_since(reading.odometer_m)
             self.state.no_pole_before(reading.odometer_m)
-        mid, fix_odo = mk.tick(self.markers, 0, self._odometer_at(now_s))
+        key, fix_odo = mk.tick(self.markers, 0, self._odometer_at(now_s))
+        mid, lead = (key // 2, key % 2 == 1) if key >= 0 else (-1, False)
         if mid >= 0:
             self.counts["marker_passes"] += 1
             self.log.log(
-                "marker_pass", rsu_id=int(mid), odometer_m=round(float(fix_odo), 2),
+                "marker_pass", rsu_id=int(mid), lead=lead, odometer_m=round(float(fix_odo), 2),
                 behind_m=round(self._odometer_at(now_s) - float(fix_odo), 2),
             )  # fmt: skip
         inputs = ctl.TickInputs.make(
@@ -803,6 +807,7 @@ class IvuAgent:
             heading_deg=_NAN if reading.heading_deg is None else reading.heading_deg,
             marker_rsu_id=int(mid),
             marker_odometer_m=float(fix_odo),
+            marker_lead=lead,
             **gnss,
         )
         self.state, commands = ctl.step(self.state, inputs, self.params)

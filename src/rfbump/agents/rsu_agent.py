@@ -57,6 +57,8 @@ The config file (every key, with its default)::
     log = "-"                         # "-" stdout, "stderr", or a file
     health_address = "127.0.0.1"
     health_port = 0                   # 0 = no HTTP health endpoint
+    marker_lead = false               # the marker group's lead transmitter is fitted:
+                                      # its frames (MARKER_LEAD_M further) go out too
 
     [radio]
     backend = "udp"                   # or "serial"; other keys go to the backend
@@ -230,6 +232,7 @@ class RsuConfig:
     log: str = "-"
     health_address: str = "127.0.0.1"
     health_port: int = 0
+    marker_lead: bool = False
     radio_backend: str = "udp"
     radio_options: dict[str, Any] = field(default_factory=dict)
     marker_radio_backend: str | None = None
@@ -313,6 +316,7 @@ class RsuConfig:
             log=t("log", "-", str),
             health_address=t("health_address", "127.0.0.1", str),
             health_port=t("health_port", 0, int),
+            marker_lead=t("marker_lead", False, bool),
         )
         no_leftovers(rsu, file=file, where="rsu")
         kwargs["radio_backend"] = take(radio, "backend", "udp", str, file=file, where="radio")
@@ -636,12 +640,17 @@ class RsuAgent:
             return False
         distance = self.settings.marker_distance_m
         assert distance is not None  # the settings require it with the marker enabled
-        frame = p.MarkerFrame(self.config.rsu_id, distance, self._marker_seq).to_bytes()
-        if self._send(frame, now_s, self.marker_radio, counted=False):
-            self._marker_seq = (self._marker_seq + 1) % 65536
+        seq = self._marker_seq
+        frame = p.MarkerFrame(self.config.rsu_id, distance, seq).to_bytes()
+        sent = self._send(frame, now_s, self.marker_radio, counted=False)
+        if self.config.marker_lead:
+            # The group's lead, MARKER_LEAD_M further out, on the same schedule.
+            lead = p.MarkerFrame(self.config.rsu_id, distance + p.MARKER_LEAD_M, seq).to_bytes()
+            sent = self._send(lead, now_s, self.marker_radio, counted=False) or sent
+        if sent:
+            self._marker_seq = (seq + 1) % 65536
             self.markers_sent += 1
-            return True
-        return False
+        return sent
 
     def _send(
         self, frame: bytes, now_s: float, radio: RadioBus | None = None, *, counted: bool = True

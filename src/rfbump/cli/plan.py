@@ -94,6 +94,10 @@ def _print_marker(plan: MarkerPlan) -> None:
     table.add_row(
         "=> marker stands before the zone, at least", f"{plan.marker_before_zone_m:.0f} m"
     )
+    table.add_row(
+        "   its group's lead (direction of travel), at least",
+        f"{plan.lead_before_zone_m:.0f} m",
+    )
     Console().print(table)
 
 

@@ -138,9 +138,13 @@ def rsu_link(scenario: Scenario, rsu: RsuSpec, lane_y_m: float, rng: np.random.G
 
 
 def marker_link(
-    scenario: Scenario, rsu: RsuSpec, lane_y_m: float, rng: np.random.Generator
+    scenario: Scenario,
+    rsu: RsuSpec,
+    lane_y_m: float,
+    rng: np.random.Generator,
+    lead: bool = False,
 ) -> Link:
-    """The link of ``rsu``'s marker to a vehicle in the lane at ``lane_y_m`` [m].
+    """The link of ``rsu``'s marker (or its group's lead) to a vehicle in the lane at ``lane_y_m``.
 
     The marker's shadowing (``shadowing_db`` over ``decorrelation_m``) is its own.
     """
@@ -150,7 +154,7 @@ def marker_link(
 
     m = rsu.marker
     assert m is not None
-    mch, tx = marker_radio(scenario, rsu)
+    mch, tx = marker_radio(scenario, rsu, lead)
     mch = replace(mch, shadowing_db=m.shadowing_db, decorrelation_m=m.decorrelation_m)
     return Link(mch, tx, lane_y_m, rng)
 

@@ -22,7 +22,7 @@ import numpy as np
 from rfbump import protocol as p
 from rfbump.backends.radio import open_radio
 from rfbump.backends.vehicle_bus import VEHICLE_STATE_ID, encode_vehicle_state
-from rfbump.errors import AgentError, ParameterError
+from rfbump.errors import AgentError, FrameError, ParameterError
 from rfbump.sim import engine, sensors
 from rfbump.units import kmh_to_mps, mps_to_kmh
 
@@ -130,6 +130,12 @@ class Rig:
         self.link: Link = rsu_link(sc, site.rsu, site.lane_y_m, self.rng)
         self.mlink: Link | None = (
             marker_link(sc, site.rsu, site.lane_y_m, self.rng) if site.uses_marker else None
+        )
+        # The group's lead marker: its own transmitter, so its own link.
+        self.mlead: Link | None = (
+            marker_link(sc, site.rsu, site.lane_y_m, self.rng, lead=True)
+            if site.uses_marker_lead
+            else None
         )
         self.trace = Trace()
         self.counts: dict[str, int] = dict.fromkeys(_COUNTS, 0)
@@ -268,7 +274,22 @@ class Rig:
             return
         while (msg := self.mrx.recv(timeout_s=0.0)) is not None:
             self.counts["marker_frames_from_rsu"] += 1
-            self._through(msg.data, self.mlink, t, "marker_")
+            self._through(msg.data, self._marker_link_of(msg.data), t, "marker_")
+
+    def _marker_link_of(self, data: bytes) -> Link:
+        """The link a marker frame takes: the lead's if it announces the lead's distance."""
+        assert self.mlink is not None
+        m = self.site.rsu.marker
+        if self.mlead is None or m is None:
+            return self.mlink
+        try:
+            frame = p.parse_frame(data).message
+        except FrameError:
+            return self.mlink
+        lead = m.distance_m + p.MARKER_LEAD_M
+        if isinstance(frame, p.MarkerFrame) and abs(frame.distance_m - lead) < 0.05:
+            return self.mlead
+        return self.mlink
 
     def _through(self, data: bytes, link: Link, t: float, kind: str) -> None:
         if self.faults.dropping(t):

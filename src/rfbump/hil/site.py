@@ -77,6 +77,11 @@ class HilSite:
         return self.positioning == "marker" and self.rsu.marker is not None
 
     @property
+    def uses_marker_lead(self) -> bool:
+        """Whether the marker leads a group of two (its lead transmits too)."""
+        return self.uses_marker and self.rsu.marker is not None and self.rsu.marker.lead
+
+    @property
     def zone_start_m(self) -> float:
         """Zone start on the road [m]."""
         return self.rsu.zone_start_m
@@ -266,6 +271,7 @@ def write_site(
         f'key_file = "{keys.rsu_key}"\ncertificate_file = "{keys.rsu_certificate}"\n'
         f'state_dir = "{work / "rsu-state"}"\nsettings_file = "{work / "settings.toml"}"\n'
         f"beacon_rate_hz = {float(sc.channel.beacon_rate_hz)!r}\ntelemetry_interval_s = 5.0\n"
+        f"marker_lead = {'true' if site.uses_marker_lead else 'false'}\n"
         f'\n[radio]\nbackend = "udp"\naddress = "127.0.0.1"\nport = {ports["rig"]}\n'
         + marker_radio,
         encoding="utf-8",

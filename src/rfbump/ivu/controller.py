@@ -462,8 +462,10 @@ class Frames:
 class TickInputs:
     """What the IVU learns in one tick; per-vehicle arrays of shape ``(n,)``.
 
-    ``marker_rsu_id``/``marker_odometer_m``: a marker pass its detector
-    confirmed this tick (-1: none) and the odometer at the marker.
+    ``marker_rsu_id``/``marker_odometer_m``/``marker_lead``: a marker pass
+    its detector confirmed this tick (-1: none), the odometer at the marker,
+    and whether it was its group's lead (its frames announce the zone
+    :data:`rfbump.protocol.frame.MARKER_LEAD_M` further than the beacon does).
     ``gnss_*``: the latest fix (``gnss_valid`` False: none), its stated
     accuracy [m], course over ground [deg] (NaN: unknown) and time [s].
     ``heading_deg``: a heading from the vehicle itself (NaN: none).
@@ -477,6 +479,7 @@ class TickInputs:
     heading_deg: FloatArray
     marker_rsu_id: IntArray
     marker_odometer_m: FloatArray
+    marker_lead: BoolArray
     gnss_valid: BoolArray
     gnss_lat_deg: FloatArray
     gnss_lon_deg: FloatArray
@@ -497,6 +500,7 @@ class TickInputs:
         heading_deg: npt.ArrayLike = np.nan,
         marker_rsu_id: npt.ArrayLike = -1,
         marker_odometer_m: npt.ArrayLike = np.nan,
+        marker_lead: npt.ArrayLike = False,
         gnss_valid: npt.ArrayLike = False,
         gnss_lat_deg: npt.ArrayLike = np.nan,
         gnss_lon_deg: npt.ArrayLike = np.nan,
@@ -519,6 +523,7 @@ class TickInputs:
             heading_deg=_arr(heading_deg, n, f, "heading_deg"),
             marker_rsu_id=_arr(marker_rsu_id, n, i, "marker_rsu_id"),
             marker_odometer_m=_arr(marker_odometer_m, n, f, "marker_odometer_m"),
+            marker_lead=_arr(marker_lead, n, b, "marker_lead"),
             gnss_valid=_arr(gnss_valid, n, b, "gnss_valid"),
             gnss_lat_deg=_arr(gnss_lat_deg, n, f, "gnss_lat_deg"),
             gnss_lon_deg=_arr(gnss_lon_deg, n, f, "gnss_lon_deg"),
@@ -597,7 +602,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         _first_index(fr.vehicle, n), fr.rsu_id, fr.rssi_dbm, fr.decoded, fr.verified,
         kmh_to_mps(fr.zone_speed_kmh), fr.zone_length_m, fr.zone_offset_m, fr.marker_offset_m,
         fr.bearing_deg, fr.zone_lat_deg, fr.zone_lon_deg, f_odo,
-        inputs.marker_rsu_id, inputs.marker_odometer_m,
+        inputs.marker_rsu_id, inputs.marker_odometer_m, inputs.marker_lead,
         inputs.gnss_valid, inputs.gnss_lat_deg, inputs.gnss_lon_deg, inputs.gnss_sigma_m,
         inputs.gnss_course_deg, inputs.gnss_time_s,
         _packed_cached(params), tb.tab, tb.noise, tb.ids,

@@ -62,6 +62,7 @@ from rfbump.ivu import marker as mk
 from rfbump.ivu import sitetable as st
 from rfbump.ivu.geometry import along_cross, angle_diff_deg
 from rfbump.jit import jit_inline, jit_nrt_free
+from rfbump.protocol.frame import MARKER_LEAD_M
 
 #: Slots (RSUs tracked at once) per vehicle.
 SLOTS = 8
@@ -97,10 +98,12 @@ P_COUNT = 29
 
 # Per-slot floats (SF, shape (n, SLOTS, SF_ROWS)).
 (SF_OFF, SF_LEN, SF_VZ, SF_MARK, SF_LAT0, SF_LON0, SF_COSLAT, SF_SINB, SF_COSB, SF_FIRST,
- SF_HEARD_T, SF_HEARD_S, SF_ZLO, SF_ZEND, SF_ZMED, SF_ZSD, SF_W, SF_RANGE,
- SF_SILENT_S, SF_CARRY, SF_ZLO_T, SF_ZEND_T, SF_UNSEEN) = range(23)  # fmt: skip
-SF_ROWS = 23
-# Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)).
+ SF_HEARD_T, SF_HEARD_S, SF_ZLO, SF_ZEND, SF_ZMED, SF_ZSD, SF_W, SF_RANGE, SF_SILENT_S,
+ SF_CARRY, SF_ZLO_T, SF_ZEND_T, SF_UNSEEN, SF_FIXED, SF_RADIO_LLR) = range(25)  # fmt: skip
+SF_ROWS = 25
+# Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)); SI_MARKED: marker fixes taken, SF_FIXED:
+# the last one's marker distance (a group's two markers are told apart by it), and
+# SF_RADIO_LLR the radio's carriageway evidence since the first (:func:`_radio_reweigh`).
 SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
 SI_ROWS = 8
 # Per-vehicle floats (VF) and ints (VI).
@@ -108,8 +111,8 @@ SI_ROWS = 8
 # its id (NaN: none), the odometer at the fix, the fix's deviation and the weight
 # the served carriageway had when its RSU was set aside (NaN: never tracked).
 (VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER, VF_LAST_T, VF_PEND_ID, VF_PEND_ODO,
- VF_PEND_SIG, VF_PEND_W) = range(9)  # fmt: skip
-VF_ROWS = 9
+ VF_PEND_SIG, VF_PEND_W, VF_PEND_LEAD) = range(10)  # fmt: skip
+VF_ROWS = 10
 #: The tick assumed when the time since the last is unknown (the first) or implausible [s].
 DEFAULT_TICK_S = 0.1
 #: Frames in a row whose payload did not decode before they mean the fallback zone.
@@ -158,6 +161,7 @@ def _open_slot(
     SF[i, k, SF_LEN] = length
     SF[i, k, SF_VZ] = vz
     SF[i, k, SF_MARK] = mark
+    SF[i, k, SF_FIXED] = math.nan
     SF[i, k, SF_FIRST] = s
     SF[i, k, SF_HEARD_T] = t
     SF[i, k, SF_HEARD_S] = s
@@ -262,6 +266,46 @@ def _set_aside(SF: Any, SI: Any, IG: Any, i: int, k: int, s: float, kind: float)
 
 
 @jit_inline
+def _save(GP: Any, i: int, k: int, h: int, tmp: Any) -> None:
+    """Copy the cells of belief ``(i, k, h)`` to ``tmp`` (:func:`_restore` puts them back)."""
+    for j in range(bf.CELLS):
+        tmp[j] = GP[i, k, h, j]
+
+
+@jit_inline
+def _restore(GP: Any, i: int, k: int, h: int, tmp: Any) -> None:
+    for j in range(bf.CELLS):
+        GP[i, k, h, j] = tmp[j]
+
+
+@jit_inline
+def _radio_reweigh(SF: Any, SI: Any, HF: Any, i: int, k: int, ev0: float, ev1: float) -> None:
+    """The radio's (RSSI and silence) log evidence: all of it before a marker fix, bounded after.
+
+    Once a marker has fixed the slot, the radio's evidence on the carriageway
+    is that of a model which fails, with :data:`rfbump.ivu.belief.RSSI_FAILURE`,
+    in a way that fits neither carriageway's profile (a site drifted since its
+    survey): the likelihood ratio of everything heard since the fix,
+    :math:`[(1-f) L_0 + f L_m] / [(1-f) L_1 + f L_m]` with the failed model's
+    :math:`L_m` as good as the better of the two, lies within
+    :math:`[f/(1-f), (1-f)/f]`. Nor does it move the pole a fix placed
+    (:func:`_rssi`, :func:`_silence`): the same model error, correlated over the
+    whole approach, would drag the fix over thousands of frames; odometry
+    carries the fix to the zone, as it carries a balise's for a train.
+    """
+    if SI[i, k, SI_MARKED] == 0:
+        _reweigh(HF, i, k, ev0, ev1)
+        return
+    if HF[i, k, 0, bf.HF_ALIVE] <= 0 or HF[i, k, 1, bf.HF_ALIVE] <= 0:
+        return
+    cap = math.log((1.0 - bf.RSSI_FAILURE) / bf.RSSI_FAILURE)
+    was = SF[i, k, SF_RADIO_LLR]
+    now = was + ev0 - ev1
+    SF[i, k, SF_RADIO_LLR] = now
+    _reweigh(HF, i, k, min(max(now, -cap), cap) - min(max(was, -cap), cap), 0.0)
+
+
+@jit_inline
 def _reweigh(HF: Any, i: int, k: int, ev0: float, ev1: float) -> None:
     """Add each hypothesis's log evidence to its log weight and normalize the two.
 
@@ -290,23 +334,29 @@ def _rssi(
     i: int, k: int, s: float, t: float, rssi: float,
 ) -> None:  # fmt: skip
     row = SI[i, k, SI_ROW]
+    fixed = SI[i, k, SI_MARKED] > 0
     e0 = 0.0
     e1 = 0.0
     for h in range(2):
         if HF[i, k, h, bf.HF_ALIVE] <= 0:
             continue
+        if fixed:
+            _save(GP, i, k, h, tmp)
         # The log evidence of the frame under h (the prior summing to 1).
         ev_h = bf.rssi_update(
             HF, GP, GM, i, k, h, s, rssi, tab, row,
             noise[row, st.N_SHADOW], noise[row, st.N_FADE], noise[row, st.N_DECORR], P[P_TEMPER],
         )  # fmt: skip
-        bf.normalize(GP, i, k, h)
-        bf.regrid(HF, GP, GM, i, k, h, tmp)
+        if fixed:
+            _restore(GP, i, k, h, tmp)  # the fix's place stands (_radio_reweigh)
+        else:
+            bf.normalize(GP, i, k, h)
+            bf.regrid(HF, GP, GM, i, k, h, tmp)
         if h == 0:
             e0 = ev_h
         else:
             e1 = ev_h
-    _reweigh(HF, i, k, e0, e1)
+    _radio_reweigh(SF, SI, HF, i, k, e0, e1)
     SI[i, k, SI_DIRTY] = 1
     SF[i, k, SF_HEARD_T] = t
     SF[i, k, SF_HEARD_S] = s
@@ -325,22 +375,28 @@ def _silence(
     if s - SF[i, k, SF_SILENT_S] < max(0.5 * noise[row, st.N_DECORR], 2.0):
         return
     SF[i, k, SF_SILENT_S] = s
+    fixed = SI[i, k, SI_MARKED] > 0
     e0 = 0.0
     e1 = 0.0
     for h in range(2):
         if HF[i, k, h, bf.HF_ALIVE] <= 0:
             continue
+        if fixed:
+            _save(GP, i, k, h, tmp)
         ev = bf.silence_update(
             HF, GP, GM, i, k, h, s, tab, row, noise[row, st.N_SHADOW], noise[row, st.N_FADE],
             P[P_DETECT],
         )  # fmt: skip
-        bf.normalize(GP, i, k, h)
-        bf.regrid(HF, GP, GM, i, k, h, tmp)
+        if fixed:
+            _restore(GP, i, k, h, tmp)
+        else:
+            bf.normalize(GP, i, k, h)
+            bf.regrid(HF, GP, GM, i, k, h, tmp)
         if h == 0:
             e0 = ev
         else:
             e1 = ev
-    _reweigh(HF, i, k, e0, e1)
+    _radio_reweigh(SF, SI, HF, i, k, e0, e1)
     SI[i, k, SI_DIRTY] = 1
 
 
@@ -357,7 +413,7 @@ def _unseen_span(
     once the slot has its fix, or where its RSU has no marker.
     """
     mark = SF[i, k, SF_MARK]
-    if P[P_MK_MISS] <= 0.0 or math.isnan(mark) or SI[i, k, SI_MARKED] == 1:
+    if P[P_MK_MISS] <= 0.0 or math.isnan(mark) or SI[i, k, SI_MARKED] > 0:
         return 0.0, 0.0
     if HF[i, k, 0, bf.HF_ALIVE] <= 0:
         return 0.0, 0.0
@@ -368,7 +424,7 @@ def _unseen_span(
 
 @jit_inline
 def _pend(VF: Any, SI: Any, IG: Any, i: int, rid: int, fix_s: float, sigma: float,
-          s: float) -> None:  # fmt: skip
+          lead: bool, s: float) -> None:  # fmt: skip
     """A marker's fix for RSU ``rid``, which has no slot: kept until its beacon is heard.
 
     Its RSU may have been set aside (passed, or the other carriageway's) on
@@ -381,6 +437,7 @@ def _pend(VF: Any, SI: Any, IG: Any, i: int, rid: int, fix_s: float, sigma: floa
     VF[i, VF_PEND_ID] = rid
     VF[i, VF_PEND_ODO] = fix_s
     VF[i, VF_PEND_SIG] = sigma
+    VF[i, VF_PEND_LEAD] = 1.0 if lead else 0.0
     VF[i, VF_PEND_W] = math.nan
     for q in range(IGNORED):
         if IG[i, q, IG_ID] == rid and s < IG[i, q, IG_UNTIL]:
@@ -402,36 +459,60 @@ def _reopen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, VF: Any, tmp: Any, i: i
         w = min(max(w, 0.0), 1.0)
         HF[i, k, 0, bf.HF_LOGW] = math.log(w) if w > 0.0 else -745.0
         HF[i, k, 1, bf.HF_LOGW] = math.log(1.0 - w) if w < 1.0 else -745.0
-    _marker(SF, SI, HF, GP, GM, tmp, i, k, VF[i, VF_PEND_ODO], VF[i, VF_PEND_SIG])
+    _marker(
+        SF,
+        SI,
+        HF,
+        GP,
+        GM,
+        tmp,
+        i,
+        k,
+        VF[i, VF_PEND_ODO],
+        VF[i, VF_PEND_SIG],
+        VF[i, VF_PEND_LEAD] > 0.0,
+    )
     VF[i, VF_PEND_ID] = math.nan
 
 
 @jit_inline
 def _marker(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, i: int, k: int, fix_s: float,
-    sigma: float,
+    sigma: float, lead: bool,
 ) -> None:  # fmt: skip
-    """A marker's fix: the vehicle was level with the slot's marker at odometer ``fix_s``.
+    """A marker's fix: the vehicle was level with a marker of the slot's RSU at odometer ``fix_s``.
 
-    ``sigma``: the fix's deviation [m].
+    ``sigma``: the fix's deviation [m]; ``lead``: the marker is its group's
+    lead, :data:`rfbump.protocol.frame.MARKER_LEAD_M` before the one the
+    beacon announces.
 
+    The slot's first fix meets a belief from RSSI, which may be confidently
+    wrong: the belief is moved onto the fix's window and doubted
+    (:func:`rfbump.ivu.belief.fix_window`, :func:`rfbump.ivu.belief.doubt`).
+    A later fix, from the other marker of a group, meets a belief placed by
+    the first and is a plain fix: under each carriageway the two markers
+    come in opposite orders, so the pair says which one the vehicle is on.
     (No fix says nothing: a marker missed, or not yet passed, is not taken
     for evidence of where the vehicle is.)
     """
-    mark = SF[i, k, SF_MARK]
-    if math.isnan(mark) or math.isnan(fix_s) or SI[i, k, SI_MARKED] == 1:
+    mark = SF[i, k, SF_MARK] + (MARKER_LEAD_M if lead else 0.0)
+    if math.isnan(mark) or math.isnan(fix_s) or mark == SF[i, k, SF_FIXED]:
         return
+    first = SI[i, k, SI_MARKED] == 0
     c = SF[i, k, SF_OFF] - mark  # the marker, from the pole along the served direction
-    bf.doubt(HF, i, k)
+    if first:
+        bf.doubt(HF, i, k)
     e0 = 0.0
     e1 = 0.0
     for h in range(2):
         if HF[i, k, h, bf.HF_ALIVE] <= 0:
             continue
         ch = c if h == 0 else -c
-        # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
-        w = 10.0 * sigma + 2.0
-        bf.fix_window(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, SF[i, k, SF_RANGE], tmp)
+        if first:
+            # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
+            w = 10.0 * sigma + 2.0
+            bf.fix_window(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, SF[i, k, SF_RANGE],
+                          tmp)  # fmt: skip
         ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, sigma)
         bf.normalize(GP, i, k, h)
         bf.regrid(HF, GP, GM, i, k, h, tmp)
@@ -439,8 +520,12 @@ def _marker(
             e0 = ev
         else:
             e1 = ev
-    SI[i, k, SI_MARKED] = 1
-    SF[i, k, SF_CARRY] = abs(mark)  # odometry now carries the belief from the marker
+    if first:
+        SF[i, k, SF_RADIO_LLR] = 0.0
+    SI[i, k, SI_MARKED] += 1
+    SF[i, k, SF_FIXED] = mark
+    # Odometry now carries the belief from the marker nearest the zone.
+    SF[i, k, SF_CARRY] = abs(mark) if first else min(SF[i, k, SF_CARRY], abs(mark))
     _reweigh(HF, i, k, e0, e1)
     SI[i, k, SI_DIRTY] = 1
 
@@ -680,7 +765,7 @@ def step_rows(
     n: int, t_s: Any, v_mps: Any, odo_m: Any, exempt: Any, heading: Any,
     f_first: Any, f_rsu: Any, f_rssi: Any, f_dec: Any, f_ver: Any, f_vz: Any, f_len: Any,
     f_off: Any, f_mark: Any, f_bear: Any, f_lat: Any, f_lon: Any, f_odo: Any,
-    mk_rsu: Any, mk_odo: Any,
+    mk_rsu: Any, mk_odo: Any, mk_lead: Any,
     g_valid: Any, g_lat: Any, g_lon: Any, g_sigma: Any, g_course: Any, g_t: Any,
     P: Any, tab: Any, noise: Any, ids: Any,
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, VI: Any, IG: Any, tmp: Any,
@@ -724,7 +809,7 @@ def step_rows(
                 _silence(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t)
             if mk_rsu[i] == SI[i, k, SI_ID]:
                 _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i],
-                        _fix_sigma(P, noise, SI[i, k, SI_ROW], v))  # fmt: skip
+                        _fix_sigma(P, noise, SI[i, k, SI_ROW], v), mk_lead[i])  # fmt: skip
             lo_u, hi_u = _unseen_span(SF, SI, HF, P, i, k, s)
             if hi_u - lo_u >= 1.0:
                 SI[i, k, SI_DIRTY] = 1  # the marker's silence grows with every metre
@@ -737,7 +822,7 @@ def step_rows(
                 _gnss(SF, SI, HF, GF, P, i, k, s, t, math.nan, math.nan, math.nan, heading[i])
         if mk_rsu[i] >= 0:
             _pend(VF, SI, IG, i, mk_rsu[i], mk_odo[i],
-                  _fix_sigma(P, noise, _row_of(ids, mk_rsu[i]), v), s)  # fmt: skip
+                  _fix_sigma(P, noise, _row_of(ids, mk_rsu[i]), v), mk_lead[i], s)  # fmt: skip
         # 4. envelope
         lim = release
         bind = -1

@@ -10,7 +10,7 @@ The detector runs on the frame stream, before the controller (the radio
 layer of the IVU calls :func:`frame` for every marker frame and
 :func:`tick` once per controller tick; the simulator does the same with its
 simulated frames). Per vehicle it follows up to :data:`SLOTS` markers at
-once (two carriageways' markers can stand a few metres apart), each:
+once (two carriageways' marker groups can stand a few metres apart), each:
 
 - the RSSI, smoothed over distance with an exponential of length
   :data:`SMOOTH_M` (:math:`\\bar r \\leftarrow \\bar r + (1 - e^{-\\Delta s/L})(r - \\bar r)`);
@@ -52,9 +52,10 @@ MIN_FRAMES = 4
 #: The parabola's frames: within this of the maximum [dB] and of its place [m].
 FIT_DB = 10.0
 FIT_M = 20.0
-#: Frames kept for the fit, and markers followed at once.
+#: Frames kept for the fit, and markers followed at once (two carriageways' marker
+#: groups, four transmitters, can stand within metres of each other).
 RING = 96
-SLOTS = 3
+SLOTS = 6
 
 (MK_ID, MK_SMOOTH, MK_MAX, MK_MAX_ODO, MK_LAST_ODO, MK_FRAMES, MK_DONE_ID, MK_DONE_ODO,
  MK_LOW) = range(9)  # fmt: skip

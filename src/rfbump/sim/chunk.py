@@ -63,8 +63,9 @@ FRAME_KEYS = ("time_s", "vehicle", "x_m", "lane", "direction", "rsu_id", "rssi_d
 #: start of the tick and what it commanded, and its belief behind the command:
 #: the odometer it counts in, how far the zone start is by its median and by
 #: its risk quantile, the weight of "this carriageway", how many frames it
-#: heard, a marker fix (its offset on the odometer, the marker's RSU and
-#: where on the road the fix puts the vehicle), GNSS's along-road error and the alarm.
+#: heard, a marker fix (its offset on the odometer, the marker's RSU, where
+#: the fix puts the vehicle on the road, and whether the marker leads its
+#: group), GNSS's along-road error and the alarm.
 TRACE_KEYS = (
     "time_s",
     "vehicle",
@@ -86,6 +87,7 @@ TRACE_KEYS = (
     "marker_fix",
     "marker_rsu",
     "marker_x_m",
+    "marker_lead",
     "gnss_error_m",
     "alarm",
 )
@@ -204,6 +206,7 @@ class Chunk:
         }  # fmt: skip
         self.mk_id = np.full(m, -1, dtype=np.int64)
         self.mk_odo = np.full(m, np.nan)
+        self.mk_lead = np.zeros(m, dtype=np.bool_)
         self.odo_prev = np.zeros(m)
         self.odo_now = np.zeros(m)
         cap = max(m * nr, 1)
@@ -361,8 +364,15 @@ class Chunk:
                 sh.marker_decorr, sh.marker_fade, float(self.sc.channel.detect_dbm),
                 self.MS, self.MK, self.mk_id, self.mk_odo,
             )  # fmt: skip
+            # The detector's keys are transmitters: their RSU, and whether each leads its group.
+            key = self.mk_id[sl]
+            has = key >= 0
+            kk = np.maximum(key, 0)
+            self.mk_id[sl] = np.where(has, sh.marker_rsu[kk], -1)
+            self.mk_lead[sl] = has & sh.marker_lead[kk]
             out["marker_rsu_id"] = self.mk_id[sl]
             out["marker_odometer_m"] = self.mk_odo[sl]
+            out["marker_lead"] = self.mk_lead[sl]
         if self.sc.positioning == "gnss":
             g, gs = self.g_out, self.sc.gnss
             self.k_gnss(
@@ -526,6 +536,7 @@ class Chunk:
         tr["marker_rsu"].append(self.mk_id[sel].copy())
         # (After the tick's dynamics, F_XOLD is where the vehicle was at the controller.)
         tr["marker_x_m"].append(F[K.F_XOLD, sel] + back / self.scale[sel] * F[K.F_DIR, sel])
+        tr["marker_lead"].append(self.mk_lead[sel].copy())
         g = self.g_out
         err = np.where(g["valid"][sel], g["along"][sel] - F[K.F_X, sel], np.nan) * F[K.F_DIR, sel]
         tr["gnss_error_m"].append(err if self.sc.positioning == "gnss" else nan)
@@ -551,7 +562,7 @@ class Chunk:
             self.odo_now,
             self.best,
         )
-        rows1 += (self.nframes, self.mk_id, self.mk_odo, *self.g_out.values())
+        rows1 += (self.nframes, self.mk_id, self.mk_odo, self.mk_lead, *self.g_out.values())
         for a1 in rows1:
             a1[sl] = a1[order]
         self.MK[sl] = self.MK[order]

@@ -480,10 +480,12 @@ class _Shared:
     oracle: bool
     oracle_plan_mps2: float
     oracle_lag_s: float
-    # Markers simulated (positioning "marker"): position, RSU id, rate, earshot,
-    # link tables, channel.
+    # Markers simulated (positioning "marker"): position, the detector's key, the RSU
+    # and whether it is its group's lead, rate, earshot, link tables, channel.
     marker_x: FloatArray
     marker_ids: IntArray
+    marker_rsu: IntArray
+    marker_lead: npt.NDArray[np.bool_]
     marker_rate: FloatArray
     marker_range: FloatArray
     mtab_u0: FloatArray
@@ -696,8 +698,10 @@ def _payload(scenario: Scenario) -> dict[str, npt.NDArray[Any]]:
 MARKER_EARSHOT_M = 120.0
 
 
-def marker_radio(scenario: Scenario, rsu: RsuSpec) -> tuple[ChannelParams, Transmitter]:
-    """The channel and transmitter of ``rsu``'s marker (it must have one).
+def marker_radio(
+    scenario: Scenario, rsu: RsuSpec, lead: bool = False
+) -> tuple[ChannelParams, Transmitter]:
+    """The channel and transmitter of ``rsu``'s marker (it must have one), or of its group's lead.
 
     Its own channel (log-distance, exponent 2; Rician fading of the marker's
     K factor) with the scenario's receiver; the transmitter beside the served
@@ -711,6 +715,8 @@ def marker_radio(scenario: Scenario, rsu: RsuSpec) -> tuple[ChannelParams, Trans
     m = rsu.marker
     if m is None:
         raise ParameterError("rsu.marker", None, f"a marker on RSU {rsu.rsu_id}")
+    if lead and not m.lead:
+        raise ParameterError("rsu.marker.lead", False, f"a lead marker on RSU {rsu.rsu_id}")
     ch = scenario.channel
     mch = ChannelParams(
         pathloss=PathlossParams(model="log_distance", exponent=2.0),
@@ -724,7 +730,7 @@ def marker_radio(scenario: Scenario, rsu: RsuSpec) -> tuple[ChannelParams, Trans
         freq_hz=ch.freq_hz,
     )
     tx = Transmitter(
-        x_m=rsu.marker_x_m,
+        x_m=rsu.lead_marker_x_m if lead else rsu.marker_x_m,
         y_m=-rsu.carriageway * m.lateral_m,
         height_m=m.height_m,
         boresight_deg=90.0 if rsu.carriageway > 0 else -90.0,
@@ -749,27 +755,34 @@ def _markers(
         r for r in scenario.rsus
         if scenario.positioning == "marker" and r.marker is not None and r.enabled
     ]  # fmt: skip
-    tables, sig, dec = [], [], []
+    # Every transmitter: each marker, then its group's lead (if it has one).
+    rows = [(r, False) for r in specs] + [(r, True) for r in specs if r.marker and r.marker.lead]
+    tables, sig, dec, xs = [], [], [], []
     fade = np.zeros(1)
-    for r in specs:
+    for r, lead in rows:
         m = r.marker
         assert m is not None
-        mch, tx = marker_radio(scenario, r)
-        lo = max(x_lo, r.marker_x_m - MARKER_EARSHOT_M - 20.0)
-        hi = min(x_hi, r.marker_x_m + MARKER_EARSHOT_M + 20.0)
+        mch, tx = marker_radio(scenario, r, lead)
+        lo = max(x_lo, tx.x_m - MARKER_EARSHOT_M - 20.0)
+        hi = min(x_hi, tx.x_m + MARKER_EARSHOT_M + 20.0)
         tables.append(link_table(mch, tx, lanes, lo, hi, scale_m=2.0))
         sig.append(m.shadowing_db)
         dec.append(m.decorrelation_m)
+        xs.append(tx.x_m)
         fade = draws.quantile_table(lambda u, f=mch.fading: fading_db_quantile(f, u))
-    nm = len(specs)
+    nm = len(rows)
     npts = np.array([tb.values.shape[1] for tb in tables], dtype=np.int64)
     vals = np.zeros((nm, lanes.size, int(npts.max()) if nm else 2, 3))
     for i, tb in enumerate(tables):
         vals[i, :, : tb.values.shape[1]] = tb.values
     return {
-        "marker_x": np.array([r.marker_x_m for r in specs]),
-        "marker_ids": np.array([r.rsu_id for r in specs], dtype=np.int64),
-        "marker_rate": np.array([r.marker.rate_hz for r in specs if r.marker is not None]),
+        "marker_x": np.array(xs),
+        # The pass detector's key of each transmitter: its row; its RSU, and
+        # whether it is its group's lead.
+        "marker_ids": np.arange(nm, dtype=np.int64),
+        "marker_rsu": np.array([r.rsu_id for r, _ in rows], dtype=np.int64),
+        "marker_lead": np.array([lead for _, lead in rows], dtype=np.bool_),
+        "marker_rate": np.array([r.marker.rate_hz for r, _ in rows if r.marker is not None]),
         "marker_range": np.full(nm, MARKER_EARSHOT_M),
         "mtab_u0": np.array([tb.u0 for tb in tables]),
         "mtab_du": np.array([tb.du for tb in tables]),

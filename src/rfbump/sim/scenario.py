@@ -33,6 +33,7 @@ from rfbump import paper
 from rfbump.errors import ParameterError, ScenarioError
 from rfbump.physics.idm import IdmParams
 from rfbump.physics.vehicle import DEFAULT_CLASSES, SURFACE_FRICTION, VehicleClass
+from rfbump.protocol.frame import MARKER_LEAD_M
 from rfbump.radio.antenna import YagiPattern
 from rfbump.radio.channel import ChannelParams, Transmitter
 from rfbump.radio.fading import FADING_MODELS, FadingParams
@@ -69,6 +70,10 @@ class MarkerSpec:
         0.40 m, 99.9 % within 2.0 m; at 50 Hz and 60 degrees 0.76 m and 6.4 m.)
     shadowing_db, decorrelation_m, k_factor_db
         Its own channel: shadowing over short distances, Rician fading.
+    lead
+        Whether the marker leads a group of two: a second, like it, stands
+        :data:`rfbump.protocol.frame.MARKER_LEAD_M` before it (its frames
+        say so), and the order of the two passes gives the direction of travel.
     """
 
     distance_m: float = 150.0
@@ -82,6 +87,7 @@ class MarkerSpec:
     shadowing_db: float = 3.0
     decorrelation_m: float = 3.0
     k_factor_db: float = 6.0
+    lead: bool = True
 
     def __post_init__(self) -> None:
         checks = (
@@ -197,6 +203,13 @@ class RsuSpec:
         if self.marker is None:
             return math.nan
         return self.zone_start_m - self.carriageway * self.marker.distance_m
+
+    @property
+    def lead_marker_x_m(self) -> float:
+        """Where the marker group's lead marker stands [m] (NaN: none)."""
+        if self.marker is None or not self.marker.lead:
+            return math.nan
+        return self.marker_x_m - self.carriageway * MARKER_LEAD_M
 
     @property
     def payload_offset_m(self) -> float:

@@ -340,7 +340,7 @@ GNSS_DRAWN = ("white_m", "bias_m", "bias_tau_s", "multipath_per_min", "multipath
 
 def _drawn(
     spec: SiteSpec, rng: np.random.Generator, table: str, keys: tuple[str, ...]
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """One draw of each of ``keys`` from the spec's ``table``, in order."""
     return {k: float(_g(spec, rng, table, k)) for k in keys}
 

@@ -285,11 +285,16 @@ def _marker_passes(
     bias: FloatArray,
     rng: np.random.Generator,
 ) -> dict[str, npt.NDArray[Any]]:
-    """The survey cars' confirmed marker passes, where their GNSS put them."""
+    """The survey cars' confirmed marker passes, where their GNSS put them.
+
+    Only the passes of each RSU's marker itself; a group's lead marker (its
+    frames say so) is not surveyed.
+    """
     keys = ("drive", "rsu_id", "x_m", "direction")
     if not traces or "marker_rsu" not in traces:
         return {k: np.zeros(0) for k in keys}
-    sel = np.flatnonzero(np.asarray(traces["marker_rsu"]) >= 0)
+    lead = np.asarray(traces["marker_lead"], dtype=np.bool_)
+    sel = np.flatnonzero((np.asarray(traces["marker_rsu"]) >= 0) & ~lead)
     drive = np.asarray(traces["vehicle"], dtype=np.int64)[sel]
     x = np.asarray(traces["marker_x_m"], dtype=np.float64)[sel] + bias[drive]
     return {
