@@ -39,6 +39,7 @@ class Case:
     seed: int | None = None
     site_seed: int | None = None
     site_index: int | None = None
+    positioning: str | None = None
     changes: Mapping[str, Any] = field(default_factory=dict)
     max_zone_kmh: float = 12.0
     known: str | None = None
@@ -94,6 +95,7 @@ def load_corpus(path: str | pathlib.Path = CORPUS_PATH) -> list[Case]:
                 seed=c.get("seed"),
                 site_seed=c.get("site_seed"),
                 site_index=c.get("site_index"),
+                positioning=c.get("positioning"),
                 changes=dict(c.get("set", {})),
                 max_zone_kmh=float(c.get("max_zone_kmh", 12.0)),
                 known=c.get("known"),
@@ -137,9 +139,10 @@ def case_site(case: Case) -> tuple[Scenario, Any]:
 
     if case.site_seed is not None:
         from rfbump.sim.evaluate import prepare, survey_for
-        from rfbump.sim.sites import draw_site, load_site_spec
+        from rfbump.sim.sites import draw_site, load_site_spec, with_positioning
 
-        site = draw_site(load_site_spec(), int(case.site_seed), int(case.site_index or 0))
+        spec = with_positioning(load_site_spec(), case.positioning)
+        site = draw_site(spec, int(case.site_seed), int(case.site_index or 0))
         return prepare(site, case.vehicles), survey_for(site)
     assert case.scenario is not None
     base = scenarios.load(case.scenario)
