@@ -251,30 +251,44 @@ def test_a_second_rsu_heard_in_the_same_tick_reaches_the_controller(site: Site) 
 # --- the marker pass detector ---------------------------------------------------------------
 
 
-def test_a_marker_pass_becomes_the_controllers_marker_input(site: Site) -> None:
-    """Marker frames at 100 Hz peaking as the car passes: one pass, placed where the peak was."""
-    agent = site.agent(vehicle=FixedSpeedVehicle(speed_kmh=54.0))  # 15 m/s
+def _past_markers(site: Site, markers: tuple[tuple[float, float], ...]) -> IvuAgent:
+    """A car at 15 m/s past markers at 100 Hz, each ``(odometer of its peak, distance said)``.
+
+    Each marker's beam is aimed across the road: its RSSI is quadratic in dB
+    in the along-road offset. RSU 3's beacons announce a marker 150 m out.
+    """
+    agent = site.agent(vehicle=FixedSpeedVehicle(speed_kmh=54.0))
     site.heard(agent, site.signer.certificate_frame())
     agent.tick(site.clock.t)  # the first reading: odometer 0 here
     t0 = site.clock.t
-    peak_odo = 60.0
     seq = 0
     for tick in range(1, 120):
         site.clock.t = t0 + 0.1 * tick
         site.heard(agent, site.beacon(marker_distance_m=150.0), -75.0)
         for j in range(10):
             tf = t0 + 0.1 * (tick - 1) + 0.01 * j
-            u = 15.0 * (tf - t0) - peak_odo  # along-road offset from the marker [m]
-            rssi = -55.0 - 0.08 * u * u  # a beam aimed across the road: quadratic in dB
-            if rssi > -95.0:
-                seq += 1
-                frame = p.MarkerFrame(3, 150.0, seq % 65536).to_bytes()
-                agent.handle(RadioMessage(frame, rssi, tf))
+            for peak, distance in markers:
+                u = 15.0 * (tf - t0) - peak  # along-road offset from the marker [m]
+                rssi = -55.0 - 0.08 * u * u
+                if rssi > -95.0:
+                    seq += 1
+                    frame = p.MarkerFrame(3, distance, seq % 65536).to_bytes()
+                    agent.handle(RadioMessage(frame, rssi, tf))
         agent.tick(site.clock.t)
+    return agent
+
+
+def _passes(site: Site) -> list[dict[str, Any]]:
+    return [e for e in _events(site.tmp / "ivu.log") if e["event"] == "marker_pass"]
+
+
+def test_a_marker_pass_becomes_the_controllers_marker_input(site: Site) -> None:
+    """Marker frames peaking as the car passes: one pass, placed where the peak was."""
+    agent = _past_markers(site, ((60.0, 150.0),))
     assert agent.counts["marker_passes"] == 1
-    (ev,) = [e for e in _events(site.tmp / "ivu.log") if e["event"] == "marker_pass"]
-    assert ev["rsu_id"] == 3
-    assert ev["odometer_m"] == pytest.approx(peak_odo, abs=1.0)
+    (ev,) = _passes(site)
+    assert (ev["rsu_id"], ev["lead"]) == (3, False)
+    assert ev["odometer_m"] == pytest.approx(60.0, abs=1.0)
     k = _slot(agent, 3)
     assert agent.state.SI[0, k, kernel.SI_MARKED] == 1  # the belief took the fix
     assert agent.state.SF[0, k, kernel.SF_MARK] == pytest.approx(150.0)
@@ -282,25 +296,8 @@ def test_a_marker_pass_becomes_the_controllers_marker_input(site: Site) -> None:
 
 def test_a_marker_groups_two_passes_each_reach_the_controller(site: Site) -> None:
     """The group's lead (its frames say 160 m) peaks 10 m before the marker (150 m)."""
-    agent = site.agent(vehicle=FixedSpeedVehicle(speed_kmh=54.0))  # 15 m/s
-    site.heard(agent, site.signer.certificate_frame())
-    agent.tick(site.clock.t)
-    t0 = site.clock.t
-    seq = 0
-    for tick in range(1, 120):
-        site.clock.t = t0 + 0.1 * tick
-        site.heard(agent, site.beacon(marker_distance_m=150.0), -75.0)
-        for j in range(10):
-            tf = t0 + 0.1 * (tick - 1) + 0.01 * j
-            for peak, distance in ((50.0, 150.0 + p.MARKER_LEAD_M), (60.0, 150.0)):
-                u = 15.0 * (tf - t0) - peak
-                rssi = -55.0 - 0.08 * u * u
-                if rssi > -95.0:
-                    seq += 1
-                    frame = p.MarkerFrame(3, distance, seq % 65536).to_bytes()
-                    agent.handle(RadioMessage(frame, rssi, tf))
-        agent.tick(site.clock.t)
-    passes = [e for e in _events(site.tmp / "ivu.log") if e["event"] == "marker_pass"]
+    agent = _past_markers(site, ((50.0, 150.0 + p.MARKER_LEAD_M), (60.0, 150.0)))
+    passes = _passes(site)
     assert [(e["rsu_id"], e["lead"]) for e in passes] == [(3, True), (3, False)]
     assert [e["odometer_m"] for e in passes] == [pytest.approx(50.0, abs=1.0),
                                                  pytest.approx(60.0, abs=1.0)]  # fmt: skip
