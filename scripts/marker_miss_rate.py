@@ -4,11 +4,12 @@ Draws ``--sites`` sites from the default site spec with ``--seed`` (today's
 state of each, as ``rfbump sites`` draws them), drives ``--vehicles`` vehicles
 through each in marker mode, each alone on the road, and counts the passes: a
 vehicle that drove from more than 5 m before one of its own carriageway's
-markers to more than 20 m past it. A pass is missed when the detector
-(:mod:`rfbump.ivu.marker`, as the simulator runs it) confirmed none for that
-marker's RSU on the whole drive. It prints each site's count, the total, the
-rate and its one-sided 95 % upper bound (Wilson's score interval), the figure
-to set ``IvuParams.marker_miss_prob`` against.
+marker transmitters (a marker, or its group's lead) to more than 20 m past it.
+A pass is missed when the detector (:mod:`rfbump.ivu.marker`, as the simulator
+runs it) confirmed none for that transmitter on the whole drive. It prints
+each site's count, the total, the rate and its one-sided 95 % upper bound
+(Wilson's score interval), the figure to set ``IvuParams.marker_miss_prob``
+against.
 
 Run from the repository's root:
 ``python scripts/marker_miss_rate.py --sites 16 --seed 4242 --vehicles 150``.
@@ -30,10 +31,12 @@ from rfbump.sim.sites import draw_sites, load_site_spec
 def site_passes(today: Scenario, vehicles: int) -> tuple[int, int]:
     """(passes, missed) on one site's scenario, marker mode, each vehicle alone."""
     sc = today.with_overrides(vehicles=vehicles, positioning="marker")
-    marks = [
-        (r.rsu_id, r.zone_start_m - r.carriageway * r.marker.distance_m, r.carriageway)
+    # Every transmitter: each RSU's marker, and its group's lead if it has one.
+    marks = [(r.rsu_id, False, r.marker_x_m, r.carriageway) for r in sc.rsus if r.marker]
+    marks += [
+        (r.rsu_id, True, r.lead_marker_x_m, r.carriageway)
         for r in sc.rsus
-        if r.marker is not None
+        if r.marker is not None and r.marker.lead
     ]
     if not marks:
         return 0, 0
@@ -46,12 +49,16 @@ def site_passes(today: Scenario, vehicles: int) -> tuple[int, int]:
         if len(x) < 3:
             continue
         cw = 1 if x[-1] > x[0] else -1
-        confirmed = {int(a) for a in t["marker_rsu"][m] if np.isfinite(a) and a >= 0}
-        for rid, mx, rcw in marks:
+        confirmed = {
+            (int(a), bool(lead))
+            for a, lead in zip(t["marker_rsu"][m], t["marker_lead"][m], strict=True)
+            if np.isfinite(a) and a >= 0
+        }
+        for rid, lead, mx, rcw in marks:
             before, after = (mx - 5.0, mx + 20.0) if cw > 0 else (mx - 20.0, mx + 5.0)
             if rcw == cw and x.min() < before and x.max() > after:
                 passes += 1
-                missed += rid not in confirmed
+                missed += (rid, lead) not in confirmed
     return passes, missed
 
 
