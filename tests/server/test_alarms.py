@@ -6,6 +6,7 @@ import re
 import time
 
 from rfbump.server.alarms import record_transitions
+from rfbump.server.db import now_ms
 
 
 def _sample(at_ms: int, soc: float) -> dict:
@@ -60,17 +61,21 @@ def test_an_rsu_going_silent_is_recorded_offline_then_back(make_client, api) -> 
     dev = api.device(api.add_rsu(admin, 31))
     app = client.app
     sample = _sample(1000, 0.9)
+    # Each check is made as of a moment just before the post it follows (not whenever a
+    # loaded machine gets round to it): then the RSU was last seen less than 0.3 s before.
+    posted = now_ms()
     assert client.post("/api/v1/device/telemetry", json={"samples": [sample]},
                        headers=dev).status_code == 200  # fmt: skip
     with app.state.sessionmaker() as db:
-        assert record_transitions(db, app.state.settings) == (0, 0)
+        assert record_transitions(db, app.state.settings, at_ms=posted) == (0, 0)
     time.sleep(0.5)
     with app.state.sessionmaker() as db:
         assert record_transitions(db, app.state.settings) == (1, 0)
+    posted = now_ms()
     assert client.post("/api/v1/device/sync", json={"telemetry": [_sample(2000, 0.9)]},
                        headers=dev).status_code == 200  # fmt: skip
     with app.state.sessionmaker() as db:
-        assert record_transitions(db, app.state.settings) == (0, 1)
+        assert record_transitions(db, app.state.settings, at_ms=posted) == (0, 1)
     events = client.get("/api/v1/alarm-history", params={"rsu_id": 31}, headers=admin).json()
     assert [(e["kind"], e["event"]) for e in events] == [("offline", "cleared"),
                                                          ("offline", "raised")]  # fmt: skip
