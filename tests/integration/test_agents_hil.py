@@ -3,9 +3,9 @@
 Every run is a real-time ``rfbump hil`` process with its own two agents, UDP
 ports and CAN multicast port, on the 1000 m paper road of
 ``data/hil_compare.toml`` from the road's start (as the simulator starts its
-car), with the simulator's IVU parameters for the scenario. They run in four
-waves of two (~5 min), so that the real-time loops do not starve each other
-on a small machine.
+car), with the simulator's IVU parameters for the scenario. They run in two
+waves of four (~2 min), few enough at once that the real-time loops do not
+starve each other on a small machine.
 """
 
 from __future__ import annotations
@@ -35,17 +35,20 @@ COMPARE = DATA / "hil_compare.toml"
 MARKER = DATA / "hil_marker.toml"
 HAVE_GPSD = shutil.which("gpsd") is not None or pathlib.Path("/usr/sbin/gpsd").exists()
 
-# (scenario, extra arguments), in waves of two: the figures move with the
-# machine's load (see rfbump.hil.compare), and a flood costs the IVU agent
-# a signature check per frame.
+# (scenario, extra arguments), in waves of four: each run is a real-time drive that
+# keeps a core about a sixth busy, but the figures move with the machine's load (see
+# rfbump.hil.compare) and a flood costs the IVU agent a signature check per frame, so
+# the flood shares its wave with the restarts, which compare nothing with the simulator.
 WAVES: list[dict[str, tuple[pathlib.Path, list[str]]]] = [
-    {"rssi": (COMPARE, []), "marker": (MARKER, [])},
     {
+        "rssi": (COMPARE, []),
+        "marker": (MARKER, []),
         "gnss": (COMPARE, ["--positioning", "gnss"]),
         "bursts": (COMPARE, ["--drop-burst", "2:1.5", "--drop-burst", "14:1.0"]),
     },
-    {"flood": (COMPARE, ["--flood-factor", "10"]), "replay": (COMPARE, ["--replay-at", "12"])},
     {
+        "flood": (COMPARE, ["--flood-factor", "10"]),
+        "replay": (COMPARE, ["--replay-at", "12"]),
         "rsu_restart": (COMPARE, ["--restart-rsu-at", "4", "--restart-gap", "1.5"]),
         "ivu_restart": (COMPARE, ["--restart-ivu-below", "100", "--restart-gap", "0.2"]),
     },
