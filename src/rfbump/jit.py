@@ -80,3 +80,25 @@ def jit_nrt_free(fn: _F) -> _F:
         return jit(fn)
     compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(fn)
     return compiled  # type: ignore[no-any-return]
+
+
+def jit_leaf(fn: _F) -> _F:
+    """:func:`jit` with NRT off (as :func:`jit_nrt_free`), called by its callers, not inlined.
+
+    For heavy helpers on rare paths: a slot opening, a marker's fix, a regrid, a
+    GNSS epoch. Numba inlines at its IR level by deep-copying the callee's IR into
+    every call site, recursively, so inlining everything into the IVU's tick made its
+    first compilation on a fresh tree take 153 s (a profile: most of it in
+    ``copy.deepcopy`` of IR nodes, LLVM about 11 s). With these helpers called
+    instead, 28 s; the tick costs the same (``benchmarks/bench_ivu.py``) and its
+    results are bit-identical. Hot helpers stay :func:`jit_inline`: called, the
+    per-frame RSSI update measured half as slow again (its arrays' strides and
+    pointers are reloaded in the callee). A Numba without the ``_nrt`` option
+    inlines them as before.
+    """
+    if _numba is None:  # pragma: no cover
+        return fn
+    if not _HAVE_NRT_OPTION:  # pragma: no cover - a Numba without the option
+        return jit_inline(fn)
+    compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(fn)
+    return compiled  # type: ignore[no-any-return]

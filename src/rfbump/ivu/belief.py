@@ -69,7 +69,7 @@ import math
 from typing import Any
 
 from rfbump.ivu import sitetable as st
-from rfbump.jit import jit_inline
+from rfbump.jit import jit_inline, jit_leaf
 
 #: Cells of each belief's histogram.
 CELLS = 32
@@ -251,7 +251,7 @@ def silence_update(
     return math.log(total) if total > 0.0 else -745.0
 
 
-@jit_inline
+@jit_leaf
 def never_heard_update(
     HF: Any,
     GP: Any,
@@ -330,7 +330,7 @@ def unseen_update(
     return math.log(total) if total > 0.0 else -745.0
 
 
-@jit_inline
+@jit_leaf
 def fix_window(
     HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, span_m: float,
     tmp: Any,
@@ -450,7 +450,7 @@ def quantile(HF: Any, GP: Any, i: int, k: int, h: int, q: float) -> float:
     return float(g0 + CELLS * dg)
 
 
-@jit_inline
+@jit_leaf
 def _resample(
     HF: Any, GP: Any, GM: Any, i: int, k: int, h: int, lo: float, hi: float, tmp: Any
 ) -> None:
@@ -567,7 +567,7 @@ def _gnss_start(
     GF[i, k, GF_SETTLED] = 0.0
 
 
-@jit_inline
+@jit_leaf
 def gnss_update(
     GF: Any,
     i: int,
@@ -707,7 +707,7 @@ def norm_ppf(q: float) -> float:
     return num / (((((_B[0] * r + _B[1]) * r + _B[2]) * r + _B[3]) * r + _B[4]) * r + 1.0)
 
 
-@jit_inline
+@jit_leaf
 def product_quantile(
     HF: Any, GP: Any, i: int, k: int, h: int, q: float, p_mean: float, p_sd: float
 ) -> float:

@@ -61,7 +61,7 @@ from rfbump.ivu import belief as bf
 from rfbump.ivu import marker as mk
 from rfbump.ivu import sitetable as st
 from rfbump.ivu.geometry import along_cross, angle_diff_deg
-from rfbump.jit import jit_inline, jit_nrt_free
+from rfbump.jit import jit_inline, jit_leaf, jit_nrt_free
 from rfbump.protocol.frame import MARKER_LEAD_M
 
 #: Slots (RSUs tracked at once) per vehicle.
@@ -135,7 +135,7 @@ def _free(SI: Any, i: int, k: int) -> None:
     SI[i, k, SI_ALARM] = 0
 
 
-@jit_inline
+@jit_leaf
 def _open_slot(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, i: int, k: int, rsu_id: int,
     s: float, t: float, noise: Any, row: int, off: float, length: float, vz: float,
@@ -243,7 +243,7 @@ def _ignored(IG: Any, i: int, rsu_id: int, s: float) -> bool:
     return False
 
 
-@jit_inline
+@jit_leaf
 def _set_aside(SF: Any, SI: Any, IG: Any, i: int, k: int, s: float, kind: float) -> None:
     """Free slot ``k``; its RSU's frames are ignored until the vehicle is out of its earshot.
 
@@ -422,7 +422,7 @@ def _unseen_span(
     return SF[i, k, SF_UNSEEN] - reach - c, s - reach - c
 
 
-@jit_inline
+@jit_leaf
 def _pend(VF: Any, SI: Any, IG: Any, i: int, rid: int, fix_s: float, sigma: float,
           lead: bool, s: float) -> None:  # fmt: skip
     """A marker's fix for RSU ``rid``, which has no slot: kept until its beacon is heard.
@@ -445,7 +445,7 @@ def _pend(VF: Any, SI: Any, IG: Any, i: int, rid: int, fix_s: float, sigma: floa
             IG[i, q, IG_UNTIL] = -math.inf
 
 
-@jit_inline
+@jit_leaf
 def _reopen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, VF: Any, tmp: Any, i: int,
             k: int) -> None:  # fmt: skip
     """Slot ``k`` just opened for the RSU of a pending fix: the fix, and the weight it had.
@@ -475,7 +475,7 @@ def _reopen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, VF: Any, tmp: Any, i: i
     VF[i, VF_PEND_ID] = math.nan
 
 
-@jit_inline
+@jit_leaf
 def _marker(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, i: int, k: int, fix_s: float,
     sigma: float, lead: bool,
