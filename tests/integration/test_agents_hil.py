@@ -4,8 +4,8 @@ Every run is a real-time ``rfbump hil`` process with its own two agents, UDP
 ports and CAN multicast port, on the 1000 m paper road of
 ``data/hil_compare.toml`` from the road's start (as the simulator starts its
 car), with the simulator's IVU parameters for the scenario. They run in two
-waves of four (~2 min), few enough at once that the real-time loops do not
-starve each other on a small machine.
+waves (~2 min): the two compared with the simulator alone, then the six
+others together.
 """
 
 from __future__ import annotations
@@ -35,18 +35,16 @@ COMPARE = DATA / "hil_compare.toml"
 MARKER = DATA / "hil_marker.toml"
 HAVE_GPSD = shutil.which("gpsd") is not None or pathlib.Path("/usr/sbin/gpsd").exists()
 
-# (scenario, extra arguments), in waves of four: each run is a real-time drive that
-# keeps a core about a sixth busy, but the figures move with the machine's load (see
-# rfbump.hil.compare) and a flood costs the IVU agent a signature check per frame, so
-# the flood shares its wave with the restarts, which compare nothing with the simulator.
+# (scenario, extra arguments), in waves. Each run is a real-time drive that keeps a
+# core about a sixth busy, but the figures the rig shares with the simulator move
+# with the machine's load (see rfbump.hil.compare: with four runs at once, the
+# marker run's peak deceleration came 1.1 m/s^2 below the simulator's): the two
+# runs compared with the simulator go alone, the six that check behaviour together.
 WAVES: list[dict[str, tuple[pathlib.Path, list[str]]]] = [
+    {"rssi": (COMPARE, []), "marker": (MARKER, [])},
     {
-        "rssi": (COMPARE, []),
-        "marker": (MARKER, []),
         "gnss": (COMPARE, ["--positioning", "gnss"]),
         "bursts": (COMPARE, ["--drop-burst", "2:1.5", "--drop-burst", "14:1.0"]),
-    },
-    {
         "flood": (COMPARE, ["--flood-factor", "10"]),
         "replay": (COMPARE, ["--replay-at", "12"]),
         "rsu_restart": (COMPARE, ["--restart-rsu-at", "4", "--restart-gap", "1.5"]),
