@@ -526,9 +526,12 @@ def test_an_unsigned_beacon_with_geometry_comes_with_its_geometry_frame(
     assert code == 0
     assert out.startswith("geometry: 29 bytes, version 3")
     assert "time_mod_ms" in out
-    marker = p.MarkerFrame(9, 150.0, 3).to_bytes().hex()
+    marker = p.MarkerFrame(9, 150.0, 3, zone_speed_kmh=7.5, zone_length_m=25.5).to_bytes().hex()
     code, out, _ = run(capsys, "beacon", "decode", marker, "--json")
-    assert json.loads(out)["fields"] == {"rsu_id": 9, "distance_m": 150.0, "seq": 3}
+    got = json.loads(out)
+    assert got["fields"] == {"rsu_id": 9, "distance_m": 150.0, "zone_speed_kmh": 7.5,
+                             "zone_length_m": 25.5, "seq": 3}  # fmt: skip
+    assert got["raw"] == {"distance_raw": 1500, "speed_raw": 15, "length_raw": 255}
 
 
 @pytest.mark.parametrize(

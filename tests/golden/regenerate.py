@@ -80,7 +80,9 @@ def vectors() -> dict[str, dict[str, object]]:
         rsu_lon_deg=-179.9999999,
         marker_distance_m=6553.4,
     )
-    marker = p.MarkerFrame(rsu_id=7, distance_m=150.0, seq=65535)
+    marker = p.MarkerFrame(
+        rsu_id=7, distance_m=150.0, seq=65535, zone_speed_kmh=7.5, zone_length_m=25.5
+    )
     rev = p.issue_revocation(
         root,
         (cert.digest, bytes.fromhex("0123456789abcdef")),

@@ -66,7 +66,7 @@ def test_profiles_fit_their_radio_limits(signer: p.Signer, root_key: p.PrivateKe
     assert len(p.encode_beacon(b, signer)) == p.SECURED_BEACON_BYTES == 121
     assert len(signer.certificate_frame()) == p.CERTIFICATE_BYTES == 127
     assert p.GEOMETRY_FRAME_BYTES == 29 <= p.COMPACT_PAYLOAD_LIMIT
-    assert p.MARKER_FRAME_BYTES == 13
+    assert p.MARKER_FRAME_BYTES == 16 <= p.COMPACT_PAYLOAD_LIMIT
     rev = p.issue_revocation(
         root_key, (b"\x01" * 8,) * 4, this_update_ms=T0_MS, next_update_ms=T0_MS + 3_600_000
     )

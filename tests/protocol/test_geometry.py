@@ -3,6 +3,7 @@ region, and the verifier's checks on them (region, receiver position, pairing, m
 
 from __future__ import annotations
 
+import math
 import struct
 
 import pytest
@@ -79,12 +80,43 @@ def test_secured_beacons_round_trip_every_geometry(
 
 
 @FAST
-@given(rsu_id=st.integers(0, 2**32 - 1), raw=st.integers(0, 65534), seq=st.integers(0, 65535))
-def test_marker_frames_round_trip(rsu_id: int, raw: int, seq: int) -> None:
-    m = p.MarkerFrame(rsu_id, raw / 10, seq)
+@given(
+    rsu_id=st.integers(0, 2**32 - 1),
+    raw=st.integers(0, 65534),
+    seq=st.integers(0, 65535),
+    speed=st.integers(0, 240),
+    length=st.integers(0, 65535),
+)
+def test_marker_frames_round_trip(rsu_id: int, raw: int, seq: int, speed: int, length: int) -> None:
+    m = p.MarkerFrame(rsu_id, raw / 10, seq, speed / 2, length / 10)
     frame = m.to_bytes()
-    assert len(frame) == p.MARKER_FRAME_BYTES == 13
+    assert len(frame) == p.MARKER_FRAME_BYTES == 16
     assert p.decode_frame(frame) == m
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "allowed"),
+    [
+        ("zone_speed_kmh", 120.5, "km/h in [0, 120]"),
+        ("zone_speed_kmh", 7.25, "multiples of 0.5"),
+        ("zone_speed_kmh", math.nan, "km/h"),
+        ("zone_length_m", -0.1, "m in [0, 6553.5]"),
+        ("zone_length_m", math.inf, "m in [0, 6553.5]"),
+    ],
+)
+def test_a_marker_frame_names_a_zone_the_beacon_could(
+    field: str, value: float, allowed: str
+) -> None:
+    with pytest.raises(errors.ParameterError, match=field) as err:
+        p.MarkerFrame(7, 150.0, 1, **{field: value})  # type: ignore[arg-type]
+    assert allowed in str(err.value)
+
+
+def test_a_marker_frame_with_a_speed_beyond_120_kmh_on_the_wire_is_refused() -> None:
+    frame = bytearray(p.MarkerFrame(7, 150.0, 1).to_bytes())
+    frame[9] = 241  # speed_raw: 120.5 km/h
+    with pytest.raises(errors.ValueOutOfRangeError, match="speed_raw"):
+        p.decode_frame(with_crc(bytes(frame[:-2])))
 
 
 def test_unknown_is_expressible_and_is_the_default() -> None:

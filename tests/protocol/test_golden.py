@@ -137,6 +137,7 @@ def test_marker_frame_byte_for_byte() -> None:
     assert p.decode_frame(frame) == m
     assert m.to_bytes() == frame
     assert frame[:9].hex() == "5242360000000705dc"  # RSU 7, 150.0 m
+    assert frame[9:12].hex() == "0f00ff"  # its zone: 7.5 km/h (15 half km/h), 25.5 m
     # the golden secured beacon announces that marker: once it is verified, the marker counts
     v = p.Verifier([load_key("root").public_key()])
     at = VECTORS["beacon_secured"]["verify_at_ms"]

@@ -641,11 +641,15 @@ class RsuAgent:
         distance = self.settings.marker_distance_m
         assert distance is not None  # the settings require it with the marker enabled
         seq = self._marker_seq
-        frame = p.MarkerFrame(self.config.rsu_id, distance, seq).to_bytes()
+        # The zone as the beacon says it, for an IVU that hears the marker but not the beacon.
+        zone = {"zone_speed_kmh": self.settings.zone_speed_kmh,
+                "zone_length_m": self.settings.zone_length_m}  # fmt: skip
+        frame = p.MarkerFrame(self.config.rsu_id, distance, seq, **zone).to_bytes()
         sent = self._send(frame, now_s, self.marker_radio, counted=False)
         if self.config.marker_lead:
             # The group's lead, MARKER_LEAD_M further out, on the same schedule.
-            lead = p.MarkerFrame(self.config.rsu_id, distance + p.MARKER_LEAD_M, seq).to_bytes()
+            lead_m = distance + p.MARKER_LEAD_M
+            lead = p.MarkerFrame(self.config.rsu_id, lead_m, seq, **zone).to_bytes()
             sent = self._send(lead, now_s, self.marker_radio, counted=False) or sent
         if sent:
             self._marker_seq = (seq + 1) % 65536

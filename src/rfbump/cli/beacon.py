@@ -543,8 +543,18 @@ def _frame_dict(parsed: p.ParsedFrame, frame: bytes) -> dict[str, Any]:
     elif isinstance(msg, p.MarkerFrame):
         out.update(
             type="marker",
-            fields={"rsu_id": msg.rsu_id, "distance_m": msg.distance_m, "seq": msg.seq},
-            raw={"distance_raw": int.from_bytes(frame[7:9], "big")},
+            fields={
+                "rsu_id": msg.rsu_id,
+                "distance_m": msg.distance_m,
+                "zone_speed_kmh": msg.zone_speed_kmh,
+                "zone_length_m": msg.zone_length_m,
+                "seq": msg.seq,
+            },
+            raw={
+                "distance_raw": int.from_bytes(frame[7:9], "big"),
+                "speed_raw": frame[9],
+                "length_raw": int.from_bytes(frame[10:12], "big"),
+            },
         )
     else:
         out.update(

@@ -19,7 +19,7 @@ Header (3 bytes)::
     T = 0x3  certificate (RSU key, signed by root)   127 bytes
     T = 0x4  revocation (signed by root)              90 + 8 n bytes, n = 0..4
     T = 0x5  geometry, compact profile (CRC only)     29 bytes
-    T = 0x6  marker (CRC only)                        13 bytes
+    T = 0x6  marker (CRC only)                        16 bytes
 
 Version 3 differs from version 2 in that the secured beacon says where its
 zone is (the geometry block, below) and the certificate may bound where
@@ -108,7 +108,7 @@ it holds for the compact beacons of that RSU received within
 replaces it. It never changes a secured beacon, which carries its own,
 signed, geometry (:class:`rfbump.protocol.Verifier`).
 
-Marker frame (13 bytes), sent by the RSU's marker (a low-power transmitter
+Marker frame (16 bytes), sent by the RSU's marker (a low-power transmitter
 beside the road a known distance before the zone) about 100 times a second::
 
     off  size  field
@@ -116,13 +116,20 @@ beside the road a known distance before the zone) about 100 times a second::
       3   4    rsu_id            the RSU whose zone the marker leads to
       7   2    distance_raw      distance_m = raw / 10: the zone start lies this far beyond
                                  the marker [m], 0 .. 65534
-      9   2    seq               per-marker counter, wraps (a receiver counts losses with it)
-     11   2    CRC
+      9   1    speed_raw         zone_speed_kmh = raw / 2, 0 .. 240, as the beacon's
+     10   2    length_raw        zone_length_m = raw / 10, as the beacon's
+     12   2    seq               per-marker counter, wraps (a receiver counts losses with it)
+     14   2    CRC
 
 A marker frame is not signed (at 100 Hz from a coin-cell-sized transmitter a
-signature costs too much); a receiver acts on it only while a beacon of its
-RSU, verified and fresh, announces a marker at the same distance, or (a
-group's lead marker) :data:`MARKER_LEAD_M` further.
+signature costs too much); a receiver places a zone by it only while a beacon
+of its RSU, verified and fresh, announces a marker at the same distance, or (a
+group's lead marker) :data:`MARKER_LEAD_M` further. Without one (the beacon
+unheard) a compact-profile receiver may still slow down for the zone it names,
+never faster nor shorter than the paper's fallback for an undecoded payload
+(:func:`rfbump.ivu.kernel._unannounced`); that is why it carries the zone's
+speed and length. (Within version 3 the marker frame grew from 13 bytes to 16
+for them, before any release.)
 
 Certificate (127 bytes)::
 
@@ -264,8 +271,8 @@ GEOMETRY_FRAME_BYTES: Final = (
     HEADER_BYTES + _GEOMETRY_HEAD.size + GEOMETRY_BLOCK_BYTES + CRC_BYTES
 )  # 29
 # Marker frame after the header: rsu_id, distance_raw, seq.
-_MARKER = struct.Struct(">IHH")
-MARKER_FRAME_BYTES: Final = HEADER_BYTES + _MARKER.size + CRC_BYTES  # 13
+_MARKER = struct.Struct(">IHBHH")
+MARKER_FRAME_BYTES: Final = HEADER_BYTES + _MARKER.size + CRC_BYTES  # 16
 
 # Certificate after the header: rsu_id, public key, not_before_s, not_after_s,
 # min_speed_raw, max_length_raw, region_lat_raw, region_lon_raw, region_radius_m.
@@ -313,8 +320,12 @@ MARKER_RAW_MAX: Final = 0xFFFE  # 6553.4 m
 #: announces (along the served direction) and its frames say so: a vehicle on
 #: the served carriageway passes the lead first, one on the other carriageway
 #: last, so the order of the two passes gives the direction of travel, as a
-#: balise group does for a train [m].
-MARKER_LEAD_M: Final = 10.0
+#: balise group does for a train [m]. Under the wrong carriageway the two fixes
+#: disagree by twice this; it must be many times a pass's deviation at speed
+#: (1-4 m on the drawn sites) and its detector's tail (3 % of passes at 4
+#: deviations): at 10 m a vehicle on the other carriageway was left at about
+#: the envelope's own risk, 1e-4, and braked for a zone it would never reach.
+MARKER_LEAD_M: Final = 25.0
 TIME_MOD_MS: Final = 1 << 16  # a geometry frame's time, modulo this [ms]
 U16_MAX: Final = 0xFFFF
 U32_MAX: Final = 0xFFFF_FFFF
@@ -688,22 +699,35 @@ class MarkerFrame:
         [m], multiple of 0.1 in [0, 6553.4].
     seq
         Counter, integer in [0, 65535], incremented per frame and wrapping.
+    zone_speed_kmh, zone_length_m
+        The zone's speed [km/h] (multiple of 0.5 in [0, 120]) and length [m]
+        (multiple of 0.1 in [0, 6553.5]), as the RSU's beacon says them; by
+        default the paper's zone, 6 km/h over 20 m.
     """
 
     rsu_id: int
     distance_m: float
     seq: int
+    zone_speed_kmh: float = 6.0
+    zone_length_m: float = 20.0
 
     def __post_init__(self) -> None:
         _int_in("rsu_id", self.rsu_id, 0, U32_MAX)
         raw = _on_grid("distance_m", self.distance_m, 10, 0, MARKER_RAW_MAX, "m")
         object.__setattr__(self, "distance_m", raw / LENGTH_RAW_PER_M)
         _int_in("seq", self.seq, 0, U16_MAX)
+        speed = _on_grid("zone_speed_kmh", self.zone_speed_kmh, 2, 0, SPEED_RAW_MAX, "km/h")
+        object.__setattr__(self, "zone_speed_kmh", speed / SPEED_RAW_PER_KMH)
+        length = _on_grid("zone_length_m", self.zone_length_m, 10, 0, U16_MAX, "m")
+        object.__setattr__(self, "zone_length_m", length / LENGTH_RAW_PER_M)
 
     def to_bytes(self) -> bytes:
-        """The marker frame (13 bytes)."""
+        """The marker frame (16 bytes)."""
         raw = round(self.distance_m * LENGTH_RAW_PER_M)
-        return _with_crc(_header(FrameType.MARKER) + _MARKER.pack(self.rsu_id, raw, self.seq))
+        speed = round(self.zone_speed_kmh * SPEED_RAW_PER_KMH)
+        length = round(self.zone_length_m * LENGTH_RAW_PER_M)
+        body = _MARKER.pack(self.rsu_id, raw, speed, length, self.seq)
+        return _with_crc(_header(FrameType.MARKER) + body)
 
 
 # --------------------------------------------------------------- certificates
@@ -1182,10 +1206,18 @@ def _parse_geometry(data: bytes) -> ParsedFrame:
 
 
 def _parse_marker(data: bytes) -> ParsedFrame:
-    rsu_id, distance, seq = _MARKER.unpack_from(data, HEADER_BYTES)
+    rsu_id, distance, speed, length, seq = _MARKER.unpack_from(data, HEADER_BYTES)
     if distance > MARKER_RAW_MAX:
         raise ValueOutOfRangeError("distance_raw", distance, f"0 .. {MARKER_RAW_MAX}")
-    frame = MarkerFrame(rsu_id, distance / LENGTH_RAW_PER_M, seq)
+    if speed > SPEED_RAW_MAX:
+        raise ValueOutOfRangeError("speed_raw", speed, _ALLOWED_SPEED)
+    frame = MarkerFrame(
+        rsu_id,
+        distance / LENGTH_RAW_PER_M,
+        seq,
+        speed / SPEED_RAW_PER_KMH,
+        length / LENGTH_RAW_PER_M,
+    )
     return ParsedFrame(FrameType.MARKER, frame, b"", b"", b"")
 
 
