@@ -251,20 +251,28 @@ def test_a_second_rsu_heard_in_the_same_tick_reaches_the_controller(site: Site) 
 # --- the marker pass detector ---------------------------------------------------------------
 
 
-def _past_markers(site: Site, markers: tuple[tuple[float, float], ...]) -> IvuAgent:
+def _past_markers(
+    site: Site,
+    markers: tuple[tuple[float, float], ...],
+    *,
+    beacon: bool = True,
+    config: IvuConfig | None = None,
+) -> IvuAgent:
     """A car at 15 m/s past markers at 100 Hz, each ``(odometer of its peak, distance said)``.
 
     Each marker's beam is aimed across the road: its RSSI is quadratic in dB
-    in the along-road offset. RSU 3's beacons announce a marker 150 m out.
+    in the along-road offset. RSU 3's beacons (unless ``beacon`` is false: never
+    heard) announce a marker 150 m out.
     """
-    agent = site.agent(vehicle=FixedSpeedVehicle(speed_kmh=54.0))
+    agent = site.agent(config, vehicle=FixedSpeedVehicle(speed_kmh=54.0))
     site.heard(agent, site.signer.certificate_frame())
     agent.tick(site.clock.t)  # the first reading: odometer 0 here
     t0 = site.clock.t
     seq = 0
     for tick in range(1, 120):
         site.clock.t = t0 + 0.1 * tick
-        site.heard(agent, site.beacon(marker_distance_m=150.0), -75.0)
+        if beacon:
+            site.heard(agent, site.beacon(marker_distance_m=150.0), -75.0)
         for j in range(10):
             tf = t0 + 0.1 * (tick - 1) + 0.01 * j
             for peak, distance in markers:
@@ -272,7 +280,7 @@ def _past_markers(site: Site, markers: tuple[tuple[float, float], ...]) -> IvuAg
                 rssi = -55.0 - 0.08 * u * u
                 if rssi > -95.0:
                     seq += 1
-                    frame = p.MarkerFrame(3, distance, seq % 65536).to_bytes()
+                    frame = p.MarkerFrame(3, distance, seq % 65536, 8.0, 25.0).to_bytes()
                     agent.handle(RadioMessage(frame, rssi, tf))
         agent.tick(site.clock.t)
     return agent
@@ -295,16 +303,46 @@ def test_a_marker_pass_becomes_the_controllers_marker_input(site: Site) -> None:
 
 
 def test_a_marker_groups_two_passes_each_reach_the_controller(site: Site) -> None:
-    """The group's lead (its frames say 160 m) peaks 10 m before the marker (150 m)."""
-    agent = _past_markers(site, ((50.0, 150.0 + p.MARKER_LEAD_M), (60.0, 150.0)))
+    """The group's lead (its frames say 175 m) peaks 25 m before the marker (150 m)."""
+    lead = 60.0 - p.MARKER_LEAD_M
+    agent = _past_markers(site, ((lead, 150.0 + p.MARKER_LEAD_M), (60.0, 150.0)))
     passes = _passes(site)
     assert [(e["rsu_id"], e["lead"]) for e in passes] == [(3, True), (3, False)]
-    assert [e["odometer_m"] for e in passes] == [pytest.approx(50.0, abs=1.0),
+    assert [e["odometer_m"] for e in passes] == [pytest.approx(lead, abs=1.0),
                                                  pytest.approx(60.0, abs=1.0)]  # fmt: skip
     k = _slot(agent, 3)
     assert agent.state.SI[0, k, kernel.SI_MARKED] == 2  # the belief took both fixes
     # In the served order: the served carriageway, beyond doubt.
     assert math.exp(agent.state.HF[0, k, 0, bf.HF_LOGW]) > 0.99
+
+
+@pytest.mark.parametrize("secured", [False, True])
+def test_a_marker_group_heard_without_its_beacon(site: Site, secured: bool) -> None:
+    """No beacon of RSU 3 reaches the car, only its marker group's frames (8 km/h, 25 m).
+
+    The compact profile slows for the zone they name (its slot keyed apart from the
+    RSU's, its two passes in the served order); the secured profile acts on no unsigned
+    frame that no verified beacon announced.
+    """
+    cfg = site.config(ivu="" if secured else "secured = false\nallow_compact = true")
+    lead = 60.0 - p.MARKER_LEAD_M
+    agent = _past_markers(site, ((lead, 150.0 + p.MARKER_LEAD_M), (60.0, 150.0)), beacon=False,
+                          config=cfg)  # fmt: skip
+    assert agent.counts["rejected:UnannouncedMarkerError"] > 0
+    passes = _passes(site)
+    cmd = agent.last_commands
+    assert cmd is not None
+    if secured:
+        assert passes == []
+        assert cmd.limit_mps[0] == agent.params.release_limit_mps
+        return
+    assert [(e["rsu_id"], e["announced"]) for e in passes] == [(3, False), (3, False)]
+    k = _slot(agent, kernel.UNANNOUNCED_ID - 3)
+    assert agent.state.SI[0, k, kernel.SI_MARKED] == 2
+    assert math.exp(agent.state.HF[0, k, 0, bf.HF_LOGW]) > 0.99  # the served order
+    # 30 m before the zone (150 m past the marker at 60 m) at 15 m/s: braking for it.
+    assert (cmd.rsu_id[0], bool(cmd.fallback[0])) == (3, True)
+    assert cmd.limit_mps[0] < kmh_to_mps(54.0)
 
 
 # --- GNSS ------------------------------------------------------------------------------------

@@ -44,7 +44,9 @@ def _slot(w0: float, h0: tuple[float, float], h1: tuple[float, float]) -> tuple[
 
 def _fix(arrays: tuple[np.ndarray, ...], odo: float, lead: bool) -> None:
     SF, SI, HF, GP, GM = arrays
-    loop._marker(SF, SI, HF, GP, GM, np.zeros(3 * C), 0, 0, odo, SIGMA, lead)
+    loop._marker(
+        SF, SI, HF, GP, GM, np.zeros(3 * C), 0, 0, odo, SIGMA, loop._mark_of(SF, 0, 0, lead)
+    )
 
 
 def _w0(arrays: tuple[np.ndarray, ...]) -> float:

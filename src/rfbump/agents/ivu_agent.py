@@ -15,7 +15,9 @@ is the user's guide. Every tick (``tick_s``, 0.1 s) it
    the verifier for its RSU's compact beacons (which it pairs as the
    protocol module says), a marker frame goes to the marker pass detector
    (:func:`rfbump.ivu.marker.frame`, at the odometer of its arrival; one
-   follower per transmitter, a group's lead told by its distance), and
+   follower per transmitter, a group's lead told by its distance; in the
+   compact profile also one that no beacon announced, whose pass then places
+   the zone it names, :func:`rfbump.ivu.kernel._unannounced`), and
    a beacon becomes one of the tick's frames for the controller
    (:class:`rfbump.ivu.controller.Frames`: its RSSI and payload, with the
    zone's geometry). Anything that fails is counted by reason and dropped,
@@ -126,6 +128,7 @@ from rfbump.errors import (
     ParameterError,
     RadioError,
     RfBumpError,
+    UnannouncedMarkerError,
     VerificationError,
 )
 from rfbump.ivu import controller as ctl
@@ -396,6 +399,15 @@ class _Frame:
     odometer_m: float = _NAN  # where it was heard (the last reading carried on)
 
 
+#: Detector keys from here up are transmitters no beacon announced (the compact profile's):
+#: the RSU and the distance their frames say, ``_UNANNOUNCED_KEYS + rsu_id * 65536 + raw``.
+_UNANNOUNCED_KEYS = 1 << 34
+
+
+def _unannounced_key(marker: p.MarkerFrame) -> int:
+    return _UNANNOUNCED_KEYS + (int(marker.rsu_id) << 16) + round(marker.distance_m * 10)
+
+
 class IvuAgent:
     """The IVU daemon (see the module docstring).
 
@@ -463,6 +475,8 @@ class IvuAgent:
         self._gnss_valid = False
         self._fix_used: GnssFix | None = None
         self._frames: list[_Frame] = []
+        # What each unannounced transmitter's latest frame said, by its detector key.
+        self._unannounced: dict[int, p.MarkerFrame] = {}
         self._last_vehicle: VehicleReading | None = None
         self.last_commands: ctl.Commands | None = None
         self.started_s = clock()
@@ -640,20 +654,28 @@ class IvuAgent:
                 odo = self._odometer_at(msg.timestamp_s)
                 self._frames.append(_Frame(-1, msg.rssi_dbm, False, None, odo))
             return
+        except UnannouncedMarkerError as exc:
+            self._reject(type(exc).__name__, msg.timestamp_s, str(exc))
+            if not self.config.secured:
+                # Its beacon unheard: the compact profile still slows for the zone it names.
+                marker = p.decode_frame(msg.data)
+                assert isinstance(marker, p.MarkerFrame)
+                key = _unannounced_key(marker)
+                table = self._unannounced
+                table.pop(key, None)
+                table[key] = marker  # the latest last
+                if len(table) > 4 * mk.SLOTS:  # a flood of made-up RSUs cannot grow it
+                    del table[next(iter(table))]
+                self._marker_frame(key, msg)
+            return
         except (VerificationError, ParameterError) as exc:
             self._reject(type(exc).__name__, msg.timestamp_s, str(exc))
             return
         if isinstance(result, p.Beacon):
             self._beacon(result, msg)
         elif isinstance(result, p.MarkerFrame):
-            self.counts["marker_frames"] += 1
-            odo = self._odometer_at(msg.timestamp_s)
-            if math.isfinite(msg.rssi_dbm) and math.isfinite(odo):
-                # The detector follows each transmitter: a group's two share their RSU.
-                key = 2 * int(result.rsu_id) + int(self.verifier.is_lead(result))
-                mk.frame(self.markers, 0, key, float(msg.rssi_dbm), odo)
-            else:
-                self.counts["marker_frames_unplaced"] += 1
+            # The detector follows each transmitter: a group's two share their RSU.
+            self._marker_frame(2 * int(result.rsu_id) + int(self.verifier.is_lead(result)), msg)
         elif isinstance(result, p.GeometryFrame):
             self.counts["geometry_frames"] += 1  # the verifier keeps it for compact beacons
         elif isinstance(result, p.Certificate):
@@ -668,6 +690,30 @@ class IvuAgent:
             )
         else:  # a message type this agent does not know: counted, never acted upon
             self.counts[f"ignored:{type(result).__name__}"] += 1
+
+    def _marker_frame(self, key: int, msg: RadioMessage) -> None:
+        self.counts["marker_frames"] += 1
+        odo = self._odometer_at(msg.timestamp_s)
+        if math.isfinite(msg.rssi_dbm) and math.isfinite(odo):
+            mk.frame(self.markers, 0, key, float(msg.rssi_dbm), odo)
+        else:
+            self.counts["marker_frames_unplaced"] += 1
+
+    def _marker_pass(self, key: int) -> dict[str, Any]:
+        """The controller's marker inputs for the detector's confirmed pass ``key`` (-1: none)."""
+        if key < 0:
+            return {"marker_rsu_id": -1}
+        if key >= _UNANNOUNCED_KEYS:
+            m = self._unannounced.pop(key, None)
+            if m is None:  # a restarted agent: the pass outlived what its frames said
+                return {"marker_rsu_id": -1}
+            return {
+                "marker_rsu_id": m.rsu_id,
+                "marker_distance_m": m.distance_m,
+                "marker_zone_speed_kmh": m.zone_speed_kmh,
+                "marker_zone_length_m": m.zone_length_m,
+            }
+        return {"marker_rsu_id": key // 2, "marker_lead": key % 2 == 1}
 
     def _beacon(self, beacon: p.Beacon, msg: RadioMessage) -> None:
         self.counts["beacons"] += 1
@@ -790,11 +836,13 @@ class IvuAgent:
             self.state.listening_since(reading.odometer_m)
             self.state.no_pole_before(reading.odometer_m)
         key, fix_odo = mk.tick(self.markers, 0, self._odometer_at(now_s))
-        mid, lead = (key // 2, key % 2 == 1) if key >= 0 else (-1, False)
-        if mid >= 0:
+        passed = self._marker_pass(int(key))
+        if passed["marker_rsu_id"] >= 0:
             self.counts["marker_passes"] += 1
             self.log.log(
-                "marker_pass", rsu_id=int(mid), lead=lead, odometer_m=round(float(fix_odo), 2),
+                "marker_pass", rsu_id=int(passed["marker_rsu_id"]),
+                lead=bool(passed.get("marker_lead", False)),
+                announced=key < _UNANNOUNCED_KEYS, odometer_m=round(float(fix_odo), 2),
                 behind_m=round(self._odometer_at(now_s) - float(fix_odo), 2),
             )  # fmt: skip
         inputs = ctl.TickInputs.make(
@@ -805,9 +853,8 @@ class IvuAgent:
             frames=frames,
             exempt=self.config.exempt,
             heading_deg=_NAN if reading.heading_deg is None else reading.heading_deg,
-            marker_rsu_id=int(mid),
             marker_odometer_m=float(fix_odo),
-            marker_lead=lead,
+            **passed,
             **gnss,
         )
         self.state, commands = ctl.step(self.state, inputs, self.params)

@@ -466,6 +466,9 @@ class TickInputs:
     its detector confirmed this tick (-1: none), the odometer at the marker,
     and whether it was its group's lead (its frames announce the zone
     :data:`rfbump.protocol.frame.MARKER_LEAD_M` further than the beacon does).
+    ``marker_distance_m``/``marker_zone_speed_kmh``/``marker_zone_length_m``:
+    what the marker's own frames announce (NaN: not known), used only while its
+    RSU's beacon is unheard (:func:`rfbump.ivu.kernel._unannounced`).
     ``gnss_*``: the latest fix (``gnss_valid`` False: none), its stated
     accuracy [m], course over ground [deg] (NaN: unknown) and time [s].
     ``heading_deg``: a heading from the vehicle itself (NaN: none).
@@ -480,6 +483,9 @@ class TickInputs:
     marker_rsu_id: IntArray
     marker_odometer_m: FloatArray
     marker_lead: BoolArray
+    marker_distance_m: FloatArray
+    marker_zone_speed_kmh: FloatArray
+    marker_zone_length_m: FloatArray
     gnss_valid: BoolArray
     gnss_lat_deg: FloatArray
     gnss_lon_deg: FloatArray
@@ -501,6 +507,9 @@ class TickInputs:
         marker_rsu_id: npt.ArrayLike = -1,
         marker_odometer_m: npt.ArrayLike = np.nan,
         marker_lead: npt.ArrayLike = False,
+        marker_distance_m: npt.ArrayLike = np.nan,
+        marker_zone_speed_kmh: npt.ArrayLike = np.nan,
+        marker_zone_length_m: npt.ArrayLike = np.nan,
         gnss_valid: npt.ArrayLike = False,
         gnss_lat_deg: npt.ArrayLike = np.nan,
         gnss_lon_deg: npt.ArrayLike = np.nan,
@@ -524,6 +533,9 @@ class TickInputs:
             marker_rsu_id=_arr(marker_rsu_id, n, i, "marker_rsu_id"),
             marker_odometer_m=_arr(marker_odometer_m, n, f, "marker_odometer_m"),
             marker_lead=_arr(marker_lead, n, b, "marker_lead"),
+            marker_distance_m=_arr(marker_distance_m, n, f, "marker_distance_m"),
+            marker_zone_speed_kmh=_arr(marker_zone_speed_kmh, n, f, "marker_zone_speed_kmh"),
+            marker_zone_length_m=_arr(marker_zone_length_m, n, f, "marker_zone_length_m"),
             gnss_valid=_arr(gnss_valid, n, b, "gnss_valid"),
             gnss_lat_deg=_arr(gnss_lat_deg, n, f, "gnss_lat_deg"),
             gnss_lon_deg=_arr(gnss_lon_deg, n, f, "gnss_lon_deg"),
@@ -603,6 +615,8 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
         kmh_to_mps(fr.zone_speed_kmh), fr.zone_length_m, fr.zone_offset_m, fr.marker_offset_m,
         fr.bearing_deg, fr.zone_lat_deg, fr.zone_lon_deg, f_odo,
         inputs.marker_rsu_id, inputs.marker_odometer_m, inputs.marker_lead,
+        inputs.marker_distance_m, kmh_to_mps(inputs.marker_zone_speed_kmh),
+        inputs.marker_zone_length_m,
         inputs.gnss_valid, inputs.gnss_lat_deg, inputs.gnss_lon_deg, inputs.gnss_sigma_m,
         inputs.gnss_course_deg, inputs.gnss_time_s,
         _packed_cached(params), tb.tab, tb.noise, tb.ids,

@@ -24,7 +24,10 @@ tick:
    (:func:`rfbump.ivu.belief.fix_update`), doubting first what RSSI had
    concluded (:func:`rfbump.ivu.belief.doubt`); a pass for an RSU without a
    slot (set aside on RSSI alone, or not yet heard) waits for its next
-   frame, which reopens the slot with it (:func:`_pend`).
+   frame, which reopens the slot with it (:func:`_pend`). Until then the
+   marker's own frame places a zone (:func:`_unannounced`): where it says
+   the zone starts, at the paper's fallback speed or slower, for the fallback
+   length or longer, as an undecoded payload would.
 3. **GNSS.** A usable fix (valid, accurate enough) is projected onto each
    slot's zone axis and feeds that slot's two-state filter
    (:func:`rfbump.ivu.belief.gnss_update`); its course, against the zone's
@@ -76,6 +79,8 @@ IG_ROWS = 4
 IG_PASSED, IG_OTHER = 0.0, 1.0
 #: The fallback slot's RSU id (frames whose payload did not decode).
 FALLBACK_ID = -2
+#: The slot of a marker heard without its beacon is keyed ``UNANNOUNCED_ID - rsu_id``.
+UNANNOUNCED_ID = -3
 
 # Modes (the values of rfbump.ivu.controller.IvuMode).
 M_LISTENING, M_RANGING, M_BRAKING, M_ZONE, M_RELEASED, M_IGNORING, M_EXEMPT = (
@@ -459,32 +464,85 @@ def _reopen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, VF: Any, tmp: Any, i: i
         w = min(max(w, 0.0), 1.0)
         HF[i, k, 0, bf.HF_LOGW] = math.log(w) if w > 0.0 else -745.0
         HF[i, k, 1, bf.HF_LOGW] = math.log(1.0 - w) if w < 1.0 else -745.0
-    _marker(
-        SF,
-        SI,
-        HF,
-        GP,
-        GM,
-        tmp,
-        i,
-        k,
-        VF[i, VF_PEND_ODO],
-        VF[i, VF_PEND_SIG],
-        VF[i, VF_PEND_LEAD] > 0.0,
-    )
+    mark = _mark_of(SF, i, k, VF[i, VF_PEND_LEAD] > 0.0)
+    _marker(SF, SI, HF, GP, GM, tmp, i, k, VF[i, VF_PEND_ODO], VF[i, VF_PEND_SIG], mark)
     VF[i, VF_PEND_ID] = math.nan
+
+
+@jit_inline
+def _mark_of(SF: Any, i: int, k: int, lead: bool) -> float:
+    """How far before slot ``k``'s zone start its marker stands, or its group's lead [m]."""
+    return float(SF[i, k, SF_MARK] + (MARKER_LEAD_M if lead else 0.0))
+
+
+@jit_leaf
+def _unannounced(
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, IG: Any, tmp: Any, P: Any, i: int,
+    rid: int, fix_s: float, sigma: float, dist: float, vz: float, length: float, s: float,
+    t: float, row: int,
+) -> None:  # fmt: skip
+    """A marker pass of RSU ``rid``, which has no slot: the zone the marker's frame announces.
+
+    Its beacon is unheard (a weak or drifted RSU, a jammed channel): the
+    marker's frame still says where the zone starts (``dist`` beyond it) and,
+    unsigned, its speed and length, which are taken as the fallback's at
+    most and at least (:data:`P_FB_SPEED`, :data:`P_FB_LENGTH`), so a forged
+    one can ask for no more than an undecoded payload does. The slot holds a
+    belief about the zone start itself under both carriageways, each put by
+    the fix (``dist`` ahead; on the other carriageway ``dist`` behind), the
+    two even: a group's second pass then says which (:func:`_marker`), as it
+    does for a slot with its beacon. When the beacon is heard, its own slot
+    takes over (:func:`_frame`).
+    """
+    if _slot_of(SI, i, rid) >= 0 or _ignored(IG, i, rid, s):
+        return  # its beacon is heard (tracked, or set aside: passed, the other carriageway's)
+    if math.isnan(dist) or math.isnan(fix_s):
+        return
+    key = UNANNOUNCED_ID - rid
+    if _ignored(IG, i, key, s):
+        return
+    k = _slot_of(SI, i, key)
+    if k < 0:
+        k = _free_slot(SF, SI, i, s)
+        vz = P[P_FB_SPEED] if math.isnan(vz) else min(max(vz, 0.0), P[P_FB_SPEED])
+        length = P[P_FB_LENGTH] if math.isnan(length) else max(length, P[P_FB_LENGTH])
+        SI[i, k, SI_ID] = key
+        SI[i, k, SI_ROW] = row
+        SI[i, k, SI_DONE] = 0
+        SI[i, k, SI_MARKED] = 0
+        SI[i, k, SI_ALARM] = 0
+        SI[i, k, SI_BEARING] = 0
+        SI[i, k, SI_GEO] = 0
+        SF[i, k, SF_OFF] = 0.0  # the belief is over the zone start itself
+        SF[i, k, SF_LEN] = length
+        SF[i, k, SF_VZ] = vz
+        SF[i, k, SF_MARK] = math.nan  # no beacon: each pass says its own distance
+        SF[i, k, SF_FIXED] = math.nan
+        SF[i, k, SF_FIRST] = s
+        SF[i, k, SF_SILENT_S] = s
+        SF[i, k, SF_UNSEEN] = s
+        SF[i, k, SF_RANGE] = dist + length + 100.0
+        SF[i, k, SF_RADIO_LLR] = 0.0
+        SF[i, k, SF_ZLO] = math.nan
+        SF[i, k, SF_ZEND] = math.nan
+        w = 10.0 * sigma + 2.0
+        bf.init_grid(HF, GP, GM, i, k, 0, fix_s + dist - w, fix_s + dist + w, math.log(0.5), 0.0)
+        bf.init_grid(HF, GP, GM, i, k, 1, fix_s - dist - w, fix_s - dist + w, math.log(0.5), 0.0)
+        bf.gnss_reset(GF, i, k)
+    SF[i, k, SF_HEARD_T] = t
+    SF[i, k, SF_HEARD_S] = s
+    _marker(SF, SI, HF, GP, GM, tmp, i, k, fix_s, sigma, dist)
 
 
 @jit_leaf
 def _marker(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, i: int, k: int, fix_s: float,
-    sigma: float, lead: bool,
+    sigma: float, mark: float,
 ) -> None:  # fmt: skip
     """A marker's fix: the vehicle was level with a marker of the slot's RSU at odometer ``fix_s``.
 
-    ``sigma``: the fix's deviation [m]; ``lead``: the marker is its group's
-    lead, :data:`rfbump.protocol.frame.MARKER_LEAD_M` before the one the
-    beacon announces.
+    ``sigma``: the fix's deviation [m]; ``mark``: how far before the zone
+    start the marker stands (:func:`_mark_of`).
 
     The slot's first fix meets a belief from RSSI, which may be confidently
     wrong: the belief is moved onto the fix's window and doubted
@@ -495,7 +553,6 @@ def _marker(
     (No fix says nothing: a marker missed, or not yet passed, is not taken
     for evidence of where the vehicle is.)
     """
-    mark = SF[i, k, SF_MARK] + (MARKER_LEAD_M if lead else 0.0)
     if math.isnan(mark) or math.isnan(fix_s) or mark == SF[i, k, SF_FIXED]:
         return
     first = SI[i, k, SI_MARKED] == 0
@@ -755,8 +812,14 @@ def _frame(
             _open_slot(SF, SI, HF, GP, GM, GF, i, k, rid, s, t, noise, row,
                        off, length, vz, mark, bear, lat, lon, VF[i, VF_START],
                        VF[i, VF_POLES_AFTER], tab, P[P_DETECT], P[P_RX_SD], tmp)  # fmt: skip
+            ku = _slot_of(SI, i, UNANNOUNCED_ID - rid)
             if VF[i, VF_PEND_ID] == rid:
+                if ku >= 0 and HF[i, ku, 0, bf.HF_ALIVE] > 0:
+                    # The carriageway as the marker's passes put it.
+                    VF[i, VF_PEND_W] = math.exp(HF[i, ku, 0, bf.HF_LOGW])
                 _reopen(SF, SI, HF, GP, GM, VF, tmp, i, k)
+                if ku >= 0:
+                    _free(SI, i, ku)  # the beacon's zone, with the fix, takes over
     _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, rssi)
 
 
@@ -765,7 +828,7 @@ def step_rows(
     n: int, t_s: Any, v_mps: Any, odo_m: Any, exempt: Any, heading: Any,
     f_first: Any, f_rsu: Any, f_rssi: Any, f_dec: Any, f_ver: Any, f_vz: Any, f_len: Any,
     f_off: Any, f_mark: Any, f_bear: Any, f_lat: Any, f_lon: Any, f_odo: Any,
-    mk_rsu: Any, mk_odo: Any, mk_lead: Any,
+    mk_rsu: Any, mk_odo: Any, mk_lead: Any, mk_dist: Any, mk_vz: Any, mk_len: Any,
     g_valid: Any, g_lat: Any, g_lon: Any, g_sigma: Any, g_course: Any, g_t: Any,
     P: Any, tab: Any, noise: Any, ids: Any,
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, VI: Any, IG: Any, tmp: Any,
@@ -805,11 +868,12 @@ def step_rows(
         for k in range(SLOTS):
             if SI[i, k, SI_ID] == -1:
                 continue
-            if SI[i, k, SI_ID] != FALLBACK_ID:
+            if SI[i, k, SI_ID] >= 0:  # an RSU's slot (not a fallback's)
                 _silence(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t)
             if mk_rsu[i] == SI[i, k, SI_ID]:
                 _marker(SF, SI, HF, GP, GM, tmp, i, k, mk_odo[i],
-                        _fix_sigma(P, noise, SI[i, k, SI_ROW], v), mk_lead[i])  # fmt: skip
+                        _fix_sigma(P, noise, SI[i, k, SI_ROW], v),
+                        _mark_of(SF, i, k, mk_lead[i]))  # fmt: skip
             lo_u, hi_u = _unseen_span(SF, SI, HF, P, i, k, s)
             if hi_u - lo_u >= 1.0:
                 SI[i, k, SI_DIRTY] = 1  # the marker's silence grows with every metre
@@ -821,8 +885,12 @@ def step_rows(
             elif not math.isnan(heading[i]):
                 _gnss(SF, SI, HF, GF, P, i, k, s, t, math.nan, math.nan, math.nan, heading[i])
         if mk_rsu[i] >= 0:
-            _pend(VF, SI, IG, i, mk_rsu[i], mk_odo[i],
-                  _fix_sigma(P, noise, _row_of(ids, mk_rsu[i]), v), mk_lead[i], s)  # fmt: skip
+            row = _row_of(ids, mk_rsu[i])
+            sig = _fix_sigma(P, noise, row, v)
+            if P[P_FALLBACK] > 0:
+                _unannounced(SF, SI, HF, GP, GM, GF, IG, tmp, P, i, mk_rsu[i], mk_odo[i], sig,
+                             mk_dist[i], mk_vz[i], mk_len[i], s, t, row)  # fmt: skip
+            _pend(VF, SI, IG, i, mk_rsu[i], mk_odo[i], sig, mk_lead[i], s)
         # 4. envelope
         lim = release
         bind = -1
@@ -889,9 +957,10 @@ def step_rows(
         if bind >= 0:
             o_dist[i] = SF[i, bind, SF_ZMED] - s
             o_sd[i] = SF[i, bind, SF_ZSD]
-            o_rsu[i] = SI[i, bind, SI_ID]
+            key = SI[i, bind, SI_ID]
+            o_rsu[i] = UNANNOUNCED_ID - key if key <= UNANNOUNCED_ID else key
             o_dir[i] = 1
-            o_fallback[i] = SI[i, bind, SI_ID] == FALLBACK_ID
+            o_fallback[i] = key < 0  # undecoded payloads, or a marker without its beacon
         else:
             o_dist[i], o_sd[i], o_rsu[i] = math.nan, math.nan, -1
             o_dir[i] = -1 if (tracking and ignoring) else 0

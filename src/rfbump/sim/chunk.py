@@ -373,6 +373,9 @@ class Chunk:
             out["marker_rsu_id"] = self.mk_id[sl]
             out["marker_odometer_m"] = self.mk_odo[sl]
             out["marker_lead"] = self.mk_lead[sl]
+            out["marker_distance_m"] = np.where(has, sh.marker_distance[kk], np.nan)
+            out["marker_zone_speed_kmh"] = np.where(has, sh.marker_zone_speed_kmh[kk], np.nan)
+            out["marker_zone_length_m"] = np.where(has, sh.marker_zone_length_m[kk], np.nan)
         if self.sc.positioning == "gnss":
             g, gs = self.g_out, self.sc.gnss
             self.k_gnss(

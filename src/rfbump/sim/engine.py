@@ -55,6 +55,7 @@ from rfbump import paper
 from rfbump.errors import ParameterError, ScenarioError
 from rfbump.ivu import controller as ivu
 from rfbump.physics.vehicle import sample_speed_kmh
+from rfbump.protocol.frame import MARKER_LEAD_M
 from rfbump.radio.channel import (
     ChannelParams,
     Transmitter,
@@ -486,6 +487,10 @@ class _Shared:
     marker_ids: IntArray
     marker_rsu: IntArray
     marker_lead: npt.NDArray[np.bool_]
+    # What each transmitter's frames announce: the zone start beyond it, its speed, length.
+    marker_distance: FloatArray
+    marker_zone_speed_kmh: FloatArray
+    marker_zone_length_m: FloatArray
     marker_rate: FloatArray
     marker_range: FloatArray
     mtab_u0: FloatArray
@@ -782,6 +787,11 @@ def _markers(
         "marker_ids": np.arange(nm, dtype=np.int64),
         "marker_rsu": np.array([r.rsu_id for r, _ in rows], dtype=np.int64),
         "marker_lead": np.array([lead for _, lead in rows], dtype=np.bool_),
+        "marker_distance": np.array(
+            [r.marker.distance_m + (MARKER_LEAD_M if lead else 0.0) for r, lead in rows if r.marker]
+        ),
+        "marker_zone_speed_kmh": np.array([r.zone_speed_kmh for r, _ in rows]),
+        "marker_zone_length_m": np.array([r.zone_length_m for r, _ in rows]),
         "marker_rate": np.array([r.marker.rate_hz for r, _ in rows if r.marker is not None]),
         "marker_range": np.full(nm, MARKER_EARSHOT_M),
         "mtab_u0": np.array([tb.u0 for tb in tables]),
