@@ -38,7 +38,7 @@ from rfbump.backends.vehicle_bus import (
 from rfbump.errors import ConfigError
 from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range, stop_process_group
 from rfbump.ivu import belief as bf
-from rfbump.ivu import kernel
+from rfbump.ivu import kernel, slots
 from rfbump.ivu.geometry import offset
 from rfbump.ivu.limiter import SimLimiter
 from rfbump.units import kmh_to_mps
@@ -568,7 +568,7 @@ def test_a_state_saved_by_another_controller_version_is_discarded(site: Site, ch
     again = site.agent(agent.config, clock=Clock(site.clock.t + 1.0),
                        log=JsonLog(str(site.tmp / "ivu2.log"), component="ivu"))  # fmt: skip
     assert not again.restored
-    assert again.state.SF.shape == (1, kernel.SLOTS, kernel.SF_ROWS)
+    assert again.state.SF.shape == (1, kernel.SLOTS, slots.SF_ROWS)
     assert math.isclose(again.last_limit_mps, kmh_to_mps(40.0))  # still ramps up from there
     assert "state_discarded" in (site.tmp / "ivu2.log").read_text()
     assert again.tick(site.clock.t + 1.1) is not None

@@ -1,6 +1,6 @@
 """A marker group: two markers whose order of passing gives the direction of travel.
 
-The kernel's marker update (:func:`rfbump.ivu.kernel._marker`) on one slot
+The kernel's marker update (:func:`rfbump.ivu.fixes._marker`) on one slot
 whose belief from RSSI is prepared by hand: the slot's zone starts 80 m past
 its pole, its marker stands 200 m before the zone (120 m before the pole),
 and the group's lead :data:`~rfbump.protocol.frame.MARKER_LEAD_M` further out.
@@ -15,6 +15,7 @@ import pytest
 
 from rfbump.ivu import belief as bf
 from rfbump.ivu import kernel as loop
+from rfbump.ivu import slots
 from rfbump.ivu.controller import IvuParams
 from rfbump.protocol.frame import MARKER_LEAD_M
 
@@ -26,8 +27,8 @@ C_LEAD = C_MARKER - MARKER_LEAD_M
 
 def _slot(w0: float, h0: tuple[float, float], h1: tuple[float, float]) -> tuple[np.ndarray, ...]:
     """One vehicle, one slot: the served carriageway at weight ``w0``, each belief uniform."""
-    SF = np.full((1, loop.SLOTS, loop.SF_ROWS), np.nan)
-    SI = np.zeros((1, loop.SLOTS, loop.SI_ROWS), dtype=np.int64)
+    SF = np.full((1, loop.SLOTS, slots.SF_ROWS), np.nan)
+    SI = np.zeros((1, loop.SLOTS, slots.SI_ROWS), dtype=np.int64)
     HF = np.zeros((1, loop.SLOTS, 2, bf.HF_ROWS))
     GP = np.zeros((1, loop.SLOTS, 2, C))
     GM = np.zeros((1, loop.SLOTS, 2, 2 * C))

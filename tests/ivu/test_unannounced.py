@@ -1,4 +1,4 @@
-"""A marker heard without its beacon: the zone its own frames name (kernel._unannounced).
+"""A marker heard without its beacon: the zone its own frames name (fixes._unannounced).
 
 Scripted drives with no beacon frame at all (the RSU's beacon never reaches
 the vehicle, as on held-out run 5's sites 34 and 47), only the passes of a

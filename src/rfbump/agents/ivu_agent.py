@@ -17,7 +17,7 @@ is the user's guide. Every tick (``tick_s``, 0.1 s) it
    (:func:`rfbump.ivu.marker.frame`, at the odometer of its arrival; one
    follower per transmitter, a group's lead told by its distance; in the
    compact profile also one that no beacon announced, whose pass then places
-   the zone it names, :func:`rfbump.ivu.kernel._unannounced`), and
+   the zone it names, :func:`rfbump.ivu.fixes._unannounced`), and
    a beacon becomes one of the tick's frames for the controller
    (:class:`rfbump.ivu.controller.Frames`: its RSSI and payload, with the
    zone's geometry). Anything that fails is counted by reason and dropped,
@@ -132,8 +132,8 @@ from rfbump.errors import (
     VerificationError,
 )
 from rfbump.ivu import controller as ctl
-from rfbump.ivu import kernel as loop
 from rfbump.ivu import marker as mk
+from rfbump.ivu import slots as lay
 from rfbump.ivu.limiter import SpeedLimiter, open_limiter
 from rfbump.ivu.sitetable import SiteTables, from_survey, generic_only
 from rfbump.units import mps_to_kmh
@@ -582,8 +582,8 @@ class IvuAgent:
             return state, markers, last_limit, False
         # The outage was not listening: move each tracked RSU's "last heard" on by it,
         # so that the controller does not take the dead time for a silence.
-        live = saved.SI[:, :, loop.SI_ID] != -1
-        saved.SF[:, :, loop.SF_HEARD_T][live] += max(age, 0.0)
+        live = saved.SI[:, :, lay.SI_ID] != -1
+        saved.SF[:, :, lay.SF_HEARD_T][live] += max(age, 0.0)
         self.log.log(
             "state_restored",
             age_s=round(age, 3),

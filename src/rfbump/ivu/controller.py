@@ -58,6 +58,7 @@ from rfbump import paper
 from rfbump.errors import ParameterError
 from rfbump.ivu import belief as bf
 from rfbump.ivu import kernel as loop
+from rfbump.ivu import slots as lay
 from rfbump.ivu.sitetable import SiteTables, generic_only
 from rfbump.units import kmh_to_mps
 
@@ -251,36 +252,36 @@ class IvuParams:
 
 def packed(params: IvuParams) -> FloatArray:
     """The parameters as the compiled loop reads them (order of :mod:`rfbump.ivu.kernel`'s P_*)."""
-    p = np.zeros(loop.P_COUNT)
-    p[loop.P_EPS] = params.eps
-    p[loop.P_PLAN] = params.plan_decel_mps2
-    p[loop.P_MAXDEC] = params.max_decel_mps2
-    p[loop.P_LAG] = params.limiter_lag_s
-    p[loop.P_ODO] = params.odometer_scale_sd
-    p[loop.P_TARGET] = params.zone_speed_risk
-    p[loop.P_OVERSHOOT] = params.limiter_overshoot_mps
-    p[loop.P_RX_SD] = params.rssi_offset_sd_db
-    p[loop.P_TEMPER] = params.rssi_tempering
-    p[loop.P_G_FAULT_S] = params.gnss_fault_s
-    p[loop.P_G_UNDETECTED] = params.gnss_undetected_m
-    p[loop.P_MK_SIGMA] = params.marker_sigma_m
-    p[loop.P_MK_MISS] = params.marker_miss_prob
-    p[loop.P_G_BIAS] = params.gnss_bias_m
-    p[loop.P_G_TAU] = params.gnss_bias_tau_s
-    p[loop.P_G_FLOOR] = params.gnss_floor_m
-    p[loop.P_G_GATE] = params.gnss_gate
-    p[loop.P_G_MAXSIG] = params.gnss_max_sigma_m
-    p[loop.P_HEAD_TOL] = params.heading_tolerance_deg
-    p[loop.P_RELEASE] = params.release_limit_mps
-    p[loop.P_SECURED] = 1.0 if params.secured else 0.0
-    p[loop.P_FALLBACK] = 1.0 if params.fallback_enabled else 0.0
-    p[loop.P_SLOT_TIMEOUT] = params.slot_timeout_s
-    p[loop.P_VZ_MAX] = params.max_zone_speed_mps
-    p[loop.P_FB_SPEED] = kmh_to_mps(paper.FALLBACK_ZONE_SPEED_KMH)
-    p[loop.P_FB_LENGTH] = paper.FALLBACK_ZONE_LENGTH_M
-    p[loop.P_FB_OFFSET] = paper.RSU_BEFORE_BUMP_M
-    p[loop.P_DETECT] = params.detect_dbm
-    p[loop.P_BEACON_HZ] = params.beacon_rate_hz
+    p = np.zeros(lay.P_COUNT)
+    p[lay.P_EPS] = params.eps
+    p[lay.P_PLAN] = params.plan_decel_mps2
+    p[lay.P_MAXDEC] = params.max_decel_mps2
+    p[lay.P_LAG] = params.limiter_lag_s
+    p[lay.P_ODO] = params.odometer_scale_sd
+    p[lay.P_TARGET] = params.zone_speed_risk
+    p[lay.P_OVERSHOOT] = params.limiter_overshoot_mps
+    p[lay.P_RX_SD] = params.rssi_offset_sd_db
+    p[lay.P_TEMPER] = params.rssi_tempering
+    p[lay.P_G_FAULT_S] = params.gnss_fault_s
+    p[lay.P_G_UNDETECTED] = params.gnss_undetected_m
+    p[lay.P_MK_SIGMA] = params.marker_sigma_m
+    p[lay.P_MK_MISS] = params.marker_miss_prob
+    p[lay.P_G_BIAS] = params.gnss_bias_m
+    p[lay.P_G_TAU] = params.gnss_bias_tau_s
+    p[lay.P_G_FLOOR] = params.gnss_floor_m
+    p[lay.P_G_GATE] = params.gnss_gate
+    p[lay.P_G_MAXSIG] = params.gnss_max_sigma_m
+    p[lay.P_HEAD_TOL] = params.heading_tolerance_deg
+    p[lay.P_RELEASE] = params.release_limit_mps
+    p[lay.P_SECURED] = 1.0 if params.secured else 0.0
+    p[lay.P_FALLBACK] = 1.0 if params.fallback_enabled else 0.0
+    p[lay.P_SLOT_TIMEOUT] = params.slot_timeout_s
+    p[lay.P_VZ_MAX] = params.max_zone_speed_mps
+    p[lay.P_FB_SPEED] = kmh_to_mps(paper.FALLBACK_ZONE_SPEED_KMH)
+    p[lay.P_FB_LENGTH] = paper.FALLBACK_ZONE_LENGTH_M
+    p[lay.P_FB_OFFSET] = paper.RSU_BEFORE_BUMP_M
+    p[lay.P_DETECT] = params.detect_dbm
+    p[lay.P_BEACON_HZ] = params.beacon_rate_hz
     return p
 
 
@@ -304,11 +305,11 @@ class IvuState:
 
     @property
     def mode(self) -> IntArray:
-        return self.VI[:, loop.VI_MODE]
+        return self.VI[:, lay.VI_MODE]
 
     @property
     def limit_mps(self) -> FloatArray:
-        return self.VF[:, loop.VF_LIMIT]
+        return self.VF[:, lay.VF_LIMIT]
 
     def listening_since(self, odometer_m: float | FloatArray) -> None:
         """Set the odometer from which the IVUs have been listening (default: their first tick).
@@ -316,7 +317,7 @@ class IvuState:
         A pole passed while listening would have been heard; one passed before
         may have its zone still ahead when the RSU is first heard.
         """
-        self.VF[:, loop.VF_START] = odometer_m
+        self.VF[:, lay.VF_START] = odometer_m
 
     def no_pole_before(self, odometer_m: float | FloatArray) -> None:
         """Tell the IVUs that no RSU stands before this odometer reading (default: unknown).
@@ -324,7 +325,7 @@ class IvuState:
         Where a vehicle came onto a road whose RSUs it did not hear before (the
         simulator's road start): a zone it may already be in has its pole after it.
         """
-        self.VF[:, loop.VF_POLES_AFTER] = odometer_m
+        self.VF[:, lay.VF_POLES_AFTER] = odometer_m
 
     def rows(self, lo: int, hi: int) -> IvuState:
         """Rows ``lo..hi-1`` as a state of their own (views: stepping it updates these rows)."""
@@ -339,11 +340,11 @@ class IvuState:
     def binding(self, rows: IntArray) -> tuple[FloatArray, FloatArray]:
         """For ``rows``: the binding slot's zone start at the risk quantile [m, odometer] and
         its weight of "this carriageway" (NaN where no slot binds)."""
-        k = self.VI[rows, loop.VI_SLOT]
+        k = self.VI[rows, lay.VI_SLOT]
         ok = k >= 0
         kk = np.where(ok, k, 0)
-        z = np.where(ok, self.SF[rows, kk, loop.SF_ZLO], np.nan)
-        w = np.where(ok, self.SF[rows, kk, loop.SF_W], np.nan)
+        z = np.where(ok, self.SF[rows, kk, lay.SF_ZLO], np.nan)
+        w = np.where(ok, self.SF[rows, kk, lay.SF_W], np.nan)
         return z, w
 
 
@@ -352,26 +353,26 @@ def init_state(n: int, params: IvuParams | None = None) -> IvuState:
     p = params or IvuParams()
     if not (isinstance(n, int) and 0 <= n <= 100_000_000):
         raise ParameterError("n", n, "an integer in [0, 1e8]")
-    K, C = loop.SLOTS, bf.CELLS
-    si = np.zeros((n, K, loop.SI_ROWS), dtype=np.int64)
-    si[:, :, loop.SI_ID] = -1
-    vf = np.zeros((n, loop.VF_ROWS))
-    vf[:, loop.VF_LIMIT] = p.release_limit_mps
-    vf[:, loop.VF_UNDECODED] = 0.0
-    vf[:, loop.VF_START] = math.nan
-    vf[:, loop.VF_POLES_AFTER] = -math.inf
-    vf[:, loop.VF_LAST_T] = math.nan
-    vf[:, loop.VF_PEND_ID] = math.nan
+    K, C = lay.SLOTS, bf.CELLS
+    si = np.zeros((n, K, lay.SI_ROWS), dtype=np.int64)
+    si[:, :, lay.SI_ID] = -1
+    vf = np.zeros((n, lay.VF_ROWS))
+    vf[:, lay.VF_LIMIT] = p.release_limit_mps
+    vf[:, lay.VF_UNDECODED] = 0.0
+    vf[:, lay.VF_START] = math.nan
+    vf[:, lay.VF_POLES_AFTER] = -math.inf
+    vf[:, lay.VF_LAST_T] = math.nan
+    vf[:, lay.VF_PEND_ID] = math.nan
     return IvuState(
-        SF=np.full((n, K, loop.SF_ROWS), np.nan),
+        SF=np.full((n, K, lay.SF_ROWS), np.nan),
         SI=si,
         HF=np.zeros((n, K, 2, bf.HF_ROWS)),
         GP=np.zeros((n, K, 2, C)),
         GM=np.zeros((n, K, 2, 2 * C)),
         GF=np.zeros((n, K, bf.GF_ROWS)),
         VF=vf,
-        VI=np.zeros((n, loop.VI_ROWS), dtype=np.int64),
-        IG=np.tile(np.array([-1.0, -math.inf, 0.0, 0.5]), (n, loop.IGNORED, 1)),
+        VI=np.zeros((n, lay.VI_ROWS), dtype=np.int64),
+        IG=np.tile(np.array([-1.0, -math.inf, 0.0, 0.5]), (n, lay.IGNORED, 1)),
     )
 
 
@@ -468,7 +469,7 @@ class TickInputs:
     :data:`rfbump.protocol.frame.MARKER_LEAD_M` further than the beacon does).
     ``marker_distance_m``/``marker_zone_speed_kmh``/``marker_zone_length_m``:
     what the marker's own frames announce (NaN: not known), used only while its
-    RSU's beacon is unheard (:func:`rfbump.ivu.kernel._unannounced`).
+    RSU's beacon is unheard (:func:`rfbump.ivu.fixes._unannounced`).
     ``gnss_*``: the latest fix (``gnss_valid`` False: none), its stated
     accuracy [m], course over ground [deg] (NaN: unknown) and time [s].
     ``heading_deg``: a heading from the vehicle itself (NaN: none).

@@ -1,8 +1,8 @@
 """The IVU's compiled tick: sensors into beliefs, beliefs into one safety envelope.
 
-Kept as one file (over 800 lines): the tick and the helpers Numba inlines into it share
-one state layout (the rows of SI, SF, VF and IG below); the equations live in
-:mod:`rfbump.ivu.belief`.
+The state's layout (the rows of SI, SF, VF and IG) and the helpers that keep its
+slots live in :mod:`rfbump.ivu.slots`, a marker's fixes in :mod:`rfbump.ivu.fixes`,
+the equations in :mod:`rfbump.ivu.belief`.
 
 One pass over the vehicles of a batch (:func:`step_rows`, Numba when the
 ``sim`` extra is installed, the same Python otherwise). Per vehicle, per
@@ -61,83 +61,117 @@ import math
 from typing import Any
 
 from rfbump.ivu import belief as bf
-from rfbump.ivu import marker as mk
 from rfbump.ivu import sitetable as st
-from rfbump.ivu.geometry import along_cross, angle_diff_deg
-from rfbump.jit import jit_inline, jit_leaf, jit_nrt_free
-from rfbump.protocol.frame import MARKER_LEAD_M
-
-#: Slots (RSUs tracked at once) per vehicle.
-SLOTS = 8
-#: RSUs set aside per vehicle (passed, or the other carriageway's), and the rows of
-#: IG (shape (n, IGNORED, IG_ROWS)): the RSU's id, the odometer until which its
-#: frames are ignored (out of its earshot), why (IG_PASSED, IG_OTHER), and the
-#: weight its belief gave the served carriageway then.
-IGNORED = 8
-IG_ID, IG_UNTIL, IG_KIND, IG_W = range(4)
-IG_ROWS = 4
-IG_PASSED, IG_OTHER = 0.0, 1.0
-#: The fallback slot's RSU id (frames whose payload did not decode).
-FALLBACK_ID = -2
-#: The slot of a marker heard without its beacon is keyed ``UNANNOUNCED_ID - rsu_id``.
-UNANNOUNCED_ID = -3
-
-# Modes (the values of rfbump.ivu.controller.IvuMode).
-M_LISTENING, M_RANGING, M_BRAKING, M_ZONE, M_RELEASED, M_IGNORING, M_EXEMPT = (
-    0,
-    4,
-    6,
-    7,
-    9,
-    10,
-    11,
+from rfbump.ivu.fixes import (
+    _fix_sigma,
+    _mark_of,
+    _marker,
+    _pend,
+    _reopen,
+    _unannounced,
+    _unseen_span,
 )
-
-# Parameters packed in order (rfbump.ivu.controller._packed).
-(P_EPS, P_PLAN, P_MAXDEC, P_LAG, P_ODO, P_MK_SIGMA, P_G_BIAS,
- P_G_TAU, P_G_FLOOR, P_G_GATE, P_G_MAXSIG, P_HEAD_TOL, P_RELEASE, P_SECURED, P_FALLBACK,
- P_SLOT_TIMEOUT, P_VZ_MAX, P_FB_SPEED, P_FB_LENGTH, P_FB_OFFSET, P_DETECT,
- P_BEACON_HZ, P_TARGET, P_OVERSHOOT, P_RX_SD, P_TEMPER, P_G_FAULT_S,
- P_G_UNDETECTED, P_MK_MISS) = range(29)  # fmt: skip
-P_COUNT = 29
-
-# Per-slot floats (SF, shape (n, SLOTS, SF_ROWS)).
-(SF_OFF, SF_LEN, SF_VZ, SF_MARK, SF_LAT0, SF_LON0, SF_COSLAT, SF_SINB, SF_COSB, SF_FIRST,
- SF_HEARD_T, SF_HEARD_S, SF_ZLO, SF_ZEND, SF_ZMED, SF_ZSD, SF_W, SF_RANGE, SF_SILENT_S,
- SF_CARRY, SF_ZLO_T, SF_ZEND_T, SF_UNSEEN, SF_FIXED, SF_RADIO_LLR) = range(25)  # fmt: skip
-SF_ROWS = 25
-# Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)); SI_MARKED: marker fixes taken, SF_FIXED:
-# the last one's marker distance (a group's two markers are told apart by it), and
-# SF_RADIO_LLR the radio's carriageway evidence since the first (:func:`_radio_reweigh`).
-SI_ID, SI_ROW, SI_DONE, SI_MARKED, SI_ALARM, SI_BEARING, SI_GEO, SI_DIRTY = range(8)
-SI_ROWS = 8
-# Per-vehicle floats (VF) and ints (VI).
-# VF_PEND_*: a marker's fix for an RSU without a slot (none heard yet, or set aside):
-# its id (NaN: none), the odometer at the fix, the fix's deviation and the weight
-# the served carriageway had when its RSU was set aside (NaN: never tracked).
-(VF_LIMIT, VF_UNDECODED, VF_START, VF_POLES_AFTER, VF_LAST_T, VF_PEND_ID, VF_PEND_ODO,
- VF_PEND_SIG, VF_PEND_W, VF_PEND_LEAD) = range(10)  # fmt: skip
-VF_ROWS = 10
-#: The tick assumed when the time since the last is unknown (the first) or implausible [s].
-DEFAULT_TICK_S = 0.1
-#: Frames in a row whose payload did not decode before they mean the fallback zone.
-FALLBACK_FRAMES = 20
-VI_MODE, VI_SLOT = range(2)
-VI_ROWS = 2
-
-
-@jit_inline
-def _kill(HF: Any, i: int, k: int, h: int) -> None:
-    HF[i, k, h, bf.HF_ALIVE] = 0.0
-    HF[i, k, h, bf.HF_LOGW] = -math.inf
-
-
-@jit_inline
-def _free(SI: Any, i: int, k: int) -> None:
-    SI[i, k, SI_ID] = -1
-    SI[i, k, SI_DONE] = 0
-    SI[i, k, SI_MARKED] = 0
-    SI[i, k, SI_ALARM] = 0
+from rfbump.ivu.geometry import along_cross, angle_diff_deg
+from rfbump.ivu.slots import (
+    DEFAULT_TICK_S,
+    FALLBACK_FRAMES,
+    FALLBACK_ID,
+    IG_KIND,
+    IG_OTHER,
+    IG_PASSED,
+    IG_UNTIL,
+    IGNORED,
+    M_BRAKING,
+    M_EXEMPT,
+    M_IGNORING,
+    M_LISTENING,
+    M_RANGING,
+    M_RELEASED,
+    M_ZONE,
+    P_BEACON_HZ,
+    P_DETECT,
+    P_EPS,
+    P_FALLBACK,
+    P_FB_LENGTH,
+    P_FB_OFFSET,
+    P_FB_SPEED,
+    P_G_BIAS,
+    P_G_FAULT_S,
+    P_G_FLOOR,
+    P_G_GATE,
+    P_G_MAXSIG,
+    P_G_TAU,
+    P_G_UNDETECTED,
+    P_HEAD_TOL,
+    P_LAG,
+    P_MAXDEC,
+    P_MK_MISS,
+    P_ODO,
+    P_OVERSHOOT,
+    P_PLAN,
+    P_RELEASE,
+    P_RX_SD,
+    P_SECURED,
+    P_SLOT_TIMEOUT,
+    P_TARGET,
+    P_TEMPER,
+    P_VZ_MAX,
+    SF_CARRY,
+    SF_COSB,
+    SF_COSLAT,
+    SF_FIRST,
+    SF_FIXED,
+    SF_HEARD_S,
+    SF_HEARD_T,
+    SF_LAT0,
+    SF_LEN,
+    SF_LON0,
+    SF_MARK,
+    SF_OFF,
+    SF_RADIO_LLR,
+    SF_RANGE,
+    SF_SILENT_S,
+    SF_SINB,
+    SF_UNSEEN,
+    SF_VZ,
+    SF_W,
+    SF_ZEND,
+    SF_ZEND_T,
+    SF_ZLO,
+    SF_ZLO_T,
+    SF_ZMED,
+    SF_ZSD,
+    SI_ALARM,
+    SI_BEARING,
+    SI_DIRTY,
+    SI_DONE,
+    SI_GEO,
+    SI_ID,
+    SI_MARKED,
+    SI_ROW,
+    SLOTS,
+    UNANNOUNCED_ID,
+    VF_LAST_T,
+    VF_LIMIT,
+    VF_PEND_ID,
+    VF_PEND_W,
+    VF_POLES_AFTER,
+    VF_START,
+    VF_UNDECODED,
+    VI_MODE,
+    VI_SLOT,
+    _free,
+    _free_slot,
+    _ignored,
+    _kill,
+    _restore,
+    _reweigh,
+    _row_of,
+    _save,
+    _set_aside,
+    _slot_of,
+)
+from rfbump.jit import jit_inline, jit_leaf, jit_nrt_free
 
 
 @jit_leaf
@@ -218,72 +252,6 @@ def _open_slot(
 
 
 @jit_inline
-def _slot_of(SI: Any, i: int, rsu_id: int) -> int:
-    for k in range(SLOTS):
-        if SI[i, k, SI_ID] == rsu_id:
-            return k
-    return -1
-
-
-@jit_inline
-def _free_slot(SF: Any, SI: Any, i: int, s: float) -> int:
-    """A free slot, else the one least likely to be this carriageway's (then heard longest ago)."""
-    for k in range(SLOTS):
-        if SI[i, k, SI_ID] == -1:
-            return k
-    best, w_best, when = 0, math.inf, math.inf
-    for k in range(SLOTS):
-        w = SF[i, k, SF_W] if not math.isnan(SF[i, k, SF_W]) else 0.5
-        if w < w_best or (w == w_best and SF[i, k, SF_HEARD_T] < when):
-            best, w_best, when = k, w, SF[i, k, SF_HEARD_T]
-    return best
-
-
-@jit_inline
-def _ignored(IG: Any, i: int, rsu_id: int, s: float) -> bool:
-    """Whether ``rsu_id`` is set aside at odometer ``s``."""
-    for q in range(IGNORED):  # noqa: SIM110 (Numba compiles no generator)
-        if IG[i, q, IG_ID] == rsu_id and s < IG[i, q, IG_UNTIL]:
-            return True
-    return False
-
-
-@jit_leaf
-def _set_aside(SF: Any, SI: Any, IG: Any, i: int, k: int, s: float, kind: float) -> None:
-    """Free slot ``k``; its RSU's frames are ignored until the vehicle is out of its earshot.
-
-    (Passed: its zone is behind. The other carriageway's: this belief's
-    hypothesis "served" is dead and could never come back.)
-    """
-    rid = SI[i, k, SI_ID]
-    q_use, until = 0, math.inf
-    for q in range(IGNORED):
-        if IG[i, q, IG_ID] == rid:
-            q_use = q
-            break
-        if IG[i, q, IG_UNTIL] < until:
-            q_use, until = q, IG[i, q, IG_UNTIL]
-    IG[i, q_use, IG_ID] = rid
-    IG[i, q_use, IG_UNTIL] = s + SF[i, k, SF_RANGE]
-    IG[i, q_use, IG_KIND] = kind
-    IG[i, q_use, IG_W] = SF[i, k, SF_W]
-    _free(SI, i, k)
-
-
-@jit_inline
-def _save(GP: Any, i: int, k: int, h: int, tmp: Any) -> None:
-    """Copy the cells of belief ``(i, k, h)`` to ``tmp`` (:func:`_restore` puts them back)."""
-    for j in range(bf.CELLS):
-        tmp[j] = GP[i, k, h, j]
-
-
-@jit_inline
-def _restore(GP: Any, i: int, k: int, h: int, tmp: Any) -> None:
-    for j in range(bf.CELLS):
-        GP[i, k, h, j] = tmp[j]
-
-
-@jit_inline
 def _radio_reweigh(SF: Any, SI: Any, HF: Any, i: int, k: int, ev0: float, ev1: float) -> None:
     """The radio's (RSSI and silence) log evidence: all of it before a marker fix, bounded after.
 
@@ -308,29 +276,6 @@ def _radio_reweigh(SF: Any, SI: Any, HF: Any, i: int, k: int, ev0: float, ev1: f
     now = was + ev0 - ev1
     SF[i, k, SF_RADIO_LLR] = now
     _reweigh(HF, i, k, min(max(now, -cap), cap) - min(max(was, -cap), cap), 0.0)
-
-
-@jit_inline
-def _reweigh(HF: Any, i: int, k: int, ev0: float, ev1: float) -> None:
-    """Add each hypothesis's log evidence to its log weight and normalize the two.
-
-    (Every update of a slot's belief ends here: its quantiles are then stale.)
-    """
-    a = HF[i, k, 0, bf.HF_LOGW] + ev0 if HF[i, k, 0, bf.HF_ALIVE] > 0 else -math.inf
-    b = HF[i, k, 1, bf.HF_LOGW] + ev1 if HF[i, k, 1, bf.HF_ALIVE] > 0 else -math.inf
-    top = max(a, b)
-    if top == -math.inf:
-        return
-    norm = top + math.log(math.exp(a - top) + math.exp(b - top))
-    HF[i, k, 0, bf.HF_LOGW] = a - norm
-    HF[i, k, 1, bf.HF_LOGW] = b - norm
-    # The other carriageway's belief is dropped once negligible (cost only: it
-    # never makes a vehicle brake); this carriageway's only when far below any
-    # risk the envelope weighs.
-    if HF[i, k, 1, bf.HF_ALIVE] > 0 and b - norm < math.log(1e-12):
-        _kill(HF, i, k, 1)
-    if HF[i, k, 0, bf.HF_ALIVE] > 0 and a - norm < math.log(1e-15):
-        _kill(HF, i, k, 0)
 
 
 @jit_inline
@@ -402,188 +347,6 @@ def _silence(
         else:
             e1 = ev
     _radio_reweigh(SF, SI, HF, i, k, e0, e1)
-    SI[i, k, SI_DIRTY] = 1
-
-
-@jit_inline
-def _unseen_span(
-    SF: Any, SI: Any, HF: Any, P: Any, i: int, k: int, s: float
-) -> tuple[float, float]:
-    """Poles ``(lo, hi]`` that would have given a marker fix by odometer ``s``, yet gave none.
-
-    The pass is confirmed :data:`rfbump.ivu.marker.CONFIRM_M` past the
-    marker (after the smoother's lag, and the fix's error): a pole ``p``
-    would have given a fix by ``s`` if ``s - reach > p + c``, since the slot
-    opened (``SF_UNSEEN``; before it, a pass goes to :func:`_pend`). Empty
-    once the slot has its fix, or where its RSU has no marker.
-    """
-    mark = SF[i, k, SF_MARK]
-    if P[P_MK_MISS] <= 0.0 or math.isnan(mark) or SI[i, k, SI_MARKED] > 0:
-        return 0.0, 0.0
-    if HF[i, k, 0, bf.HF_ALIVE] <= 0:
-        return 0.0, 0.0
-    reach = mk.CONFIRM_M + mk.SMOOTH_M + 10.0 * P[P_MK_SIGMA] + 2.0
-    c = SF[i, k, SF_OFF] - mark
-    return SF[i, k, SF_UNSEEN] - reach - c, s - reach - c
-
-
-@jit_leaf
-def _pend(VF: Any, SI: Any, IG: Any, i: int, rid: int, fix_s: float, sigma: float,
-          lead: bool, s: float) -> None:  # fmt: skip
-    """A marker's fix for RSU ``rid``, which has no slot: kept until its beacon is heard.
-
-    Its RSU may have been set aside (passed, or the other carriageway's) on
-    RSSI alone, or not heard yet; the fix is new evidence, so the RSU's frames
-    are no longer ignored and the next one opens its slot with the fix
-    (:func:`_reopen`).
-    """
-    if _slot_of(SI, i, rid) >= 0:
-        return
-    VF[i, VF_PEND_ID] = rid
-    VF[i, VF_PEND_ODO] = fix_s
-    VF[i, VF_PEND_SIG] = sigma
-    VF[i, VF_PEND_LEAD] = 1.0 if lead else 0.0
-    VF[i, VF_PEND_W] = math.nan
-    for q in range(IGNORED):
-        if IG[i, q, IG_ID] == rid and s < IG[i, q, IG_UNTIL]:
-            VF[i, VF_PEND_W] = IG[i, q, IG_W]
-            IG[i, q, IG_UNTIL] = -math.inf
-
-
-@jit_leaf
-def _reopen(SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, VF: Any, tmp: Any, i: int,
-            k: int) -> None:  # fmt: skip
-    """Slot ``k`` just opened for the RSU of a pending fix: the fix, and the weight it had.
-
-    The served carriageway's weight is what it was when the RSU was set
-    aside, doubted as at any fix (:func:`rfbump.ivu.belief.doubt`); even if it was never
-    tracked.
-    """
-    w = VF[i, VF_PEND_W]
-    if not math.isnan(w) and HF[i, k, 0, bf.HF_ALIVE] > 0 and HF[i, k, 1, bf.HF_ALIVE] > 0:
-        w = min(max(w, 0.0), 1.0)
-        HF[i, k, 0, bf.HF_LOGW] = math.log(w) if w > 0.0 else -745.0
-        HF[i, k, 1, bf.HF_LOGW] = math.log(1.0 - w) if w < 1.0 else -745.0
-    mark = _mark_of(SF, i, k, VF[i, VF_PEND_LEAD] > 0.0)
-    _marker(SF, SI, HF, GP, GM, tmp, i, k, VF[i, VF_PEND_ODO], VF[i, VF_PEND_SIG], mark)
-    VF[i, VF_PEND_ID] = math.nan
-
-
-@jit_inline
-def _mark_of(SF: Any, i: int, k: int, lead: bool) -> float:
-    """How far before slot ``k``'s zone start its marker stands, or its group's lead [m]."""
-    return float(SF[i, k, SF_MARK] + (MARKER_LEAD_M if lead else 0.0))
-
-
-@jit_leaf
-def _unannounced(
-    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, IG: Any, tmp: Any, P: Any, i: int,
-    rid: int, fix_s: float, sigma: float, dist: float, vz: float, length: float, s: float,
-    t: float, row: int,
-) -> None:  # fmt: skip
-    """A marker pass of RSU ``rid``, which has no slot: the zone the marker's frame announces.
-
-    Its beacon is unheard (a weak or drifted RSU, a jammed channel): the
-    marker's frame still says where the zone starts (``dist`` beyond it) and,
-    unsigned, its speed and length, which are taken as the fallback's at
-    most and at least (:data:`P_FB_SPEED`, :data:`P_FB_LENGTH`), so a forged
-    one can ask for no more than an undecoded payload does. The slot holds a
-    belief about the zone start itself under both carriageways, each put by
-    the fix (``dist`` ahead; on the other carriageway ``dist`` behind), the
-    two even: a group's second pass then says which (:func:`_marker`), as it
-    does for a slot with its beacon. When the beacon is heard, its own slot
-    takes over (:func:`_frame`).
-    """
-    if _slot_of(SI, i, rid) >= 0 or _ignored(IG, i, rid, s):
-        return  # its beacon is heard (tracked, or set aside: passed, the other carriageway's)
-    if math.isnan(dist) or math.isnan(fix_s):
-        return
-    key = UNANNOUNCED_ID - rid
-    if _ignored(IG, i, key, s):
-        return
-    k = _slot_of(SI, i, key)
-    if k < 0:
-        k = _free_slot(SF, SI, i, s)
-        vz = P[P_FB_SPEED] if math.isnan(vz) else min(max(vz, 0.0), P[P_FB_SPEED])
-        length = P[P_FB_LENGTH] if math.isnan(length) else max(length, P[P_FB_LENGTH])
-        SI[i, k, SI_ID] = key
-        SI[i, k, SI_ROW] = row
-        SI[i, k, SI_DONE] = 0
-        SI[i, k, SI_MARKED] = 0
-        SI[i, k, SI_ALARM] = 0
-        SI[i, k, SI_BEARING] = 0
-        SI[i, k, SI_GEO] = 0
-        SF[i, k, SF_OFF] = 0.0  # the belief is over the zone start itself
-        SF[i, k, SF_LEN] = length
-        SF[i, k, SF_VZ] = vz
-        SF[i, k, SF_MARK] = math.nan  # no beacon: each pass says its own distance
-        SF[i, k, SF_FIXED] = math.nan
-        SF[i, k, SF_FIRST] = s
-        SF[i, k, SF_SILENT_S] = s
-        SF[i, k, SF_UNSEEN] = s
-        SF[i, k, SF_RANGE] = dist + length + 100.0
-        SF[i, k, SF_RADIO_LLR] = 0.0
-        SF[i, k, SF_ZLO] = math.nan
-        SF[i, k, SF_ZEND] = math.nan
-        w = 10.0 * sigma + 2.0
-        bf.init_grid(HF, GP, GM, i, k, 0, fix_s + dist - w, fix_s + dist + w, math.log(0.5), 0.0)
-        bf.init_grid(HF, GP, GM, i, k, 1, fix_s - dist - w, fix_s - dist + w, math.log(0.5), 0.0)
-        bf.gnss_reset(GF, i, k)
-    SF[i, k, SF_HEARD_T] = t
-    SF[i, k, SF_HEARD_S] = s
-    _marker(SF, SI, HF, GP, GM, tmp, i, k, fix_s, sigma, dist)
-
-
-@jit_leaf
-def _marker(
-    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, i: int, k: int, fix_s: float,
-    sigma: float, mark: float,
-) -> None:  # fmt: skip
-    """A marker's fix: the vehicle was level with a marker of the slot's RSU at odometer ``fix_s``.
-
-    ``sigma``: the fix's deviation [m]; ``mark``: how far before the zone
-    start the marker stands (:func:`_mark_of`).
-
-    The slot's first fix meets a belief from RSSI, which may be confidently
-    wrong: the belief is moved onto the fix's window and doubted
-    (:func:`rfbump.ivu.belief.fix_window`, :func:`rfbump.ivu.belief.doubt`).
-    A later fix, from the other marker of a group, meets a belief placed by
-    the first and is a plain fix: under each carriageway the two markers
-    come in opposite orders, so the pair says which one the vehicle is on.
-    (No fix says nothing: a marker missed, or not yet passed, is not taken
-    for evidence of where the vehicle is.)
-    """
-    if math.isnan(mark) or math.isnan(fix_s) or mark == SF[i, k, SF_FIXED]:
-        return
-    first = SI[i, k, SI_MARKED] == 0
-    c = SF[i, k, SF_OFF] - mark  # the marker, from the pole along the served direction
-    if first:
-        bf.doubt(HF, i, k)
-    e0 = 0.0
-    e1 = 0.0
-    for h in range(2):
-        if HF[i, k, h, bf.HF_ALIVE] <= 0:
-            continue
-        ch = c if h == 0 else -c
-        if first:
-            # The pole, as the fix puts it: p = fix - c; its window, ten deviations wide.
-            w = 10.0 * sigma + 2.0
-            bf.fix_window(HF, GP, GM, i, k, h, fix_s - ch - w, fix_s - ch + w, SF[i, k, SF_RANGE],
-                          tmp)  # fmt: skip
-        ev = bf.fix_update(HF, GP, i, k, h, fix_s, ch, sigma)
-        bf.normalize(GP, i, k, h)
-        bf.regrid(HF, GP, GM, i, k, h, tmp)
-        if h == 0:
-            e0 = ev
-        else:
-            e1 = ev
-    if first:
-        SF[i, k, SF_RADIO_LLR] = 0.0
-    SI[i, k, SI_MARKED] += 1
-    SF[i, k, SF_FIXED] = mark
-    # Odometry now carries the belief from the marker nearest the zone.
-    SF[i, k, SF_CARRY] = abs(mark) if first else min(SF[i, k, SF_CARRY], abs(mark))
-    _reweigh(HF, i, k, e0, e1)
     SI[i, k, SI_DIRTY] = 1
 
 
@@ -750,26 +513,6 @@ def _slot_limit(SF: Any, SI: Any, P: Any, i: int, k: int, s: float, v: float) ->
     bound = _curve(vmax, P[P_PLAN], (SF[i, k, SF_ZLO] - s) * shrink - lag)
     target = _curve(vz, P[P_PLAN], (SF[i, k, SF_ZLO_T] - s) * shrink - lag)
     return min(bound, target)
-
-
-@jit_inline
-def _row_of(ids: Any, rid: int) -> int:
-    """The site table's row of RSU ``rid`` (the last, the generic model's, if not surveyed)."""
-    generic = int(ids.shape[0] - 1)
-    for r in range(generic):
-        if ids[r] == rid:
-            return r
-    return generic
-
-
-@jit_inline
-def _fix_sigma(P: Any, noise: Any, row: int, v: float) -> float:
-    """A marker fix's deviation [m]: the design's, or the survey's if worse, grown with speed.
-
-    (Faster than the survey drove, fewer frames fall in the marker's beam.)
-    """
-    nr = noise[row]
-    return float(max(P[P_MK_SIGMA], nr[st.N_FIX_SD] * math.sqrt(max(v / nr[st.N_FIX_SPEED], 1.0))))
 
 
 @jit_inline

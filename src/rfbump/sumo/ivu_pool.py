@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rfbump.ivu import kernel as ivu_kernel
+from rfbump.ivu import slots as ivu_slots
 from rfbump.ivu.controller import IvuMode, IvuParams, IvuState, init_state
 
 #: Modes of a row that, tracking no RSU, a tick with no frame leaves as it is.
@@ -102,7 +102,7 @@ class IvuPool:
         its limit at the release speed and changes nothing (its odometer
         start must be set, :meth:`rfbump.ivu.controller.IvuState.listening_since`).
         """
-        free = (self.state.SI[:, :, ivu_kernel.SI_ID] == -1).all(axis=1)
+        free = (self.state.SI[:, :, ivu_slots.SI_ID] == -1).all(axis=1)
         np.logical_and(free, self._idle_modes[mode], out=out)
         return out
 

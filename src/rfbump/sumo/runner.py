@@ -664,7 +664,7 @@ class _RfControl:
 
     def __init__(self, prep: Prepared, ls: Any, fleet: _Fleet, school_only: bool) -> None:
         from rfbump.ivu import controller as ivu
-        from rfbump.ivu import kernel as ivu_kernel
+        from rfbump.ivu import slots as ivu_slots
         from rfbump.radio.channel import radio_range_m
         from rfbump.sim import engine
         from rfbump.sumo.ivu_pool import IvuPool
@@ -722,7 +722,7 @@ class _RfControl:
         self.lanes_y = self.links.lanes_y_m
         # Each zone's speed as its payload announces it, for the book-keeping
         # of the hold (kernels.commands); the fallback zone's too.
-        self.zone_ids = np.append(self.links.rsu_ids, ivu_kernel.FALLBACK_ID).astype(np.int64)
+        self.zone_ids = np.append(self.links.rsu_ids, ivu_slots.FALLBACK_ID).astype(np.int64)
         self.zone_mps = kmh_to_mps(
             np.append(self.links.zone_speed_kmh, paper.FALLBACK_ZONE_SPEED_KMH)
         )
