@@ -26,34 +26,27 @@ from rfbump.ivu.slots import (
     P_MK_MISS,
     P_MK_SIGMA,
     SF_CARRY,
-    SF_FIRST,
     SF_FIXED,
     SF_HEARD_S,
     SF_HEARD_T,
-    SF_LEN,
     SF_MARK,
     SF_OFF,
     SF_RADIO_LLR,
     SF_RANGE,
-    SF_SILENT_S,
     SF_UNSEEN,
-    SF_VZ,
     SF_ZEND,
     SF_ZLO,
-    SI_ALARM,
     SI_BEARING,
     SI_DIRTY,
-    SI_DONE,
     SI_GEO,
-    SI_ID,
     SI_MARKED,
-    SI_ROW,
     UNANNOUNCED_ID,
     VF_PEND_ID,
     VF_PEND_LEAD,
     VF_PEND_ODO,
     VF_PEND_SIG,
     VF_PEND_W,
+    _claim,
     _free_slot,
     _ignored,
     _reweigh,
@@ -164,21 +157,11 @@ def _unannounced(
         k = _free_slot(SF, SI, i, s)
         vz = P[P_FB_SPEED] if math.isnan(vz) else min(max(vz, 0.0), P[P_FB_SPEED])
         length = P[P_FB_LENGTH] if math.isnan(length) else max(length, P[P_FB_LENGTH])
-        SI[i, k, SI_ID] = key
-        SI[i, k, SI_ROW] = row
-        SI[i, k, SI_DONE] = 0
-        SI[i, k, SI_MARKED] = 0
-        SI[i, k, SI_ALARM] = 0
+        # The belief is over the zone start itself (no offset); no beacon, no marker
+        # distance of its own: each pass says its own.
+        _claim(SF, SI, i, k, key, row, s, t, 0.0, length, vz, math.nan)
         SI[i, k, SI_BEARING] = 0
         SI[i, k, SI_GEO] = 0
-        SF[i, k, SF_OFF] = 0.0  # the belief is over the zone start itself
-        SF[i, k, SF_LEN] = length
-        SF[i, k, SF_VZ] = vz
-        SF[i, k, SF_MARK] = math.nan  # no beacon: each pass says its own distance
-        SF[i, k, SF_FIXED] = math.nan
-        SF[i, k, SF_FIRST] = s
-        SF[i, k, SF_SILENT_S] = s
-        SF[i, k, SF_UNSEEN] = s
         SF[i, k, SF_RANGE] = dist + length + 100.0
         SF[i, k, SF_RADIO_LLR] = 0.0
         SF[i, k, SF_ZLO] = math.nan

@@ -120,19 +120,16 @@ from rfbump.ivu.slots import (
     SF_COSB,
     SF_COSLAT,
     SF_FIRST,
-    SF_FIXED,
     SF_HEARD_S,
     SF_HEARD_T,
     SF_LAT0,
     SF_LEN,
     SF_LON0,
-    SF_MARK,
     SF_OFF,
     SF_RADIO_LLR,
     SF_RANGE,
     SF_SILENT_S,
     SF_SINB,
-    SF_UNSEEN,
     SF_VZ,
     SF_W,
     SF_ZEND,
@@ -160,6 +157,7 @@ from rfbump.ivu.slots import (
     VF_UNDECODED,
     VI_MODE,
     VI_SLOT,
+    _claim,
     _free,
     _free_slot,
     _ignored,
@@ -191,21 +189,7 @@ def _open_slot(
     vehicle came onto a road it did not hear before; -inf when unknown).
     The road since ``start`` was silent: that is an update too.
     """
-    SI[i, k, SI_ID] = rsu_id
-    SI[i, k, SI_ROW] = row
-    SI[i, k, SI_DONE] = 0
-    SI[i, k, SI_MARKED] = 0
-    SI[i, k, SI_ALARM] = 0
-    SF[i, k, SF_OFF] = off
-    SF[i, k, SF_LEN] = length
-    SF[i, k, SF_VZ] = vz
-    SF[i, k, SF_MARK] = mark
-    SF[i, k, SF_FIXED] = math.nan
-    SF[i, k, SF_FIRST] = s
-    SF[i, k, SF_HEARD_T] = t
-    SF[i, k, SF_HEARD_S] = s
-    SF[i, k, SF_SILENT_S] = s
-    SF[i, k, SF_UNSEEN] = s
+    _claim(SF, SI, i, k, rsu_id, row, s, t, off, length, vz, mark)
     SF[i, k, SF_CARRY] = abs(off)  # odometry carries the belief from the pole to the zone
     rng = 1.3 * noise[row, st.N_RANGE] + 100.0
     back = 1.3 * noise[row, st.N_RANGE_BACK] + 100.0

@@ -90,6 +90,33 @@ def _free(SI: Any, i: int, k: int) -> None:
 
 
 @jit_inline
+def _claim(
+    SF: Any, SI: Any, i: int, k: int, key: int, row: int, s: float, t: float, off: float,
+    length: float, vz: float, mark: float,
+) -> None:  # fmt: skip
+    """Slot ``k`` now tracks ``key`` (at odometer ``s``, time ``t``): its zone, no fix yet.
+
+    ``row``: its site table row; ``off``, ``length``, ``vz``, ``mark``: the zone
+    start's offset from the pole, its length and speed, its marker's distance.
+    """
+    SI[i, k, SI_ID] = key
+    SI[i, k, SI_ROW] = row
+    SI[i, k, SI_DONE] = 0
+    SI[i, k, SI_MARKED] = 0
+    SI[i, k, SI_ALARM] = 0
+    SF[i, k, SF_OFF] = off
+    SF[i, k, SF_LEN] = length
+    SF[i, k, SF_VZ] = vz
+    SF[i, k, SF_MARK] = mark
+    SF[i, k, SF_FIXED] = math.nan
+    SF[i, k, SF_FIRST] = s
+    SF[i, k, SF_HEARD_T] = t
+    SF[i, k, SF_HEARD_S] = s
+    SF[i, k, SF_SILENT_S] = s
+    SF[i, k, SF_UNSEEN] = s
+
+
+@jit_inline
 def _slot_of(SI: Any, i: int, rsu_id: int) -> int:
     for k in range(SLOTS):
         if SI[i, k, SI_ID] == rsu_id:
