@@ -38,7 +38,7 @@ from rfbump.backends.vehicle_bus import (
 from rfbump.errors import ConfigError
 from rfbump.hil.gnss import gpsd_answers, port_outside_the_ephemeral_range, stop_process_group
 from rfbump.ivu import belief as bf
-from rfbump.ivu import kernel, slots
+from rfbump.ivu import slots
 from rfbump.ivu.geometry import offset
 from rfbump.ivu.limiter import SimLimiter
 from rfbump.units import kmh_to_mps
@@ -130,7 +130,7 @@ def site(tmp_path: pathlib.Path) -> Site:
 
 
 def _slot(agent: IvuAgent, rsu_id: int) -> int:
-    ids = agent.state.SI[0, :, kernel.SI_ID]
+    ids = agent.state.SI[0, :, slots.SI_ID]
     hit = np.flatnonzero(ids == rsu_id)
     assert hit.size == 1, f"RSU {rsu_id} is not tracked (slots {ids.tolist()})"
     return int(hit[0])
@@ -198,15 +198,15 @@ def test_a_compact_beacon_takes_its_rsus_geometry_frame(site: Site) -> None:
     site.heard(agent, p.encode_compact(b))  # no geometry yet: placed by its offset alone
     agent.tick(site.clock.t)
     k = _slot(agent, 9)
-    assert agent.state.SI[0, k, kernel.SI_GEO] == 0
+    assert agent.state.SI[0, k, slots.SI_GEO] == 0
     agent.state = agent._fresh()[0]
     site.heard(agent, geometry.to_bytes())
     site.heard(agent, p.encode_compact(dataclasses.replace(b, seq=2)))
     agent.tick(site.clock.t)
     k = _slot(agent, 9)
-    assert agent.state.SI[0, k, kernel.SI_GEO] == 1  # the zone start is the geometry frame's
-    assert agent.state.SF[0, k, kernel.SF_LAT0] == pytest.approx(zone[0], abs=1e-9)
-    assert agent.state.SF[0, k, kernel.SF_LON0] == pytest.approx(zone[1], abs=1e-9)
+    assert agent.state.SI[0, k, slots.SI_GEO] == 1  # the zone start is the geometry frame's
+    assert agent.state.SF[0, k, slots.SF_LAT0] == pytest.approx(zone[0], abs=1e-9)
+    assert agent.state.SF[0, k, slots.SF_LON0] == pytest.approx(zone[1], abs=1e-9)
 
 
 def test_verified_beacons_reach_the_controller_disabled_ones_do_not(site: Site) -> None:
@@ -215,7 +215,7 @@ def test_verified_beacons_reach_the_controller_disabled_ones_do_not(site: Site) 
     site.heard(agent, site.beacon(enabled=False))
     site.heard(agent, site.beacon(test_mode=True))
     agent.tick(site.clock.t)
-    assert (agent.state.SI[0, :, kernel.SI_ID] == -1).all()
+    assert (agent.state.SI[0, :, slots.SI_ID] == -1).all()
     assert (agent.counts["disabled_beacons"], agent.counts["test_mode_beacons"]) == (1, 1)
     site.heard(agent, site.beacon())
     commands = agent.tick(site.clock.t)
@@ -244,7 +244,7 @@ def test_a_second_rsu_heard_in_the_same_tick_reaches_the_controller(site: Site) 
     k3, k4 = _slot(agent, 3), _slot(agent, 4)
     assert k3 != k4
     # both beliefs were updated by their own frames until the last tick
-    heard = agent.state.SF[0, [k3, k4], kernel.SF_HEARD_T]
+    heard = agent.state.SF[0, [k3, k4], slots.SF_HEARD_T]
     assert heard == pytest.approx([site.clock.t, site.clock.t], abs=0.2)
 
 
@@ -298,8 +298,8 @@ def test_a_marker_pass_becomes_the_controllers_marker_input(site: Site) -> None:
     assert (ev["rsu_id"], ev["lead"]) == (3, False)
     assert ev["odometer_m"] == pytest.approx(60.0, abs=1.0)
     k = _slot(agent, 3)
-    assert agent.state.SI[0, k, kernel.SI_MARKED] == 1  # the belief took the fix
-    assert agent.state.SF[0, k, kernel.SF_MARK] == pytest.approx(150.0)
+    assert agent.state.SI[0, k, slots.SI_MARKED] == 1  # the belief took the fix
+    assert agent.state.SF[0, k, slots.SF_MARK] == pytest.approx(150.0)
 
 
 def test_a_marker_groups_two_passes_each_reach_the_controller(site: Site) -> None:
@@ -311,7 +311,7 @@ def test_a_marker_groups_two_passes_each_reach_the_controller(site: Site) -> Non
     assert [e["odometer_m"] for e in passes] == [pytest.approx(lead, abs=1.0),
                                                  pytest.approx(60.0, abs=1.0)]  # fmt: skip
     k = _slot(agent, 3)
-    assert agent.state.SI[0, k, kernel.SI_MARKED] == 2  # the belief took both fixes
+    assert agent.state.SI[0, k, slots.SI_MARKED] == 2  # the belief took both fixes
     # In the served order: the served carriageway, beyond doubt.
     assert math.exp(agent.state.HF[0, k, 0, bf.HF_LOGW]) > 0.99
 
@@ -337,8 +337,8 @@ def test_a_marker_group_heard_without_its_beacon(site: Site, secured: bool) -> N
         assert cmd.limit_mps[0] == agent.params.release_limit_mps
         return
     assert [(e["rsu_id"], e["announced"]) for e in passes] == [(3, False), (3, False)]
-    k = _slot(agent, kernel.UNANNOUNCED_ID - 3)
-    assert agent.state.SI[0, k, kernel.SI_MARKED] == 2
+    k = _slot(agent, slots.UNANNOUNCED_ID - 3)
+    assert agent.state.SI[0, k, slots.SI_MARKED] == 2
     assert math.exp(agent.state.HF[0, k, 0, bf.HF_LOGW]) > 0.99  # the served order
     # 30 m before the zone (150 m past the marker at 60 m) at 15 m/s: braking for it.
     assert (cmd.rsu_id[0], bool(cmd.fallback[0])) == (3, True)
@@ -438,7 +438,7 @@ def test_a_relayed_beacon_is_refused_by_the_gnss_position(
     assert agent.counts["rejected:ZoneTooFarError"] == 1
     assert agent.counts["beacons"] == 0
     agent.tick(time.time())
-    assert (agent.state.SI[0, :, kernel.SI_ID] == -1).all()  # nothing reached the controller
+    assert (agent.state.SI[0, :, slots.SI_ID] == -1).all()  # nothing reached the controller
     hear(site.beacon(t_s=time.time(), bearing_deg=BEARING, **at(here)))
     assert agent.counts["beacons"] == 1
     agent.tick(time.time())
@@ -534,14 +534,14 @@ def test_saved_state_is_restored_and_a_stale_one_is_not(site: Site) -> None:
     site.heard(agent, site.signer.certificate_frame())
     site.heard(agent, site.beacon())
     agent.tick(site.clock.t)
-    heard = float(agent.state.SF[0, _slot(agent, 3), kernel.SF_HEARD_T])
+    heard = float(agent.state.SF[0, _slot(agent, 3), slots.SF_HEARD_T])
     agent.last_limit_mps = kmh_to_mps(40.0)
     agent._save(site.clock.t)
     fresh = site.agent(agent.config, clock=Clock(site.clock.t + 2.0))
     assert fresh.restored
     assert math.isclose(fresh.last_limit_mps, kmh_to_mps(40.0))
     # the two seconds down were not listening: the RSU counts as heard just before them
-    assert fresh.state.SF[0, _slot(fresh, 3), kernel.SF_HEARD_T] == pytest.approx(heard + 2.0)
+    assert fresh.state.SF[0, _slot(fresh, 3), slots.SF_HEARD_T] == pytest.approx(heard + 2.0)
     stale = site.agent(agent.config, clock=Clock(site.clock.t + 60.0))
     assert not stale.restored
     assert math.isclose(stale.last_limit_mps, kmh_to_mps(40.0))  # still ramps up from there
@@ -568,7 +568,7 @@ def test_a_state_saved_by_another_controller_version_is_discarded(site: Site, ch
     again = site.agent(agent.config, clock=Clock(site.clock.t + 1.0),
                        log=JsonLog(str(site.tmp / "ivu2.log"), component="ivu"))  # fmt: skip
     assert not again.restored
-    assert again.state.SF.shape == (1, kernel.SLOTS, slots.SF_ROWS)
+    assert again.state.SF.shape == (1, slots.SLOTS, slots.SF_ROWS)
     assert math.isclose(again.last_limit_mps, kmh_to_mps(40.0))  # still ramps up from there
     assert "state_discarded" in (site.tmp / "ivu2.log").read_text()
     assert again.tick(site.clock.t + 1.1) is not None

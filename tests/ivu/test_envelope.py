@@ -21,7 +21,7 @@ from hypothesis import strategies as hs
 from ivu_support import RSU_ID, site_tables
 
 from rfbump.ivu import belief as bf
-from rfbump.ivu import kernel
+from rfbump.ivu import slots
 from rfbump.ivu.controller import Frames, IvuParams, TickInputs, init_state, step
 from rfbump.units import kmh_to_mps
 
@@ -60,7 +60,7 @@ def _command(
         zone_offset_m=offset_m,
     )
     step(st, TickInputs.make(1, time_s=0.0, speed_mps=speed_mps, odometer_m=S_M, frames=fr), p)
-    assert st.SI[0, 0, kernel.SI_ID] == RSU_ID
+    assert st.SI[0, 0, slots.SI_ID] == RSU_ID
     hf = st.HF[0, 0]
     hf[0, bf.HF_G0], hf[0, bf.HF_DG] = g0, dg
     st.GP[0, 0, 0] = mass
@@ -69,8 +69,8 @@ def _command(
         hf[1, bf.HF_ALIVE], hf[1, bf.HF_LOGW] = 1.0, math.log1p(-w)
     else:
         hf[1, bf.HF_ALIVE], hf[1, bf.HF_LOGW] = 0.0, -math.inf
-    st.SI[0, 0, kernel.SI_DIRTY] = 1
-    st.VF[0, kernel.VF_LIMIT] = prev_limit_mps
+    st.SI[0, 0, slots.SI_DIRTY] = 1
+    st.VF[0, slots.VF_LIMIT] = prev_limit_mps
     inp = TickInputs.make(1, time_s=0.1, speed_mps=speed_mps, odometer_m=S_M)
     _, c = step(st, inp, p)
     return float(c.limit_mps[0])

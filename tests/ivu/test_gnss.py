@@ -13,7 +13,7 @@ import pytest
 from ivu_support import drive, params
 
 from rfbump.ivu import belief as bf
-from rfbump.ivu import kernel
+from rfbump.ivu import slots
 from rfbump.ivu.controller import IvuMode
 from rfbump.units import kmh_to_mps
 
@@ -54,7 +54,7 @@ def test_a_settled_filter_carries_the_zone_through_an_outage() -> None:
     def probe(k: int, st: Any, c: Any) -> None:
         if k == round(until / 0.1) - 1:  # the last tick with GNSS
             for i in range(n):
-                mine = st.SI[i, :, kernel.SI_ID] >= 0
+                mine = st.SI[i, :, slots.SI_ID] >= 0
                 settled[i] = bool((st.GF[i, mine, bf.GF_SETTLED] > 0).any())
 
     d = drive(

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from rfbump.ivu import belief as bf
-from rfbump.ivu import kernel as loop
-from rfbump.ivu import slots
+from rfbump.ivu import fixes, slots
 from rfbump.ivu.controller import IvuParams
 from rfbump.protocol.frame import MARKER_LEAD_M
 
@@ -27,17 +26,17 @@ C_LEAD = C_MARKER - MARKER_LEAD_M
 
 def _slot(w0: float, h0: tuple[float, float], h1: tuple[float, float]) -> tuple[np.ndarray, ...]:
     """One vehicle, one slot: the served carriageway at weight ``w0``, each belief uniform."""
-    SF = np.full((1, loop.SLOTS, slots.SF_ROWS), np.nan)
-    SI = np.zeros((1, loop.SLOTS, slots.SI_ROWS), dtype=np.int64)
-    HF = np.zeros((1, loop.SLOTS, 2, bf.HF_ROWS))
-    GP = np.zeros((1, loop.SLOTS, 2, C))
-    GM = np.zeros((1, loop.SLOTS, 2, 2 * C))
-    SI[0, :, loop.SI_ID] = -1
-    SI[0, 0, loop.SI_ID] = 7
-    SF[0, 0, loop.SF_OFF] = OFF
-    SF[0, 0, loop.SF_MARK] = MARK
-    SF[0, 0, loop.SF_RANGE] = 500.0
-    SF[0, 0, loop.SF_CARRY] = OFF
+    SF = np.full((1, slots.SLOTS, slots.SF_ROWS), np.nan)
+    SI = np.zeros((1, slots.SLOTS, slots.SI_ROWS), dtype=np.int64)
+    HF = np.zeros((1, slots.SLOTS, 2, bf.HF_ROWS))
+    GP = np.zeros((1, slots.SLOTS, 2, C))
+    GM = np.zeros((1, slots.SLOTS, 2, 2 * C))
+    SI[0, :, slots.SI_ID] = -1
+    SI[0, 0, slots.SI_ID] = 7
+    SF[0, 0, slots.SF_OFF] = OFF
+    SF[0, 0, slots.SF_MARK] = MARK
+    SF[0, 0, slots.SF_RANGE] = 500.0
+    SF[0, 0, slots.SF_CARRY] = OFF
     bf.init_grid(HF, GP, GM, 0, 0, 0, h0[0], h0[1], math.log(w0), 3.0)
     bf.init_grid(HF, GP, GM, 0, 0, 1, h1[0], h1[1], math.log(1.0 - w0), 3.0)
     return SF, SI, HF, GP, GM
@@ -45,8 +44,8 @@ def _slot(w0: float, h0: tuple[float, float], h1: tuple[float, float]) -> tuple[
 
 def _fix(arrays: tuple[np.ndarray, ...], odo: float, lead: bool) -> None:
     SF, SI, HF, GP, GM = arrays
-    loop._marker(
-        SF, SI, HF, GP, GM, np.zeros(3 * C), 0, 0, odo, SIGMA, loop._mark_of(SF, 0, 0, lead)
+    fixes._marker(
+        SF, SI, HF, GP, GM, np.zeros(3 * C), 0, 0, odo, SIGMA, fixes._mark_of(SF, 0, 0, lead)
     )
 
 
@@ -67,10 +66,10 @@ def test_the_pair_in_the_served_order_outweighs_a_confidently_wrong_rssi_belief(
     _fix(a, pole + C_MARKER, lead=False)
     assert _w0(a) > 0.99
     SF, SI, HF, GP, _GM = a
-    assert SI[0, 0, loop.SI_MARKED] == 2
+    assert SI[0, 0, slots.SI_MARKED] == 2
     assert bf.quantile(HF, GP, 0, 0, 0, 0.5) == pytest.approx(pole, abs=0.5)
     # Odometry carries the zone from the marker nearer it.
-    assert SF[0, 0, loop.SF_CARRY] == MARK
+    assert SF[0, 0, slots.SF_CARRY] == MARK
 
 
 def test_the_pair_in_the_other_order_rules_the_served_carriageway_out() -> None:
@@ -93,4 +92,4 @@ def test_a_marker_passed_again_counts_once() -> None:
     _fix(a, pole + C_MARKER + 3.0, lead=False)  # the same marker: no new evidence
     np.testing.assert_array_equal(a[3], before[0])
     assert _w0(a) == before[1]
-    assert a[1][0, 0, loop.SI_MARKED] == 1
+    assert a[1][0, 0, slots.SI_MARKED] == 1

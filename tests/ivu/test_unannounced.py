@@ -19,7 +19,7 @@ import pytest
 from ivu_support import params
 
 from rfbump import paper
-from rfbump.ivu import kernel
+from rfbump.ivu import slots
 from rfbump.ivu.controller import Frames, IvuMode, IvuParams, TickInputs, init_state, step
 from rfbump.protocol.frame import MARKER_LEAD_M
 from rfbump.units import kmh_to_mps
@@ -171,4 +171,4 @@ def test_a_pass_with_no_distance_is_not_a_zone(served: bool) -> None:
     )  # fmt: skip
     st, cmd = step(st, inputs, p)
     assert cmd.limit_mps[0] == RELEASE
-    assert (st.SI[0, :, kernel.SI_ID] == -1).all()
+    assert (st.SI[0, :, slots.SI_ID] == -1).all()
