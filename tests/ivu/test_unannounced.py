@@ -19,7 +19,7 @@ import pytest
 from ivu_support import params
 
 from rfbump import paper
-from rfbump.ivu import slots
+from rfbump.ivu import fixes, slots
 from rfbump.ivu.controller import Frames, IvuMode, IvuParams, TickInputs, init_state, step
 from rfbump.protocol.frame import MARKER_LEAD_M
 from rfbump.units import kmh_to_mps
@@ -133,6 +133,15 @@ def test_an_unsigned_frame_cannot_ask_for_less_than_the_fallback() -> None:
     # A forged (or corrupt) frame asking for 12 km/h over 1 m: the fallback's 6 over 20.
     d = _drive(speed_kmh=12.0, length_m=1.0)
     assert _fastest_in(d, ZONE_X, ZONE_X + 20.0) <= FALLBACK + 1e-9
+
+
+def test_an_unsigned_frame_cannot_hold_traffic_for_kilometres() -> None:
+    # A forged frame asking for a 5 km zone: held over 50 m at the most.
+    d = _drive(length_m=5000.0, stop_x=ZONE_X + 200.0)
+    past = d.x > ZONE_X + fixes.UNANNOUNCED_LENGTH_MAX_M + 15.0
+    assert past.any()
+    assert (d.limit[past] == RELEASE).all()
+    assert _fastest_in(d, ZONE_X, ZONE_X + fixes.UNANNOUNCED_LENGTH_MAX_M) <= FALLBACK + 1e-9
 
 
 def test_the_other_carriageway_is_released_at_the_groups_second_pass() -> None:

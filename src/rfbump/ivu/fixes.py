@@ -55,6 +55,12 @@ from rfbump.ivu.slots import (
 from rfbump.jit import jit_inline, jit_leaf
 from rfbump.protocol.frame import MARKER_LEAD_M
 
+#: The longest zone a marker's unsigned frame can ask for without its beacon [m]: a
+#: zone stands where a bump would, tens of metres (the drawn sites' 15-30 m, the
+#: paper's 20 m); without a bound a forged frame could hold traffic at walking
+#: speed for kilometres.
+UNANNOUNCED_LENGTH_MAX_M = 50.0
+
 
 @jit_inline
 def _unseen_span(
@@ -136,9 +142,10 @@ def _unannounced(
 
     Its beacon is unheard (a weak or drifted RSU, a jammed channel): the
     marker's frame still says where the zone starts (``dist`` beyond it) and,
-    unsigned, its speed and length, which are taken as the fallback's at
-    most and at least (:data:`P_FB_SPEED`, :data:`P_FB_LENGTH`), so a forged
-    one can ask for no more than an undecoded payload does. The slot holds a
+    unsigned, its speed and length: the speed at most the fallback's
+    (:data:`P_FB_SPEED`), the length at least the fallback's (:data:`P_FB_LENGTH`)
+    and at most :data:`UNANNOUNCED_LENGTH_MAX_M`, so a forged one can ask for
+    little more than an undecoded payload does. The slot holds a
     belief about the zone start itself under both carriageways, each put by
     the fix (``dist`` ahead; on the other carriageway ``dist`` behind), the
     two even: a group's second pass then says which (:func:`_marker`), as it
@@ -157,6 +164,7 @@ def _unannounced(
         k = _free_slot(SF, SI, i, s)
         vz = P[P_FB_SPEED] if math.isnan(vz) else min(max(vz, 0.0), P[P_FB_SPEED])
         length = P[P_FB_LENGTH] if math.isnan(length) else max(length, P[P_FB_LENGTH])
+        length = min(length, max(UNANNOUNCED_LENGTH_MAX_M, P[P_FB_LENGTH]))
         # The belief is over the zone start itself (no offset); no beacon, no marker
         # distance of its own: each pass says its own.
         _claim(SF, SI, i, k, key, row, s, t, 0.0, length, vz, math.nan)

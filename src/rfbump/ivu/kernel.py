@@ -27,7 +27,7 @@ tick:
    frame, which reopens the slot with it (:func:`_pend`). Until then the
    marker's own frame places a zone (:func:`_unannounced`): where it says
    the zone starts, at the paper's fallback speed or slower, for the fallback
-   length or longer, as an undecoded payload would.
+   length or longer (at most 50 m), as an undecoded payload would.
 3. **GNSS.** A usable fix (valid, accurate enough) is projected onto each
    slot's zone axis and feeds that slot's two-state filter
    (:func:`rfbump.ivu.belief.gnss_update`); its course, against the zone's

@@ -126,8 +126,8 @@ signature costs too much); a receiver places a zone by it only while a beacon
 of its RSU, verified and fresh, announces a marker at the same distance, or (a
 group's lead marker) :data:`MARKER_LEAD_M` further. Without one (the beacon
 unheard) a compact-profile receiver may still slow down for the zone it names,
-never faster nor shorter than the paper's fallback for an undecoded payload
-(:func:`rfbump.ivu.fixes._unannounced`); that is why it carries the zone's
+never faster nor shorter than the paper's fallback for an undecoded payload,
+and at most 50 m long (:func:`rfbump.ivu.fixes._unannounced`); that is why it carries the zone's
 speed and length. (Within version 3 the marker frame grew from 13 bytes to 16
 for them, before any release.)
 
