@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import stat
 import subprocess
@@ -374,11 +375,15 @@ def test_record_writes_a_radio_log_that_decode_verifies(
     signer = p.Signer(key, cert)
     port = free_port()
     log = tmp_path / "frames.log"
-    rec = subprocess.Popen(
-        [sys.executable, "-m", "rfbump", "beacon", "record", "--port", str(port),
-         "--out", str(log), "--duration-s", "120"],
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    # Its stderr to a file, not a pipe nobody reads while it runs (a full pipe blocks
+    # it); with faulthandler on, a recorder that hangs says where (SIGABRT below).
+    err_path = tmp_path / "record.err"
+    with err_path.open("w") as err_file:
+        rec = subprocess.Popen(
+            [sys.executable, "-m", "rfbump", "beacon", "record", "--port", str(port),
+             "--out", str(log), "--duration-s", "120"],
+            stderr=err_file, text=True, env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+        )  # fmt: skip
     radio = open_radio("udp", address="127.0.0.1", port=port, listen=False)
 
     def lines() -> list[dict[str, object]]:
@@ -409,7 +414,13 @@ def test_record_writes_a_radio_log_that_decode_verifies(
                 break
             time.sleep(0.1)
         rec.send_signal(signal.SIGINT)
-        assert rec.wait(60) == 0, rec.stderr.read() if rec.stderr else ""
+        try:
+            code = rec.wait(60)
+        except subprocess.TimeoutExpired:
+            rec.send_signal(signal.SIGABRT)
+            rec.wait(10)
+            pytest.fail(f"the recorder did not stop on SIGINT:\n{err_path.read_text()[-4000:]}")
+        assert code == 0, err_path.read_text()
     finally:
         radio.close()
         if rec.poll() is None:
