@@ -375,14 +375,18 @@ def test_record_writes_a_radio_log_that_decode_verifies(
     signer = p.Signer(key, cert)
     port = free_port()
     log = tmp_path / "frames.log"
-    # Its stderr to a file, not a pipe nobody reads while it runs (a full pipe blocks
-    # it); with faulthandler on, a recorder that hangs says where (SIGABRT below).
+    # Its stderr to a file (with faulthandler on, a recorder that hangs says where:
+    # SIGABRT below), and SIGINT at its default, as in a terminal. A process inherits
+    # an ignored SIGINT from its parent, and Python then installs no Ctrl-C handler:
+    # in two fresh-clone CI runs the recorder sat in select() 60 s past SIGINT, as
+    # such a process does (alone, the test passes in 3 s).
     err_path = tmp_path / "record.err"
     with err_path.open("w") as err_file:
         rec = subprocess.Popen(
             [sys.executable, "-m", "rfbump", "beacon", "record", "--port", str(port),
              "--out", str(log), "--duration-s", "120"],
             stderr=err_file, text=True, env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )  # fmt: skip
     radio = open_radio("udp", address="127.0.0.1", port=port, listen=False)
 
