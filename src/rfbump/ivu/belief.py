@@ -52,7 +52,7 @@ wandering bias), fused
 with the grid where they agree (:func:`product_quantile`).
 
 Every function works on one (vehicle, slot, hypothesis) of arrays laid out
-as in :mod:`rfbump.ivu.kernel`; none allocates. Equations are beside their
+as in :mod:`rfbump.ivu.slots`; none allocates. Equations are beside their
 lines; the decisions (which slot, when to brake) are the kernel's.
 
 Sources: grid-based Bayesian filtering (Arulampalam et al., "A tutorial on

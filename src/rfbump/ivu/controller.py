@@ -251,7 +251,7 @@ class IvuParams:
 
 
 def packed(params: IvuParams) -> FloatArray:
-    """The parameters as the compiled loop reads them (order of :mod:`rfbump.ivu.kernel`'s P_*)."""
+    """The parameters as the compiled loop reads them (order of :mod:`rfbump.ivu.slots`' P_*)."""
     p = np.zeros(lay.P_COUNT)
     p[lay.P_EPS] = params.eps
     p[lay.P_PLAN] = params.plan_decel_mps2
@@ -287,7 +287,7 @@ def packed(params: IvuParams) -> FloatArray:
 
 @dataclass
 class IvuState:
-    """Per-vehicle state, structure of arrays (layouts in :mod:`rfbump.ivu.kernel`)."""
+    """Per-vehicle state, structure of arrays (layouts in :mod:`rfbump.ivu.slots`)."""
 
     SF: FloatArray  # (n, SLOTS, SF_ROWS)
     SI: IntArray  # (n, SLOTS, SI_ROWS)
