@@ -11,7 +11,7 @@ import pytest
 
 from rfbump import paper, scenarios
 from rfbump.sim import engine
-from rfbump.sim.evaluate import pooled, site_metrics, worst_sites
+from rfbump.sim.evaluate import pooled, site_metrics, vehicles_for, worst_sites, zones_per_vehicle
 from rfbump.sim.metrics import physical_bump_time_lost_s
 from rfbump.units import kmh_to_mps
 
@@ -157,6 +157,44 @@ def test_the_worst_sites_come_first_by_crossings_then_speed() -> None:
          "false_brakings": 0, "never_released": 2, "time_lost_vs_oracle_p50": 5.0},
     ]  # fmt: skip
     assert [w["site"] for w in worst_sites(rows, 4)] == ["many", "fast", "slow", "ok"]
+
+
+def test_approaches_count_zones_not_vehicles() -> None:
+    """``--approaches`` asks for approaches: a vehicle is one per zone of its carriageway."""
+    hw = scenarios.load("highway")
+    fwd, rev = hw.rsus[0], hw.rsus[1]
+    assert (fwd.carriageway, rev.carriageway) == (1, -1)
+    # Three zones forward, one back; three vehicles in four go forward; a tenth is exempt.
+    mix = (("car", 0.9), ("emergency", 0.1))
+    sc = replace(
+        hw,
+        rsus=(fwd, fwd, fwd, rev),
+        forward=replace(hw.forward, share=3.0, mix=mix),
+        reverse=replace(hw.reverse, share=1.0, mix=mix),
+    )
+    per = (0.75 * 3 + 0.25 * 1) * 0.9  # 2.25 zones a vehicle, 90 % of vehicles limited
+    assert zones_per_vehicle(sc) == pytest.approx(per)
+    assert vehicles_for(sc, 5000) == math.ceil(5000 / per)
+    # A site nobody is served at asks for the vehicles themselves, and never for none.
+    none = replace(sc, forward=replace(sc.forward, mix=(("emergency", 1.0),)),
+                   reverse=replace(sc.reverse, mix=(("emergency", 1.0),)))  # fmt: skip
+    assert zones_per_vehicle(none) == 0.0
+    assert vehicles_for(none, 7) == 7
+    assert vehicles_for(sc, 1) == 1
+
+
+def test_drawn_sites_get_about_the_approaches_asked_for() -> None:
+    from rfbump.sim.evaluate import prepare
+    from rfbump.sim.sites import draw_site, load_site_spec
+
+    spec = load_site_spec()
+    for index in range(6):
+        site = draw_site(spec, 11, index)
+        sc = prepare(site, vehicles_for(site.today, 2000))
+        res = engine.run(sc, engine.RunOptions(independent=True, oracle=True))
+        served = int((res.served & ~res.exempt[:, None]).sum())
+        # The class mix is drawn vehicle by vehicle: within a few percent.
+        assert abs(served - 2000) < 0.06 * 2000, (index, served)
 
 
 def test_the_oracle_brakes_on_the_plan_to_exactly_where_the_zone_is() -> None:

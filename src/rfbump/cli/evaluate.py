@@ -14,7 +14,6 @@ from rfbump.cli._common import check_range, print_json
 def rerun_command(
     row: dict[str, Any],
     spec: pathlib.Path | None,
-    approaches: int,
     out: str,
     positioning: str | None = None,
 ) -> str:
@@ -27,7 +26,7 @@ def rerun_command(
     return (
         f"rfbump sites {spec_arg}--seed {row['seed']} --first {row['index']} --sites 1 "
         f"--survey --out {sites_dir} && rfbump simulate --scenario-file "
-        f"{sites_dir}/{name}.toml --vehicles {approaches} --independent"
+        f"{sites_dir}/{name}.toml --vehicles {row['vehicles']} --independent"
     )
 
 
@@ -42,7 +41,12 @@ def register(app: typer.Typer) -> None:
         ] = None,
         sites: Annotated[int, typer.Option("--sites", help="Sites to draw.")] = 20,
         approaches: Annotated[
-            int, typer.Option("--approaches", help="Vehicles per site (both carriageways).")
+            int,
+            typer.Option(
+                "--approaches",
+                help="Approaches per site, about (a vehicle makes one per zone it is "
+                "served by; both carriageways).",
+            ),
         ] = 500,
         seed: Annotated[int, typer.Option("--seed", help="Seed that chooses the sites.")] = 1,
         first: Annotated[int, typer.Option("--first", help="Index of the first site.")] = 0,
@@ -95,7 +99,7 @@ def register(app: typer.Typer) -> None:
         summary["positioning"] = sp.positioning
         out_s = str(out) if out is not None else "out/eval"
         for w in summary["worst"]:
-            w["rerun"] = rerun_command({**w, "seed": seed}, spec, approaches, out_s, positioning)
+            w["rerun"] = rerun_command({**w, "seed": seed}, spec, out_s, positioning)
         if out is not None:
             from rfbump.report.evaluation import write_evaluation
 
@@ -114,7 +118,7 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         table = Table(
-            title=f"rfbump evaluate: {sites} sites x {approaches} vehicles, seed {seed}, "
+            title=f"rfbump evaluate: {sites} sites x ~{approaches} approaches, seed {seed}, "
             f"positioning {summary.get('positioning', 'rssi')}"
         )
         table.add_column("figure")

@@ -124,16 +124,14 @@ def _plot_time_lost(outcomes: Sequence[Any], path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def _plot_worst(
-    row: dict[str, Any], spec: Any, seed: int, approaches: int, drives: int, path: pathlib.Path
-) -> None:
+def _plot_worst(row: dict[str, Any], spec: Any, seed: int, drives: int, path: pathlib.Path) -> None:
     """Speed against distance on the worst site: its fastest approaches and a sample."""
     from rfbump.sim import engine
     from rfbump.sim.evaluate import prepare, survey_for
     from rfbump.sim.sites import draw_site
 
     site = draw_site(spec, seed, int(row["index"]))
-    sc = prepare(site, approaches)
+    sc = prepare(site, int(row["vehicles"]))
     survey = survey_for(site, drives)
     ids = tuple(sorted(set(row["fastest_vehicles"]) | set(row["sample_vehicles"])))
     opts = engine.RunOptions(independent=True, only=ids, trace_ids=ids)
@@ -213,12 +211,13 @@ def write_evaluation(
         )
     if worst:
         paths["worst"] = out / "worst_site.png"
-        _plot_worst(worst[0], spec, seed, approaches, drives, paths["worst"])
+        _plot_worst(worst[0], spec, seed, drives, paths["worst"])
     doc = Document(f"rfbump evaluate: {summary['sites']} held-out sites, seed {seed}")
     doc.para(
         f"Sites drawn from `{spec.source}` with seed {seed}; each surveyed by {drives} drives "
-        f"as it was commissioned, then driven by {approaches} independent vehicles as it is "
-        "today (after drift), and by the same vehicles with the oracle IVU, which knows where "
+        f"as it was commissioned, then driven as it is today (after drift) by enough "
+        f"independent vehicles for about {approaches:,} approaches (a vehicle makes one per "
+        "zone it is served by), and by the same vehicles with the oracle IVU, which knows where "
         "the zone is and brakes on the same plan. Safety counts take the highest speed inside "
         "each zone."
     )

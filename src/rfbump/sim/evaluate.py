@@ -5,8 +5,10 @@ For each site drawn from a site spec (:mod:`rfbump.sim.sites`), one task
 
 1. survey the site as it was commissioned (:mod:`rfbump.sim.survey`, the
    IVU's only knowledge of it);
-2. drive ``approaches`` independent vehicles through the site as it is
-   today, with the IVU calibrated from that survey;
+2. drive independent vehicles through the site as it is today, with the
+   IVU calibrated from that survey: enough of them for about ``approaches``
+   approaches (:func:`vehicles_for`; a vehicle makes one approach per zone
+   it is served by);
 3. drive the same vehicles (the same fleet, the same radio draws) with the
    oracle IVU (:func:`rfbump.sim.kernels.oracle`: exactly where the zone
    is, the same braking plan), the floor of the time any IVU can lose;
@@ -45,6 +47,10 @@ FloatArray = npt.NDArray[np.float64]
 LIMIT_KMH = paper.BUMP_SPEED_MAX_KMH
 #: Salt of the survey's own seed (its cars are not the run's).
 SURVEY_SALT = 0x5E4E7
+#: Vehicles a site's run steps together (the results do not depend on it: each
+#: vehicle's draws are its own). A chunk's IVU state stays in the cache at
+#: this size; ``benchmarks/bench_evaluate.py`` measures the choice.
+CHUNK_VEHICLES = 256
 
 
 @dataclass(frozen=True)
@@ -187,12 +193,13 @@ def evaluate_site(
     spec = parse_site_spec(spec_data, source=spec_source)
     site = draw_site(spec, seed, index)
     survey = survey_site(site.surveyed, drives=survey_drives, seed=site_survey_seed(site))
-    today = prepare(site, approaches, overrides)
+    today = prepare(site, vehicles_for(site.today, approaches), overrides)
     t1 = time.perf_counter()
-    opts = engine.RunOptions(independent=True)
+    opts = engine.RunOptions(independent=True, chunk_vehicles=CHUNK_VEHICLES)
     ivu = engine.run(today, opts, survey=survey)
     t2 = time.perf_counter()
-    oracle = engine.run(today, engine.RunOptions(independent=True, oracle=True), survey=survey)
+    orc = engine.RunOptions(independent=True, oracle=True, chunk_vehicles=CHUNK_VEHICLES)
+    oracle = engine.run(today, orc, survey=survey)
     t3 = time.perf_counter()
     out = site_metrics(ivu, oracle, site)
     err = survey_error(survey, site.surveyed)
@@ -203,13 +210,39 @@ def evaluate_site(
     return out
 
 
-def prepare(site: Site, approaches: int, overrides: Mapping[str, Any] | None = None) -> Any:
-    """Today's scenario of ``site`` with ``approaches`` vehicles (and any ``[ivu]`` overrides)."""
+def zones_per_vehicle(scenario: Any) -> float:
+    """The approaches a vehicle of ``scenario`` makes on average.
+
+    A vehicle is one approach to each zone of its carriageway, unless its
+    class is exempt from the limiter; the directions share the vehicles as
+    :func:`rfbump.sim.engine.run` splits them (entries past a zone's end,
+    which no drawn site has, are not subtracted).
+    """
+    classes = scenario.classes
+    total = 0.0
+    weight = 0.0
+    for flow, cw in ((scenario.forward, 1), (scenario.reverse, -1)):
+        zones = sum(1 for r in scenario.rsus if r.carriageway == cw)
+        mix = sum(w for _, w in flow.mix)
+        limited = sum(w for c, w in flow.mix if not classes[c].exempt) / mix if mix > 0 else 0.0
+        total += flow.share * zones * limited
+        weight += flow.share
+    return total / weight if weight > 0 else 0.0
+
+
+def vehicles_for(scenario: Any, approaches: int) -> int:
+    """Vehicles for about ``approaches`` approaches of ``scenario`` (at least one)."""
+    per = zones_per_vehicle(scenario)
+    return max(1, math.ceil(approaches / per)) if per > 0 else max(1, int(approaches))
+
+
+def prepare(site: Site, vehicles: int, overrides: Mapping[str, Any] | None = None) -> Any:
+    """Today's scenario of ``site`` with ``vehicles`` vehicles (and any ``[ivu]`` overrides)."""
     from dataclasses import replace
 
     ivu = dict(site.today.ivu)
     ivu.update(overrides or {})
-    return replace(site.today, vehicles=int(approaches), ivu=ivu)
+    return replace(site.today, vehicles=int(vehicles), ivu=ivu)
 
 
 def pooled(outcomes: Sequence[SiteOutcome], worst: int = 10) -> dict[str, Any]:
@@ -276,6 +309,7 @@ def worst_sites(rows: Sequence[Mapping[str, Any]], n: int = 10) -> list[dict[str
     keys = (
         "index",
         "site",
+        "vehicles",
         "approaches",
         "over_12kmh",
         "max_zone_speed_kmh",
