@@ -6,10 +6,11 @@ through each in marker mode, each alone on the road, and counts the passes: a
 vehicle that drove from more than 5 m before one of its own carriageway's
 marker transmitters (a marker, or its group's lead) to more than 20 m past it.
 A pass is missed when the detector (:mod:`rfbump.ivu.marker`, as the simulator
-runs it) confirmed none for that transmitter on the whole drive. It prints
-each site's count, the total, the rate and its one-sided 95 % upper bound
-(Wilson's score interval), the figure to set ``IvuParams.marker_miss_prob``
-against.
+runs it) confirmed none for that transmitter on the whole drive. A group (a
+marker and its lead) is missed when both of its passes were. It prints each
+site's counts, the totals, the rates and their one-sided 95 % upper bounds
+(Wilson's score interval), the figures to set ``IvuParams.marker_miss_prob``
+and ``IvuParams.marker_group_miss_prob`` against.
 
 Run from the repository's root:
 ``python scripts/marker_miss_rate.py --sites 16 --seed 4242 --vehicles 150``.
@@ -28,8 +29,8 @@ from rfbump.sim.scenario import Scenario
 from rfbump.sim.sites import draw_sites, load_site_spec
 
 
-def site_passes(today: Scenario, vehicles: int) -> tuple[int, int]:
-    """(passes, missed) on one site's scenario, marker mode, each vehicle alone."""
+def site_passes(today: Scenario, vehicles: int) -> tuple[int, int, int, int]:
+    """(passes, missed, group passes, groups missed) on one site, marker mode, vehicles alone."""
     sc = today.with_overrides(vehicles=vehicles, positioning="marker")
     # Every transmitter: each RSU's marker, and its group's lead if it has one.
     marks = [(r.rsu_id, False, r.marker_x_m, r.carriageway) for r in sc.rsus if r.marker]
@@ -39,10 +40,10 @@ def site_passes(today: Scenario, vehicles: int) -> tuple[int, int]:
         if r.marker is not None and r.marker.lead
     ]
     if not marks:
-        return 0, 0
+        return 0, 0, 0, 0
     res = engine.run(sc, engine.RunOptions(independent=True, trace_vehicles=vehicles))
     t = {k: np.asarray(v) for k, v in res.traces.items()}
-    passes = missed = 0
+    passes = missed = groups = groups_missed = 0
     for v in np.unique(t["vehicle"]):
         m = t["vehicle"] == v
         x = t["x_m"][m]
@@ -54,12 +55,18 @@ def site_passes(today: Scenario, vehicles: int) -> tuple[int, int]:
             for a, lead in zip(t["marker_rsu"][m], t["marker_lead"][m], strict=True)
             if np.isfinite(a) and a >= 0
         }
+        passed = set()
         for rid, lead, mx, rcw in marks:
             before, after = (mx - 5.0, mx + 20.0) if cw > 0 else (mx - 20.0, mx + 5.0)
             if rcw == cw and x.min() < before and x.max() > after:
                 passes += 1
                 missed += (rid, lead) not in confirmed
-    return passes, missed
+                passed.add((rid, lead))
+        for rid, lead in passed:
+            if lead and (rid, False) in passed:
+                groups += 1
+                groups_missed += not ({(rid, True), (rid, False)} & confirmed)
+    return passes, missed, groups, groups_missed
 
 
 def wilson_upper(k: int, n: int, z: float = 1.645) -> float:
@@ -82,19 +89,26 @@ def main() -> None:
     spec = load_site_spec()
     rows = []
     for site in draw_sites(spec, args.sites, args.seed):
-        n, k = site_passes(site.today, args.vehicles)
-        rows.append({"site": site.name, "passes": n, "missed": k})
+        n, k, g, gk = site_passes(site.today, args.vehicles)
+        rows.append({"site": site.name, "passes": n, "missed": k, "groups": g,
+                     "groups_missed": gk})  # fmt: skip
         if not args.json:
-            print(f"{site.name}: {n} passes, {k} missed", flush=True)
+            print(f"{site.name}: {n} passes, {k} missed; {g} groups, {gk} missed", flush=True)
     n = sum(r["passes"] for r in rows)
     k = sum(r["missed"] for r in rows)
+    g = sum(r["groups"] for r in rows)
+    gk = sum(r["groups_missed"] for r in rows)
     out = {"passes": n, "missed": k, "rate": k / n if n else math.nan,
-           "upper_95": wilson_upper(k, n), "sites": rows}  # fmt: skip
+           "upper_95": wilson_upper(k, n), "groups": g, "groups_missed": gk,
+           "group_rate": gk / g if g else math.nan, "group_upper_95": wilson_upper(gk, g),
+           "sites": rows}  # fmt: skip
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"total: {k} of {n} passes missed, rate {out['rate']:.4f}, "
               f"one-sided 95 % upper bound {out['upper_95']:.4f}")  # fmt: skip
+        print(f"groups: {gk} of {g} missed (both passes), rate {out['group_rate']:.5f}, "
+              f"one-sided 95 % upper bound {out['group_upper_95']:.5f}")  # fmt: skip
 
 
 if __name__ == "__main__":
