@@ -140,8 +140,11 @@ class IvuParams:
         The chance that the detector misses a marker's pass [-]: how much a
         pass not yet seen counts against the vehicle being past the marker
         (0: not at all). 0.02, above the rate measured on the 16 development
-        sites (41 of 6,525 passes, 0.63 %, at most 0.81 % at 95 %:
-        ``scripts/marker_miss_rate.py``).
+        sites (79 of 13,050 passes, 0.61 %, at most 0.73 % at 95 %:
+        ``scripts/marker_miss_rate.py``). It is counted once, for the pass
+        of the marker nearest the zone; both passes of a group were missed
+        4 times in 6,525 (0.061 %), far more often than two independent
+        misses would be.
     gnss_bias_m, gnss_bias_tau_s
         A consumer receiver's slowly wandering bias: its deviation [m] and
         correlation time [s] (multipath and atmosphere; 2 m, 60 s).
