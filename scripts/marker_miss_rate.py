@@ -9,8 +9,9 @@ A pass is missed when the detector (:mod:`rfbump.ivu.marker`, as the simulator
 runs it) confirmed none for that transmitter on the whole drive. A group (a
 marker and its lead) is missed when both of its passes were. It prints each
 site's counts, the totals, the rates and their one-sided 95 % upper bounds
-(Wilson's score interval), the figures to set ``IvuParams.marker_miss_prob``
-and ``IvuParams.marker_group_miss_prob`` against.
+(Wilson's score interval): the first is the figure to set
+``IvuParams.marker_miss_prob`` against, the second what a likelihood of a
+whole group's silence would need (the IVU has none yet).
 
 Run from the repository's root:
 ``python scripts/marker_miss_rate.py --sites 16 --seed 4242 --vehicles 150``.
