@@ -11,6 +11,10 @@ that cross the marker 200 m before the zone. The timed part is ``step`` alone
 the clock starts and timed on their own). Baseline, measured in the same run:
 the same kind of vehicles stepped one at a time (a Python loop over batches of
 1), which is what a per-vehicle object design costs.
+
+Also the RSSI likelihood's power, :math:`x^{-0.7}` over a million values
+like the update's: :func:`rfbump.ivu.belief.pow_neg` against ``x ** -beta``
+(libm's ``pow``), compiled alike, with their largest relative difference.
 """
 
 from __future__ import annotations
@@ -100,6 +104,41 @@ def _baseline(n: int, ticks: int, *, seed: int = 2) -> float:
     return float(np.median(times))
 
 
+def _pow_cost(n: int = 1 << 20, reps: int = 10) -> dict[str, float]:
+    """ns per value of ``pow_neg`` and of ``**`` (the baseline), and their largest difference."""
+    import numba
+
+    from rfbump.ivu.belief import pow_neg
+
+    @numba.njit(error_model="numpy")
+    def fast(x: np.ndarray, beta: float, out: np.ndarray) -> None:
+        for j in range(x.size):
+            out[j] = pow_neg(x[j], beta)
+
+    @numba.njit(error_model="numpy")
+    def libm(x: np.ndarray, beta: float, out: np.ndarray) -> None:
+        for j in range(x.size):
+            out[j] = x[j] ** -beta
+
+    rng = np.random.default_rng(3)
+    # (1 + t)^2 sqrt(S): t a frame's squared innovation over 3 S, S 10-80 dB^2.
+    x = (1.0 + rng.exponential(1.0, n)) ** 2 * np.sqrt(rng.uniform(10.0, 80.0, n))
+    got: dict[str, float] = {}
+    outs = {}
+    for name, fn in (("pow_neg", fast), ("libm_pow", libm)):
+        out = np.empty(n)
+        fn(x, 0.7, out)
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn(x, 0.7, out)
+            times.append(time.perf_counter() - t0)
+        got[f"{name}_ns_per_value"] = 1e9 * float(np.median(times)) / n
+        outs[name] = out
+    got["max_relative_difference"] = float(np.max(np.abs(outs["pow_neg"] / outs["libm_pow"] - 1)))
+    return got
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--ticks", type=int, default=50, help="timed ticks per batch size")
@@ -126,6 +165,7 @@ def main() -> None:
             "ns_per_vehicle_tick": ns * tb / args.baseline_n,
         },
         "speedup_vs_loop": (tb / args.baseline_n) / (big["step_s"] / args.n),
+        "rssi_power": _pow_cost(),
     }
     if args.json:
         print(json.dumps(result, indent=2))
@@ -149,6 +189,12 @@ def main() -> None:
     print(
         f"  vectorized / loop: {result['speedup_vs_loop']:.0f}x; "
         f"modes populated at the end: {bn['modes_populated']}"
+    )
+    pw = result["rssi_power"]
+    print(
+        f"  RSSI likelihood's power x^-0.7: pow_neg {pw['pow_neg_ns_per_value']:.1f} ns/value, "
+        f"baseline libm pow {pw['libm_pow_ns_per_value']:.1f} ns/value "
+        f"(largest relative difference {pw['max_relative_difference']:.1e})"
     )
 
 

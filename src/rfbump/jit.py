@@ -13,6 +13,7 @@ so NaN propagates exactly as in NumPy.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -102,3 +103,57 @@ def jit_leaf(fn: _F) -> _F:
         return jit_inline(fn)
     compiled: Any = _numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)(fn)
     return compiled  # type: ignore[no-any-return]
+
+
+_PACK = struct.Struct("<d")
+_UNPACK = struct.Struct("<q")
+
+
+def float_bits(x: float) -> int:
+    """The IEEE 754 bits of the double ``x``, as a signed 64-bit integer.
+
+    Compiled, a single register move (an LLVM ``bitcast``), so a helper built on
+    it (:func:`rfbump.ivu.belief.pow_neg`) has no call in it; in plain Python the
+    same bits through :mod:`struct`, so both give the same result.
+    """
+    return int(_UNPACK.unpack(_PACK.pack(x))[0])
+
+
+def bits_float(b: int) -> float:
+    """The double whose IEEE 754 bits are ``b`` (the inverse of :func:`float_bits`)."""
+    return float(_PACK.unpack(_UNPACK.pack(b))[0])
+
+
+if _numba is not None:
+    from llvmlite import ir as _ir
+    from numba.core import types as _types
+    from numba.extending import intrinsic as _intrinsic
+    from numba.extending import overload as _overload
+
+    def _to_int(typingctx: Any, x: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], _ir.IntType(64))
+
+        return _types.int64(_types.float64), codegen
+
+    def _to_float(typingctx: Any, b: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], _ir.DoubleType())
+
+        return _types.float64(_types.int64), codegen
+
+    # Typed as Any: an intrinsic takes its typing context implicitly.
+    _bitcast_to_int: Any = _intrinsic(_to_int)
+    _bitcast_to_float: Any = _intrinsic(_to_float)
+
+    @_overload(float_bits, inline="always")
+    def _float_bits_compiled(x):  # type: ignore[no-untyped-def]  # Numba matches the names
+        if x == _types.float64:
+            return lambda x: _bitcast_to_int(x)
+        return None
+
+    @_overload(bits_float, inline="always")
+    def _bits_float_compiled(b):  # type: ignore[no-untyped-def]
+        if b == _types.int64:
+            return lambda b: _bitcast_to_float(b)
+        return None

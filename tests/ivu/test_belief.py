@@ -37,7 +37,10 @@ def _line_table() -> np.ndarray:
 
 
 def _rssi(HF, GP, GM, s: float, y: float, beta: float) -> float:
-    return bf.rssi_update(HF, GP, GM, 0, 0, 0, s, y, _line_table(), 0, SHADOW, FADE, DECORR, beta)
+    tmp = np.zeros(bf.SCRATCH_CELLS)
+    return bf.rssi_update(
+        HF, GP, GM, 0, 0, 0, s, y, _line_table(), 0, SHADOW, FADE, DECORR, beta, tmp
+    )
 
 
 def test_a_uniform_grid_has_equal_cells_and_the_offset_prior() -> None:
@@ -187,3 +190,61 @@ def test_silence_takes_down_the_cells_that_say_the_rsu_would_be_heard() -> None:
     # The strongest cell, 3.5 deviations above the threshold: 1 - Phi(3.5) = 2.3e-4.
     assert GP[0, 0, 0, 0] * C == pytest.approx(2.326e-4, rel=1e-3)
     assert GP[0, 0, 0, -1] * C == pytest.approx(1.0)  # -207.5 dBm: silence is certain
+
+
+@pytest.mark.parametrize("beta", [0.3, 0.7, 1.0])
+def test_pow_neg_is_libms_power_within_a_few_ulp(beta: float) -> None:
+    rng = np.random.default_rng(11)
+    x = np.concatenate(
+        [np.geomspace(1e-300, 1e300, 4001), rng.uniform(0.5, 1e4, 2000), [1.0, 2.0, 0.5]]
+    )
+    got = np.array([bf.pow_neg(float(v), beta) for v in x])
+    want = x**-beta
+    # The update's range, (1 + t)^2 sqrt(S) from about 1 to 1e6: a few ulp.
+    near = (x >= 0.5) & (x <= 1e6)
+    np.testing.assert_allclose(got[near], want[near], rtol=5e-15, atol=0)
+    # Far out, y = -beta ln x is hundreds and its last bits are the result's: 1e-13.
+    finite = np.isfinite(want) & (want > 1e-300) & (want < 1e300)
+    np.testing.assert_allclose(got[finite], want[finite], rtol=2e-13, atol=0)
+
+
+def test_pow_neg_plain_python_gives_the_compiled_bits() -> None:
+    py = getattr(bf.pow_neg, "py_func", bf.pow_neg)
+    for v in np.geomspace(1e-310, 1e300, 301):
+        assert py(float(v), 0.7) == bf.pow_neg(float(v), 0.7), v
+
+
+def test_pow_neg_edges_return_what_the_power_is() -> None:
+    f = bf.pow_neg
+    assert f(0.0, 0.7) == math.inf
+    assert f(math.inf, 0.7) == 0.0
+    assert math.isnan(f(math.nan, 0.7))
+    assert math.isnan(f(-1.0, 0.7))
+    assert f(5e-324, 0.7) == pytest.approx(5e-324**-0.7, rel=1e-13)  # subnormal
+    assert f(1e-300, 3.0) == math.inf  # e^{2072}: past the doubles
+    assert f(1e300, 3.0) == 0.0  # e^{-2072}: below them
+
+
+def test_float_bits_round_trip_compiled_and_plain() -> None:
+    import struct
+
+    from rfbump.jit import HAVE_NUMBA, bits_float, float_bits
+
+    values = (0.0, -0.0, 1.0, -2.5, 5e-324, 1.7976931348623157e308, math.inf, -math.inf)
+    want = [struct.unpack("<q", struct.pack("<d", v))[0] for v in values]
+    assert [float_bits(v) for v in values] == want
+    assert [bits_float(b) for b in want] == list(values)
+    if HAVE_NUMBA:
+        import numba
+
+        @numba.njit
+        def both(x: np.ndarray, out: np.ndarray, back: np.ndarray) -> None:
+            for j in range(x.size):
+                out[j] = float_bits(x[j])
+                back[j] = bits_float(out[j])
+
+        x = np.array(values)
+        out, back = np.zeros(x.size, dtype=np.int64), np.zeros(x.size)
+        both(x, out, back)
+        assert out.tolist() == want
+        assert back.tolist() == list(values)

@@ -69,7 +69,7 @@ import math
 from typing import Any
 
 from rfbump.ivu import sitetable as st
-from rfbump.jit import jit_inline, jit_leaf
+from rfbump.jit import bits_float, float_bits, jit_inline, jit_leaf
 
 #: Cells of each belief's histogram.
 CELLS = 32
@@ -79,6 +79,10 @@ NU = 3.0
 TAIL_MASS = 1e-10
 #: Smallest cell [m].
 MIN_CELL_M = 0.2
+#: The scratch a tick needs [entries]: 3 CELLS for a regrid (or a grid saved), then 3
+#: CELLS for the RSSI update (from :data:`SCRATCH_RSSI`).
+SCRATCH_CELLS = 6 * CELLS
+SCRATCH_RSSI = 3 * CELLS
 #: A position fix's tail (share and width against its deviation), its gross-error
 #: probability and the span it may then fall in [m]. The marker's pass detector
 #: in the simulator (100 Hz, 40 degrees), 2,000 passes at highway speeds: robust
@@ -116,6 +120,62 @@ def profile_at(tab: Any, row: int, h: int, u: float) -> tuple[float, float]:
     m = tab[row, h, st.T_MEAN, j] * (1.0 - f) + tab[row, h, st.T_MEAN, j + 1] * f
     s = tab[row, h, st.T_SD, j] * (1.0 - f) + tab[row, h, st.T_SD, j + 1] * f
     return m, s
+
+
+_LN2 = 0.6931471805599453
+_INV_LN2 = 1.4426950408889634
+#: ln 2 in two parts (Cody and Waite): ``n * _LN2_HI`` is exact for the ``n`` used here.
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_SQRT2 = 1.4142135623730951
+_MANTISSA = 0x000FFFFFFFFFFFFF
+_ONE_BITS = 0x3FF0000000000000
+
+
+@jit_inline
+def pow_neg(x: float, beta: float) -> float:
+    """:math:`x^{-\\beta}` for :math:`x \\ge 0`, within a few ulp of ``x ** -beta``.
+
+    The RSSI update takes one per cell and frame, and libm's ``pow`` (a call
+    LLVM cannot inline) was a quarter of a drawn site's evaluation
+    (``perf``). Here: :math:`x = m\\,2^e` from the bits, :math:`\\ln m` by
+    the series of :math:`2\\,\\mathrm{atanh}((m-1)/(m+1))` on
+    :math:`m \\in [1/\\sqrt 2, \\sqrt 2]`, then :math:`e^y = 2^n e^r`,
+    :math:`|r| \\le \\ln 2 / 2`, by Taylor's series to :math:`r^{12}`:
+    arithmetic only, so it inlines (``benchmarks/bench_ivu.py`` measures
+    both). Every branch returns a constant: a call to ``**`` on a rare path
+    made the common one three times slower. Zero gives infinity, infinity
+    zero, a negative or NaN ``x`` NaN; a result past :math:`e^{709}` is
+    infinite and one below :math:`e^{-708}` (under 1e-307) is 0.
+    """
+    if not (x > 0.0 and x < math.inf):
+        return math.inf if x == 0.0 else (0.0 if x == math.inf else math.nan)
+    b = float_bits(x)
+    e = ((b >> 52) & 0x7FF) - 1023
+    if e == -1023:  # subnormal: scaled by 2^54 into the normal range
+        b = float_bits(x * 18014398509481984.0)
+        e = ((b >> 52) & 0x7FF) - 1023 - 54
+    m = bits_float((b & _MANTISSA) | _ONE_BITS)  # in [1, 2)
+    if m > _SQRT2:
+        m *= 0.5
+        e += 1
+    z = (m - 1.0) / (m + 1.0)  # |z| < 0.172
+    z2 = z * z
+    ln_m = (
+        2.0 * z * (1.0 + z2 * (1.0 / 3.0 + z2 * (1.0 / 5.0 + z2 * (1.0 / 7.0 + z2 * (1.0 / 9.0
+        + z2 * (1.0 / 11.0 + z2 * (1.0 / 13.0 + z2 * (1.0 / 15.0 + z2 / 17.0))))))))
+    )  # fmt: skip
+    y = -beta * (e * _LN2 + ln_m)
+    if not y < 709.0:
+        return math.inf
+    if not y > -708.0:
+        return 0.0
+    n = math.floor(y * _INV_LN2 + 0.5)
+    r = (y - n * _LN2_HI) - n * _LN2_LO
+    p = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0
+        + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0 + r * (1.0 / 362880.0
+        + r * (1.0 / 3628800.0 + r * (1.0 / 39916800.0 + r / 479001600.0)))))))))))  # fmt: skip
+    return float(p * bits_float((int(n) + 1023) << 52))
 
 
 @jit_inline
@@ -158,6 +218,7 @@ def rssi_update(
     fade_db: float,
     decorr_m: float,
     beta: float,
+    tmp: Any,
 ) -> float:
     """Update with one frame's RSSI ``y`` [dBm] at odometer ``s``; returns the log evidence.
 
@@ -168,7 +229,9 @@ def rssi_update(
     the standard guard against a likelihood known to be too sharp.
     The grid is left unnormalized by the constant factor the log evidence
     (log of the sum of the updated cells, the prior summing to 1) carries;
-    :func:`normalize` divides it out.
+    :func:`normalize` divides it out. ``tmp``: scratch of :data:`SCRATCH_CELLS`
+    cells; the update uses its last three (:data:`SCRATCH_RSSI` on), not the
+    first three that hold a grid saved or resampled around it.
     """
     last = HF[i, k, h, HF_LAST_ODO]
     # rho = exp(-|ds| / d_c): the shadowing's correlation since the last frame.
@@ -183,25 +246,34 @@ def rssi_update(
     g0 = HF[i, k, h, HF_G0]
     dg = HF[i, k, h, HF_DG]
     sign = 1.0 if h == 0 else -1.0
-    total = 0.0
+    # Three passes over the cells, through the scratch: the innovations, then the
+    # likelihoods (arithmetic only: the cells' pow_neg overlap, where in one loop
+    # with the profile's lookups each waited for the last), then the update.
+    x_of = SCRATCH_RSSI
+    e_of = SCRATCH_RSSI + CELLS
+    w_of = SCRATCH_RSSI + 2 * CELLS
     for j in range(CELLS):
         p = g0 + (j + 0.5) * dg
         mu, sd = profile_at(tab, row, h, sign * (s - p))  # u = s - p (h = 0), p - s (h = 1)
-        m = GM[i, k, h, j]
-        nb = GM[i, k, h, CELLS + j]
-        e = (y - mu) - rho * m - nb  # innovation e_j = r_j - rho m_j - n_j
+        e = (y - mu) - rho * GM[i, k, h, j] - GM[i, k, h, CELLS + j]  # e_j = r_j - rho m_j - n_j
         var = s_base + sd * sd  # S_j
-        t = e * e / (NU * var)
-        # Student-t (nu = 3), tempered: L^beta
-        lik = ((1.0 + t) * (1.0 + t) * math.sqrt(var)) ** -beta
-        b = GP[i, k, h, j] * lik
+        t1 = 1.0 + e * e / (NU * var)
+        tmp[x_of + j] = t1 * t1 * math.sqrt(var)
+        tmp[e_of + j] = e
+        tmp[w_of + j] = t1
+    for j in range(CELLS):
+        # Student-t (nu = 3), tempered: L^beta = ((1 + t)^2 sqrt(S_j))^-beta
+        tmp[x_of + j] = pow_neg(tmp[x_of + j], beta)
+    total = 0.0
+    for j in range(CELLS):
+        b = GP[i, k, h, j] * tmp[x_of + j]
         GP[i, k, h, j] = b
         total += b
         # (m_j, n_j) <- (rho m_j, n_j) + w K e_j, with the Student-t's weight
         # w = 1 / (1 + t) of the frame: an outlier (a blocked frame) moves them little.
-        wk = e / (1.0 + t)
-        GM[i, k, h, j] = rho * m + ka * wk
-        GM[i, k, h, CELLS + j] = nb + kb * wk
+        wk = tmp[e_of + j] / tmp[w_of + j]
+        GM[i, k, h, j] = rho * GM[i, k, h, j] + ka * wk
+        GM[i, k, h, CELLS + j] = GM[i, k, h, CELLS + j] + kb * wk
     # P <- (I - K H) P-
     HF[i, k, h, HF_P] = paa - ka * (paa + pab)
     HF[i, k, h, HF_PAB] = pab - ka * (pab + pbb)

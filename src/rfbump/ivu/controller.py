@@ -644,7 +644,7 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
 
 
 _PACKED: dict[int, tuple[IvuParams, FloatArray]] = {}
-_SCRATCH = np.zeros(3 * bf.CELLS)
+_SCRATCH = np.zeros(bf.SCRATCH_CELLS)
 
 
 def _scratch() -> FloatArray:

@@ -280,6 +280,7 @@ def _rssi(
         ev_h = bf.rssi_update(
             HF, GP, GM, i, k, h, s, rssi, tab, row,
             noise[row, st.N_SHADOW], noise[row, st.N_FADE], noise[row, st.N_DECORR], P[P_TEMPER],
+            tmp,
         )  # fmt: skip
         if fixed:
             _restore(GP, i, k, h, tmp)  # the fix's place stands (_radio_reweigh)
