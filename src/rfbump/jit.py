@@ -9,6 +9,10 @@ Compiled functions are cached on disk (``cache=True``), release the GIL
 (``nogil``) and follow NumPy's floating-point rules (``error_model="numpy"``:
 a division by zero gives ``inf`` or NaN, not an exception), with no fast-math,
 so NaN propagates exactly as in NumPy.
+
+:func:`float_bits` and :func:`bits_float` reinterpret a double's IEEE 754 bits
+as an integer and back: compiled, a register move; in plain Python, through
+:mod:`struct`, with the same result.
 """
 
 from __future__ import annotations
