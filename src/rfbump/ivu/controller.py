@@ -644,11 +644,12 @@ def step(state: IvuState, inputs: TickInputs, params: IvuParams) -> tuple[IvuSta
 
 
 _PACKED: dict[int, tuple[IvuParams, FloatArray]] = {}
-_SCRATCH = np.zeros(bf.SCRATCH_CELLS)
 
 
 def _scratch() -> FloatArray:
-    return _SCRATCH
+    """Scratch cells for one call of the tick: its own, since the tick releases the GIL
+    and two threads' ticks may run at once (``tests/ivu/test_threads.py``)."""
+    return np.zeros(bf.SCRATCH_CELLS)
 
 
 def _packed_cached(params: IvuParams) -> FloatArray:
