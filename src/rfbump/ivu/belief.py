@@ -144,9 +144,10 @@ def pow_neg(x: float, beta: float) -> float:
     :math:`|r| \\le \\ln 2 / 2`, by Taylor's series to :math:`r^{12}`:
     arithmetic only, so it inlines (``benchmarks/bench_ivu.py`` measures
     both). Every branch returns a constant: a call to ``**`` on a rare path
-    made the common one three times slower. Zero gives infinity, infinity
-    zero, a negative or NaN ``x`` NaN; a result past :math:`e^{709}` is
-    infinite and one below :math:`e^{-708}` (under 1e-307) is 0.
+    made the common one about five times slower (16 against 3 ns a value).
+    Zero gives infinity, infinity zero, a negative or NaN ``x`` NaN; a result
+    past :math:`e^{709}` is infinite and one below :math:`e^{-708}` (under
+    1e-307) is 0.
     """
     if not (x > 0.0 and x < math.inf):
         return math.inf if x == 0.0 else (0.0 if x == math.inf else math.nan)
