@@ -13,7 +13,8 @@ tick:
    time that RSU is heard: its zone's geometry from the payload, a uniform
    belief over where its pole is, under both hypotheses (this carriageway or
    the other), bounded by how far the site table says the RSU is heard. The
-   frame's RSSI updates both (:func:`rfbump.ivu.belief.rssi_update`).
+   frame's RSSI updates both (:func:`rfbump.ivu.belief.rssi_update`); frames
+   heard within a metre of road of each other make one update (:func:`_rssi`).
    Frames whose payload does not decode, :data:`FALLBACK_FRAMES` of them in
    a row, go to the fallback slot, whose zone is the paper's (6 km/h over
    20 m, 80 m past the pole), until a payload decodes.
@@ -116,6 +117,10 @@ from rfbump.ivu.slots import (
     P_TARGET,
     P_TEMPER,
     P_VZ_MAX,
+    SF_BIN_N,
+    SF_BIN_S,
+    SF_BIN_S0,
+    SF_BIN_Y,
     SF_CARRY,
     SF_COSB,
     SF_COSLAT,
@@ -262,11 +267,73 @@ def _radio_reweigh(SF: Any, SI: Any, HF: Any, i: int, k: int, ev0: float, ev1: f
     _reweigh(HF, i, k, min(max(now, -cap), cap) - min(max(was, -cap), cap), 0.0)
 
 
+#: A slot's frames heard within this much road [m] make one RSSI observation ...
+RSSI_BIN_MAX_M = 1.0
+#: ... and within this share of the site's shadowing decorrelation distance.
+RSSI_BIN_DECORR = 0.1
+
+
 @jit_inline
 def _rssi(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, tab: Any, noise: Any, P: Any,
-    i: int, k: int, s: float, t: float, rssi: float,
+    i: int, k: int, s: float, t: float, rssi: float, v: float,
 ) -> None:  # fmt: skip
+    """A frame's RSSI, gathered into its slot's observation (applied by :func:`_flush`).
+
+    Frames a vehicle hears over a short stretch of road share their profile
+    value and their shadowing; only the fast fading differs between them. So
+    frames heard within :func:`_bin_span` of the first make one observation:
+    their mean RSSI at their mean odometer, with the fading's variance divided
+    by their number (the Kalman filter of :func:`rfbump.ivu.belief.rssi_update`
+    would reach nearly the same place one frame at a time). A vehicle at
+    speed hears each frame farther on than that and updates with each at
+    once, as before; one crawling to a zone updates once a bin, not once a
+    frame.
+    """
+    SF[i, k, SF_HEARD_T] = t
+    SF[i, k, SF_HEARD_S] = s
+    SF[i, k, SF_SILENT_S] = s
+    if SF[i, k, SF_BIN_N] <= 0:
+        SF[i, k, SF_BIN_N] = 0.0
+        SF[i, k, SF_BIN_Y] = 0.0
+        SF[i, k, SF_BIN_S] = 0.0
+        SF[i, k, SF_BIN_S0] = s
+    SF[i, k, SF_BIN_N] += 1.0
+    SF[i, k, SF_BIN_Y] += rssi
+    SF[i, k, SF_BIN_S] += s
+    _flush(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, v, False)
+
+
+@jit_inline
+def _bin_span(noise: Any, row: int) -> float:
+    """How much road one RSSI observation may gather [m] (:func:`_rssi`)."""
+    return min(RSSI_BIN_MAX_M, RSSI_BIN_DECORR * noise[row, st.N_DECORR])
+
+
+@jit_inline
+def _flush(
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, tab: Any, noise: Any, P: Any,
+    i: int, k: int, s: float, v: float, now: bool,
+) -> None:  # fmt: skip
+    """Apply the slot's gathered observation: ``now``, or once the next frame, heard a
+    beacon period on at speed ``v``, would lie beyond its span."""
+    n = SF[i, k, SF_BIN_N]
+    if n <= 0:
+        return
+    row = SI[i, k, SI_ROW]
+    if not now and abs(s - SF[i, k, SF_BIN_S0]) + v / P[P_BEACON_HZ] < _bin_span(noise, row):
+        return
+    SF[i, k, SF_BIN_N] = 0.0
+    _observe(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, SF[i, k, SF_BIN_S] / n,
+             SF[i, k, SF_BIN_Y] / n, n)  # fmt: skip
+
+
+@jit_inline
+def _observe(
+    SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, tmp: Any, tab: Any, noise: Any, P: Any,
+    i: int, k: int, s: float, rssi: float, n: float,
+) -> None:  # fmt: skip
+    """Update both hypotheses with an observation: the mean RSSI of ``n`` frames at ``s``."""
     row = SI[i, k, SI_ROW]
     fixed = SI[i, k, SI_MARKED] > 0
     e0 = 0.0
@@ -276,11 +343,11 @@ def _rssi(
             continue
         if fixed:
             _save(GP, i, k, h, tmp)
-        # The log evidence of the frame under h (the prior summing to 1).
+        # The log evidence of the observation under h (the prior summing to 1).
         ev_h = bf.rssi_update(
             HF, GP, GM, i, k, h, s, rssi, tab, row,
-            noise[row, st.N_SHADOW], noise[row, st.N_FADE], noise[row, st.N_DECORR], P[P_TEMPER],
-            tmp,
+            noise[row, st.N_SHADOW], noise[row, st.N_FADE] / math.sqrt(n), noise[row, st.N_DECORR],
+            P[P_TEMPER], tmp,
         )  # fmt: skip
         if fixed:
             _restore(GP, i, k, h, tmp)  # the fix's place stands (_radio_reweigh)
@@ -293,9 +360,6 @@ def _rssi(
             e1 = ev_h
     _radio_reweigh(SF, SI, HF, i, k, e0, e1)
     SI[i, k, SI_DIRTY] = 1
-    SF[i, k, SF_HEARD_T] = t
-    SF[i, k, SF_HEARD_S] = s
-    SF[i, k, SF_SILENT_S] = s
 
 
 @jit_inline
@@ -505,7 +569,7 @@ def _frame(
     SF: Any, SI: Any, HF: Any, GP: Any, GM: Any, GF: Any, VF: Any, IG: Any, tmp: Any, P: Any,
     tab: Any, noise: Any, ids: Any, i: int, s: float, t: float, rid: int, dec: bool,
     vz: float, length: float, off: float, mark: float, bear: float, lat: float, lon: float,
-    s_f: float, rssi: float,
+    s_f: float, rssi: float, v: float,
 ) -> None:  # fmt: skip
     """One frame of vehicle ``i``: to its RSU's slot (opened the first time), its RSSI an update.
 
@@ -548,7 +612,7 @@ def _frame(
                 _reopen(SF, SI, HF, GP, GM, VF, tmp, i, k)
                 if ku >= 0:
                     _free(SI, i, ku)  # the beacon's zone, with the fix, takes over
-    _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, rssi)
+    _rssi(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s_f, t, rssi, v)
 
 
 @jit_nrt_free
@@ -590,12 +654,14 @@ def step_rows(
             s_f = s if math.isnan(f_odo[f]) else min(f_odo[f], s)
             _frame(SF, SI, HF, GP, GM, GF, VF, IG, tmp, P, tab, noise, ids, i, s, t,
                    f_rsu[f], f_dec[f], f_vz[f], f_len[f], f_off[f], f_mark[f], f_bear[f],
-                   f_lat[f], f_lon[f], s_f, f_rssi[f])  # fmt: skip
+                   f_lat[f], f_lon[f], s_f, f_rssi[f], v)  # fmt: skip
         # 2-3. silences, markers and GNSS
         gnss_live = g_valid[i] and g_sigma[i] <= P[P_G_MAXSIG] and not math.isnan(g_lat[i])
         for k in range(SLOTS):
             if SI[i, k, SI_ID] == -1:
                 continue
+            # An observation gathered (_rssi) is applied before a fix or a silence.
+            _flush(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, v, mk_rsu[i] == SI[i, k, SI_ID])
             if SI[i, k, SI_ID] >= 0:  # an RSU's slot (not a fallback's)
                 _silence(SF, SI, HF, GP, GM, tmp, tab, noise, P, i, k, s, t)
             if mk_rsu[i] == SI[i, k, SI_ID]:

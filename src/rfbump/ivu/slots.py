@@ -53,8 +53,11 @@ P_COUNT = 29
 # Per-slot floats (SF, shape (n, SLOTS, SF_ROWS)).
 (SF_OFF, SF_LEN, SF_VZ, SF_MARK, SF_LAT0, SF_LON0, SF_COSLAT, SF_SINB, SF_COSB, SF_FIRST,
  SF_HEARD_T, SF_HEARD_S, SF_ZLO, SF_ZEND, SF_ZMED, SF_ZSD, SF_W, SF_RANGE, SF_SILENT_S,
- SF_CARRY, SF_ZLO_T, SF_ZEND_T, SF_UNSEEN, SF_FIXED, SF_RADIO_LLR) = range(25)  # fmt: skip
-SF_ROWS = 25
+ SF_CARRY, SF_ZLO_T, SF_ZEND_T, SF_UNSEEN, SF_FIXED, SF_RADIO_LLR, SF_BIN_N, SF_BIN_Y,
+ SF_BIN_S, SF_BIN_S0) = range(29)  # fmt: skip
+SF_ROWS = 29
+# SF_BIN_*: the RSSI observation being gathered (rfbump.ivu.kernel._rssi): its frames,
+# the sums of their RSSI [dBm] and odometers [m], and the first one's odometer.
 # Per-slot ints (SI, shape (n, SLOTS, SI_ROWS)); SI_MARKED: marker fixes taken, SF_FIXED:
 # the last one's marker distance (a group's two markers are told apart by it), and
 # SF_RADIO_LLR the radio's carriageway evidence since the first (:func:`_radio_reweigh`).
@@ -114,6 +117,7 @@ def _claim(
     SF[i, k, SF_HEARD_S] = s
     SF[i, k, SF_SILENT_S] = s
     SF[i, k, SF_UNSEEN] = s
+    SF[i, k, SF_BIN_N] = 0.0
 
 
 @jit_inline
