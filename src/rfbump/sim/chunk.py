@@ -188,6 +188,7 @@ class Chunk:
         self.exempt = np.asarray(ci["exempt"], dtype=np.bool_).copy()
         self.scale = np.zeros(m)
         sensors.odometer_scale(I[K.I_GID], sh.base_seed, self.sc.odometer_scale_sd, self.scale)
+        self.rx_z = K.receiver_z(sh.base_seed, I[K.I_GID])
         self.zbits = np.zeros((nr, m), dtype=np.int8)
         self.state = ivu.init_state(m, sh.params) if sh.params is not None else None
         if self.state is not None:
@@ -203,6 +204,16 @@ class Chunk:
         self.g_out = {
             "valid": np.zeros(m, dtype=np.bool_), "along": np.zeros(m), "cross": np.zeros(m),
             "sigma": np.full(m, np.nan), "course": np.full(m, np.nan), "t": np.zeros(m),
+        }  # fmt: skip
+        # The tick's inputs no sensor of this run gives, built once (slices of these;
+        # the controller only reads its inputs).
+        self.blank: dict[str, npt.NDArray[Any]] = {
+            "heading_deg": np.full(m, np.nan), "marker_rsu_id": np.full(m, -1, dtype=np.int64),
+            "marker_odometer_m": np.full(m, np.nan), "marker_lead": np.zeros(m, dtype=np.bool_),
+            "marker_distance_m": np.full(m, np.nan), "marker_zone_speed_kmh": np.full(m, np.nan),
+            "marker_zone_length_m": np.full(m, np.nan), "gnss_valid": np.zeros(m, dtype=np.bool_),
+            "gnss_lat_deg": np.full(m, np.nan), "gnss_lon_deg": np.full(m, np.nan),
+            "gnss_sigma_m": np.full(m, np.nan), "gnss_course_deg": np.full(m, np.nan),
         }  # fmt: skip
         self.mk_id = np.full(m, -1, dtype=np.int64)
         self.mk_odo = np.full(m, np.nan)
@@ -308,8 +319,8 @@ class Chunk:
             k, sh.base_seed, sh.tab_u0, sh.tab_du, sh.tab_scale, sh.tab_xtx, sh.tab_vals,
             sh.tab_npts, sh.site_field, sh.site_x0_m, sh.site_step_m, self.R,
             float(ch.shadowing_db), float(ch.decorrelation_m), sh.node_m, sh.fade_db_table,
-            sh.block_std_db, float(ch.receiver_sd_db), float(ch.detect_dbm), sh.per_lo_dbm,
-            sh.per_step_db, sh.per_tab,
+            sh.block_std_db, float(ch.receiver_sd_db), self.rx_z, float(ch.detect_dbm),
+            sh.per_lo_dbm, sh.per_step_db, sh.per_tab,
             self.pair_rssi, self.pair_dec,
         )  # fmt: skip
         if self.record is not None and n_pairs:
@@ -407,10 +418,12 @@ class Chunk:
         n_pairs = self._radio(k, t)
         frames = self._frames(n_pairs)
         self.odo_now[sl] = F[K.F_ODO, sl] * self.scale[sl]
-        extra = self._sensors(k, t)
+        w = hi - lo
+        extra = {name: a[:w] for name, a in self.blank.items()}
+        extra.update(self._sensors(k, t))
         self.odo_prev[sl] = self.odo_now[sl]
         inputs = ivu.TickInputs.make(
-            hi - lo,
+            w,
             time_s=t,
             speed_mps=F[K.F_V, sl],
             odometer_m=self.odo_now[sl],
@@ -560,6 +573,7 @@ class Chunk:
         rows1: tuple[Any, ...] = (
             self.exempt,
             self.scale,
+            self.rx_z,
             self.lane_y,
             self.odo_prev,
             self.odo_now,

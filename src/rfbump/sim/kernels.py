@@ -113,6 +113,11 @@ def select_pairs(
     return n, skipped
 
 
+def receiver_z(seed: int, gid: Any) -> Any:
+    """The standard normal of each vehicle's receiver offset (:func:`links`), keyed by its id."""
+    return dr.normals(seed, gid, dr.P_RECEIVER, 0)
+
+
 @_jit
 def links(
     n_pairs: int,
@@ -140,6 +145,7 @@ def links(
     fade_db_table: Any,
     block_std_db: float,
     receiver_sd_db: float,
+    receiver_z: Any,
     detect_dbm: float,
     per_lo_dbm: float,
     per_step_db: float,
@@ -168,9 +174,10 @@ def links(
     one entry: no fading) and
     :math:`B = \\max(0, \\mu_B(d) + \\sigma_B z_B)` when the link is drawn NLOSv
     (TR 37.885 6.2.1), and :math:`O_i \\sim N(0, \\sigma_O^2)` the vehicle's
-    receiver offset (``receiver_sd_db``, drawn once per vehicle). Every draw
+    receiver offset (``receiver_sd_db`` times ``receiver_z``, the vehicle
+    slot's standard normal, drawn once per vehicle by :func:`receiver_z`). Every draw
     is keyed (:mod:`rfbump.sim.draws`): the shadowing by (vehicle, RSU, node),
-    the rest by (vehicle, RSU, tick), so a vehicle meets the same channel
+    the offset by vehicle, the rest by (vehicle, RSU, tick), so a vehicle meets the same channel
     whatever its speed. Outputs per link:
     ``out_rssi`` (NaN: not detected, below ``detect_dbm``) and ``out_dec``.
     """
@@ -234,7 +241,7 @@ def links(
         if fade_db_table.shape[0] > 1:
             rx += dr.from_table(fade_db_table, dr.uniform(dr.key(seed, g, b + dr.P_FADE, tick)))
         if receiver_sd_db > 0.0:
-            rx += receiver_sd_db * dr.normal(dr.key(seed, g, dr.P_RECEIVER, 0))
+            rx += receiver_sd_db * receiver_z[i]
         if block_std_db > 0.0:
             p_los = tab_vals[r, ln, k, 1] * (1.0 - f) + tab_vals[r, ln, k + 1, 1] * f
             if dr.uniform(dr.key(seed, g, b + dr.P_BLOCK_LOS, tick)) >= p_los:
