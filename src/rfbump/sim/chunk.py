@@ -474,29 +474,38 @@ class Chunk:
         rid = self.cmd.rsu_id if self.cmd is not None else np.full(self.hi - lo, -1)
         strongest = self.best
 
+        # Most ticks raise one or two kinds of event: only those are picked out.
+        present = int(np.bitwise_or.reduce(bits))
+
         def pick(bit: int) -> BoolArray:
             return np.asarray((bits & bit) != 0)
 
-        b = pick(K.EV_FIRST_FRAME)
-        ev.add(gid[b], t, xo[b], "first_frame", 1, -1, strongest[s[b]])
-        b = pick(K.EV_FIRST_DECODE)
-        ev.add(gid[b], t, xo[b], "first_decode", 2, -1, strongest[s[b]])
-        b = pick(K.EV_DIRECTION)
-        ev.add(gid[b], t, xo[b], "direction_decided", 3, np.asarray(rid)[s[b] - lo],
-               np.asarray(direction)[s[b] - lo].astype(np.float64))  # fmt: skip
+        if present & K.EV_FIRST_FRAME:
+            b = pick(K.EV_FIRST_FRAME)
+            ev.add(gid[b], t, xo[b], "first_frame", 1, -1, strongest[s[b]])
+        if present & K.EV_FIRST_DECODE:
+            b = pick(K.EV_FIRST_DECODE)
+            ev.add(gid[b], t, xo[b], "first_decode", 2, -1, strongest[s[b]])
+        if present & K.EV_DIRECTION:
+            b = pick(K.EV_DIRECTION)
+            ev.add(gid[b], t, xo[b], "direction_decided", 3, np.asarray(rid)[s[b] - lo],
+                   np.asarray(direction)[s[b] - lo].astype(np.float64))  # fmt: skip
         target, tdist = I[K.I_TARGET, s], F[K.F_TDIST, s]
-        b = pick(K.EV_IVU_ZONE)
-        ev.add(gid[b], t, xo[b], "ivu_zone", 4, sh.rsu_ids[target[b]], tdist[b])
-        b = pick(K.EV_FALSE_BRAKING)
-        ev.add(gid[b], t, xo[b], "false_braking", 5, -1, mps_to_kmh(F[K.F_VOLD, s[b]]))
-        b = pick(K.EV_TRIGGER)
-        ev.add(gid[b], t, xo[b], "trigger", 6, sh.rsu_ids[target[b]], tdist[b])
-        b = pick(K.EV_RELEASED)
-        ev.add(gid[b], t, xo[b], "released", 7, -1, mps_to_kmh(F[K.F_LIMIT, s[b]]))
-        b = pick(K.EV_ZONE)
+        if present & K.EV_IVU_ZONE:
+            b = pick(K.EV_IVU_ZONE)
+            ev.add(gid[b], t, xo[b], "ivu_zone", 4, sh.rsu_ids[target[b]], tdist[b])
+        if present & K.EV_FALSE_BRAKING:
+            b = pick(K.EV_FALSE_BRAKING)
+            ev.add(gid[b], t, xo[b], "false_braking", 5, -1, mps_to_kmh(F[K.F_VOLD, s[b]]))
+        if present & K.EV_TRIGGER:
+            b = pick(K.EV_TRIGGER)
+            ev.add(gid[b], t, xo[b], "trigger", 6, sh.rsu_ids[target[b]], tdist[b])
+        if present & K.EV_RELEASED:
+            b = pick(K.EV_RELEASED)
+            ev.add(gid[b], t, xo[b], "released", 7, -1, mps_to_kmh(F[K.F_LIMIT, s[b]]))
         zone_phase = 8
-        if b.any():
-            zsl = s[b]
+        if present & K.EV_ZONE:
+            zsl = s[pick(K.EV_ZONE)]
             for r in range(sh.rsu_x.shape[0]):
                 zb = self.zbits[r, zsl]
                 e = (zb & K.ZB_ENTERED) != 0
@@ -506,8 +515,8 @@ class Chunk:
                 e = (zb & K.ZB_LEFT) != 0
                 ev.add(I[K.I_GID, zsl[e]], t, F[K.F_XOLD, zsl[e]], "zone_left",
                        zone_phase + 2 * r + 1, int(sh.rsu_ids[r]))  # fmt: skip
-        b = pick(K.EV_EXITED)
-        if b.any():
+        if present & K.EV_EXITED:
+            b = pick(K.EV_EXITED)
             self.n_done += int(b.sum())
             ev.add(gid[b], t, F[K.F_X, s[b]], "exited", zone_phase + 2 * sh.rsu_x.shape[0], -1,
                    mps_to_kmh(F[K.F_LIMIT, s[b]]))  # fmt: skip
