@@ -480,29 +480,24 @@ class Chunk:
         def pick(bit: int) -> BoolArray:
             return np.asarray((bits & bit) != 0)
 
-        if present & K.EV_FIRST_FRAME:
-            b = pick(K.EV_FIRST_FRAME)
-            ev.add(gid[b], t, xo[b], "first_frame", 1, -1, strongest[s[b]])
-        if present & K.EV_FIRST_DECODE:
-            b = pick(K.EV_FIRST_DECODE)
-            ev.add(gid[b], t, xo[b], "first_decode", 2, -1, strongest[s[b]])
-        if present & K.EV_DIRECTION:
-            b = pick(K.EV_DIRECTION)
-            ev.add(gid[b], t, xo[b], "direction_decided", 3, np.asarray(rid)[s[b] - lo],
-                   np.asarray(direction)[s[b] - lo].astype(np.float64))  # fmt: skip
         target, tdist = I[K.I_TARGET, s], F[K.F_TDIST, s]
-        if present & K.EV_IVU_ZONE:
-            b = pick(K.EV_IVU_ZONE)
-            ev.add(gid[b], t, xo[b], "ivu_zone", 4, sh.rsu_ids[target[b]], tdist[b])
-        if present & K.EV_FALSE_BRAKING:
-            b = pick(K.EV_FALSE_BRAKING)
-            ev.add(gid[b], t, xo[b], "false_braking", 5, -1, mps_to_kmh(F[K.F_VOLD, s[b]]))
-        if present & K.EV_TRIGGER:
-            b = pick(K.EV_TRIGGER)
-            ev.add(gid[b], t, xo[b], "trigger", 6, sh.rsu_ids[target[b]], tdist[b])
-        if present & K.EV_RELEASED:
-            b = pick(K.EV_RELEASED)
-            ev.add(gid[b], t, xo[b], "released", 7, -1, mps_to_kmh(F[K.F_LIMIT, s[b]]))
+        # (bit, event, phase, its RSU and its value for the vehicles b), in phase order.
+        kinds: tuple[tuple[int, str, int, Any, Any], ...] = (
+            (K.EV_FIRST_FRAME, "first_frame", 1, lambda b: -1, lambda b: strongest[s[b]]),
+            (K.EV_FIRST_DECODE, "first_decode", 2, lambda b: -1, lambda b: strongest[s[b]]),
+            (K.EV_DIRECTION, "direction_decided", 3, lambda b: np.asarray(rid)[s[b] - lo],
+             lambda b: np.asarray(direction)[s[b] - lo].astype(np.float64)),
+            (K.EV_IVU_ZONE, "ivu_zone", 4, lambda b: sh.rsu_ids[target[b]], lambda b: tdist[b]),
+            (K.EV_FALSE_BRAKING, "false_braking", 5, lambda b: -1,
+             lambda b: mps_to_kmh(F[K.F_VOLD, s[b]])),
+            (K.EV_TRIGGER, "trigger", 6, lambda b: sh.rsu_ids[target[b]], lambda b: tdist[b]),
+            (K.EV_RELEASED, "released", 7, lambda b: -1,
+             lambda b: mps_to_kmh(F[K.F_LIMIT, s[b]])),
+        )  # fmt: skip
+        for bit, name, phase, rsu_of, value_of in kinds:
+            if present & bit:
+                b = pick(bit)
+                ev.add(gid[b], t, xo[b], name, phase, rsu_of(b), value_of(b))
         zone_phase = 8
         if present & K.EV_ZONE:
             zsl = s[pick(K.EV_ZONE)]
