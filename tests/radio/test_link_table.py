@@ -73,7 +73,8 @@ def _links(
         np.array([tab.u0]), np.array([tab.du]), np.array([tab.scale_m]), np.array([tab.x_tx_m]),
         tab.values[None], np.array([tab.values.shape[1]]), np.zeros((1, 1, 1)), 0.0, 1.0, R,
         sigma_db, decorrelation_m, node_m, fade, block_std_db, receiver_sd_db,
-        -1e9, -200.0, 0.01, np.zeros(2), rssi, dec,
+        kernels.receiver_z(seed, np.arange(n, dtype=np.int64)), -1e9, -200.0, 0.01, np.zeros(2),
+        rssi, dec,
     )  # fmt: skip
     return rssi, dec, R
 

@@ -227,6 +227,9 @@ class RadioLinks:
         arrays (or this object's, on :meth:`resize`) is replaced.
         """
         ch = self.channel
+        # Each row's receiver offset, drawn from its vehicle's key on every receive().
+        self._vehicle_key = vehicle_key
+        self.receiver_z = np.zeros(self.capacity)
         self._select: tuple[Any, ...] = (0, self.capacity, x_m, absent)
         self._select_tail: tuple[Any, ...] = (self.rsu_x, self.ranges, self.pair_v, self.pair_r)
         self._links_head: tuple[Any, ...] = (self.pair_v, self.pair_r, x_m, lane, vehicle_key,
@@ -235,8 +238,8 @@ class RadioLinks:
             self.seed, self.tab_u0, self.tab_du, self.tab_scale, self.tab_xtx, self.tab_vals,
             self.tab_npts, self.site_field, self.site_x0_m, self.site_step_m, self.R,
             float(ch.shadowing_db), float(ch.decorrelation_m), self.node_m, self.fade_db,
-            self.block_std_db, float(ch.receiver_sd_db), float(ch.detect_dbm), self.per_lo_dbm,
-            PER_STEP_DB, self.per_tab, self.pair_rssi, self.pair_dec,
+            self.block_std_db, float(ch.receiver_sd_db), self.receiver_z, float(ch.detect_dbm),
+            self.per_lo_dbm, PER_STEP_DB, self.per_tab, self.pair_rssi, self.pair_dec,
         )  # fmt: skip
         fr = self.fr
         self._frames_tail: tuple[Any, ...] = (
@@ -275,6 +278,7 @@ class RadioLinks:
         self.best.fill(np.nan)
         self.count.fill(0)
         if n_pairs:
+            self.receiver_z[:] = sk.receiver_z(self.seed, self._vehicle_key)
             links(n_pairs, *self._links_head, tick, *self._links_tail)
         m = int(frames_of(0, n_pairs, *self._frames_tail))
         fr = self.fr
